@@ -1,0 +1,1 @@
+"""Sample rigs and the procedural walk."""

@@ -1,0 +1,189 @@
+"""Cameras, poses, rotations and the two image features (points, lines) with exact derivatives.
+
+Conventions (see docs/architecture): camera frame x right, y down, z forward; a pose maps model
+to camera, ``X_cam = R @ X_model + t``; image pixels have their origin at the top-left corner.
+Every function here broadcasts over leading axes, so the rigid fit, the batch fit and the
+articulated fit share one implementation of the projection and its Jacobians.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .validation import as_finite_array
+
+__all__ = [
+    "Camera",
+    "Pose",
+    "skew",
+    "rotation_from_vector",
+    "vector_from_rotation",
+    "project_points",
+    "line_distances",
+]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera with square pixels.
+
+    focal_px: focal length in pixels; principal_px: (cx, cy) in pixels, top-left origin
+    (defaults to the image centre); image_size: (width, height) in pixels.
+    """
+
+    focal_px: float
+    principal_px: tuple[float, float] | None = None
+    image_size: tuple[int, int] | None = None
+
+    def __post_init__(self):
+        f = float(self.focal_px)
+        if not np.isfinite(f) or f <= 0.0:
+            raise ValueError(f"Camera focal_px must be a positive finite number of pixels, got {self.focal_px!r}")
+        object.__setattr__(self, "focal_px", f)
+        if self.image_size is not None:
+            w, h = (int(v) for v in self.image_size)
+            if w <= 0 or h <= 0:
+                raise ValueError(f"Camera image_size must be two positive pixel counts, got {self.image_size!r}")
+            object.__setattr__(self, "image_size", (w, h))
+        if self.principal_px is None:
+            if self.image_size is None:
+                raise ValueError("Camera needs principal_px or image_size (the principal point defaults to the image centre)")
+            object.__setattr__(self, "principal_px", (self.image_size[0] / 2.0, self.image_size[1] / 2.0))
+        c = as_finite_array("Camera principal_px", self.principal_px, (2,))
+        object.__setattr__(self, "principal_px", (float(c[0]), float(c[1])))
+
+    @property
+    def principal(self) -> np.ndarray:
+        """(2,) float: the principal point in pixels."""
+        return np.asarray(self.principal_px, dtype=float)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """(3, 3) float: the intrinsic matrix K, as OpenCV takes it."""
+        cx, cy = self.principal_px
+        return np.array([[self.focal_px, 0.0, cx], [0.0, self.focal_px, cy], [0.0, 0.0, 1.0]])
+
+    def with_focal(self, focal_px: float) -> "Camera":
+        return replace(self, focal_px=float(focal_px))
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Model -> camera transform: ``X_cam = R @ X_model + t``.
+
+    R: (..., 3, 3) rotation matrices; t: (..., 3) translations in model units. The leading axes
+    are a batch (``fit_pose_batch`` takes and returns one Pose holding B poses).
+    """
+
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self):
+        R = np.asarray(self.R, dtype=float)
+        t = np.asarray(self.t, dtype=float)
+        if R.shape[-2:] != (3, 3):
+            raise ValueError(f"Pose R must have shape (..., 3, 3), got {R.shape}")
+        if t.shape[-1:] != (3,) or t.shape[:-1] != R.shape[:-2]:
+            raise ValueError(f"Pose t must have shape {R.shape[:-2] + (3,)} to match R {R.shape}, got {t.shape}")
+        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+            raise ValueError("Pose R and t must be finite (found NaN or infinity)")
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "t", t)
+
+    def apply(self, X_model: np.ndarray) -> np.ndarray:
+        """(..., N, 3) model points -> (..., N, 3) camera points."""
+        return np.einsum("...ij,...nj->...ni", self.R, X_model) + self.t[..., None, :]
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) cross-product matrices, ``skew(w) @ v == cross(w, v)``."""
+    w = np.asarray(w, dtype=float)
+    S = np.zeros(w.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -w[..., 2], w[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = w[..., 2], -w[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -w[..., 1], w[..., 0]
+    return S
+
+
+def rotation_from_vector(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: (..., 3) rotation vectors (axis * angle, radians) -> (..., 3, 3) matrices."""
+    w = np.asarray(w, dtype=float)
+    theta2 = np.sum(w * w, axis=-1)[..., None, None]
+    theta = np.sqrt(theta2)
+    small = theta2 < 1e-16
+    safe = np.where(small, 1.0, theta)
+    # Taylor series below the threshold keeps the result exact to double precision near zero.
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    K = skew(w)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def vector_from_rotation(R: np.ndarray) -> np.ndarray:
+    """Inverse of ``rotation_from_vector``: (..., 3, 3) -> (..., 3), angles in [0, pi]."""
+    R = np.asarray(R, dtype=float)
+    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    sin = np.sin(theta)
+    small = theta < 1e-6
+    near_pi = theta > np.pi - 1e-4
+    scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, sin)))
+    w = v * scale[..., None]
+    if np.any(near_pi):
+        # Near pi the antisymmetric part vanishes: take the axis from the symmetric part instead.
+        B = (R[near_pi] + np.eye(3)) / 2.0
+        k = np.argmax(np.diagonal(B, axis1=-2, axis2=-1), axis=-1)
+        axis = B[np.arange(len(k)), :, k]
+        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+        sign = np.sign(np.sum(axis * v[near_pi], axis=-1))
+        sign[sign == 0] = 1.0
+        w[near_pi] = axis * (sign * theta[near_pi])[..., None]
+    return w
+
+
+def project_points(focal_px, principal_px, X_cam: np.ndarray, jacobian: bool = False):
+    """Exact pinhole projection of camera-frame points.
+
+    X_cam: (..., 3) with z > 0. focal_px: scalar or (...) broadcastable; principal_px: (..., 2).
+    Returns uv (..., 2); with ``jacobian=True`` also d uv / d X_cam (..., 2, 3) and
+    d uv / d focal_px (..., 2).
+    """
+    X_cam = np.asarray(X_cam, dtype=float)
+    f = np.asarray(focal_px, dtype=float)[..., None]
+    inv_z = 1.0 / X_cam[..., 2:3]
+    xy = X_cam[..., :2] * inv_z
+    uv = f * xy + principal_px
+    if not jacobian:
+        return uv
+    J = np.zeros(X_cam.shape[:-1] + (2, 3))
+    fz = f * inv_z
+    J[..., 0, 0] = fz[..., 0]
+    J[..., 1, 1] = fz[..., 0]
+    J[..., :, 2] = -fz * xy
+    return uv, J, xy
+
+
+def line_distances(a_uv: np.ndarray, b_uv: np.ndarray, q_uv: np.ndarray, jacobian: bool = False):
+    """Signed distances of image points from the infinite line through two projected points.
+
+    The line is taken in normal form ``n . (q - a) = 0`` with unit ``n`` (never the slope form,
+    which fails on vertical limbs). a_uv, b_uv: (..., 2) projected model endpoints; q_uv: (..., K, 2)
+    measured image points (K = 2 for a segment's endpoints). Returns d (..., K); with
+    ``jacobian=True`` also d d / d a (..., K, 2) and d d / d b (..., K, 2), exact, through the normal.
+    """
+    a = np.asarray(a_uv, dtype=float)[..., None, :]
+    b = np.asarray(b_uv, dtype=float)[..., None, :]
+    q = np.asarray(q_uv, dtype=float)
+    d = b - a
+    length = np.sqrt(np.sum(d * d, axis=-1, keepdims=True))
+    n = np.concatenate([-d[..., 1:2], d[..., 0:1]], axis=-1) / length
+    s = q - a
+    dist = np.sum(n * s, axis=-1)
+    if not jacobian:
+        return dist
+    s_perp = np.concatenate([s[..., 1:2], -s[..., 0:1]], axis=-1)
+    d_db = (s_perp - dist[..., None] * d / length) / length
+    d_da = -d_db - n
+    return dist, d_da, d_db
