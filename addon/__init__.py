@@ -1,1 +1,23 @@
-"""The Blender layer: everything that touches bpy."""
+"""The Blender layer: everything that touches ``bpy``.
+
+Nothing is imported here at module level, so the bpy-free parts of this package (the command
+line's argument parsing, file formats, video tracking) import without Blender. Modules register
+in order and unregister in reverse; each exposes ``register``/``unregister``.
+"""
+import importlib
+
+_MODULES = ("properties", "ops_video", "panels", "cli")
+
+
+def _modules():
+    return [importlib.import_module(f".{name}", __name__) for name in _MODULES]
+
+
+def register():
+    for module in _modules():
+        module.register()
+
+
+def unregister():
+    for module in reversed(_modules()):
+        module.unregister()

@@ -1,0 +1,125 @@
+"""One command line, two doors.
+
+``python -m video_animation_studio <command>`` (Blender as a Python module) and
+``blender -b scene.blend -c video_animation_studio <command>`` (registered on ``register``) both
+call ``main``. Exit status: 0 on success, 1 on a reported error (message on stderr), 2 on bad usage.
+This module imports without ``bpy`` so ``--help`` is instant; commands import what they need.
+"""
+import argparse
+import importlib
+import sys
+
+from .errors import UserError
+
+PROG = "video_animation_studio"
+COMMANDS = {
+    "demo": "film the sample walker, solve it back and render the result",
+    "solve": "solve the armature's pose from its feature lines and key it",
+    "track": "track feature lines through the video between the frames you drew",
+    "render": "render the scene (optionally with the feature overlay) to a video",
+    "features": "import or export feature lines as a JSON file",
+}
+
+
+def frame_range(text):
+    """'A-B' or 'A' -> (A, B)."""
+    start, _, end = text.partition("-")
+    try:
+        first, last = int(start), int(end or start)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"frames must look like 1-72, got '{text}'") from None
+    if last < first:
+        raise argparse.ArgumentTypeError(f"frame range {text} ends before it starts")
+    return first, last
+
+
+def _add_commands(subparsers):
+    parsers = {name: subparsers.add_parser(name, help=help_text, description=help_text) for name, help_text in COMMANDS.items()}
+
+    demo = parsers["demo"]
+    demo.add_argument("--output", default="output/demo", help="folder for the demo's files (default: output/demo)")
+    demo.add_argument("--frames", type=int, default=72, help="number of frames to film (default: 72)")
+
+    solve = parsers["solve"]
+    solve.add_argument("scene", help="the .blend file holding the armature, camera and clip")
+    solve.add_argument("--armature", required=True, help="name of the armature object to animate")
+    solve.add_argument("--camera", required=True, help="name of the camera object that filmed the video")
+    solve.add_argument("--features", help="feature file (JSON) to import first; default: the features in the scene")
+    solve.add_argument("--frames", type=frame_range, required=True, help="scene frames to solve, e.g. 1-72")
+    solve.add_argument("--mode", choices=("articulated", "per_bone"), default="articulated")
+    solve.add_argument("--output", required=True, help="the .blend file to save the keyed result to")
+    solve.add_argument("--report", help="write per-frame residuals and statuses to this JSON file")
+
+    track = parsers["track"]
+    track.add_argument("scene", help="the .blend file holding the armature and its clip")
+    track.add_argument("--armature", required=True, help="name of the armature object whose lines to track")
+    track.add_argument("--frames", type=frame_range, required=True, help="scene frames to track, e.g. 1-72")
+    track.add_argument("--output", required=True, help="the .blend file to save the tracked lines to")
+
+    render = parsers["render"]
+    render.add_argument("scene", help="the .blend file to render")
+    render.add_argument("--frames", type=frame_range, required=True, help="scene frames to render, e.g. 1-72")
+    render.add_argument("--output", required=True, help="the video file to write (.mp4)")
+    render.add_argument("--engine", choices=("workbench", "cycles"), default="workbench")
+    render.add_argument("--size", help="resolution as WxH (default: the scene's)")
+    render.add_argument("--overlay", action="store_true", help="draw the feature lines and solved bones over the frames")
+
+    features = parsers["features"]
+    actions = features.add_subparsers(dest="action", required=True, metavar="{export,import}")
+    for action in ("export", "import"):
+        sub = actions.add_parser(action, help=f"{action} the armature's feature lines")
+        sub.add_argument("scene", help="the .blend file holding the armature")
+        sub.add_argument("--armature", required=True, help="name of the armature object")
+        sub.add_argument("--file", required=True, help="the feature file (JSON)")
+        if action == "import":
+            sub.add_argument("--output", required=True, help="the .blend file to save the imported features to")
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Video & Animation Studio: turn a video of a person into a keyframed armature animation.",
+    )
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="<command>", title="commands")
+    _add_commands(subparsers)
+    return parser
+
+
+def main(argv=None):
+    """Run one command; return the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
+    except SystemExit as exc:  # argparse exits 0 on --help and 2 on bad usage
+        return int(exc.code or 0)
+    try:
+        command = importlib.import_module(f".commands.{args.command}", __package__)
+    except ModuleNotFoundError as exc:
+        if exc.name != f"{__package__}.commands.{args.command}":
+            raise
+        print(f"{PROG}: the '{args.command}' command is not available in this version yet", file=sys.stderr)
+        return 1
+    try:
+        return int(command.run(args) or 0)
+    except UserError as exc:
+        print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+_cli_handle = None
+
+
+def register():
+    import bpy
+
+    global _cli_handle
+    _cli_handle = bpy.utils.register_cli_command(PROG, main)
+
+
+def unregister():
+    import bpy
+
+    global _cli_handle
+    if _cli_handle is not None:
+        bpy.utils.unregister_cli_command(_cli_handle)
+        _cli_handle = None

@@ -1,0 +1,1 @@
+"""Command-line commands: each module has ``run(args) -> int``."""

@@ -1,0 +1,138 @@
+"""Loading a video: the movie clip, the camera background, and the scene set up to match."""
+import os
+
+import bpy
+from bpy.props import BoolProperty, StringProperty
+
+from .errors import UserError
+
+# A freshly loaded clip's tracking camera holds Blender's defaults (24 mm on a 35 mm sensor);
+# only values the user (or a camera solve) changed say anything about the real lens.
+_DEFAULT_TRACKING_FOCAL_MM = 24.0
+_DEFAULT_TRACKING_SENSOR_MM = 35.0
+
+
+def tracking_camera_is_set(clip):
+    """True when the clip's tracking camera carries a real lens rather than Blender's defaults."""
+    camera = clip.tracking.camera
+    if clip.tracking.reconstruction.is_valid:
+        return True
+    return (
+        abs(camera.focal_length - _DEFAULT_TRACKING_FOCAL_MM) > 1e-6
+        or abs(camera.sensor_width - _DEFAULT_TRACKING_SENSOR_MM) > 1e-6
+    )
+
+
+def _scene_camera(scene):
+    if scene.camera is not None and scene.camera.type == 'CAMERA':
+        return scene.camera
+    data = bpy.data.cameras.new("Video Camera")
+    obj = bpy.data.objects.new("Video Camera", data)
+    scene.collection.objects.link(obj)
+    scene.camera = obj
+    return obj
+
+
+def _show_clip_behind(camera_obj, clip):
+    data = camera_obj.data
+    data.show_background_images = True
+    for background in data.background_images:
+        if background.source == 'MOVIE_CLIP' and background.clip == clip:
+            break
+    else:
+        background = data.background_images.new()
+        background.source = 'MOVIE_CLIP'
+        background.clip = clip
+    background.show_background_image = True
+    background.clip_user.use_render_undistorted = False
+
+
+def _match_scene_to_clip(scene, clip):
+    scene.frame_start = clip.frame_start
+    scene.frame_end = clip.frame_start + clip.frame_duration - 1
+    if clip.fps > 0:
+        fps = max(1, round(clip.fps))
+        scene.render.fps = fps
+        scene.render.fps_base = fps / clip.fps
+    scene.render.resolution_x, scene.render.resolution_y = clip.size
+    scene.render.resolution_percentage = 100
+    scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
+
+
+def _match_lenses(camera_obj, clip):
+    """One focal length for both: the clip's tracking camera wins when it is set."""
+    lens, tracking = camera_obj.data, clip.tracking.camera
+    if tracking_camera_is_set(clip):
+        lens.sensor_fit = 'HORIZONTAL'
+        lens.sensor_width = tracking.sensor_width
+        lens.lens = tracking.focal_length
+    else:
+        tracking.units = 'MILLIMETERS'
+        tracking.sensor_width = lens.sensor_width if lens.sensor_fit != 'VERTICAL' else lens.sensor_height
+        tracking.focal_length = lens.lens
+
+
+def load_video(context, filepath):
+    """Load ``filepath`` as the active clip and set the scene up around it; return the clip.
+
+    Raises UserError when the file is missing or Blender cannot read frames from it.
+    """
+    path = bpy.path.abspath(filepath)
+    if not filepath or not os.path.isfile(path):
+        raise UserError(f"Video file not found: '{filepath}'. Choose an existing movie file or image sequence")
+    try:
+        clip = bpy.data.movieclips.load(path, check_existing=True)
+    except RuntimeError as exc:
+        raise UserError(f"Blender cannot open '{filepath}' as a video ({exc}). Use a movie file or an image sequence") from None
+    if clip.frame_duration < 1 or clip.size[0] < 1:
+        if clip.users == 0:
+            bpy.data.movieclips.remove(clip)
+        raise UserError(f"'{filepath}' has no readable frames. Re-encode it (for example to H.264 MP4) and load it again")
+    scene = context.scene
+    scene.active_clip = clip
+    camera_obj = _scene_camera(scene)
+    _show_clip_behind(camera_obj, clip)
+    _match_scene_to_clip(scene, clip)
+    _match_lenses(camera_obj, clip)
+    for area in (context.screen.areas if context.screen else ()):
+        if area.type == 'CLIP_EDITOR':
+            area.spaces.active.clip = clip
+    target = context.active_object
+    if target is not None and target.type == 'ARMATURE':
+        target.vas.clip = clip
+        target.vas.camera = camera_obj
+    return clip
+
+
+class VAS_OT_load_video(bpy.types.Operator):
+    """Load a video as the movie clip behind the scene camera and match the scene's frames, fps and size to it"""
+
+    bl_idname = "vas.load_video"
+    bl_label = "Load Video"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filepath: StringProperty(name="File Path", subtype='FILE_PATH')
+    filter_movie: BoolProperty(default=True, options={'HIDDEN', 'SKIP_SAVE'})
+    filter_image: BoolProperty(default=True, options={'HIDDEN', 'SKIP_SAVE'})
+    filter_folder: BoolProperty(default=True, options={'HIDDEN', 'SKIP_SAVE'})
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None
+
+    def invoke(self, context, _event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        try:
+            clip = load_video(context, self.filepath)
+        except UserError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Loaded '{clip.name}': {clip.frame_duration} frames, {clip.size[0]}x{clip.size[1]}")
+        return {'FINISHED'}
+
+
+classes = (VAS_OT_load_video,)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -1,0 +1,117 @@
+"""The data model: settings and feature lines live on the armature object they drive.
+
+A scene can hold two actors tracked in one clip, so nothing here is global: each armature object
+carries a ``vas`` property group with its clip, camera, solve settings and feature collection.
+Image coordinates are stored normalised like tracking markers (0..1, origin bottom-left), so they
+survive a change of proxy or render size; ``addon.coords`` converts them to solver pixels.
+"""
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+FEATURE_SOURCES = (
+    ('DRAWN', "Drawn", "Drawn in the Clip Editor"),
+    ('TRACKS', "Tracking Markers", "Made from two tracking markers"),
+    ('ANNOTATION', "Annotation", "Made from an annotation stroke"),
+    ('IMPORTED', "Imported", "Imported from a feature file"),
+    ('TRACKED', "Tracked", "Propagated from a drawn line by the feature tracker"),
+)
+
+
+class VAS_PG_feature(bpy.types.PropertyGroup):
+    """One 2D/3D correspondence on one frame: a feature line or point matched to a bone."""
+
+    frame: IntProperty(name="Frame", description="Scene frame the feature was drawn on")
+    bone: StringProperty(name="Bone", description="Bone the feature belongs to")
+    kind: EnumProperty(
+        name="Kind",
+        items=(('LINE', "Line", "A feature line along the bone"), ('POINT', "Point", "A single feature point")),
+        default='LINE',
+    )
+    image: FloatVectorProperty(
+        name="Image",
+        description="Normalised clip coordinates (0..1, bottom-left origin): start x, y, end x, y",
+        size=4,
+    )
+    use_bone_axis: BoolProperty(
+        name="Along Bone",
+        description="The model side is the bone's head-to-tail axis (otherwise the explicit model points)",
+        default=True,
+    )
+    model: FloatVectorProperty(
+        name="Model",
+        description="Explicit bone-local rest coordinates in metres (+Y along the bone): start x, y, z, end x, y, z",
+        size=6,
+    )
+    endpoints_are_joints: BoolProperty(
+        name="Endpoints Are Joints",
+        description="The line's endpoints are the bone's head and tail themselves, not just points on its axis",
+        default=False,
+    )
+    weight: FloatProperty(name="Weight", default=1.0, min=0.0, soft_max=10.0)
+    enabled: BoolProperty(name="Enabled", default=True)
+    source: EnumProperty(name="Source", items=FEATURE_SOURCES, default='DRAWN')
+
+
+def _poll_camera(_self, obj):
+    return obj.type == 'CAMERA'
+
+
+class VAS_PG_actor(bpy.types.PropertyGroup):
+    """Video & Animation settings of one armature object."""
+
+    clip: PointerProperty(name="Clip", type=bpy.types.MovieClip, description="Video the features are drawn on")
+    camera: PointerProperty(
+        name="Camera", type=bpy.types.Object, poll=_poll_camera, description="Camera that filmed the video"
+    )
+    solve_mode: EnumProperty(
+        name="Solve Mode",
+        items=(
+            ('ARTICULATED', "Whole Body", "One fit over the whole skeleton (recommended)"),
+            ('PER_BONE', "Per Bone", "Fit each bone alone, then join them to the skeleton (the paper's method)"),
+        ),
+        default='ARTICULATED',
+    )
+    prior_strength: FloatProperty(
+        name="Prior Strength",
+        description="How strongly a bone is held to its motion from the previous frames when features are few",
+        default=1.0,
+        min=0.0,
+        soft_max=10.0,
+    )
+    robust_loss: EnumProperty(
+        name="Robust Loss",
+        items=(
+            ('NONE', "None", "Plain least squares"),
+            ('HUBER', "Huber", "Down-weight features far from the fit"),
+            ('TUKEY', "Tukey", "Ignore features far from the fit"),
+        ),
+        default='HUBER',
+    )
+    robust_scale_px: FloatProperty(name="Robust Scale", description="Residual, in pixels, beyond which a feature counts as an outlier", default=4.0, min=0.1, subtype='PIXEL')
+    active_bone: StringProperty(name="Bone", description="Bone that new feature lines are drawn for")
+    features: CollectionProperty(type=VAS_PG_feature)
+    active_feature_index: IntProperty(name="Active Feature", default=-1)
+
+
+classes = (VAS_PG_feature, VAS_PG_actor)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.vas = PointerProperty(type=VAS_PG_actor)
+
+
+def unregister():
+    del bpy.types.Object.vas
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,49 @@
+"""The command line through its Python-module door (``python -m video_animation_studio``)."""
+import subprocess
+import sys
+
+import bpy
+
+from video_animation_studio.addon import cli
+
+COMMANDS = ("demo", "solve", "track", "render", "features")
+
+
+def _run(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "video_animation_studio", *args], capture_output=True, text=True, cwd=cwd, timeout=120
+    )
+
+
+def test_help_lists_every_command(tmp_path):
+    # From an unrelated folder: the editable install makes the package importable anywhere.
+    result = _run("--help", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    for command in COMMANDS:
+        assert command in result.stdout
+
+
+def test_unknown_command_exits_2_with_usage_on_stderr(tmp_path):
+    result = _run("dance", cwd=tmp_path)
+    assert result.returncode == 2
+    assert result.stderr.startswith("usage: video_animation_studio")
+    assert "invalid choice: 'dance'" in result.stderr
+    assert result.stdout == ""
+
+
+def test_bad_frame_range_is_usage_error():
+    assert cli.main(["solve", "x.blend", "--armature", "A", "--camera", "C", "--frames", "9-3", "--output", "o.blend"]) == 2
+
+
+def test_registered_as_blender_cli_command(installed_extension):
+    import importlib
+
+    import addon_utils
+
+    installed_cli = importlib.import_module(installed_extension + ".addon.cli")
+    assert installed_cli._cli_handle is not None, "enabling the extension did not register its command line"
+    addon_utils.disable(installed_extension, default_set=True)
+    assert installed_cli._cli_handle is None, "disabling the extension left its command line registered"
+    addon_utils.enable(installed_extension, default_set=True)
+    installed_cli = importlib.import_module(installed_extension + ".addon.cli")
+    assert installed_cli._cli_handle is not None
