@@ -15,6 +15,7 @@ PY311 ?= $(call find_python,3.11)
 VENV := .venv
 VENV45 := .venv-4.5
 STAMP := .installed
+BLENDER_TESTS := $(wildcard tests/addon tests/e2e)
 
 .PHONY: test test-solver test-blender-5.2 test-blender-4.5 dist bench demo venvs clean
 
@@ -55,11 +56,11 @@ test-solver: venvs
 
 test-blender-5.2: $(VENV)/$(STAMP)
 	@echo "==> Blender tests on $$($(VENV)/bin/python -c 'import bpy; print("Blender", bpy.app.version_string)' 2>/dev/null)"
-	$(VENV)/bin/python -m pytest tests/addon tests/e2e -q
+	$(VENV)/bin/python -m pytest $(BLENDER_TESTS) -q
 
 test-blender-4.5: $(VENV45)/$(STAMP)
 	@echo "==> Blender tests on $$($(VENV45)/bin/python -c 'import bpy; print("Blender", bpy.app.version_string)' 2>/dev/null)"
-	$(VENV45)/bin/python -m pytest tests/addon tests/e2e -q
+	$(VENV45)/bin/python -m pytest $(BLENDER_TESTS) -q
 
 dist: $(VENV)/$(STAMP)
 	$(VENV)/bin/python tools/build_dist.py --output-dir dist
