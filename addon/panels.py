@@ -1,12 +1,9 @@
 """The "Video & Animation" sidebar tab, in the Clip Editor and the 3D View."""
 import bpy
 
+from .properties import active_armature
+
 CATEGORY = "Video & Animation"
-
-
-def active_armature(context):
-    obj = context.active_object
-    return obj if obj is not None and obj.type == 'ARMATURE' else None
 
 
 class _VideoPanel:

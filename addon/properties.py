@@ -102,6 +102,12 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     active_feature_index: IntProperty(name="Active Feature", default=-1)
 
 
+def active_armature(context):
+    """The armature object the operators and panels work on: the active object, when it is an armature."""
+    obj = context.active_object
+    return obj if obj is not None and obj.type == 'ARMATURE' else None
+
+
 classes = (VAS_PG_feature, VAS_PG_actor)
 
 

@@ -1,0 +1,201 @@
+"""The feature interchange file (JSON, version 1): parsing, strict validation and writing.
+
+No ``bpy`` here: ``parse`` turns text into ``Feature`` records in pixels (top-left origin) and
+refuses the whole file at the first problem, naming the entry, so an import never half-happens;
+``dump`` writes records back. Coordinates are written to a thousandth of a pixel: the data model
+stores normalised single-precision floats (about 1e-4 px at 1280 px), so rounding there gives
+back exactly what was imported.
+"""
+import json
+import math
+from dataclasses import dataclass
+
+from ..solver import Camera
+from .errors import UserError
+
+FORMAT = "video_animation_studio.features"
+VERSION = 1
+_DECIMALS = 3
+_MIN_LENGTH = 1e-6  # pixels (image) or metres (model): shorter lines have no direction
+_KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled"}
+
+
+@dataclass(frozen=True)
+class Feature:
+    """One correspondence. image_px: ((x, y), (x, y)) for a line, ((x, y),) for a point, in pixels;
+    model: None for the bone's head-to-tail axis, else bone-local rest points in metres, one per image point."""
+
+    frame: int
+    bone: str
+    kind: str  # 'LINE' or 'POINT', the data model's enum items
+    image_px: tuple
+    model: tuple | None = None
+    endpoints_are_joints: bool = False
+    weight: float = 1.0
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
+class FeatureFile:
+    image_size: tuple
+    camera: Camera | None
+    features: tuple
+
+
+class FeatureFileError(UserError):
+    """The file is not a valid feature file; nothing was imported."""
+
+
+def _fail(where, problem):
+    raise FeatureFileError(f"{where}: {problem}. Nothing was imported; fix the file and import it again")
+
+
+def _number(where, name, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(where, f"'{name}' must be a number, got {json.dumps(value)}")
+    if not math.isfinite(value):
+        _fail(where, f"'{name}' must be a finite number, got {value}")
+    return float(value)
+
+
+def _vector(where, name, value, size):
+    if not isinstance(value, list) or len(value) != size:
+        _fail(where, f"'{name}' must be a list of {size} numbers, got {json.dumps(value)}")
+    return tuple(_number(where, name, v) for v in value)
+
+
+def _points(where, name, value, count, size):
+    """``count`` points of ``size`` numbers: a flat list for one point, a list of lists for several."""
+    if count == 1:
+        return (_vector(where, name, value, size),)
+    if not isinstance(value, list) or len(value) != count:
+        _fail(where, f"'{name}' must be a list of {count} points of {size} numbers, got {json.dumps(value)}")
+    points = tuple(_vector(where, name, v, size) for v in value)
+    if math.dist(*points) < _MIN_LENGTH:
+        _fail(where, f"'{name}' is a zero-length line (both ends at {list(points[0])}); draw it between two different points")
+    return points
+
+
+def _header(data):
+    if not isinstance(data, dict):
+        _fail("Feature file", "the top level must be a JSON object")
+    if data.get("format") != FORMAT:
+        _fail("Feature file", f"'format' is {json.dumps(data.get('format'))}, expected \"{FORMAT}\"; this is not a feature file")
+    version = data.get("version")
+    if isinstance(version, bool) or not isinstance(version, int):
+        _fail("Feature file", f"'version' must be an integer, got {json.dumps(version)}")
+    if version > VERSION:
+        raise FeatureFileError(
+            f"Feature file: version {version} is newer than this add-on reads (version {VERSION}). "
+            "Update Video & Animation Studio to import it"
+        )
+    if version < 1:
+        _fail("Feature file", f"'version' {version} does not exist; versions start at 1")
+    size = data.get("image_size")
+    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
+        _fail("Feature file", f"'image_size' must be two positive integers [width, height], got {json.dumps(size)}")
+    return tuple(size)
+
+
+def _camera(data, image_size):
+    if "camera" not in data or data["camera"] is None:
+        return None
+    camera = data["camera"]
+    if not isinstance(camera, dict) or "focal_px" not in camera:
+        _fail("Feature file camera", "must be an object with 'focal_px' and optionally 'principal_px'")
+    focal = _number("Feature file camera", "focal_px", camera["focal_px"])
+    if focal <= 0:
+        _fail("Feature file camera", f"'focal_px' must be positive, got {focal}")
+    principal = _vector("Feature file camera", "principal_px", camera["principal_px"], 2) if "principal_px" in camera else None
+    return Camera(focal_px=focal, principal_px=principal, image_size=image_size)
+
+
+def _feature(index, entry, bones, frames):
+    where = f"Feature {index + 1}"
+    if not isinstance(entry, dict):
+        _fail(where, f"must be a JSON object, got {json.dumps(entry)}")
+    frame, bone = entry.get("frame"), entry.get("bone")
+    if isinstance(frame, int) and not isinstance(frame, bool) and isinstance(bone, str):
+        where = f"Feature {index + 1} (frame {frame}, bone '{bone}')"
+    unknown = sorted(set(entry) - _KEYS)
+    if unknown:
+        _fail(where, f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)}")
+    if isinstance(frame, bool) or not isinstance(frame, int):
+        _fail(where, f"'frame' must be an integer scene frame, got {json.dumps(frame)}")
+    if not frames[0] <= frame <= frames[1]:
+        _fail(where, f"frame {frame} is outside the clip's frames {frames[0]}-{frames[1]}")
+    if not isinstance(bone, str):
+        _fail(where, f"'bone' must be a bone name, got {json.dumps(bone)}")
+    if bone not in bones:
+        _fail(where, f"the armature has no bone '{bone}'; rename the bone in the file or in the armature")
+    kind = entry.get("kind")
+    if kind not in ("line", "point"):
+        _fail(where, f"'kind' must be \"line\" or \"point\", got {json.dumps(kind)}")
+    count = 2 if kind == "line" else 1
+    if "image" not in entry:
+        _fail(where, "'image' is missing: give the feature's pixel coordinates")
+    image = _points(where, "image", entry["image"], count, 2)
+    model = entry.get("model", "bone")
+    if model == "bone":
+        if kind == "point":
+            _fail(where, "a point needs explicit 'model' coordinates [x, y, z] on the bone, not \"bone\"")
+        model = None
+    else:
+        model = _points(where, "model", model, count, 3)
+    flags = {}
+    for key, default in (("endpoints_are_joints", False), ("enabled", True)):
+        flags[key] = entry.get(key, default)
+        if not isinstance(flags[key], bool):
+            _fail(where, f"'{key}' must be true or false, got {json.dumps(flags[key])}")
+    weight = _number(where, "weight", entry.get("weight", 1.0))
+    if weight < 0:
+        _fail(where, f"'weight' must not be negative, got {weight}")
+    return Feature(frame, bone, kind.upper(), image, model, flags["endpoints_are_joints"], weight, flags["enabled"])
+
+
+def parse(text, bones, frames):
+    """Parse and validate a feature file.
+
+    text: the file's content; bones: the armature's bone names; frames: (first, last) scene frames
+    the features may lie on. Returns a FeatureFile; raises FeatureFileError naming the first bad entry.
+    """
+    try:
+        # NaN and Infinity parse to floats so the entry check can name where they are.
+        data = json.loads(text, parse_constant=float)
+    except json.JSONDecodeError as exc:
+        raise FeatureFileError(f"Feature file is not valid JSON ({exc}). Nothing was imported; choose a feature file (.json)") from None
+    image_size = _header(data)
+    camera = _camera(data, image_size)
+    entries = data.get("features")
+    if not isinstance(entries, list):
+        _fail("Feature file", f"'features' must be a list, got {json.dumps(entries)}")
+    bones = set(bones)
+    features = tuple(_feature(i, entry, bones, frames) for i, entry in enumerate(entries))
+    return FeatureFile(image_size, camera, features)
+
+
+def _rounded(points, decimals):
+    """One point as a flat list, several as a list of lists, as ``parse`` reads them."""
+    values = [[round(v, decimals) for v in point] for point in points]
+    return values[0] if len(values) == 1 else values
+
+
+def dump(feature_file):
+    """The JSON text of a FeatureFile; optional fields are written only when they differ from their defaults."""
+    data = {"format": FORMAT, "version": VERSION, "image_size": list(feature_file.image_size)}
+    camera = feature_file.camera
+    if camera is not None:
+        data["camera"] = {"focal_px": round(camera.focal_px, 6), "principal_px": [round(v, 6) for v in camera.principal_px]}
+    entries = []
+    for f in feature_file.features:
+        entry = {"frame": f.frame, "bone": f.bone, "kind": f.kind.lower(), "image": _rounded(f.image_px, _DECIMALS)}
+        entry["model"] = "bone" if f.model is None else _rounded(f.model, 6)
+        if f.kind == "LINE":
+            entry["endpoints_are_joints"] = f.endpoints_are_joints
+        if f.weight != 1.0:
+            entry["weight"] = round(f.weight, 6)
+        if not f.enabled:
+            entry["enabled"] = False
+        entries.append(entry)
+    data["features"] = entries
+    return json.dumps(data, indent=1)

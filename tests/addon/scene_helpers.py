@@ -1,0 +1,50 @@
+"""Building blocks for the Blender tests: the installed modules, a small rig, a clip and camera."""
+import importlib
+
+MODULE = "bl_ext.user_default.video_animation_studio"
+
+# A small chain with a branch: (name, head, tail, parent). Metres, armature space, +Z up.
+CHAIN = (
+    ("Hips", (0.0, 0.0, 1.0), (0.0, 0.0, 1.2), None),
+    ("Spine", (0.0, 0.0, 1.2), (0.0, 0.05, 1.6), "Hips"),
+    ("Head", (0.0, 0.05, 1.6), (0.0, 0.05, 1.85), "Spine"),
+    ("Thigh.L", (0.1, 0.0, 1.0), (0.12, -0.05, 0.55), "Hips"),
+    ("Shin.L", (0.12, -0.05, 0.55), (0.12, 0.0, 0.1), "Thigh.L"),
+)
+
+
+def installed(name):
+    """A module of the installed extension, e.g. ``installed("coords")``."""
+    return importlib.import_module(f"{MODULE}.addon.{name}")
+
+
+def add_rig(bpy, bones=CHAIN, name="Rig"):
+    """An armature object built in edit mode from ``bones``, made active, in object mode."""
+    data = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode='EDIT')
+    for bone_name, head, tail, parent in bones:
+        bone = data.edit_bones.new(bone_name)
+        bone.head, bone.tail = head, tail
+        if parent is not None:
+            bone.parent = data.edit_bones[parent]
+            bone.use_connect = tuple(data.edit_bones[parent].tail) == tuple(head)
+    bpy.ops.object.mode_set(mode='OBJECT')
+    return obj
+
+
+def add_video_rig(bpy, movie_file, bones=CHAIN):
+    """A rig with the movie loaded as its clip and the scene camera as its camera."""
+    rig = add_rig(bpy, bones)
+    assert bpy.ops.vas.load_video(filepath=str(movie_file)) == {"FINISHED"}
+    assert rig.vas.clip is not None and rig.vas.camera is not None
+    return rig
+
+
+def add_feature(rig, frame, bone, image, kind="LINE"):
+    """A drawn feature with normalised clip coordinates (x0, y0, x1, y1)."""
+    item = rig.vas.features.add()
+    item.frame, item.bone, item.kind, item.image = frame, bone, kind, image
+    return item

@@ -1,0 +1,143 @@
+"""vas.import_features / vas.export_features: strict, all-or-nothing, and faithful round trips."""
+import json
+
+import numpy as np
+import pytest
+
+from scene_helpers import add_feature, add_video_rig, installed
+
+# The test movie is 320x240 with 48 frames starting at scene frame 1.
+GOOD = {
+    "format": "video_animation_studio.features",
+    "version": 1,
+    "image_size": [640, 480],
+    "features": [
+        {"frame": 1, "bone": "Shin.L", "kind": "line", "image": [[312.4, 201.1], [318.9, 420.2]], "model": "bone", "endpoints_are_joints": True},
+        {"frame": 48, "bone": "Head", "kind": "point", "image": [320.2, 80.5], "model": [0.0, 0.12, 0.0]},
+        {"frame": 7, "bone": "Spine", "kind": "line", "image": [[100.0, 100.0], [101.5, 250.0]], "model": [[0.0, 0.0, 0.0], [0.0, 0.3, 0.01]], "weight": 0.5, "enabled": False},
+    ],
+}
+
+
+def _with(feature_index=None, **changes):
+    data = json.loads(json.dumps(GOOD))
+    target = data if feature_index is None else data["features"][feature_index]
+    for key, value in changes.items():
+        if value is KeyError:
+            del target[key]
+        else:
+            target[key] = value
+    return json.dumps(data)
+
+
+BAD = [
+    ("not json", "{ this is not json", "not valid JSON"),
+    ("wrong format", _with(format="blender.tracks"), "'format' is \"blender.tracks\""),
+    ("newer version", _with(version=2), "version 2 is newer than this add-on reads"),
+    ("unknown bone", _with(0, bone="Tail"), "Feature 1 (frame 1, bone 'Tail'): the armature has no bone 'Tail'"),
+    ("NaN", _with(2, image=[[100.0, float("nan")], [101.5, 250.0]]), "Feature 3 (frame 7, bone 'Spine'): 'image' must be a finite number"),
+    ("missing image", _with(1, image=KeyError), "Feature 2 (frame 48, bone 'Head'): 'image' is missing"),
+    ("zero-length line", _with(0, image=[[5.0, 6.0], [5.0, 6.0]]), "Feature 1 (frame 1, bone 'Shin.L'): 'image' is a zero-length line"),
+    ("negative frame", _with(1, frame=-3), "Feature 2 (frame -3, bone 'Head'): frame -3 is outside the clip's frames 1-48"),
+    ("frame past the clip", _with(2, frame=49), "Feature 3 (frame 49, bone 'Spine'): frame 49 is outside the clip's frames 1-48"),
+    ("fractional frame", _with(2, frame=7.5), "Feature 3: 'frame' must be an integer"),
+    ("typo in a key", _with(0, endpoint_are_joints=True), "unknown key 'endpoint_are_joints'"),
+    ("other image shape", _with(image_size=[640, 640]), "the shapes differ"),
+]
+
+
+def _write(tmp_path, text, name="features.json"):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return str(path)
+
+
+def _snapshot(rig):
+    return [(f.frame, f.bone, f.kind, tuple(f.image), f.source) for f in rig.vas.features]
+
+
+@pytest.mark.parametrize("case, text, message", BAD, ids=[case for case, _, _ in BAD])
+def test_bad_file_is_refused_naming_the_entry_and_changes_nothing(blender, movie_file, tmp_path, case, text, message):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    add_feature(rig, 3, "Thigh.L", (0.4, 0.6, 0.45, 0.3))
+    before = _snapshot(rig)
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.vas.import_features(filepath=_write(tmp_path, text), replace=True)
+    assert message in str(info.value)
+    assert _snapshot(rig) == before
+
+
+def test_import_converts_pixels_to_clip_coordinates(blender, movie_file, tmp_path):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    assert bpy.ops.vas.import_features(filepath=_write(tmp_path, json.dumps(GOOD))) == {"FINISHED"}
+    shin, head, spine = rig.vas.features
+    # The file is at 640x480, the clip 320x240: normalised coordinates do not depend on the size.
+    np.testing.assert_allclose(tuple(shin.image), (312.4 / 640, 1 - 201.1 / 480, 318.9 / 640, 1 - 420.2 / 480), rtol=1e-6)
+    assert (shin.kind, shin.use_bone_axis, shin.endpoints_are_joints, shin.source) == ("LINE", True, True, "IMPORTED")
+    assert (head.kind, head.use_bone_axis) == ("POINT", False)
+    np.testing.assert_allclose(tuple(head.model)[:3], (0.0, 0.12, 0.0), atol=1e-7)
+    assert (spine.weight, spine.enabled, spine.endpoints_are_joints) == (0.5, False, False)
+
+
+def test_export_reproduces_imported_coordinates(blender, movie_file, tmp_path):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    # Written at the clip's own size, so export (always at the clip's size) gives the same numbers.
+    data = json.loads(_with(image_size=[320, 240]))
+    bpy.ops.vas.import_features(filepath=_write(tmp_path, json.dumps(data)))
+    out = tmp_path / "out.json"
+    assert bpy.ops.vas.export_features(filepath=str(out)) == {"FINISHED"}
+    exported = json.loads(out.read_text())
+    assert exported["image_size"] == [320, 240]
+    assert exported["features"][0] == data["features"][0]
+    assert exported["features"][1] == data["features"][1]
+    spine = dict(data["features"][2], endpoints_are_joints=False)
+    assert exported["features"][2] == spine
+    # The scene camera goes out with the features, and reading the file back gives the same lens.
+    camera = installed("coords").solver_camera(rig.vas.camera.data, bpy.context.scene.render, (320, 240))
+    assert exported["camera"]["focal_px"] == pytest.approx(camera.focal_px)
+
+
+def test_camera_in_the_file_sets_the_armature_camera(blender, movie_file, tmp_path):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    text = _with(camera={"focal_px": 800.0, "principal_px": [330.0, 230.0]})
+    bpy.ops.vas.import_features(filepath=_write(tmp_path, text))
+    camera = installed("coords").solver_camera(rig.vas.camera.data, bpy.context.scene.render, (320, 240))
+    # The file is at twice the clip's size.
+    assert camera.focal_px == pytest.approx(400.0)
+    assert camera.principal_px == pytest.approx((165.0, 115.0))
+
+
+def test_features_survive_save_and_reload(blender, movie_file, tmp_path):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    bpy.ops.vas.import_features(filepath=_write(tmp_path, json.dumps(GOOD)))
+    add_feature(rig, 5, "Thigh.L", (0.4, 0.6, 0.45, 0.3))
+    before = _snapshot(rig)
+    path = str(tmp_path / "scene.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_homefile(app_template="")
+    assert "Rig" not in bpy.data.objects
+    bpy.ops.wm.open_mainfile(filepath=path)
+    rig = bpy.data.objects["Rig"]
+    assert _snapshot(rig) == before
+    assert rig.vas.clip is not None and rig.vas.camera is not None
+
+
+def test_import_needs_a_clip(blender, tmp_path):
+    bpy = blender
+    from scene_helpers import add_rig
+
+    add_rig(bpy)
+    with pytest.raises(RuntimeError, match="has no clip: load the video"):
+        bpy.ops.vas.import_features(filepath=_write(tmp_path, json.dumps(GOOD)))
+
+
+def test_operators_need_an_active_armature(blender):
+    bpy = blender
+    assert bpy.context.active_object.type != "ARMATURE"
+    assert not bpy.ops.vas.import_features.poll()
+    assert not bpy.ops.vas.export_features.poll()
