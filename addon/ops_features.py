@@ -1,11 +1,12 @@
-"""Feature lines: importing and exporting them, and converting between the file and the data model."""
+"""Feature lines: drawing them in the Clip Editor, making them from tracking markers and annotation
+strokes, importing and exporting them, and converting between the file and the data model."""
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..solver import Camera
-from . import coords, features_io
+from . import coords, features_io, overlay
 from .errors import UserError
 from .properties import active_armature
 
@@ -112,6 +113,273 @@ class _ArmatureOperator:
         return active_armature(context) is not None
 
 
+def _bone_for_new_lines(armature):
+    """The panel's chosen bone; UserError when it is unset or not in the armature."""
+    bone = armature.vas.active_bone
+    if bone not in armature.data.bones:
+        raise UserError(
+            f"Choose the bone to draw for in the Video & Animation panel (armature '{armature.name}' has no bone '{bone}')"
+            if bone else "Choose the bone to draw for in the Video & Animation panel"
+        )
+    return bone
+
+
+def _has_feature(features, frame, bone, image):
+    return any(f.frame == frame and f.bone == bone and np.allclose(tuple(f.image), image, atol=1e-7) for f in features)
+
+
+def _add_line(features, frame, bone, image, source):
+    item = features.add()
+    item.frame, item.bone, item.kind, item.image, item.source = frame, bone, 'LINE', tuple(image), source
+    return item
+
+
+def _selected_track_pair(clip):
+    """The two selected tracks of the clip's active tracking object, the active track first."""
+    tracking_object = clip.tracking.objects.active
+    selected = [t for t in tracking_object.tracks if t.select]
+    if len(selected) != 2:
+        raise UserError(f"Select exactly two tracking markers in clip '{clip.name}' (now {len(selected)} selected)")
+    active = tracking_object.tracks.active
+    if active in selected:
+        selected.remove(active)
+        return active, selected[0]
+    return tuple(sorted(selected, key=lambda t: t.name))
+
+
+def lines_from_tracks(clip, first, second):
+    """[(scene frame, (x0, y0, x1, y1) normalised)] for every clip frame where both tracks have an enabled marker."""
+    lines = []
+    for marker in first.markers:
+        if marker.mute:
+            continue
+        other = second.markers.find_frame(marker.frame, exact=True)
+        if other is None or other.mute:
+            continue
+        # Markers count clip frames from 1 (bl_operators/clip.py: scene = clip frame + frame_start - 1).
+        lines.append((marker.frame + clip.frame_start - 1, (*marker.co, *other.co)))
+    return lines
+
+
+def features_from_tracks(armature):
+    """Add a line for the chosen bone per frame where the two selected markers both exist; return (added, track names)."""
+    clip = actor_clip(armature)
+    bone = _bone_for_new_lines(armature)
+    first, second = _selected_track_pair(clip)
+    lines = [(f, im) for f, im in lines_from_tracks(clip, first, second) if np.hypot(im[2] - im[0], im[3] - im[1]) > 0]
+    if not lines:
+        raise UserError(f"Tracks '{first.name}' and '{second.name}' share no frame with both markers enabled: track them further")
+    features = armature.vas.features
+    added = 0
+    for frame, image in lines:
+        # Running the operator again on the same tracks adds nothing twice.
+        if not _has_feature(features, frame, bone, image):
+            _add_line(features, frame, bone, image, 'TRACKS')
+            added += 1
+    return added, (first.name, second.name)
+
+
+def clip_annotation(clip):
+    """The clip's annotation data: ``clip.annotation`` on 5.x, ``clip.grease_pencil`` on 4.5."""
+    return getattr(clip, "annotation", None) if hasattr(clip, "annotation") else getattr(clip, "grease_pencil", None)
+
+
+def straight_line(points, tolerance=0.05):
+    """The straight segment a stroke (N, 2) draws, or None when it is not straight.
+
+    The line is the total-least-squares fit through the points; its ends are the projections of the
+    stroke's first and last point, so the stroke's direction (head to tail) is kept. Straight means
+    no point is further from the line than ``tolerance`` times the segment's length.
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(points) < 2:
+        return None
+    centre = points.mean(axis=0)
+    direction = np.linalg.svd(points - centre)[2][0]
+    along = (points - centre) @ direction
+    length = abs(along[-1] - along[0])
+    if length <= 0.0:
+        return None
+    across = np.abs((points - centre) @ np.array([-direction[1], direction[0]]))
+    if across.max() > tolerance * length:
+        return None
+    return centre + np.outer(along[[0, -1]], direction)
+
+
+def _stroke_to_normalised(stroke, size):
+    """A stroke's points in normalised clip coordinates, or None for a stroke not on the image."""
+    points = np.array([tuple(p.co)[:2] for p in stroke.points]).reshape(-1, 2)
+    if stroke.display_mode == '2DSPACE':
+        return overlay.view_to_normalised(points, size)
+    if stroke.display_mode == '2DIMAGE':
+        return points
+    return None
+
+
+def features_from_annotations(armature):
+    """Replace the armature's annotation lines with one per straight stroke; return (added, skipped strokes).
+
+    A stroke belongs to the bone its layer is named after, else to the chosen bone.
+    """
+    clip = actor_clip(armature)
+    annotation = clip_annotation(clip)
+    strokes = [(layer, frame, stroke) for layer in (annotation.layers if annotation else ()) for frame in layer.frames for stroke in frame.strokes]
+    if not strokes:
+        raise UserError(f"Clip '{clip.name}' has no annotation strokes: draw straight strokes along the limbs with the Annotate tool")
+    size = overlay.view_size(clip)
+    lines, skipped = [], 0
+    for layer, frame, stroke in strokes:
+        bone = layer.info if layer.info in armature.data.bones else armature.vas.active_bone
+        points = _stroke_to_normalised(stroke, size)
+        line = None if points is None or bone not in armature.data.bones else straight_line(points)
+        if line is None:
+            skipped += 1
+        else:
+            lines.append((frame.frame_number, bone, line.ravel()))
+    if not lines:
+        raise UserError(
+            f"None of the {len(strokes)} annotation strokes became a line: draw straight strokes, on layers named after bones "
+            "or with the bone chosen in the Video & Animation panel"
+        )
+    features = armature.vas.features
+    for i in reversed(range(len(features))):
+        if features[i].source == 'ANNOTATION':
+            features.remove(i)
+    for frame, bone, image in lines:
+        _add_line(features, frame, bone, image, 'ANNOTATION')
+    return len(lines), skipped
+
+
+class VAS_OT_features_from_tracks(_ArmatureOperator, bpy.types.Operator):
+    """Make a feature line for the chosen bone on every frame where the two selected tracking markers both exist"""
+
+    bl_idname = "vas.features_from_tracks"
+    bl_label = "Lines from Tracks"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        armature = active_armature(context)
+        try:
+            added, names = features_from_tracks(armature)
+        except UserError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Added {added} lines for '{armature.vas.active_bone}' from tracks '{names[0]}' and '{names[1]}'")
+        return {'FINISHED'}
+
+
+class VAS_OT_features_from_annotations(_ArmatureOperator, bpy.types.Operator):
+    """Turn the clip's straight annotation strokes into feature lines (replacing lines made from annotations before)"""
+
+    bl_idname = "vas.features_from_annotations"
+    bl_label = "Lines from Annotations"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        armature = active_armature(context)
+        try:
+            added, skipped = features_from_annotations(armature)
+        except UserError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        note = f"; {skipped} strokes were not straight or had no bone" if skipped else ""
+        self.report({'WARNING' if skipped else 'INFO'}, f"Made {added} feature lines from annotation strokes{note}")
+        return {'FINISHED'}
+
+
+class VAS_OT_draw_feature_line(bpy.types.Operator):
+    """Draw feature lines for the chosen bone on the current frame: drag to draw, drag an end to move it, X or Delete removes the line under the cursor, Esc leaves"""
+
+    bl_idname = "vas.draw_feature_line"
+    bl_label = "Draw Feature Lines"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        space = context.space_data
+        armature = active_armature(context)
+        return (
+            space is not None and space.type == 'CLIP_EDITOR' and space.clip is not None
+            and armature is not None and armature.vas.clip == space.clip
+        )
+
+    def invoke(self, context, _event):
+        armature = active_armature(context)
+        try:
+            _bone_for_new_lines(armature)
+        except UserError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self._drag = None  # (feature index, end 0 or 1) while dragging
+        self._changed = False
+        context.window_manager.modal_handler_add(self)
+        context.workspace.status_text_set("Drag: draw line  |  Drag an end: move it  |  X / Delete: remove line  |  Esc: done")
+        return {'RUNNING_MODAL'}
+
+    def _mouse(self, context, event):
+        """The mouse in normalised clip coordinates and in region pixels."""
+        region_xy = (event.mouse_region_x, event.mouse_region_y)
+        view = context.region.view2d.region_to_view(*region_xy)
+        return overlay.view_to_normalised(view, overlay.view_size(context.space_data.clip)), np.array(region_xy, dtype=float)
+
+    def _frame_lines_in_region(self, context, armature):
+        indices, image = overlay.frame_features(armature, context.scene.frame_current)
+        size = overlay.view_size(context.space_data.clip)
+        view2d = context.region.view2d
+        region = [[view2d.view_to_region(*p, clip=False) for p in overlay.normalised_to_view(line, size)] for line in image]
+        return indices, np.array(region, dtype=float).reshape(-1, 2, 2)
+
+    def modal(self, context, event):
+        armature = active_armature(context)
+        if armature is None or context.space_data is None or context.space_data.type != 'CLIP_EDITOR':
+            return self._finish(context)
+        context.area.tag_redraw()
+        features = armature.vas.features
+        if event.type in {'ESC', 'RIGHTMOUSE'} and event.value == 'PRESS':
+            return self._finish(context)
+        if event.type == 'MOUSEMOVE' and self._drag is not None:
+            index, end = self._drag
+            uv, _ = self._mouse(context, event)
+            image = list(features[index].image)
+            image[2 * end : 2 * end + 2] = uv
+            features[index].image = image
+            return {'RUNNING_MODAL'}
+        if event.type == 'LEFTMOUSE' and event.value == 'PRESS':
+            uv, xy = self._mouse(context, event)
+            indices, lines = self._frame_lines_in_region(context, armature)
+            hit = overlay.nearest_endpoint(xy, lines[:, 0], lines[:, 1])
+            if hit is not None:
+                self._drag = (indices[hit[0]], hit[1])
+            else:
+                _add_line(features, context.scene.frame_current, armature.vas.active_bone, (*uv, *uv), 'DRAWN')
+                self._drag = (len(features) - 1, 1)
+            self._changed = True
+            return {'RUNNING_MODAL'}
+        if event.type == 'LEFTMOUSE' and event.value == 'RELEASE' and self._drag is not None:
+            index, _ = self._drag
+            self._drag = None
+            item = features[index]
+            # A click without a drag leaves no zero-length line behind.
+            if item.kind == 'LINE' and np.allclose(item.image[:2], item.image[2:], atol=1e-6):
+                features.remove(index)
+            return {'RUNNING_MODAL'}
+        if event.type in {'X', 'DEL'} and event.value == 'PRESS':
+            _, xy = self._mouse(context, event)
+            indices, lines = self._frame_lines_in_region(context, armature)
+            hit = overlay.nearest_segment(xy, lines[:, 0], lines[:, 1])
+            if hit is not None:
+                features.remove(indices[hit])
+                self._changed = True
+            return {'RUNNING_MODAL'}
+        return {'PASS_THROUGH'}
+
+    def _finish(self, context):
+        context.workspace.status_text_set(None)
+        if context.area is not None:
+            context.area.tag_redraw()
+        return {'FINISHED'} if self._changed else {'CANCELLED'}
+
+
 class VAS_OT_import_features(_ArmatureOperator, bpy.types.Operator, ImportHelper):
     """Import feature lines and points for the active armature from a feature file (JSON)"""
 
@@ -165,5 +433,11 @@ class VAS_OT_export_features(_ArmatureOperator, bpy.types.Operator, ExportHelper
         return {'FINISHED'}
 
 
-classes = (VAS_OT_import_features, VAS_OT_export_features)
+classes = (
+    VAS_OT_draw_feature_line,
+    VAS_OT_features_from_tracks,
+    VAS_OT_features_from_annotations,
+    VAS_OT_import_features,
+    VAS_OT_export_features,
+)
 register, unregister = bpy.utils.register_classes_factory(classes)

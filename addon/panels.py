@@ -1,14 +1,29 @@
-"""The "Video & Animation" sidebar tab, in the Clip Editor and the 3D View."""
+"""The "Video & Animation" sidebar tab, in the Clip Editor and the 3D View.
+
+Each panel exists in both editors (the same draw code, two space types): the video and the
+armature's clip and camera, the bones with their feature counts on the current frame and the
+tools that make features, and the solve with the current frame's residual.
+"""
 import bpy
 
+from .keying import RESIDUAL_PROPERTY
 from .properties import active_armature
 
 CATEGORY = "Video & Animation"
 
 
-class _VideoPanel:
+class _Panel:
     bl_region_type = 'UI'
     bl_category = CATEGORY
+
+
+class _ArmaturePanel(_Panel):
+    @classmethod
+    def poll(cls, context):
+        return active_armature(context) is not None
+
+
+class _VideoPanel(_Panel):
     bl_label = "Video"
 
     def draw(self, context):
@@ -31,13 +46,85 @@ class _VideoPanel:
         layout.prop(settings, "camera")
 
 
-class CLIP_PT_vas_video(_VideoPanel, bpy.types.Panel):
-    bl_space_type = 'CLIP_EDITOR'
+class VAS_UL_bones(bpy.types.UIList):
+    """The armature's bones with the number of features each has on the current frame."""
+
+    def filter_items(self, context, data, propname):
+        # Counted once per redraw here rather than once per row in draw_item.
+        armature = data.id_data
+        frame = context.scene.frame_current
+        self.counts = {}
+        for feature in armature.vas.features:
+            if feature.frame == frame:
+                self.counts[feature.bone] = self.counts.get(feature.bone, 0) + 1
+        return [], []
+
+    def draw_item(self, _context, layout, _data, item, _icon, _active_data, _active_propname, _index=0):
+        row = layout.row()
+        row.label(text=item.name, icon='BONE_DATA')
+        count = getattr(self, "counts", {}).get(item.name, 0)
+        row.label(text=str(count) if count else "-")
 
 
-class VIEW3D_PT_vas_video(_VideoPanel, bpy.types.Panel):
-    bl_space_type = 'VIEW_3D'
+class _FeaturesPanel(_ArmaturePanel):
+    bl_label = "Feature Lines"
+
+    def draw(self, context):
+        layout = self.layout
+        armature = active_armature(context)
+        settings = armature.vas
+        layout.label(text=f"Bones (features on frame {context.scene.frame_current})")
+        layout.template_list("VAS_UL_bones", "", armature.data, "bones", settings, "active_bone_index", rows=5)
+        layout.prop_search(settings, "active_bone", armature.data, "bones", text="Draw For")
+        col = layout.column(align=True)
+        col.operator("vas.draw_feature_line", icon='GREASEPENCIL')
+        col.operator("vas.features_from_tracks", icon='TRACKER')
+        col.operator("vas.features_from_annotations", icon='STROKE')
+        row = layout.row(align=True)
+        row.operator("vas.import_features", icon='IMPORT')
+        row.operator("vas.export_features", icon='EXPORT')
+        layout.label(text=f"{len(settings.features)} features in all")
 
 
-classes = (CLIP_PT_vas_video, VIEW3D_PT_vas_video)
+class _SolvePanel(_ArmaturePanel):
+    bl_label = "Solve"
+
+    def draw(self, context):
+        layout = self.layout
+        armature = active_armature(context)
+        settings = armature.vas
+        scene = context.scene
+        layout.prop(settings, "solve_mode")
+        col = layout.column(align=True)
+        col.prop(settings, "prior_strength")
+        col.prop(settings, "robust_loss")
+        if settings.robust_loss != 'NONE':
+            col.prop(settings, "robust_scale_px")
+        col = layout.column(align=True)
+        frame = scene.frame_current
+        op = col.operator("vas.solve", text="Solve Frame", icon='POSE_HLT')
+        op.frame_start = op.frame_end = frame
+        op = col.operator("vas.solve", text="Solve Scene Range", icon='ARMATURE_DATA')
+        op.frame_start, op.frame_end = scene.frame_start, scene.frame_end
+        row = layout.row(align=True)
+        row.operator("vas.flip_bone", icon='ARROW_LEFTRIGHT')
+        row.operator("vas.clear_solve", icon='X')
+        if RESIDUAL_PROPERTY in armature:
+            layout.label(text=f"Residual on frame {frame}: {armature[RESIDUAL_PROPERTY]:.2f} px", icon='DRIVER_DISTANCE')
+
+
+def _in_both_editors(panel, name):
+    """A panel class per editor: CLIP_PT_vas_<name> and VIEW3D_PT_vas_<name>."""
+    return tuple(
+        type(f"{prefix}_PT_vas_{name}", (panel, bpy.types.Panel), {"bl_space_type": space})
+        for prefix, space in (("CLIP", 'CLIP_EDITOR'), ("VIEW3D", 'VIEW_3D'))
+    )
+
+
+classes = (
+    VAS_UL_bones,
+    *_in_both_editors(_VideoPanel, "video"),
+    *_in_both_editors(_FeaturesPanel, "features"),
+    *_in_both_editors(_SolvePanel, "solve"),
+)
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -61,6 +61,12 @@ class VAS_PG_feature(bpy.types.PropertyGroup):
     source: EnumProperty(name="Source", items=FEATURE_SOURCES, default='DRAWN')
 
 
+def _choose_listed_bone(settings, _context):
+    bones = settings.id_data.data.bones
+    if 0 <= settings.active_bone_index < len(bones):
+        settings.active_bone = bones[settings.active_bone_index].name
+
+
 def _poll_camera(_self, obj):
     return obj.type == 'CAMERA'
 
@@ -98,6 +104,10 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     )
     robust_scale_px: FloatProperty(name="Robust Scale", description="Residual, in pixels, beyond which a feature counts as an outlier", default=4.0, min=0.1, subtype='PIXEL')
     active_bone: StringProperty(name="Bone", description="Bone that new feature lines are drawn for")
+    active_bone_index: IntProperty(
+        name="Active Bone Index", description="Row of the bone list; choosing a row chooses the bone to draw for",
+        default=-1, update=_choose_listed_bone,
+    )
     features: CollectionProperty(type=VAS_PG_feature)
     active_feature_index: IntProperty(name="Active Feature", default=-1)
 

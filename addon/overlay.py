@@ -1,0 +1,176 @@
+"""The Clip Editor overlay: feature lines coloured per bone with their names, and after a solve the
+projected model bones coloured by the frame's residual.
+
+Coordinates: the Clip Editor's main region keeps a View2D whose view space is the frame in pixels
+times the clip's display aspect, origin bottom left (``movieclip_main_area_set_view2d``), so
+``region.view2d.view_to_region`` takes view coordinates to the screen. Annotation strokes drawn in
+the editor are stored in that same view space. The mapping and hit-testing functions below are
+plain arithmetic and tested; only ``_draw`` touches ``gpu``, which raises ``SystemError`` in
+background mode, so shaders are made inside the callback and never at import or register time.
+"""
+import colorsys
+import zlib
+
+import numpy as np
+
+from . import coords
+from .errors import UserError
+
+# Residuals below GOOD draw green, above BAD red, yellow between (pixels).
+GOOD_RESIDUAL_PX, BAD_RESIDUAL_PX = 2.0, 6.0
+HIT_RADIUS_PX = 8.0
+
+
+def view_size(clip):
+    """(width, height) of the clip's frame in Clip Editor view units."""
+    return clip.size[0] * clip.display_aspect[0], clip.size[1] * clip.display_aspect[1]
+
+
+def normalised_to_view(uv, size):
+    """(..., 2) normalised clip coordinates -> (..., 2) Clip Editor view coordinates."""
+    return np.asarray(uv, dtype=float) * np.asarray(size, dtype=float)
+
+
+def view_to_normalised(xy, size):
+    """Inverse of ``normalised_to_view``."""
+    return np.asarray(xy, dtype=float) / np.asarray(size, dtype=float)
+
+
+def bone_colour(name):
+    """A stable, saturated colour per bone name (RGBA), so a bone keeps its colour between sessions."""
+    hue = (zlib.crc32(name.encode()) % 360) / 360.0
+    return (*colorsys.hsv_to_rgb(hue, 0.75, 1.0), 1.0)
+
+
+def residual_colour(residual_px):
+    """Green -> yellow -> red as the residual grows from GOOD to BAD pixels (RGBA)."""
+    t = float(np.clip((residual_px - GOOD_RESIDUAL_PX) / (BAD_RESIDUAL_PX - GOOD_RESIDUAL_PX), 0.0, 1.0))
+    return (min(1.0, 2.0 * t), min(1.0, 2.0 * (1.0 - t)), 0.1, 1.0)
+
+
+def segment_distances(point, starts, ends):
+    """Distances (K,) from ``point`` (2,) to the segments starts[k]-ends[k] (K, 2)."""
+    starts, ends = np.asarray(starts, dtype=float), np.asarray(ends, dtype=float)
+    d = ends - starts
+    length2 = np.maximum(np.sum(d * d, axis=-1), 1e-12)
+    t = np.clip(np.sum((np.asarray(point) - starts) * d, axis=-1) / length2, 0.0, 1.0)
+    return np.linalg.norm(starts + t[:, None] * d - point, axis=-1)
+
+
+def nearest_endpoint(point, starts, ends, radius=HIT_RADIUS_PX):
+    """(feature k, end 0 or 1) of the endpoint nearest ``point`` within ``radius``, or None."""
+    if len(starts) == 0:
+        return None
+    ends_px = np.stack([starts, ends], axis=1)
+    dist = np.linalg.norm(ends_px - np.asarray(point, dtype=float), axis=-1)
+    k, end = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    return (int(k), int(end)) if dist[k, end] <= radius else None
+
+
+def nearest_segment(point, starts, ends, radius=HIT_RADIUS_PX):
+    """Index of the segment nearest ``point`` within ``radius``, or None."""
+    if len(starts) == 0:
+        return None
+    dist = segment_distances(point, starts, ends)
+    k = int(np.argmin(dist))
+    return k if dist[k] <= radius else None
+
+
+def frame_features(armature, frame):
+    """Indices and (K, 2, 2) normalised endpoints of the armature's features on ``frame`` (points as zero-length lines)."""
+    items = [(i, f) for i, f in enumerate(armature.vas.features) if f.frame == frame]
+    if not items:
+        return [], np.zeros((0, 2, 2))
+    image = np.array([tuple(f.image) for _, f in items]).reshape(-1, 2, 2)
+    return [i for i, _ in items], image
+
+
+def model_bones(context, armature):
+    """(heads, tails) of the posed bones in normalised clip coordinates, or None without a usable camera."""
+    settings = armature.vas
+    if settings.camera is None or settings.clip is None:
+        return None
+    try:
+        camera = coords.solver_camera(settings.camera.data, context.scene.render, tuple(settings.clip.size))
+        pose, scale = coords.camera_from_armature(settings.camera, armature)
+    except UserError:  # a camera the solver cannot use has nothing to overlay; solving says why
+        return None
+    bones = armature.pose.bones
+    heads = np.array([tuple(b.head) for b in bones]).reshape(-1, 3)
+    tails = np.array([tuple(b.tail) for b in bones]).reshape(-1, 3)
+    size = settings.clip.size
+    return (
+        coords.pixels_to_normalised(coords.project(camera, pose, scale, heads), size),
+        coords.pixels_to_normalised(coords.project(camera, pose, scale, tails), size),
+    )
+
+
+def _draw():
+    import blf
+    import bpy
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+
+    from .keying import RESIDUAL_PROPERTY
+    from .properties import active_armature
+
+    context = bpy.context
+    space, region = context.space_data, context.region
+    armature = active_armature(context)
+    if armature is None or space.clip is None or armature.vas.clip != space.clip:
+        return
+    size = view_size(space.clip)
+    frame = context.scene.frame_current
+    to_region = np.vectorize(lambda x, y: region.view2d.view_to_region(x, y, clip=False), otypes=[float, float])
+
+    def region_points(uv):
+        x, y = to_region(*normalised_to_view(uv, size).reshape(-1, 2).T)
+        return np.column_stack([x, y])
+
+    shader = gpu.shader.from_builtin('POLYLINE_UNIFORM_COLOR')
+    shader.uniform_float("viewportSize", (region.width, region.height))
+    gpu.state.blend_set('ALPHA')
+
+    def lines(points, colour, width):
+        shader.uniform_float("lineWidth", width)
+        shader.uniform_float("color", colour)
+        batch_for_shader(shader, 'LINES', {"pos": [tuple(p) for p in points]}).draw(shader)
+
+    solved = model_bones(context, armature) if RESIDUAL_PROPERTY in armature else None
+    if solved is not None:
+        heads, tails = solved
+        colour = residual_colour(float(armature[RESIDUAL_PROPERTY]))
+        lines(region_points(np.stack([heads, tails], axis=1)), colour[:3] + (0.8,), 3.0)
+
+    indices, image = frame_features(armature, frame)
+    features = armature.vas.features
+    for k, i in enumerate(indices):
+        colour = bone_colour(features[i].bone)
+        ends = region_points(image[k])
+        if features[i].kind == 'POINT':
+            ends = ends[0] + np.array([[-5, -5], [5, 5], [-5, 5], [5, -5]])
+        lines(ends, colour, 2.0)
+        blf.color(0, *colour)
+        blf.position(0, ends[0, 0] + 6, ends[0, 1] + 6, 0)
+        blf.size(0, 12)
+        blf.draw(0, features[i].bone)
+    gpu.state.blend_set('NONE')
+
+
+_handle = None
+
+
+def register():
+    import bpy
+
+    global _handle
+    _handle = bpy.types.SpaceClipEditor.draw_handler_add(_draw, (), 'WINDOW', 'POST_PIXEL')
+
+
+def unregister():
+    import bpy
+
+    global _handle
+    if _handle is not None:
+        bpy.types.SpaceClipEditor.draw_handler_remove(_handle, 'WINDOW')
+        _handle = None
