@@ -103,28 +103,34 @@ def write_keys(bag, data_path, index, frames, values, group=None):
     return fcurve
 
 
-def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=(), residual_px=None):
+def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=(), residual_px=None, mask=None):
     """Key a pose sequence on armature ``obj``.
 
     frames: (F,) scene frames; bone_names: B pose bones; rotations: (F, B, 3, 3) local rotations
     (``pose_bone.matrix_basis``); locations: (F, B, 3) local locations, keyed only for the bones in
     ``location_bones``; residual_px: (F,) per-frame residual, keyed as the object's custom property
-    ``vas_residual_px`` so the Graph Editor shows where the solve is weak.
+    ``vas_residual_px`` so the Graph Editor shows where the solve is weak; mask: (F, B) bool, key
+    bone b on frame f only where True (default: everywhere).
     """
     frames = np.asarray(frames)
     if len(frames) == 0:
         return
     rotations = np.asarray(rotations, dtype=float)
+    mask = np.ones(rotations.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     bag = channelbag(obj)
     for b, name in enumerate(bone_names):
+        keyed = mask[:, b]
+        if not keyed.any():
+            continue
         pose_bone = obj.pose.bones[name]
         prefix = f'pose.bones["{name}"].'
-        channel, values = rotation_channels(rotations[:, b], pose_bone.rotation_mode)
+        # Continuity runs over the keyed frames only: they are the ones that interpolate into each other.
+        channel, values = rotation_channels(rotations[keyed, b], pose_bone.rotation_mode)
         for c in range(values.shape[1]):
-            write_keys(bag, prefix + channel, c, frames, values[:, c], group=name)
+            write_keys(bag, prefix + channel, c, frames[keyed], values[:, c], group=name)
         if name in location_bones:
             for c in range(3):
-                write_keys(bag, prefix + "location", c, frames, locations[:, b, c], group=name)
+                write_keys(bag, prefix + "location", c, frames[keyed], locations[keyed, b, c], group=name)
     if residual_px is not None:
         if RESIDUAL_PROPERTY not in obj:
             obj[RESIDUAL_PROPERTY] = 0.0

@@ -48,3 +48,36 @@ def add_feature(rig, frame, bone, image, kind="LINE"):
     item = rig.vas.features.add()
     item.frame, item.bone, item.kind, item.image = frame, bone, kind, image
     return item
+
+
+def filmed_features(bpy, rig, frames, pose_at_frame):
+    """Film the rig: pose it with ``pose_at_frame(frame) -> {bone: (x, y, z) rotation vector}``, project
+    every bone through the rig's camera into joint lines on each frame, and return the rig to rest.
+
+    Returns {frame: {bone: (head_px, tail_px)}} for checking solves against.
+    """
+    import numpy as np
+    from mathutils import Quaternion, Vector
+
+    coords = installed("coords")
+    scene = bpy.context.scene
+    size = tuple(rig.vas.clip.size)
+    truth = {}
+    for frame in frames:
+        for bone in rig.pose.bones:
+            bone.rotation_mode = "QUATERNION"
+            w = Vector(pose_at_frame(frame).get(bone.name, (0.0, 0.0, 0.0)))
+            bone.rotation_quaternion = (1.0, 0.0, 0.0, 0.0) if w.length == 0 else Quaternion(w.normalized(), w.length)
+        bpy.context.view_layer.update()
+        camera = coords.solver_camera(rig.vas.camera.data, scene.render, size)
+        pose, scale = coords.camera_from_armature(rig.vas.camera, rig)
+        truth[frame] = {}
+        for bone in rig.pose.bones:
+            ends = coords.project(camera, pose, scale, np.array([tuple(bone.head), tuple(bone.tail)]))
+            truth[frame][bone.name] = ends
+            item = add_feature(rig, frame, bone.name, tuple(coords.pixels_to_normalised(ends, size).ravel()))
+            item.endpoints_are_joints = True
+    for bone in rig.pose.bones:
+        bone.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    return truth

@@ -73,13 +73,60 @@ def bench_keyframe_insert():
     return time.perf_counter() - start
 
 
+def bench_solve_operator(movie):
+    from video_animation_studio.addon import coords
+
+    rig = fresh_rig()
+    bpy.ops.vas.load_video(filepath=movie)
+    rig.vas.clip, rig.vas.camera = bpy.context.scene.active_clip, bpy.context.scene.camera
+    camera_obj = rig.vas.camera
+    camera_obj.location, camera_obj.rotation_euler = (0.0, -9.0, 1.5), (1.5708, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    size = tuple(rig.vas.clip.size)
+    camera = coords.solver_camera(camera_obj.data, bpy.context.scene.render, size)
+    pose, scale = coords.camera_from_armature(camera_obj, rig)
+    for frame in range(1, FRAMES + 1):
+        for i, bone in enumerate(rig.pose.bones):
+            bone.rotation_mode = 'XYZ'
+            bone.rotation_euler = (0.05 * np.sin(0.05 * frame + i), 0.0, 0.03 * np.cos(0.04 * frame))
+        bpy.context.view_layer.update()
+        for bone in rig.pose.bones:
+            ends = coords.project(camera, pose, scale, np.array([tuple(bone.head), tuple(bone.tail)]))
+            item = rig.vas.features.add()
+            item.frame, item.bone, item.endpoints_are_joints = frame, bone.name, True
+            item.image = tuple(coords.pixels_to_normalised(ends, size).ravel())
+    for bone in rig.pose.bones:
+        bone.rotation_euler = (0.0, 0.0, 0.0)
+    bpy.context.scene.frame_end = FRAMES
+    start = time.perf_counter()
+    result = bpy.ops.vas.solve(frame_start=1, frame_end=FRAMES)
+    seconds = time.perf_counter() - start
+    assert result == {"FINISHED"}, result
+    return seconds
+
+
+def _movie(path, frames):
+    import cv2
+
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), 24.0, (320, 240))
+    for _ in range(frames):
+        writer.write(np.full((240, 320, 3), 40, np.uint8))
+    writer.release()
+    return path
+
+
 def main():
+    import tempfile
+
     video_animation_studio.register()
     rows = []
     bulk = bench_bulk()
     rows.append((f"key_pose, {FRAMES} frames x {BONES} bones", bulk, 0.2))
     insert = bench_keyframe_insert()
-    rows.append((f"keyframe_insert, same keys", insert, None))
+    rows.append(("keyframe_insert, same keys", insert, None))
+    with tempfile.TemporaryDirectory() as tmp:
+        solve = bench_solve_operator(_movie(f"{tmp}/bench.mp4", FRAMES))
+    rows.append((f"vas.solve, {FRAMES} frames x {BONES} bones", solve, 5.0))
     print(f"{'benchmark':<44}{'seconds':>10}{'target':>10}")
     failed = False
     for name, seconds, target in rows:

@@ -1,0 +1,46 @@
+"""What the scene commands share: opening the .blend and finding the objects they name."""
+import atexit
+import os
+
+from ..errors import UserError
+
+
+def open_scene(path):
+    """Open ``path`` as the current file; return ``bpy``."""
+    import bpy
+
+    if not hasattr(bpy.types.Object, "vas"):
+        # Blender as a Python module has not enabled the extension: register this package itself,
+        # and unregister before bpy shuts down (bpy 4.5 crashes at exit with Python classes still
+        # registered after a file was opened).
+        from ... import register, unregister
+
+        register()
+        atexit.register(unregister)
+    if not os.path.isfile(path):
+        raise UserError(f"Scene file not found: '{path}'. Give the path of an existing .blend file")
+    try:
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path))
+    except RuntimeError as exc:
+        raise UserError(f"Blender cannot open '{path}' ({exc}). Give a .blend file saved by Blender 4.5 or later") from None
+    return bpy
+
+
+def find_object(bpy, name, kind):
+    """The object called ``name`` of type ``kind`` ('ARMATURE', 'CAMERA'), made active for the operators."""
+    obj = bpy.data.objects.get(name)
+    if obj is None or obj.type != kind:
+        found = sorted(o.name for o in bpy.data.objects if o.type == kind)
+        raise UserError(f"The scene has no {kind.lower()} object '{name}'; {kind.lower()}s in it: {', '.join(found) or 'none'}")
+    if kind == 'ARMATURE':
+        bpy.context.view_layer.objects.active = obj
+        if obj.vas.clip is None and bpy.context.scene.active_clip is not None:
+            obj.vas.clip = bpy.context.scene.active_clip
+    return obj
+
+
+def save_scene(bpy, path):
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise UserError(f"Folder '{directory}' does not exist: create it or choose another --output")
+    bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(path))

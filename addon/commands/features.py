@@ -1,0 +1,30 @@
+"""``features export|import SCENE.blend --armature A --file F.json [--output OUT.blend]``."""
+import sys
+
+from ..errors import UserError
+from ._scene import find_object, open_scene, save_scene
+
+
+def run(args):
+    bpy = open_scene(args.scene)
+    from .. import ops_features
+
+    armature = find_object(bpy, args.armature, 'ARMATURE')
+    if args.action == "export":
+        text = ops_features.export_features(bpy.context, armature)
+        try:
+            with open(args.file, "w", encoding="utf-8") as f:
+                f.write(text)
+        except OSError as exc:
+            raise UserError(f"Cannot write '{args.file}' ({exc}): choose a folder you can write to") from None
+        print(f"features: exported {len(armature.vas.features)} features to {args.file}", file=sys.stderr)
+        return 0
+    try:
+        with open(args.file, encoding="utf-8") as f:
+            text = f.read()
+    except OSError as exc:
+        raise UserError(f"Cannot read feature file '{args.file}' ({exc})") from None
+    count, note = ops_features.import_features(bpy.context, armature, text)
+    save_scene(bpy, args.output)
+    print(f"features: imported {count} features{note}", file=sys.stderr)
+    return 0

@@ -1,0 +1,60 @@
+"""``solve SCENE.blend --armature A --camera C [--features F.json] --frames A-B [--mode] --output OUT.blend [--report R.json]``."""
+import json
+import sys
+
+from ..errors import UserError
+from ._scene import find_object, open_scene, save_scene
+
+# A progress line on stderr after every this many frames (and after the last).
+PROGRESS_CHUNK = 10
+
+
+def _progress(done, total):
+    if done % PROGRESS_CHUNK == 0 or done == total:
+        print(f"solve: {done}/{total} frames", file=sys.stderr, flush=True)
+    return False
+
+
+def report(summary):
+    """The --report file: per-frame status, RMS in pixels and per-bone statuses."""
+    return {
+        "keyed": summary.keyed,
+        "no_features": summary.no_features,
+        "failed": summary.failed,
+        "frames": [
+            {
+                "frame": r.frame,
+                "status": r.status,
+                "rms_px": float(r.rms_px) if r.status == "solved" else None,
+                "message": r.message,
+                "bones": dict(zip(summary.bone_names, r.bone_status.tolist())),
+            }
+            for r in summary.results
+        ],
+    }
+
+
+def run(args):
+    bpy = open_scene(args.scene)
+    from .. import ops_features, ops_solve
+
+    armature = find_object(bpy, args.armature, 'ARMATURE')
+    armature.vas.camera = find_object(bpy, args.camera, 'CAMERA')
+    if args.features:
+        try:
+            with open(args.features, encoding="utf-8") as f:
+                text = f.read()
+        except OSError as exc:
+            raise UserError(f"Cannot read feature file '{args.features}' ({exc})") from None
+        count, _ = ops_features.import_features(bpy.context, armature, text, replace=True)
+        print(f"solve: imported {count} features from {args.features}", file=sys.stderr)
+    mode = {"articulated": 'ARTICULATED', "per_bone": 'PER_BONE'}[args.mode]
+    summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=_progress)
+    print(f"solve: {summary.message()}", file=sys.stderr)
+    if args.report:
+        with open(args.report, "w", encoding="utf-8") as f:
+            json.dump(report(summary), f, indent=1)
+    if not summary.keyed:
+        raise UserError(f"No frame in {args.frames[0]}-{args.frames[1]} solved, so nothing was saved: add features on those frames")
+    save_scene(bpy, args.output)
+    return 0

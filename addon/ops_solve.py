@@ -1,0 +1,332 @@
+"""Solving: vas.solve, vas.flip_bone, vas.clear_solve.
+
+A solve has three steps so the long middle one can run off the main thread: ``prepare`` reads
+Blender data into plain arrays (main thread), ``run`` is the pure solver (any thread),
+``apply`` keys the result (main thread). Scripts and the command line run the three in a row
+(``solve``); the interactive operator runs ``run`` in a worker thread while a modal timer shows
+progress and Esc cancels, and keys nothing unless the whole range finished.
+"""
+import threading
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+from bpy.props import EnumProperty, IntProperty, StringProperty
+
+from . import coords, keying, rig
+from .errors import UserError
+from .ops_features import actor_clip
+from .properties import active_armature
+
+MODES = {'ARTICULATED': "articulated", 'PER_BONE': "per_bone"}
+# Ranges at least this long solve in the background with a progress bar when run interactively.
+MODAL_MIN_FRAMES = 8
+_BASE_ROTATION_SIGMA_RAD = 0.15
+_BASE_LOCATION_SIGMA_M = 0.05
+_KEYED_BONE_STATUSES = ("solved", "ambiguous")
+
+
+@dataclass
+class SolveJob:
+    """Everything the solver needs, as plain values: safe to hand to another thread."""
+
+    armature_name: str
+    skeleton: object
+    camera: object
+    camera_from_armature: object
+    scale: float
+    features: object
+    frames: np.ndarray
+    mode: str
+    settings: object
+    initial: object
+
+
+@dataclass
+class SolveSummary:
+    """What a solve did: the per-frame results (``FrameResult``), and which frames were keyed, had no features or failed."""
+
+    results: list
+    keyed: list
+    no_features: list
+    failed: list
+    bone_names: tuple
+
+    def message(self):
+        parts = [f"Solved and keyed {len(self.keyed)} of {len(self.results)} frames"]
+        if self.keyed:
+            rms = [r.rms_px for r in self.results if r.solved]
+            parts[0] += f" (median residual {np.median(rms):.2f} px)"
+        if self.no_features:
+            parts.append(f"no features on frames {frame_ranges(self.no_features)} (left untouched)")
+        if self.failed:
+            parts.append(f"failed on frames {frame_ranges(self.failed)} (left untouched)")
+        return "; ".join(parts)
+
+
+def frame_ranges(frames):
+    """[1, 2, 3, 7, 9, 10] -> '1-3, 7, 9-10'."""
+    frames = sorted(int(f) for f in frames)
+    runs = []
+    for frame in frames:
+        if runs and frame == runs[-1][1] + 1:
+            runs[-1][1] = frame
+        else:
+            runs.append([frame, frame])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def solve_settings(settings):
+    """SolveSettings from the armature's panel settings; prior strength 0 switches the prior off."""
+    from ..solver.articulated import SolveSettings
+
+    strength = settings.prior_strength
+    robust = None if settings.robust_loss == 'NONE' else (settings.robust_loss.lower(), settings.robust_scale_px)
+    return SolveSettings(
+        rotation_sigma_rad=_BASE_ROTATION_SIGMA_RAD / strength if strength > 0 else np.inf,
+        location_sigma_m=_BASE_LOCATION_SIGMA_M / strength if strength > 0 else np.inf,
+        robust=robust,
+    )
+
+
+def _was_solved(armature, frame):
+    """True when a solve keyed ``frame`` (its residual has a key there)."""
+    bag = keying.channelbag(armature, create=False)
+    fcurve = bag.fcurves.find(keying.RESIDUAL_PATH) if bag else None
+    return fcurve is not None and any(k.co[0] == frame for k in fcurve.keyframe_points)
+
+
+def pose_at(scene, armature, frame, skel, scale):
+    """The armature's evaluated pose on ``frame``, leaving the scene on its current frame."""
+    current = scene.frame_current
+    scene.frame_set(frame)
+    try:
+        return rig.current_pose(armature, skel, scale)
+    finally:
+        scene.frame_set(current)
+
+
+def prepare(context, armature, frame_start, frame_end, mode=None):
+    """Read the armature, camera and features into a SolveJob. Raises UserError on anything unusable."""
+    if frame_end < frame_start:
+        raise UserError(f"Frame range {frame_start}-{frame_end} ends before it starts: swap the frames")
+    settings = armature.vas
+    clip = actor_clip(armature)
+    if settings.camera is None:
+        raise UserError(f"Armature '{armature.name}' has no camera: choose the camera that filmed the video in the Video panel")
+    context.view_layer.update()
+    size = tuple(clip.size)
+    camera = coords.solver_camera(settings.camera.data, context.scene.render, size)
+    cam_pose, scale = coords.camera_from_armature(settings.camera, armature)
+    skel = rig.skeleton(armature, scale)
+    features, _ = rig.solver_features(armature, skel, size, scale)
+    if features is None:
+        raise UserError(f"Armature '{armature.name}' has no feature lines: draw, track or import some before solving")
+    mode = MODES[mode or settings.solve_mode]
+    # A solved frame just before the range carries its pose (and the choice of depth flips) on.
+    before = frame_start - 1
+    initial = pose_at(context.scene, armature, before, skel, scale) if _was_solved(armature, before) else None
+    return SolveJob(
+        armature.name, skel, camera, cam_pose, scale, features,
+        np.arange(frame_start, frame_end + 1), mode, solve_settings(settings), initial,
+    )
+
+
+def run(job, progress=None):
+    """The solve itself: pure NumPy, no bpy. Returns a SequenceResult."""
+    from ..solver.sequence import solve_sequence
+
+    return solve_sequence(
+        job.skeleton, job.camera, job.camera_from_armature, job.features, job.frames,
+        mode=job.mode, settings=job.settings, initial=job.initial, progress=progress,
+    )
+
+
+def apply(armature, job, results):
+    """Key the solved frames of ``results`` (FrameResults); frames without features or that failed get no keys."""
+    solved = [r for r in results if r.solved]
+    skel = job.skeleton
+    if solved:
+        keying.key_pose(
+            armature, [r.frame for r in solved], skel.names, np.stack([r.pose.rotations for r in solved]),
+            rig.unscaled_locations(np.stack([r.pose.locations for r in solved]), job.scale),
+            {skel.names[r] for r in skel.roots}, np.array([r.rms_px for r in solved]),
+            # A bone no feature sees keeps its own animation rather than the prior's guess.
+            np.isin(np.stack([r.bone_status for r in solved]), _KEYED_BONE_STATUSES),
+        )
+    by_status = {status: [r.frame for r in results if r.status == status] for status in ("solved", "no_features", "failed")}
+    return SolveSummary(list(results), by_status["solved"], by_status["no_features"], by_status["failed"], skel.names)
+
+
+def solve(context, armature, frame_start, frame_end, mode=None, progress=None):
+    """Prepare, run and key in one go (scripts, the command line, short ranges)."""
+    job = prepare(context, armature, frame_start, frame_end, mode)
+    return apply(armature, job, run(job, progress).results)
+
+
+class _RangeOperator:
+    frame_start: IntProperty(name="Start", description="First frame to solve (default: the current frame)")
+    frame_end: IntProperty(name="End", description="Last frame to solve (default: the start)")
+
+    @classmethod
+    def poll(cls, context):
+        armature = active_armature(context)
+        return armature is not None and armature.vas.clip is not None
+
+    def frame_range(self, context):
+        start = self.frame_start if self.properties.is_property_set("frame_start") else context.scene.frame_current
+        end = self.frame_end if self.properties.is_property_set("frame_end") else start
+        return start, end
+
+
+class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
+    """Solve the active armature's pose from its feature lines and key it; Esc cancels a long solve"""
+
+    bl_idname = "vas.solve"
+    bl_label = "Solve"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    mode: EnumProperty(
+        name="Mode",
+        items=[('SETTINGS', "From Settings", "Use the armature's solve mode")] + [(k, k.replace('_', ' ').title(), "") for k in MODES],
+        default='SETTINGS',
+    )
+
+    def _mode(self):
+        return None if self.mode == 'SETTINGS' else self.mode
+
+    def execute(self, context):
+        armature = active_armature(context)
+        try:
+            summary = solve(context, armature, *self.frame_range(context), self._mode())
+        except UserError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        return self._finished(summary)
+
+    def _finished(self, summary):
+        self.report({'WARNING'} if summary.no_features or summary.failed else {'INFO'}, summary.message())
+        return {'FINISHED'} if summary.keyed else {'CANCELLED'}
+
+    def invoke(self, context, _event):
+        start, end = self.frame_range(context)
+        if end - start + 1 < MODAL_MIN_FRAMES:
+            return self.execute(context)
+        armature = active_armature(context)
+        try:
+            self._job = prepare(context, armature, start, end, self._mode())
+        except UserError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self._done, self._cancelled, self._outcome = 0, False, None
+        self._thread = threading.Thread(target=self._work, daemon=True)
+        self._thread.start()
+        wm = context.window_manager
+        wm.progress_begin(0, len(self._job.frames))
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _work(self):
+        def progress(done, _total):
+            self._done = done
+            return self._cancelled
+
+        try:
+            self._outcome = run(self._job, progress)
+        except Exception as exc:  # handed to the main thread, which reports it with its traceback
+            self._outcome = exc
+
+    def modal(self, context, event):
+        if event.type == 'ESC':
+            self._cancelled = True
+        if event.type != 'TIMER':
+            return {'RUNNING_MODAL'}
+        wm = context.window_manager
+        wm.progress_update(self._done)
+        if self._thread.is_alive():
+            return {'RUNNING_MODAL'}
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        if isinstance(self._outcome, Exception):
+            raise self._outcome
+        armature = bpy.data.objects.get(self._job.armature_name)
+        if self._cancelled or armature is None:
+            self.report({'WARNING'}, "Solve cancelled: nothing was keyed")
+            return {'CANCELLED'}
+        return self._finished(apply(armature, self._job, self._outcome.results))
+
+
+def flip(context, armature, bone, frame_start, frame_end):
+    """Put ``bone`` on its other depth branch on ``frame_start`` and re-solve the frames up to ``frame_end`` from there."""
+    from ..solver.articulated import flip_bone, solve_frame
+
+    if bone not in armature.data.bones:
+        raise UserError(f"Choose the bone to flip: armature '{armature.name}' has no bone '{bone}'")
+    job = prepare(context, armature, frame_start, frame_end)
+    current = pose_at(context.scene, armature, frame_start, job.skeleton, job.scale)
+    args = (job.skeleton, job.camera, job.camera_from_armature, job.features.at_frame(frame_start))
+    here = solve_frame(*args, current, frame=frame_start, start=current, mode=job.mode, settings=job.settings)
+    if not here.solved:
+        raise UserError(f"Frame {frame_start} does not solve ({here.message}): add feature lines there before flipping")
+    flipped = flip_bone(*args, here, bone, mode=job.mode, settings=job.settings)
+    if not flipped.solved:
+        raise UserError(f"Bone '{bone}' does not fit on its other side on frame {frame_start} ({flipped.message})")
+    results = [flipped]
+    if frame_end > frame_start:
+        job.frames, job.initial = job.frames[1:], flipped.pose
+        results += run(job).results
+    return apply(armature, job, results)
+
+
+class VAS_OT_flip_bone(_RangeOperator, bpy.types.Operator):
+    """Flip the bone towards or away from the camera (the image cannot tell which) on the current frame, and re-solve the range after it"""
+
+    bl_idname = "vas.flip_bone"
+    bl_label = "Flip Bone"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    bone: StringProperty(name="Bone", description="Bone to flip (default: the active pose bone, else the chosen bone)")
+
+    def execute(self, context):
+        armature = active_armature(context)
+        bone = self.bone or (context.active_pose_bone.name if context.active_pose_bone else armature.vas.active_bone)
+        try:
+            summary = flip(context, armature, bone, *self.frame_range(context))
+        except UserError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Flipped '{bone}'. " + summary.message())
+        return {'FINISHED'}
+
+
+class VAS_OT_clear_solve(_RangeOperator, bpy.types.Operator):
+    """Delete the keys a solve wrote (bone rotations, root location, residual) on the frames (default: the scene's range)"""
+
+    bl_idname = "vas.clear_solve"
+    bl_label = "Clear Solve"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return active_armature(context) is not None
+
+    def frame_range(self, context):
+        scene = context.scene
+        start = self.frame_start if self.properties.is_property_set("frame_start") else scene.frame_start
+        end = self.frame_end if self.properties.is_property_set("frame_end") else scene.frame_end
+        return start, end
+
+    def execute(self, context):
+        armature = active_armature(context)
+        start, end = self.frame_range(context)
+        removed = keying.remove_keys(armature, np.arange(start, end + 1), [b.name for b in armature.data.bones])
+        if removed == 0:
+            self.report({'INFO'}, f"No solve keys on frames {start}-{end}")
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Removed {removed} keys on frames {start}-{end}")
+        return {'FINISHED'}
+
+
+classes = (VAS_OT_solve, VAS_OT_flip_bone, VAS_OT_clear_solve)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -1,0 +1,105 @@
+"""Armature -> solver arrays: the skeleton, the current pose and the features.
+
+The solver works in armature space through the camera's extrinsic (``coords.camera_from_armature``).
+An armature object's uniform scale (0.01 on rigs imported in centimetres) is folded into the
+skeleton here, so lengths are in scene metres; solved root locations are divided by it again
+before keying (``unscaled_locations``).
+"""
+import numpy as np
+
+from ..solver.articulated import FeatureSet
+from ..solver.skeleton import Skeleton, SkeletonPose
+from . import coords
+from .errors import UserError
+
+
+def _matrix(m):
+    return np.array([list(row) for row in m], dtype=float)
+
+
+def skeleton(armature_obj, scale=1.0):
+    """The armature's rest skeleton with joint limits from the pose bones' IK limits."""
+    bones = armature_obj.data.bones
+    if len(bones) == 0:
+        raise UserError(f"Armature '{armature_obj.name}' has no bones: add bones in Edit Mode before solving")
+    names = [b.name for b in bones]
+    index = {name: i for i, name in enumerate(names)}
+    for bone in bones:
+        if not bone.use_inherit_rotation:
+            raise UserError(
+                f"Bone '{bone.name}' does not inherit its parent's rotation, which the solver's skeleton assumes: "
+                "enable Relations > Inherit Rotation on it"
+            )
+    parents = np.array([index[b.parent.name] if b.parent else -1 for b in bones], dtype=np.intp)
+    heads = np.array([tuple(b.head_local) for b in bones]) * scale
+    tails = np.array([tuple(b.tail_local) for b in bones]) * scale
+    rest = np.stack([_matrix(b.matrix_local) for b in bones])
+    # Blender computes matrix_local in single precision (rotations orthonormal to ~3e-5 only):
+    # take the nearest rotation, which is what the bone's axes mean.
+    u, _, vt = np.linalg.svd(rest[:, :3, :3])
+    rest[:, :3, :3] = u @ vt
+    rest[:, :3, 3] *= scale
+    return Skeleton(names, parents, heads, tails, rest_matrices=rest, limits=_limits(armature_obj, names))
+
+
+def _limits(armature_obj, names):
+    """(lower, upper) (N, 3) radians from IK limits and IK locks, or None when no bone has any."""
+    lower = np.full((len(names), 3), -np.inf)
+    upper = np.full((len(names), 3), np.inf)
+    for i, name in enumerate(names):
+        pose_bone = armature_obj.pose.bones[name]
+        for axis, a in enumerate("xyz"):
+            if getattr(pose_bone, f"lock_ik_{a}"):
+                lower[i, axis] = upper[i, axis] = 0.0
+            elif getattr(pose_bone, f"use_ik_limit_{a}"):
+                lower[i, axis], upper[i, axis] = getattr(pose_bone, f"ik_min_{a}"), getattr(pose_bone, f"ik_max_{a}")
+    return None if np.all(np.isinf(lower)) and np.all(np.isinf(upper)) else (lower, upper)
+
+
+def current_pose(armature_obj, skel, scale=1.0):
+    """The armature's pose as evaluated now (``pose_bone.matrix_basis``), in the skeleton's units."""
+    basis = np.stack([_matrix(armature_obj.pose.bones[name].matrix_basis) for name in skel.names])
+    R = basis[:, :3, :3] / np.linalg.norm(basis[:, :3, :3], axis=1, keepdims=True)
+    return SkeletonPose(R, basis[:, :3, 3] * scale)
+
+
+def unscaled_locations(locations, scale):
+    """Solved locations back in the armature's own units."""
+    return np.asarray(locations) / scale
+
+
+def solver_features(armature_obj, skel, image_size, scale=1.0):
+    """The armature's enabled features as a FeatureSet in pixels of ``image_size``, and their collection indices.
+
+    Raises UserError naming a feature whose bone the armature does not have.
+    """
+    items = [(i, f) for i, f in enumerate(armature_obj.vas.features) if f.enabled and f.weight > 0.0]
+    for i, f in items:
+        if f.bone not in skel.index:
+            raise UserError(
+                f"Feature {i + 1} on frame {f.frame} is for bone '{f.bone}', which armature '{armature_obj.name}' "
+                "does not have: rename the bone back or delete the feature"
+            )
+    if not items:
+        return None, np.zeros(0, dtype=np.intp)
+    try:
+        fs = _feature_set(skel, items, image_size, scale)
+    except ValueError as exc:  # the solver's own check, e.g. a zero-length line drawn by a script
+        raise UserError(f"Armature '{armature_obj.name}' has a feature the solver cannot use ({exc}): fix or delete it") from None
+    return fs, np.array([i for i, _ in items], dtype=np.intp)
+
+
+def _feature_set(skel, items, image_size, scale):
+    image = np.array([tuple(f.image) for _, f in items]).reshape(-1, 2, 2)
+    model = np.array([tuple(f.model) for _, f in items]).reshape(-1, 2, 3) * scale
+    model[np.array([f.use_bone_axis for _, f in items])] = np.nan  # NaN rows: the bone's own head-to-tail axis
+    return FeatureSet.from_arrays(
+        skel,
+        frame=np.array([f.frame for _, f in items], dtype=np.int64),
+        bone=[f.bone for _, f in items],
+        kind=["line" if f.kind == 'LINE' else "point" for _, f in items],
+        image=coords.normalised_to_pixels(image, image_size),
+        model=model,
+        endpoints_are_joints=np.array([f.endpoints_are_joints for _, f in items]),
+        weight=np.array([f.weight for _, f in items]),
+    )

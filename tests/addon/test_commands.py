@@ -1,0 +1,92 @@
+"""The solve, features and render commands end to end on a prepared scene, through ``python -m video_animation_studio``.
+
+The subprocess runs the editable checkout (``video_animation_studio``), not the installed zip: the
+command line's door is the package on the Python path.
+"""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from scene_helpers import add_video_rig, filmed_features
+
+FILMED = [1, 2, 3, 6]
+
+
+def _walk(frame):
+    return {"Hips": (0.0, 0.0, 0.3 + 0.1 * frame), "Shin.L": (-0.3, 0.0, 0.0)}
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "video_animation_studio", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+@pytest.fixture
+def scene(blender, movie_file, tmp_path):
+    """A saved scene: the video, a rig and its camera, features on frames 1-3 and 6; and the features as JSON."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    filmed_features(bpy, rig, FILMED, _walk)
+    features = tmp_path / "features.json"
+    assert bpy.ops.vas.export_features(filepath=str(features)) == {"FINISHED"}
+    rig.vas.features.clear()
+    path = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path, features
+
+
+def test_solve_command_keys_saves_and_reports(scene, tmp_path):
+    path, features = scene
+    out, report = tmp_path / "solved.blend", tmp_path / "report.json"
+    result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
+                  "--frames", "1-6", "--output", str(out), "--report", str(report), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "solve: 6/6 frames" in result.stderr
+    data = json.loads(report.read_text())
+    assert data["keyed"] == FILMED and data["no_features"] == [4, 5]
+    frames = {f["frame"]: f for f in data["frames"]}
+    assert frames[4]["status"] == "no_features" and frames[4]["rms_px"] is None
+    assert frames[2]["rms_px"] < 0.5 and frames[2]["bones"]["Shin.L"] in ("solved", "ambiguous")
+
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    rig = bpy.data.objects["Rig"]
+    assert len(rig.vas.features) == 5 * len(FILMED)
+    assert rig.animation_data is not None and rig.animation_data.action is not None
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--armature", "Nobody", "--camera", "Camera"), "no armature object 'Nobody'"),
+    (("--armature", "Rig", "--camera", "Rig"), "no camera object 'Rig'"),
+])
+def test_solve_command_errors_exit_1(scene, tmp_path, args, message):
+    path, _ = scene
+    result = _cli("solve", str(path), *args, "--frames", "1-3", "--output", str(tmp_path / "o.blend"), cwd=tmp_path)
+    assert result.returncode == 1
+    assert message in result.stderr
+    assert not (tmp_path / "o.blend").exists()
+
+
+def test_features_import_then_export_round_trip(scene, tmp_path):
+    path, features = scene
+    imported = tmp_path / "imported.blend"
+    result = _cli("features", "import", str(path), "--armature", "Rig", "--file", str(features), "--output", str(imported), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    again = tmp_path / "again.json"
+    result = _cli("features", "export", str(imported), "--armature", "Rig", "--file", str(again), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert json.loads(again.read_text())["features"] == json.loads(features.read_text())["features"]
+
+
+def test_render_command_writes_a_video(scene, tmp_path):
+    import cv2
+
+    path, _ = scene
+    video = tmp_path / "out.mp4"
+    result = _cli("render", str(path), "--frames", "1-2", "--output", str(video), "--engine", "workbench", "--size", "64x48", "--overlay", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    capture = cv2.VideoCapture(str(video))
+    frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+    assert frames == 2 and int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)) == 64

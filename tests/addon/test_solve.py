@@ -1,0 +1,104 @@
+"""vas.solve, vas.flip_bone, vas.clear_solve on a rig filmed through the scene camera."""
+import numpy as np
+import pytest
+
+from scene_helpers import add_video_rig, filmed_features, installed
+
+FILMED = [1, 2, 3, 6, 7, 8]  # frames 4 and 5 have no features
+
+
+def _walk(frame):
+    s = 0.15 * frame
+    return {"Hips": (0.0, 0.0, 0.2 + s), "Thigh.L": (0.3 * np.sin(s), 0.0, 0.0), "Shin.L": (-0.4 - 0.1 * s, 0.0, 0.0), "Spine": (0.05, 0.0, 0.0)}
+
+
+@pytest.fixture
+def filmed(blender, movie_file):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    truth = filmed_features(bpy, rig, FILMED, _walk)
+    return bpy, rig, truth
+
+
+def _residual_keys(rig):
+    keying = installed("keying")
+    fcurve = keying.channelbag(rig).fcurves.find(keying.RESIDUAL_PATH)
+    return {int(k.co[0]): k.co[1] for k in fcurve.keyframe_points}
+
+
+def _projected(bpy, rig, frame):
+    coords = installed("coords")
+    bpy.context.scene.frame_set(frame)
+    camera = coords.solver_camera(rig.vas.camera.data, bpy.context.scene.render, tuple(rig.vas.clip.size))
+    pose, scale = coords.camera_from_armature(rig.vas.camera, rig)
+    return {b.name: coords.project(camera, pose, scale, np.array([tuple(b.head), tuple(b.tail)])) for b in rig.pose.bones}
+
+
+def test_solve_keys_filmed_frames_and_leaves_the_others_untouched(filmed):
+    bpy, rig, truth = filmed
+    result = bpy.ops.vas.solve(frame_start=1, frame_end=8)
+    assert result == {"FINISHED"}
+    residuals = _residual_keys(rig)
+    assert sorted(residuals) == FILMED, "frames 4 and 5 have no features: no keys there"
+    bag = installed("keying").channelbag(rig)
+    for fcurve in bag.fcurves:
+        assert not {4.0, 5.0} & {k.co[0] for k in fcurve.keyframe_points}, fcurve.data_path
+    for frame in FILMED:
+        projected = _projected(bpy, rig, frame)
+        # The keyed pose reproduces the features within the solver's residual (plus float32 keys).
+        worst = max(np.abs(projected[b] - truth[frame][b]).max() for b in truth[frame])
+        assert worst <= max(3 * residuals[frame], 0.05), (frame, worst, residuals[frame])
+
+
+def test_solve_reports_the_frames_without_features(filmed):
+    bpy, rig, _ = filmed
+    ops_solve = installed("ops_solve")
+    summary = ops_solve.solve(bpy.context, rig, 1, 8)
+    assert summary.no_features == [4, 5] and summary.failed == []
+    assert "no features on frames 4-5 (left untouched)" in summary.message()
+
+
+def test_undo_restores_the_previous_animation(filmed):
+    bpy, rig, _ = filmed
+    # In background mode Blender pushes no undo step after an operator called from Python; the UI
+    # does, for operators with the UNDO flag: push the two steps it would.
+    assert "UNDO" in bpy.types.VAS_OT_solve.bl_options
+    bpy.ops.ed.undo_push(message="before solve")
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=3) == {"FINISHED"}
+    bpy.ops.ed.undo_push(message="Solve")
+    assert bpy.data.objects["Rig"].animation_data is not None
+    bpy.ops.ed.undo()
+    rig = bpy.data.objects["Rig"]
+    assert rig.animation_data is None or rig.animation_data.action is None
+    assert len(rig.vas.features) == 5 * len(FILMED), "undo keeps the features"
+
+
+def test_clear_solve_removes_only_the_range(filmed):
+    bpy, rig, _ = filmed
+    bpy.ops.vas.solve(frame_start=1, frame_end=8)
+    assert bpy.ops.vas.clear_solve(frame_start=1, frame_end=2) == {"FINISHED"}
+    assert sorted(_residual_keys(rig)) == [3, 6, 7, 8]
+
+
+def test_solve_refuses_without_features_or_camera(blender, movie_file):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    with pytest.raises(RuntimeError, match="has no feature lines"):
+        bpy.ops.vas.solve(frame_start=1, frame_end=3)
+    rig.vas.camera = None
+    with pytest.raises(RuntimeError, match="has no camera"):
+        bpy.ops.vas.solve(frame_start=1, frame_end=3)
+    assert rig.animation_data is None
+
+
+def test_flip_bone_keys_the_mirrored_pose(filmed):
+    bpy, rig, truth = filmed
+    bpy.ops.vas.solve(frame_start=1, frame_end=3)
+    bpy.context.scene.frame_set(2)
+    before = np.array(rig.pose.bones["Shin.L"].matrix)
+    assert bpy.ops.vas.flip_bone(bone="Shin.L", frame_start=2, frame_end=2) == {"FINISHED"}
+    bpy.context.scene.frame_set(2)
+    after = np.array(rig.pose.bones["Shin.L"].matrix)
+    assert not np.allclose(before[:3, 1], after[:3, 1], atol=1e-3), "the shin points the other way in depth"
+    projected = _projected(bpy, rig, 2)
+    assert np.abs(projected["Shin.L"] - truth[2]["Shin.L"]).max() < 1.0, "and still projects onto its line"
