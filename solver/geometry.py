@@ -7,6 +7,7 @@ articulated fit share one implementation of the projection and its Jacobians.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -106,18 +107,49 @@ def skew(w: np.ndarray) -> np.ndarray:
     return S
 
 
+# skew(w) == (w @ _SKEW).reshape(3, 3): one matrix product instead of six assignments, which is
+# most of the cost on the small arrays of a single fit's iterations.
+_SKEW = skew(np.eye(3)).reshape(3, 9)
+_IDENTITY = np.eye(3)
+
+
 def rotation_from_vector(w: np.ndarray) -> np.ndarray:
     """Rodrigues: (..., 3) rotation vectors (axis * angle, radians) -> (..., 3, 3) matrices."""
     w = np.asarray(w, dtype=float)
-    theta2 = np.sum(w * w, axis=-1)[..., None, None]
-    theta = np.sqrt(theta2)
+    if w.shape == (3,):
+        return _rotation_from_one_vector(*w.tolist())
+    theta2 = (w * w).sum(axis=-1)
     small = theta2 < 1e-16
-    safe = np.where(small, 1.0, theta)
-    # Taylor series below the threshold keeps the result exact to double precision near zero.
-    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    K = skew(w)
-    return np.eye(3) + a * K + b * (K @ K)
+    safe2 = np.where(small, 1.0, theta2) if small.any() else theta2
+    theta = np.sqrt(safe2)
+    a = np.sin(theta) / theta
+    b = (1.0 - np.cos(theta)) / safe2
+    if small.any():
+        # Taylor series below the threshold keeps the result exact to double precision near zero.
+        a = np.where(small, 1.0 - theta2 / 6.0, a)
+        b = np.where(small, 0.5 - theta2 / 24.0, b)
+    K = (w @ _SKEW).reshape(w.shape[:-1] + (3, 3))
+    return _IDENTITY + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def _rotation_from_one_vector(x: float, y: float, z: float) -> np.ndarray:
+    """``rotation_from_vector`` for a single vector in scalar arithmetic: a rigid fit updates its
+    rotation every iteration, and on one vector this is several times faster than array code."""
+    theta2 = x * x + y * y + z * z
+    if theta2 < 1e-16:
+        a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+    else:
+        theta = math.sqrt(theta2)
+        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+    ax, ay, az = a * x, a * y, a * z
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    return np.array(
+        [
+            [1.0 - b * (y * y + z * z), bxy - az, bxz + ay],
+            [bxy + az, 1.0 - b * (x * x + z * z), byz - ax],
+            [bxz - ay, byz + ax, 1.0 - b * (x * x + y * y)],
+        ]
+    )
 
 
 def vector_from_rotation(R: np.ndarray) -> np.ndarray:

@@ -29,8 +29,13 @@ add_prior(A, g, precision, residual, jacobian=None) -> A, g with the stabilisati
 prior_cost(precision, residual)        -> (...) 0.5 * sum(P * rp^2)
 solve_damped(A, g, lam)                -> h (..., P)
 next_lambda(lam, accepted)             -> lam lowered where accepted, raised elsewhere
+solve_spd(A, b)                        -> x (..., P, K) for symmetric positive definite A
+scaled_inverse(A)                      -> A^-1 (..., P, P) and its condition number (...)
 scaled_condition_number(A)             -> (...) condition number of A after Jacobi scaling
 covariance(A, residual_variance)       -> (..., P, P) residual_variance * A^-1
+
+A status "ill_conditioned" means ``scaled_condition_number(A) > ILL_CONDITIONED``; the inverse
+and covariance are then all inf (the features leave some combination of parameters free).
 """
 from __future__ import annotations
 
@@ -48,6 +53,8 @@ __all__ = [
     "prior_cost",
     "solve_damped",
     "next_lambda",
+    "solve_spd",
+    "scaled_inverse",
     "scaled_condition_number",
     "covariance",
 ]
@@ -66,6 +73,7 @@ LAMBDA_DOWN = 0.1
 ILL_CONDITIONED = 1e12
 # Relative floor of the damping diagonal, so a parameter no residual sees is still damped.
 _DIAGONAL_FLOOR = 1e-9
+_TINY = 1e-300
 
 # Tukey's biweight at 4.685 sigma and Huber at 1.345 sigma are 95% efficient on Gaussian noise;
 # ``scale`` is the threshold itself in pixels, so callers pick it directly.
@@ -115,8 +123,9 @@ def robust_cost(residuals, kind, scale):
 
 def normal_equations(J, r, weights=None):
     """J: (..., K, P), r: (..., K), weights: (..., K) or None -> A = J^T W J, g = J^T W r."""
-    Jw = J if weights is None else J * weights[..., :, None]
-    JwT = np.swapaxes(Jw, -1, -2)
+    JwT = (J if weights is None else J * weights[..., :, None]).swapaxes(-1, -2)
+    if r.ndim == 1:
+        return JwT @ J, JwT @ r
     return JwT @ J, (JwT @ r[..., :, None])[..., 0]
 
 
@@ -148,17 +157,30 @@ def solve_damped(A, g, lam):
     """Levenberg-Marquardt step: solve ``(A + lam * D) h = -g`` with ``D = diag(A)`` floored.
 
     A: (..., P, P) symmetric positive semi-definite; g: (..., P); lam: scalar or (...) > 0.
-    The floor (1e-9 of the largest diagonal entry, or 1 when A is zero) makes the system positive
-    definite for any lam > 0, so a rank-deficient problem still yields a bounded step; detect rank
-    deficiency with ``scaled_condition_number``.
+    The floor (1e-9 of the largest diagonal entry, and above zero when A is zero) makes the
+    system positive definite for any lam > 0, so a rank-deficient problem still yields a bounded
+    step; detect rank deficiency with ``scaled_condition_number``.
     """
-    P = A.shape[-1]
-    diag = A[..., np.arange(P), np.arange(P)]
-    top = np.max(diag, axis=-1, keepdims=True)
-    floor = np.where(top > 0.0, _DIAGONAL_FLOOR * top, 1.0)
-    damped = A.copy()
-    damped[..., np.arange(P), np.arange(P)] += np.asarray(lam, dtype=float)[..., None] * np.maximum(diag, floor)
-    return np.linalg.solve(damped, -g[..., :, None])[..., 0]
+    if A.ndim == 2:
+        # One system: the same arithmetic in fewer numpy calls (fit_pose runs this every iteration).
+        diag = A.diagonal()
+        damped = A.copy()
+        damped.flat[:: len(diag) + 1] += np.maximum(diag, _DIAGONAL_FLOOR * diag.max() + _TINY) * lam
+        return np.linalg.solve(damped, -g)
+    diag = np.diagonal(A, axis1=-2, axis2=-1)
+    damping = np.maximum(diag, _DIAGONAL_FLOOR * diag.max(axis=-1, keepdims=True) + _TINY)
+    damping = damping * np.asarray(lam, dtype=float)[..., None]
+    damped = A + damping[..., None] * _identity(A.shape[-1])
+    return solve_spd(damped, -g[..., :, None])[..., 0]
+
+
+_IDENTITIES = {}
+
+
+def _identity(P):
+    if P not in _IDENTITIES:
+        _IDENTITIES[P] = np.eye(P)
+    return _IDENTITIES[P]
 
 
 def next_lambda(lam, accepted):
@@ -166,28 +188,69 @@ def next_lambda(lam, accepted):
     return np.where(accepted, np.maximum(lam * LAMBDA_DOWN, LAMBDA_MIN), lam * LAMBDA_UP)
 
 
-def scaled_condition_number(A):
-    """(..., P, P) -> (...): 2-norm condition number of ``S A S`` with ``S = diag(A)^-1/2``.
+# From this many systems on, elimination vectorised over the batch beats LAPACK's per-matrix calls
+# (for 6 x 6 systems about twice as fast at a thousand).
+_MANY_SYSTEMS = 16
+
+
+def solve_spd(A, b):
+    """Solve ``A x = b`` for symmetric positive definite A (..., P, P) and b (..., P, K).
+
+    A few systems go to LAPACK; many go through Gaussian elimination vectorised over the batch,
+    without pivoting, which positive definite matrices do not need. A singular system yields
+    non-finite entries, never an exception.
+    """
+    if A.ndim == 2 or int(np.prod(A.shape[:-2])) < _MANY_SYSTEMS:
+        try:
+            return np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:
+            pass
+    return _eliminate(A, b)
+
+
+def _eliminate(A, b):
+    lead, P, K = A.shape[:-2], A.shape[-1], b.shape[-1]
+    # Batch last, so every operation runs along contiguous rows of systems.
+    M = np.concatenate([A, np.broadcast_to(b, lead + (P, K))], axis=-1).reshape(-1, P, P + K).transpose(1, 2, 0).copy()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for k in range(P):
+            M[k, k:] /= M[k, k].copy()
+            M[k + 1 :, k:] -= M[k + 1 :, k, None] * M[k, None, k:]
+        for k in range(P - 1, 0, -1):
+            M[:k, P:] -= M[:k, k, None] * M[k, None, P:]
+    return M[:, P:].transpose(2, 0, 1).reshape(lead + (P, K))
+
+
+def scaled_inverse(A):
+    """(..., P, P) -> (A^-1 (..., P, P), condition number (...)), both via ``S A S``, ``S = diag(A)^-1/2``.
 
     The scaling removes the units (radians against metres against pixels of focal length), so
-    the number measures how well the features determine the parameters. A parameter that no
-    residual or prior sees (zero diagonal), or an exactly singular A, gives inf.
+    the condition number (1-norm, of ``S A S``) measures how well the features determine the
+    parameters. A parameter that no residual or prior sees (zero diagonal), or a singular A,
+    gives inf; where the number exceeds ILL_CONDITIONED the inverse is all inf.
     """
     P = A.shape[-1]
-    diag = A[..., np.arange(P), np.arange(P)]
-    seen = np.all(diag > 0.0, axis=-1)
+    diag = np.diagonal(A, axis1=-2, axis2=-1)
+    seen = (diag > 0.0).all(axis=-1)
     s = 1.0 / np.sqrt(np.where(diag > 0.0, diag, 1.0))
-    eig = np.linalg.eigvalsh(A * s[..., :, None] * s[..., None, :])
-    low, high = eig[..., 0], eig[..., -1]
-    with np.errstate(divide="ignore"):
-        cond = np.where(low > 0.0, high / np.where(low > 0.0, low, 1.0), np.inf)
-    return np.where(seen, cond, np.inf)
+    ss = s[..., :, None] * s[..., None, :]
+    scaled = A * ss
+    scaled_inv = solve_spd(scaled, np.broadcast_to(_identity(P), scaled.shape))
+    cond = np.abs(scaled).sum(axis=-2).max(axis=-1) * np.abs(scaled_inv).sum(axis=-2).max(axis=-1)
+    cond = np.where(seen & np.isfinite(cond), cond, np.inf)
+    inverse = np.where((cond <= ILL_CONDITIONED)[..., None, None], scaled_inv * ss, np.inf)
+    return inverse, cond
+
+
+def scaled_condition_number(A):
+    """(..., P, P) -> (...): the condition number of ``scaled_inverse``."""
+    return scaled_inverse(A)[1]
 
 
 def covariance(A, residual_variance):
-    """Parameter covariance ``residual_variance * A^-1`` for a well-conditioned A (..., P, P).
+    """Parameter covariance ``residual_variance * A^-1`` (..., P, P); all inf where A is ill-conditioned.
 
     residual_variance: scalar or (...), e.g. the weighted sum of squared residuals over the
-    degrees of freedom. Call only where ``scaled_condition_number(A) <= ILL_CONDITIONED``.
+    degrees of freedom.
     """
-    return np.asarray(residual_variance, dtype=float)[..., None, None] * np.linalg.inv(A)
+    return np.asarray(residual_variance, dtype=float)[..., None, None] * scaled_inverse(A)[0]

@@ -1,0 +1,923 @@
+"""Rigid fit of one part (a bone): Lowe's projection-parameter fit from point and line matches.
+
+The seed paper (Lao & Pan 1999, sections 1.1, 1.2, 2.1) applies Lowe's Newton iteration: the
+correction ``h`` of the pose parameters solves ``J h = -r`` in the least-squares sense, the pose
+moves by ``h``, repeat. Here the iteration is Levenberg-Marquardt with Lowe's 1991 stabilisation
+(``lsq``), optionally robust (iteratively reweighted).
+
+Parameters and their order (``FitResult.parameters``, the covariance's axes):
+
+- ``projection="perspective"`` (default): exact pinhole, ``u = f (x + tx) / (z + tz) + cx`` with
+  ``(x, y, z) = R p``. Parameters ``(tx, ty, tz, phi_x, phi_y, phi_z[, f])``.
+- ``projection="paper"``: the paper's Eq. 3-4, ``u = f x / (z + Dz) + Dx``, with Table 2's
+  derivatives (which are exact for this model). Parameters ``(Dx, Dy, Dz, phi_x, phi_y, phi_z[, f])``;
+  ``Dx, Dy`` in pixels (they include the principal point). The result is converted to a pinhole
+  pose with the same ``R`` and ``t = ((Dx - cx) Dz / f, (Dy - cy) Dz / f, Dz)``: the pinhole pose
+  that puts the model origin where the paper model puts it (image position and depth). The two
+  models agree exactly only for points at the origin's depth (``z = 0``) or on the optical axis;
+  elsewhere the paper model shifts a point by ``f tx z / (Dz (z + Dz))`` pixels, and the fitted
+  rotation absorbs that (``tests/solver/test_rigid.py`` measures the bias on off-axis parts).
+
+``phi`` are small rotations about the camera axes through the model origin, applied as
+``R <- rotation_from_vector(phi) @ R`` (the paper's Table 1), so ``d (R p) / d phi = -skew(R p)``.
+
+Residuals (pixels, predicted minus measured), in this order: each point's ``(du, dv)``, then for
+each line the signed distances of the image segment's two endpoints from the infinite line through
+the projected model segment (normal form, differentiated exactly through the normal), so an image
+segment may be any visible stretch of the model segment.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import lsq
+from .geometry import Camera, Pose, line_distances, rotation_from_vector, vector_from_rotation
+from .validation import as_finite_array
+
+__all__ = [
+    "PROJECTIONS",
+    "STATUSES",
+    "DEFAULT_ROBUST_SCALE_PX",
+    "PosePrior",
+    "FitResult",
+    "BatchFitResult",
+    "fit_pose",
+    "fit_pose_batch",
+    "feature_residuals",
+]
+
+PROJECTIONS = ("perspective", "paper")
+STATUSES = ("converged", "max_iterations", "diverged", "ill_conditioned")
+_CONVERGED, _MAX_ITERATIONS, _DIVERGED, _ILL_CONDITIONED, _BAD_START = range(5)
+# A start behind the camera is reported as "diverged": there is no fit to speak of.
+_STATUS_NAMES = STATUSES + ("diverged",)
+
+# Tukey's biweight at 4.685 and Huber at 1.345 noise sigmas are 95 % efficient on Gaussian noise;
+# a bare kind assumes 1 px image noise.
+DEFAULT_ROBUST_SCALE_PX = {"huber": 1.345, "tukey": 4.685}
+
+# A step below this (radians; translation relative to the part's distance; focal relative) ends
+# the iteration: noise-free fits then land within ~1e-12 of the truth.
+_STEP_TOLERANCE = 1e-10
+# A step that promises less than this relative decrease of the objective is the last one: the
+# pose is then within ~1e-5 standard deviations of the minimum before the step, and the step
+# (Gauss-Newton, lightly damped) moves it closer.
+_DECREASE_TOLERANCE = 1e-10
+
+
+@dataclass(frozen=True)
+class PosePrior:
+    """Lowe's stabilisation (1991, section 5): pull each pose parameter towards a target.
+
+    sigma_rotation_rad: scalar or (3,), about the camera x, y, z axes; sigma_translation: scalar
+    or (3,), model units along camera x, y, z; sigma_focal_px: scalar (only with solve_focal).
+    ``np.inf`` (the default) leaves a parameter free. Targets ``rotation`` (3, 3), ``translation``
+    (3,) and ``focal_px`` default to the initial pose and the camera's focal length (pass the
+    previous frame's pose as the initial pose to stabilise towards it). With ``fit_pose_batch``
+    every field may carry the leading batch axis.
+
+    A stabilisation row weighted ``1 / sigma`` counts against image residuals of unit weight per
+    pixel: ``sigma_translation=0.01`` makes one centimetre of translation (model in metres) cost
+    as much as a 1 px residual. The rotation rows use the rotation vector of
+    ``R @ rotation.T`` (camera axes), whose gradient is exact for an isotropic sigma. With
+    ``projection="paper"`` the translation rows act on ``t`` converted from ``(Dx, Dy, Dz)`` as the
+    module docstring says, with exact derivatives. Each finite sigma counts as one equation, so a
+    part is solvable from fewer image equations than unknowns.
+    """
+
+    sigma_rotation_rad: object = np.inf
+    sigma_translation: object = np.inf
+    sigma_focal_px: object = np.inf
+    rotation: object = None
+    translation: object = None
+    focal_px: object = None
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """The outcome of ``fit_pose``.
+
+    pose: the fitted model -> camera Pose; camera: the input camera, with the refined focal length
+    when solve_focal; status: one of STATUSES, explained in message; iterations: linear solves
+    (accepted and rejected steps); rms_px: root mean square residual over the features, weighted
+    by the feature weights (outliers included); residuals_px: (2N + 2M,) in the module's order;
+    covariance: (P, P) over ``parameters``, ``inv(J^T W J / s^2 + prior)`` with ``s^2`` the
+    weighted residual variance (1 px^2 when there are no more equations than unknowns), all inf
+    when the features do not determine the pose; condition_number: of the Jacobi-scaled normal
+    matrix at the solution. When the initial pose already puts the part behind the camera,
+    status is "diverged" and residuals, rms and condition number are NaN.
+    """
+
+    pose: Pose
+    camera: Camera
+    status: str
+    message: str
+    iterations: int
+    rms_px: float
+    residuals_px: np.ndarray
+    covariance: np.ndarray
+    condition_number: float
+    projection: str
+    n_points: int
+
+    @property
+    def point_residuals_px(self) -> np.ndarray:
+        """(N, 2) predicted minus measured image points."""
+        return self.residuals_px[: 2 * self.n_points].reshape(-1, 2)
+
+    @property
+    def line_residuals_px(self) -> np.ndarray:
+        """(M, 2) signed distances of each image segment's endpoints from its projected model line."""
+        return self.residuals_px[2 * self.n_points :].reshape(-1, 2)
+
+    @property
+    def parameters(self) -> tuple:
+        return _parameter_names(self.projection, self.covariance.shape[-1] == 7)
+
+
+@dataclass(frozen=True)
+class BatchFitResult:
+    """The outcome of ``fit_pose_batch``: FitResult's fields with a leading batch axis B.
+
+    pose: Pose with R (B, 3, 3), t (B, 3); focal_px: (B,); status: (B,) strings; iterations,
+    rms_px, condition_number: (B,); residuals_px: (B, 2N + 2M), zero for masked features;
+    covariance: (B, P, P). ``result[i]`` is problem i as a FitResult, ``result.messages`` the
+    messages (formatted on demand, so a large batch pays nothing for them).
+    """
+
+    pose: Pose
+    camera: Camera
+    focal_px: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    rms_px: np.ndarray
+    residuals_px: np.ndarray
+    covariance: np.ndarray
+    condition_number: np.ndarray
+    projection: str
+    n_points: int
+    _codes: np.ndarray
+    _behind: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+    @property
+    def messages(self) -> list:
+        return [self._message(i) for i in range(len(self))]
+
+    def _message(self, i: int) -> str:
+        return _message(
+            int(self._codes[i]), int(self.iterations[i]), float(self.rms_px[i]), float(self.condition_number[i]), self._behind[i]
+        )
+
+    def __getitem__(self, i: int) -> FitResult:
+        return FitResult(
+            pose=Pose(self.pose.R[i], self.pose.t[i]),
+            camera=self.camera.with_focal(self.focal_px[i]) if self.covariance.shape[-1] == 7 else self.camera,
+            status=str(self.status[i]),
+            message=self._message(i),
+            iterations=int(self.iterations[i]),
+            rms_px=float(self.rms_px[i]),
+            residuals_px=self.residuals_px[i],
+            covariance=self.covariance[i],
+            condition_number=float(self.condition_number[i]),
+            projection=self.projection,
+            n_points=self.n_points,
+        )
+
+    @property
+    def parameters(self) -> tuple:
+        return _parameter_names(self.projection, self.covariance.shape[-1] == 7)
+
+
+def _parameter_names(projection: str, with_focal: bool) -> tuple:
+    position = ("tx", "ty", "tz") if projection == "perspective" else ("Dx", "Dy", "Dz")
+    return position + ("phi_x", "phi_y", "phi_z") + (("focal_px",) if with_focal else ())
+
+
+def _message(code, iterations, rms, cond, behind) -> str:
+    if code == _BAD_START:
+        count, total = behind
+        if count:
+            return (
+                f"the initial pose puts {count} of {total} model points (points and segment endpoints) behind the "
+                "camera (depth <= 0): give an initial pose with the whole part in front of the camera"
+            )
+        return (
+            "at the initial pose a model segment projects to a single point (it points at the camera) or the "
+            "focal length is not positive: give another initial pose"
+        )
+    if code == _ILL_CONDITIONED:
+        return (
+            f"the features do not determine the pose: condition number {cond:.3g} > {lsq.ILL_CONDITIONED:.0e} "
+            "(points or lines nearly collinear, or focal length from a shallow part); add features or a prior"
+        )
+    fit = f"rms {rms:.3g} px, condition number {cond:.3g}"
+    if code == _CONVERGED:
+        return f"converged in {iterations} iterations, {fit}"
+    if code == _MAX_ITERATIONS:
+        return f"stopped after {iterations} iterations before the step fell below {_STEP_TOLERANCE:g}, {fit}"
+    return (
+        f"no step lowers the error any more (damping above {lsq.LAMBDA_MAX:.0e}) after {iterations} iterations, "
+        f"{fit}: the initial pose is probably too far off"
+    )
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """What every problem of one call shares."""
+
+    projection: str
+    principal: np.ndarray
+    n_points: int
+    n_lines: int
+    n_params: int
+    kinds: tuple
+    robust_scale: float
+    has_prior: bool
+    has_mask: bool
+
+
+def _parse_robust(robust):
+    if robust is None:
+        return (None,), 1.0
+    kind, scale = (robust, DEFAULT_ROBUST_SCALE_PX.get(robust)) if isinstance(robust, str) else tuple(robust)
+    if kind not in ("huber", "tukey"):
+        raise ValueError(f"robust must be None, 'huber', 'tukey' or (kind, scale_px), got {robust!r}")
+    scale = float(scale)
+    if not np.isfinite(scale) or scale <= 0.0:
+        raise ValueError(f"robust scale must be a positive number of pixels, got {scale!r}")
+    # Tukey gives zero weight beyond its scale, so from a poor start it would ignore every feature:
+    # converge under Huber (every feature pulls, outliers with bounded force) and then switch.
+    return (("huber", "tukey") if kind == "tukey" else ("huber",)), scale
+
+
+def _by_phase(setup, function, r, phase):
+    kinds, scale = setup.kinds, setup.robust_scale
+    if len(kinds) == 1:
+        return function(r, kinds[0], scale)
+    return np.where((phase == 1)[..., None], function(r, kinds[1], scale), function(r, kinds[0], scale))
+
+
+def _robust_weights(setup, r, phase):
+    """IRLS weights (B, K) for each problem's phase, None for plain least squares."""
+    return None if setup.kinds[0] is None else _by_phase(setup, lsq.robust_weights, r, phase)
+
+
+def _robust_rho(setup, r, phase):
+    return 0.5 * r * r if setup.kinds[0] is None else _by_phase(setup, lsq.robust_cost, r, phase)
+
+
+def _translation_from_paper(D, f, principal):
+    """Paper parameters (Dx, Dy, Dz) -> pinhole t (module docstring) and d t / d (D, f)."""
+    Dz = D[..., 2]
+    offset = D[..., :2] - principal
+    t = np.concatenate([offset * (Dz / f)[..., None], Dz[..., None]], axis=-1)
+    jac = np.zeros(D.shape[:-1] + (3, 4))
+    jac[..., 0, 0] = jac[..., 1, 1] = Dz / f
+    jac[..., :2, 2] = offset / f[..., None]
+    jac[..., 2, 2] = 1.0
+    jac[..., :2, 3] = -offset * (Dz / (f * f))[..., None]
+    return t, jac
+
+
+def _paper_from_translation(t, f, principal):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv0 = f[..., None] * t[..., :2] / t[..., 2:3] + principal
+    return np.concatenate([uv0, t[..., 2:3]], axis=-1)
+
+
+def _motion_basis():
+    """(3, 18) C and (3, 6) T0 with ``(Y @ C).reshape(3, 6) + T0 = [I | -skew(Y)]``."""
+    C = np.zeros((3, 3, 6))
+    for k, i, j, sign in ((2, 0, 4, 1), (1, 0, 5, -1), (2, 1, 3, -1), (0, 1, 5, 1), (1, 2, 3, 1), (0, 2, 4, -1)):
+        C[k, i, j] = sign
+    return C.reshape(3, 18), np.eye(3, 6)
+
+
+_MOTION, _MOTION_POSITION = _motion_basis()
+_IMAGE_SHIFT = np.eye(2)
+_DEPTH_ONLY = np.array([0.0, 0.0, 1.0])
+
+
+def _image_jacobian(Y, xy, a, perspective, P):
+    """d uv / d (position, phi[, f]) for every point: (..., N, 2, P).
+
+    One formula, ``d uv / d X_cam = a [[1, 0, -x/z], [0, 1, -y/z]]`` times
+    ``d X_cam / d (position, phi) = [I | -skew(R p)]`` (the paper's Table 1), in two layouts: for
+    one problem a few operations on whole (N, 2, 6) blocks, since each numpy call costs more
+    than its arithmetic; for a batch one operation per entry along all points of all problems,
+    since numpy is slow along tiny trailing axes. For the paper model du/dDx = 1 (Table 2).
+    """
+    if Y.ndim == 2:
+        T = (Y @ _MOTION).reshape(-1, 3, 6) + _MOTION_POSITION
+        G = a[:, :, None] * (T[:, :2] - xy[:, :, None] * T[:, 2:3])
+        if not perspective:
+            G[..., :2] = _IMAGE_SHIFT
+        return np.concatenate([G, xy[..., None]], axis=-1) if P == 7 else G
+    Yx, Yy, Yz = Y[..., 0], Y[..., 1], Y[..., 2]
+    xn, yn, a = xy[..., 0], xy[..., 1], a[..., 0]
+    axn, ayn, aYz = a * xn, a * yn, a * Yz
+    G = np.empty(Y.shape[:-1] + (2, P))
+    G[..., 0, 0] = G[..., 1, 1] = a if perspective else 1.0
+    G[..., 0, 1] = G[..., 1, 0] = 0.0
+    G[..., 0, 2] = -axn
+    G[..., 1, 2] = -ayn
+    G[..., 0, 3] = -axn * Yy
+    G[..., 1, 3] = -(aYz + ayn * Yy)
+    G[..., 0, 4] = aYz + axn * Yx
+    G[..., 1, 4] = ayn * Yx
+    G[..., 0, 5] = -a * Yy
+    G[..., 1, 5] = a * Yx
+    if P == 7:
+        G[..., 0, 6] = xn
+        G[..., 1, 6] = yn
+    return G
+
+
+def _evaluate(setup, data, R, p, f):
+    """Residuals (..., K), Jacobian (..., K, P) and whether the state is usable (...).
+
+    Leading axes: () for one problem, (B,) for a batch; data arrays carry the same leading axes.
+    """
+    n, P = setup.n_points, setup.n_params
+    lead = R.shape[:-2]
+    perspective = setup.projection == "perspective"
+    Y = data["X"] @ R.swapaxes(-1, -2)
+    # The paper model moves the depth by Dz but shifts the image by Dx, Dy (Eq. 4).
+    Xc = Y + (p[..., None, :] if perspective else p[..., None, :] * _DEPTH_ONLY)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_depth = 1.0 / Xc[..., 2:3]
+        xy = Xc[..., :2] * inv_depth
+        uv = f[..., None, None] * xy + (setup.principal if perspective else p[..., None, :2])
+        G = _image_jacobian(Y, xy, f[..., None, None] * inv_depth, perspective, P)
+        if setup.n_lines:
+            Ga, Gb = G[..., n::2, :, :], G[..., n + 1 :: 2, :, :]
+            dist, dda, ddb = line_distances(uv[..., n::2, :], uv[..., n + 1 :: 2, :], data["q"], jacobian=True)
+            Jl = (
+                dda[..., 0:1] * Ga[..., None, 0, :]
+                + dda[..., 1:2] * Ga[..., None, 1, :]
+                + ddb[..., 0:1] * Gb[..., None, 0, :]
+                + ddb[..., 1:2] * Gb[..., None, 1, :]
+            ).reshape(lead + (-1, P))
+            if n:
+                r = np.concatenate([(uv[..., :n, :] - data["uv"]).reshape(lead + (2 * n,)), dist.reshape(lead + (-1,))], axis=-1)
+                J = np.concatenate([G[..., :n, :, :].reshape(lead + (2 * n, P)), Jl], axis=-2)
+            else:
+                r, J = dist.reshape(lead + (-1,)), Jl
+        else:
+            r, J = (uv - data["uv"]).reshape(lead + (2 * n,)), G.reshape(lead + (2 * n, P))
+    in_front = Xc[..., 2] > 0.0
+    if setup.has_mask:
+        # Masked (padding) features may hold anything, even zero-length segments behind the camera.
+        in_front |= ~data["point_mask"]
+        r = np.where(data["mask"], r, 0.0)
+        J = np.where(data["mask"][..., None], J, 0.0)
+    valid = in_front.all(axis=-1) & (f > 0.0)
+    if setup.n_lines:
+        # A model segment seen end-on projects to a point: its line, and the distances, vanish.
+        valid &= np.isfinite(r).all(axis=-1)
+    return r, J, valid
+
+
+def _prior_terms(setup, data, R, p, f):
+    """Stabilisation residuals (..., P), current minus target, and their Jacobian (..., P, P) or None."""
+    rotation = vector_from_rotation(R @ data["R_target"].swapaxes(-1, -2))
+    if setup.projection == "perspective":
+        t, jac = p, None
+    else:
+        t, dt = _translation_from_paper(p, f, setup.principal)
+        jac = np.broadcast_to(np.eye(setup.n_params), R.shape[:-2] + (setup.n_params, setup.n_params)).copy()
+        jac[..., :3, :3] = dt[..., :3]
+        if setup.n_params == 7:
+            jac[..., :3, 6] = dt[..., 3]
+    parts = [t - data["t_target"], rotation]
+    if setup.n_params == 7:
+        parts.append((f - data["f_target"])[..., None])
+    return np.concatenate(parts, axis=-1), jac
+
+
+def _objective(setup, data, r, phase, prior_residual):
+    if setup.kinds[0] is None and data["w"] is None:
+        cost = 0.5 * _dot(r, r)
+    else:
+        rho = _robust_rho(setup, r, phase)
+        cost = (rho if data["w"] is None else rho * data["w"]).sum(axis=-1)
+    if setup.has_prior:
+        cost = cost + lsq.prior_cost(data["precision"], prior_residual)
+    return cost
+
+
+def _retract(R, p, f, h):
+    R = rotation_from_vector(h[..., 3:6]) @ R
+    return R, p + h[..., :3], (f + h[..., 6] if h.shape[-1] == 7 else f)
+
+
+def _stopping(g, h, inv_scale, cost, lam):
+    """(small, flat) for step h, both only while the damping is light (heavy damping shrinks every
+    step). small: the step is below the tolerance, so the fit is done without taking it. flat:
+    the Gauss-Newton model promises a decrease (-g.h / 2 for a lightly damped step) below what
+    comparing two objectives resolves (their roundoff is ~1e-13 px on pixel coordinates), so the
+    step is taken unverified and the fit is done."""
+    light = lam <= lsq.LAMBDA_INITIAL
+    small = light & (np.abs(h * inv_scale).max(axis=-1) <= _STEP_TOLERANCE)
+    flat = light & (-0.5 * _dot(g, h) <= _DECREASE_TOLERANCE * cost)
+    return small, flat
+
+
+def _dot(a, b):
+    """Row-wise dot product over the last axis: one call for one problem."""
+    return a @ b if a.ndim == 1 else (a * b).sum(axis=-1)
+
+
+_STATE = ("R", "p", "f", "r", "J", "rp", "Jp", "phase")
+
+
+def _combined_weights(feature_w, robust_w):
+    if feature_w is None:
+        return robust_w
+    return feature_w if robust_w is None else feature_w * robust_w
+
+
+def _iterate(setup, data, R, p, f, max_iterations):
+    """Levenberg-Marquardt over all problems at once; finished problems leave the working set.
+
+    Returns the final state per problem (``_STATE`` keys, residuals and Jacobians included),
+    iterations, status codes and, for starts behind the camera, (points behind, points) counts.
+    """
+    B = len(R)
+    r, J, valid = _evaluate(setup, data, R, p, f)
+    rp, Jp = _prior_terms(setup, data, R, p, f) if setup.has_prior else (None, None)
+    work = dict(data, R=R, p=p, f=f, r=r, J=J, rp=rp, Jp=Jp, phase=np.zeros(B, dtype=int))
+    work["index"] = np.arange(B)
+    work["lam"] = np.full(B, lsq.LAMBDA_INITIAL)
+    work["cost"] = _objective(setup, work, r, work["phase"], rp)
+    out = {key: None if work[key] is None else work[key].copy() for key in _STATE}
+    out["iterations"] = np.zeros(B, dtype=int)
+    codes = np.where(valid, _MAX_ITERATIONS, _BAD_START)
+    behind = np.zeros((B, 2), dtype=int)
+    if not valid.all():
+        depth = (data["X"] @ R[:, 2, :, None])[..., 0] + p[:, None, 2]
+        used = data["point_mask"] if setup.has_mask else np.ones(depth.shape, dtype=bool)
+        behind[:, 0] = np.sum((depth <= 0.0) & used, axis=-1)
+        behind[:, 1] = np.sum(used, axis=-1)
+        work = _take(work, valid)
+    two_phase = len(setup.kinds) == 2
+    iteration = 0
+    while iteration < max_iterations and len(work["index"]):
+        iteration += 1
+        R, p, f, r, lam = work["R"], work["p"], work["f"], work["r"], work["lam"]
+        robust_w = _robust_weights(setup, r, work["phase"])
+        A, g = lsq.normal_equations(work["J"], r, _combined_weights(work["w"], robust_w))
+        if setup.has_prior:
+            A, g = lsq.add_prior(A, g, work["precision"], work["rp"], work["Jp"])
+        h = lsq.solve_damped(A, g, lam)
+        small, flat = _stopping(g, h, work["inv_scale"], work["cost"], lam)
+        converged = small
+        diverged = None
+        if not small.all():
+            R_t, p_t, f_t = _retract(R, p, f, h)
+            r_t, J_t, valid_t = _evaluate(setup, work, R_t, p_t, f_t)
+            rp_t, Jp_t = _prior_terms(setup, work, R_t, p_t, f_t) if setup.has_prior else (None, None)
+            cost_t = _objective(setup, work, r_t, work["phase"], rp_t)
+            # Ties count as progress; an unusable trial (behind the camera, NaN) compares False.
+            accept = valid_t & (flat | (cost_t <= work["cost"])) & ~small
+            converged = small | (flat & accept)
+            trial = {"R": R_t, "p": p_t, "f": f_t, "r": r_t, "J": J_t, "rp": rp_t, "Jp": Jp_t, "cost": cost_t}
+            if accept.all():
+                work.update((key, new) for key, new in trial.items() if new is not None)
+                work["lam"] = np.maximum(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
+            else:
+                if accept.any():
+                    for key, new in trial.items():
+                        if new is not None:
+                            work[key] = np.where(accept.reshape(accept.shape + (1,) * (new.ndim - 1)), new, work[key])
+                work["lam"] = lsq.next_lambda(lam, accept)
+                diverged = ~converged & (work["lam"] > lsq.LAMBDA_MAX)
+        all_converged = converged.all()
+        if two_phase:
+            switch = converged & (work["phase"] == 0)
+            if switch.any():
+                work["phase"] = work["phase"] + switch
+                work["lam"] = np.where(switch, lsq.LAMBDA_INITIAL, work["lam"])
+                work["cost"] = _objective(setup, work, work["r"], work["phase"], work["rp"])
+                converged = converged & ~switch
+                all_converged = converged.all()
+        if all_converged:
+            codes[work["index"]] = _CONVERGED
+            break
+        done = converged if diverged is None else converged | diverged
+        if done.any():
+            _store(out, work, done, iteration)
+            codes[work["index"][done]] = np.where(converged[done], _CONVERGED, _DIVERGED)
+            work = _take(work, ~done)
+    _store(out, work, np.ones(len(work["index"]), dtype=bool), iteration)
+    return out, codes, behind
+
+
+def _iterate_single(setup, data, R, p, f, max_iterations):
+    """``_iterate`` for one problem (leading shape ()), in plain control flow: the lean path of
+    ``fit_pose`` and the reference that ``fit_pose_batch`` must reproduce. Returns the same
+    per-problem values as ``_iterate``, with a batch axis of one."""
+    r, J, valid = _evaluate(setup, data, R, p, f)
+    rp, Jp = _prior_terms(setup, data, R, p, f) if setup.has_prior else (None, None)
+    phase, last_phase = 0, len(setup.kinds) - 1
+    code, iteration = (_MAX_ITERATIONS if valid else _BAD_START), 0
+    if valid:
+        cost = float(_objective(setup, data, r, phase, rp))
+        lam = lsq.LAMBDA_INITIAL
+        while iteration < max_iterations:
+            iteration += 1
+            A, g = lsq.normal_equations(J, r, _combined_weights(data["w"], _robust_weights(setup, r, phase)))
+            if setup.has_prior:
+                A, g = lsq.add_prior(A, g, data["precision"], rp, Jp)
+            h = lsq.solve_damped(A, g, lam)
+            small, flat = _stopping(g, h, data["inv_scale"], cost, lam)
+            if not small:
+                R_t, p_t, f_t = _retract(R, p, f, h)
+                r_t, J_t, valid_t = _evaluate(setup, data, R_t, p_t, f_t)
+                rp_t, Jp_t = _prior_terms(setup, data, R_t, p_t, f_t) if setup.has_prior else (None, None)
+                cost_t = float(_objective(setup, data, r_t, phase, rp_t)) if valid_t else np.inf
+                if valid_t and (flat or cost_t <= cost):
+                    R, p, f, r, J, rp, Jp, cost = R_t, p_t, f_t, r_t, J_t, rp_t, Jp_t, cost_t
+                    lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
+                else:
+                    flat = False
+                    lam *= lsq.LAMBDA_UP
+                    if lam > lsq.LAMBDA_MAX:
+                        code = _DIVERGED
+                        break
+            if small or flat:
+                if phase == last_phase:
+                    code = _CONVERGED
+                    break
+                phase, lam = phase + 1, lsq.LAMBDA_INITIAL
+                cost = float(_objective(setup, data, r, phase, rp))
+    state = {"R": R, "p": p, "f": f, "r": r, "J": J, "rp": rp, "Jp": Jp, "phase": np.array(phase)}
+    state = {key: None if value is None else value[None] for key, value in state.items()}
+    state["iterations"] = np.array([iteration])
+    behind = np.zeros((1, 2), dtype=int)
+    if not valid:
+        used = data["point_mask"] if setup.has_mask else np.ones(len(data["X"]), dtype=bool)
+        behind[0] = int(((data["X"] @ R[2] + p[2] <= 0.0) & used).sum()), int(used.sum())
+    return state, np.array([code]), behind
+
+
+def _store(out, work, which, iteration):
+    index = work["index"][which]
+    for key in _STATE:
+        if out[key] is not None:
+            out[key][index] = work[key][which]
+    out["iterations"][index] = iteration
+
+
+def _take(work, keep):
+    return {key: (None if value is None else value[keep]) for key, value in work.items()}
+
+
+def _finish(setup, data, state, codes, behind):
+    """Conditioning and covariance at the solution, the statuses they imply, the result."""
+    R, p, f, r, J = state["R"], state["p"], state["f"], state["r"], state["J"]
+    B, P = len(R), setup.n_params
+    robust_w = _robust_weights(setup, r, state["phase"])
+    w = data["w"]
+    weights = _combined_weights(w, robust_w)
+    A, _ = lsq.normal_equations(J, r, weights)
+    if weights is None:
+        sq, equations = r * r, r.shape[-1]
+    else:
+        sq, equations = weights * r * r, (weights > 0.0).sum(axis=-1)
+    dof = equations - P
+    variance = np.where(dof > 0, sq.sum(axis=-1) / np.maximum(dof, 1), 1.0)
+    A = A / variance[:, None, None]
+    if setup.has_prior:
+        A, _ = lsq.add_prior(A, np.zeros((B, P)), data["precision"], state["rp"], state["Jp"])
+    bad_start = codes == _BAD_START
+    if bad_start.any():
+        A = np.where(bad_start[:, None, None], np.eye(P), A)
+    covariance, cond = lsq.scaled_inverse(A)
+    codes = np.where(~bad_start & ~(cond <= lsq.ILL_CONDITIONED), _ILL_CONDITIONED, codes)
+    if w is None:
+        rms = np.sqrt((r * r).mean(axis=-1))
+    else:
+        rms = np.sqrt((w * r * r).sum(axis=-1) / w.sum(axis=-1))
+    t = p if setup.projection == "perspective" else _translation_from_paper(p, f, setup.principal)[0]
+    if bad_start.any():
+        r = np.where(bad_start[:, None], np.nan, r)
+        rms = np.where(bad_start, np.nan, rms)
+        cond = np.where(bad_start, np.nan, cond)
+        t = np.where(bad_start[:, None], data["t0"], t)
+    return {
+        "R": R, "t": t, "f": f, "codes": codes, "iterations": state["iterations"], "rms": rms, "r": r,
+        "covariance": covariance, "cond": cond, "behind": behind,
+    }
+
+
+def _pair(name, value, first, second):
+    try:
+        a, b = value
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair ({first}, {second})") from None
+    return a, b
+
+
+def _features(points, lines, lead, B):
+    """Validated (X, uv) and (L, l) with a leading batch axis, None for an absent kind."""
+    arrays = []
+    for name, value, names, shapes in (
+        ("points", points, ("model_xyz", "image_uv"), ((None, 3), (None, 2))),
+        ("lines", lines, ("model_segments", "image_segments"), ((None, 2, 3), (None, 2, 2))),
+    ):
+        if value is None:
+            arrays += [None, None]
+            continue
+        model, image = _pair(name, value, *names)
+        model = as_finite_array(f"{name} {names[0]}", model, lead + shapes[0])
+        image = as_finite_array(f"{name} {names[1]}", image, lead + shapes[1])
+        if model.shape[: len(lead) + 1] != image.shape[: len(lead) + 1]:
+            raise ValueError(
+                f"{name} {names[0]} {model.shape} and {names[1]} {image.shape} must hold the same number of "
+                f"{'problems and ' if lead else ''}features"
+            )
+        if not lead:
+            model, image = model[None], image[None]
+        elif len(model) != B:
+            raise ValueError(f"{name} {names[0]} holds {len(model)} problems but the initial poses hold {B}")
+        arrays += [model, image]
+    return arrays
+
+
+def _feature_weights(weights, counts, lead, B):
+    """(B, N) point and (B, M) line weights, or None where every weight is 1."""
+    if weights is None:
+        return None, None
+    pairs = zip(("weights point_weights", "weights line_weights"), _pair("weights", weights, "point_weights", "line_weights"), counts)
+    out = []
+    for name, value, n in pairs:
+        if value is None:
+            out.append(None)
+            continue
+        w = as_finite_array(name, value, lead + (n,))
+        if (w < 0.0).any():
+            raise ValueError(f"{name} must not be negative, found {w.min()}")
+        out.append(w if lead else w[None])
+    return out
+
+
+def _check_segments(L, l, line_w, lead):
+    for name, segments in (("lines model_segments", L), ("lines image_segments", l)):
+        d = segments[..., 1, :] - segments[..., 0, :]
+        size = 1.0 + np.abs(segments).max(axis=(-1, -2))
+        short = (d * d).sum(axis=-1) <= (1e-12 * size) ** 2
+        if line_w is not None:
+            short &= line_w > 0.0
+        if short.any():
+            b, m = (int(i) for i in np.argwhere(short)[0])
+            at = f"problem {b}, segment {m}" if lead else f"segment {m}"
+            raise ValueError(f"{name}: {at} has zero length (its two endpoints coincide)")
+
+
+def _sigmas(name, value, B, n, lead):
+    shape = (B, n)
+    try:
+        s = np.broadcast_to(np.asarray(value, dtype=float), shape)
+    except ValueError:
+        expected = f"a scalar, ({n},) or (B, {n})" if lead else f"a scalar or ({n},)"
+        raise ValueError(f"prior {name} must be {expected}, got shape {np.shape(value)}") from None
+    if np.any(np.isnan(s)) or np.any(s <= 0.0):
+        raise ValueError(f"prior {name} must be positive (np.inf for a free parameter), got {value!r}")
+    return s
+
+
+def _prior_arrays(prior, B, n_params, R0, t0, f0, lead):
+    if not isinstance(prior, PosePrior):
+        raise ValueError(f"prior must be a PosePrior or None, got {type(prior).__name__}")
+    parts = [
+        _sigmas("sigma_translation", prior.sigma_translation, B, 3, lead),
+        _sigmas("sigma_rotation_rad", prior.sigma_rotation_rad, B, 3, lead),
+    ]
+    focal_sigma = _sigmas("sigma_focal_px", prior.sigma_focal_px, B, 1, lead)
+    if n_params == 7:
+        parts.append(focal_sigma)
+    elif np.any(np.isfinite(focal_sigma)):
+        raise ValueError("prior sigma_focal_px needs solve_focal=True (the focal length is fixed otherwise)")
+    precision = 1.0 / np.concatenate(parts, axis=-1) ** 2
+
+    def target(name, value, default, shape):
+        if value is None:
+            return default
+        arr = np.asarray(value, dtype=float)
+        if arr.shape == shape:
+            arr = np.broadcast_to(arr, (B,) + shape)
+        elif not lead:
+            as_finite_array(f"prior {name}", arr, shape)
+        return as_finite_array(f"prior {name}", arr, (B,) + shape)
+
+    R_target = target("rotation", prior.rotation, R0, (3, 3))
+    if np.max(np.abs(R_target @ np.swapaxes(R_target, -1, -2) - np.eye(3))) > 1e-6 or np.any(np.linalg.det(R_target) <= 0.0):
+        raise ValueError("prior rotation must be a rotation matrix (orthonormal, determinant +1)")
+    return {
+        "precision": precision,
+        "R_target": R_target,
+        "t_target": target("translation", prior.translation, t0, (3,)),
+        "f_target": target("focal_px", prior.focal_px, f0, ()),
+    }
+
+
+def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prior, robust, lead):
+    """Validate once and lay out every problem: (setup, data, R, p, f) with a leading batch axis,
+    and the (points, lines, prior rows) each problem uses, for the equation count."""
+    if not isinstance(camera, Camera):
+        raise ValueError(f"camera must be a Camera, got {type(camera).__name__}")
+    if not isinstance(pose, Pose):
+        raise ValueError(f"pose must be a Pose, got {type(pose).__name__}")
+    if projection not in PROJECTIONS:
+        raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
+    if points is None and lines is None:
+        raise ValueError("give points=(model_xyz, image_uv), lines=(model_segments, image_segments) or both")
+    R0, t0 = pose.R, pose.t
+    if R0.ndim != 2 + len(lead):
+        raise ValueError(f"pose R must have shape {'(B, 3, 3)' if lead else '(3, 3)'}, got {R0.shape}")
+    if not lead:
+        R0, t0 = R0[None], t0[None]
+    B = len(R0)
+    X, uv, L, l = _features(points, lines, lead, B)
+    n_points = 0 if X is None else X.shape[1]
+    n_lines = 0 if L is None else L.shape[1]
+    point_w, line_w = _feature_weights(weights, (n_points, n_lines), lead, B)
+    if n_lines:
+        _check_segments(L, l, line_w, lead)
+    n_params = 7 if solve_focal else 6
+    f0 = np.full(B, camera.focal_px)
+    prior_data = None if prior is None else _prior_arrays(prior, B, n_params, R0, t0, f0, lead)
+    point_used = np.full((B, n_points), True) if point_w is None else point_w > 0.0
+    line_used = np.full((B, n_lines), True) if line_w is None else line_w > 0.0
+    stabilised = np.zeros(B, dtype=int) if prior_data is None else (prior_data["precision"] > 0.0).sum(axis=-1)
+    counts = (point_used.sum(axis=-1), line_used.sum(axis=-1), stabilised)
+    kinds, robust_scale = _parse_robust(robust)
+    if L is not None:
+        L = L.reshape(B, 2 * n_lines, 3)
+    data = {"X": L if X is None else X if L is None else np.concatenate([X, L], axis=1)}
+    data.update(uv=uv, q=l, t0=t0, w=None)
+    has_mask = False
+    if point_w is not None or line_w is not None:
+        pw = np.ones((B, n_points)) if point_w is None else point_w
+        lw = np.ones((B, n_lines)) if line_w is None else line_w
+        w = np.concatenate([np.repeat(pw, 2, axis=-1), np.repeat(lw, 2, axis=-1)], axis=-1)
+        has_mask = not np.all(w > 0.0)
+        if has_mask:
+            data["mask"] = w > 0.0
+            data["point_mask"] = np.concatenate([point_used, np.repeat(line_used, 2, axis=-1)], axis=-1)
+        if (w != 1.0).any():
+            data["w"] = w
+    has_prior = prior_data is not None and bool((prior_data["precision"] > 0.0).any())
+    if has_prior:
+        data.update(prior_data)
+    setup = _Setup(projection, camera.principal, n_points, n_lines, n_params, kinds, robust_scale, has_prior, has_mask)
+    distance = np.maximum(np.sqrt((t0 * t0).sum(axis=-1)), np.abs(data["X"]).max(axis=(1, 2)))
+    scale = np.ones((B, n_params))
+    if projection == "perspective":
+        p0 = t0.copy()
+        scale[:, :3] = distance[:, None]
+    else:
+        p0 = _paper_from_translation(t0, f0, camera.principal)
+        scale[:, 0] = scale[:, 1] = f0
+        scale[:, 2] = distance
+    if solve_focal:
+        scale[:, 6] = f0
+    data["inv_scale"] = 1.0 / np.maximum(scale, 1e-300)
+    return setup, data, R0, p0, f0, counts
+
+
+def _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, lead):
+    """Validate once, fit every problem, return the setup and the per-problem arrays of ``_finish``."""
+    if int(max_iterations) < 1:
+        raise ValueError(f"max_iterations must be at least 1, got {max_iterations!r}")
+    setup, data, R0, p0, f0, (used_points, used_lines, stabilised) = _prepare(
+        camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, lead
+    )
+    equations = 2 * (used_points + used_lines)
+    short = equations + stabilised < setup.n_params
+    if short.any():
+        b = int(np.argmax(short))
+        at = f"problem {b}: " if lead else ""
+        raise ValueError(
+            f"{at}{int(used_points[b])} points and {int(used_lines[b])} lines give {int(equations[b])} equations "
+            f"and the prior {int(stabilised[b])} for {setup.n_params} unknowns "
+            f"({', '.join(_parameter_names(projection, solve_focal))}): add features or a prior"
+        )
+    if lead:
+        state, codes, behind = _iterate(setup, data, R0.copy(), p0, f0, int(max_iterations))
+    else:
+        state, codes, behind = _iterate_single(setup, _first(data), R0[0], p0[0], f0[0], int(max_iterations))
+    return setup, _finish(setup, data, state, codes, behind)
+
+
+def feature_residuals(camera, pose, points=None, lines=None, projection="perspective", solve_focal=False, weights=None):
+    """What the fit minimises, at a given pose: residuals (K,) in pixels and their Jacobian (K, P).
+
+    Arguments as ``fit_pose`` (a Pose with a leading batch axis B gives (B, K) and (B, K, P), with
+    features shaped as for ``fit_pose_batch``). Rows in the module docstring's order, columns over
+    ``FitResult.parameters``, derivatives with respect to the corrections the fit applies. Masked
+    (zero-weight) features give zero rows. For checks, diagnostics and plots.
+    """
+    lead = (None,) if np.ndim(getattr(pose, "R", None)) == 3 else ()
+    setup, data, R0, p0, f0, _ = _prepare(camera, pose, points, lines, weights, projection, solve_focal, None, None, lead)
+    if lead:
+        return _evaluate(setup, data, R0, p0, f0)[:2]
+    return _evaluate(setup, _first(data), R0[0], p0[0], f0[0])[:2]
+
+
+def _first(data):
+    """One problem's data without the batch axis: the layout ``_iterate_single`` works in."""
+    return {key: None if value is None else value[0] for key, value in data.items()}
+
+
+def fit_pose(
+    camera: Camera,
+    initial_pose: Pose,
+    points=None,
+    lines=None,
+    projection: str = "perspective",
+    solve_focal: bool = False,
+    prior: PosePrior | None = None,
+    robust=None,
+    max_iterations: int = 50,
+    weights=None,
+) -> FitResult:
+    """Fit the pose of one rigid part to its image features.
+
+    camera: Camera (its focal length is the start, and the answer unless solve_focal).
+    initial_pose: Pose with R (3, 3), t (3,), model -> camera; the part must start in front of it.
+    points: (model_xyz (N, 3), image_uv (N, 2)) in model units and pixels, or None.
+    lines: (model_segments (M, 2, 3), image_segments (M, 2, 2)), or None. An image segment may be
+    any visible stretch of its model segment's projection; only its line matters.
+    projection: "perspective" (exact pinhole) or "paper" (Eq. 3-4, see the module docstring).
+    solve_focal: also fit the focal length (a seventh parameter).
+    prior: PosePrior for Lowe's stabilisation, or None.
+    robust: None, "huber", "tukey" (scale for 1 px noise, DEFAULT_ROBUST_SCALE_PX) or
+    (kind, scale_px) with the threshold in pixels; applied per residual (a point's du and dv,
+    a line's two endpoint distances). "tukey" converges under Huber first, then under Tukey.
+    max_iterations: limit on linear solves.
+    weights: (point_weights (N,), line_weights (M,)), either may be None; a feature's residuals
+    count with its weight (0 leaves it out).
+
+    Invalid input raises ValueError naming the array; everything the iteration finds (a start
+    behind the camera, no progress, rank deficiency) is the result's status and message.
+    """
+    setup, out = _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, ())
+    code = int(out["codes"][0])
+    return FitResult(
+        pose=Pose(out["R"][0], out["t"][0]),
+        camera=camera.with_focal(out["f"][0]) if solve_focal else camera,
+        status=_STATUS_NAMES[code],
+        message=_message(code, int(out["iterations"][0]), float(out["rms"][0]), float(out["cond"][0]), out["behind"][0]),
+        iterations=int(out["iterations"][0]),
+        rms_px=float(out["rms"][0]),
+        residuals_px=out["r"][0],
+        covariance=out["covariance"][0],
+        condition_number=float(out["cond"][0]),
+        projection=projection,
+        n_points=setup.n_points,
+    )
+
+
+def fit_pose_batch(
+    camera: Camera,
+    initial_poses: Pose,
+    points=None,
+    lines=None,
+    weights=None,
+    projection: str = "perspective",
+    solve_focal: bool = False,
+    prior: PosePrior | None = None,
+    robust=None,
+    max_iterations: int = 50,
+) -> BatchFitResult:
+    """``fit_pose`` on B independent problems at once, vectorised over the batch.
+
+    initial_poses: Pose with R (B, 3, 3), t (B, 3); points: (X (B, N, 3), uv (B, N, 2));
+    lines: (L (B, M, 2, 3), l (B, M, 2, 2)); weights: (point_weights (B, N), line_weights (B, M)),
+    0 for padding, so problems with fewer features fit in one array (padding may hold any finite
+    values). All problems share the camera and the settings; prior fields may carry the batch axis.
+    Each problem gets the same answer as ``fit_pose`` on its unpadded features.
+    """
+    setup, out = _fit(camera, initial_poses, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, (None,))
+    return BatchFitResult(
+        pose=Pose(out["R"], out["t"]),
+        camera=camera,
+        focal_px=out["f"],
+        status=np.array(_STATUS_NAMES)[out["codes"]],
+        iterations=out["iterations"],
+        rms_px=out["rms"],
+        residuals_px=out["r"],
+        covariance=out["covariance"],
+        condition_number=out["cond"],
+        projection=projection,
+        n_points=setup.n_points,
+        _codes=out["codes"],
+        _behind=out["behind"],
+    )
