@@ -235,7 +235,7 @@ class _Setup:
     n_points: int
     n_lines: int
     n_params: int
-    kinds: tuple
+    robust: str | None
     robust_scale: float
     has_prior: bool
     has_mask: bool
@@ -243,32 +243,57 @@ class _Setup:
 
 def _parse_robust(robust):
     if robust is None:
-        return (None,), 1.0
+        return None, 1.0
     kind, scale = (robust, DEFAULT_ROBUST_SCALE_PX.get(robust)) if isinstance(robust, str) else tuple(robust)
     if kind not in ("huber", "tukey"):
         raise ValueError(f"robust must be None, 'huber', 'tukey' or (kind, scale_px), got {robust!r}")
     scale = float(scale)
     if not np.isfinite(scale) or scale <= 0.0:
         raise ValueError(f"robust scale must be a positive number of pixels, got {scale!r}")
-    # Tukey gives zero weight beyond its scale, so from a poor start it would ignore every feature:
-    # converge under Huber (every feature pulls, outliers with bounded force) and then switch.
-    return (("huber", "tukey") if kind == "tukey" else ("huber",)), scale
+    return kind, scale
 
 
-def _by_phase(setup, function, r, phase):
-    kinds, scale = setup.kinds, setup.robust_scale
-    if len(kinds) == 1:
-        return function(r, kinds[0], scale)
-    return np.where((phase == 1)[..., None], function(r, kinds[1], scale), function(r, kinds[0], scale))
+def _per_residual(scale):
+    return scale[..., None] if np.ndim(scale) else scale
 
 
-def _robust_weights(setup, r, phase):
-    """IRLS weights (B, K) for each problem's phase, None for plain least squares."""
-    return None if setup.kinds[0] is None else _by_phase(setup, lsq.robust_weights, r, phase)
+def _robust_weights(setup, r, scale):
+    """IRLS weights (..., K) at each problem's current threshold, None for plain least squares."""
+    return None if setup.robust is None else lsq.robust_weights(r, setup.robust, _per_residual(scale))
 
 
-def _robust_rho(setup, r, phase):
-    return 0.5 * r * r if setup.kinds[0] is None else _by_phase(setup, lsq.robust_cost, r, phase)
+def _robust_rho(setup, r, scale):
+    return 0.5 * r * r if setup.robust is None else lsq.robust_cost(r, setup.robust, _per_residual(scale))
+
+
+# Tukey's threshold at 4.685 noise sigmas, the sigma estimated as 1.4826 median |r| (the MAD of
+# Gaussian residuals): a start many pixels off sees its inliers inside the threshold.
+_TUKEY_SPREAD = 4.685 * 1.4826
+# A graduated threshold that shrank by less than this between two converged fits stops shrinking.
+_SHRINK = 0.95
+
+
+def _starting_threshold(setup, data, r):
+    """Robust threshold per problem at the start of a fit, and whether it is the final one.
+
+    Huber is convex enough to start at its own scale. Tukey gives zero weight beyond its
+    threshold, so from a start many pixels off it would ignore every feature: it starts at a
+    threshold read from the residuals themselves and shrinks it, fit after fit, to its scale.
+    """
+    if setup.robust != "tukey":
+        return np.full(r.shape[:-1], setup.robust_scale), np.ones(r.shape[:-1], dtype=bool)
+    return _graduate(setup, data, r, np.full(r.shape[:-1], np.inf))
+
+
+def _graduate(setup, data, r, threshold):
+    """The next Tukey threshold after a converged fit at ``threshold``, and whether it is final."""
+    spread = np.abs(r)
+    if setup.has_mask:
+        spread = np.where(data["mask"], spread, np.nan)
+    with np.errstate(invalid="ignore"):
+        adaptive = _TUKEY_SPREAD * (np.nanmedian(spread, axis=-1) if setup.has_mask else np.median(spread, axis=-1))
+    final = (adaptive <= setup.robust_scale) | ~(adaptive < _SHRINK * threshold)
+    return np.where(final, setup.robust_scale, adaptive), final
 
 
 def _translation_from_paper(D, f, principal):
@@ -400,11 +425,11 @@ def _prior_terms(setup, data, R, p, f):
     return np.concatenate(parts, axis=-1), jac
 
 
-def _objective(setup, data, r, phase, prior_residual):
-    if setup.kinds[0] is None and data["w"] is None:
+def _objective(setup, data, r, threshold, prior_residual):
+    if setup.robust is None and data["w"] is None:
         cost = 0.5 * _dot(r, r)
     else:
-        rho = _robust_rho(setup, r, phase)
+        rho = _robust_rho(setup, r, threshold)
         cost = (rho if data["w"] is None else rho * data["w"]).sum(axis=-1)
     if setup.has_prior:
         cost = cost + lsq.prior_cost(data["precision"], prior_residual)
@@ -433,7 +458,7 @@ def _dot(a, b):
     return a @ b if a.ndim == 1 else (a * b).sum(axis=-1)
 
 
-_STATE = ("R", "p", "f", "r", "J", "rp", "Jp", "phase")
+_STATE = ("R", "p", "f", "r", "J", "rp", "Jp", "threshold")
 
 
 def _combined_weights(feature_w, robust_w):
@@ -451,10 +476,11 @@ def _iterate(setup, data, R, p, f, max_iterations):
     B = len(R)
     r, J, valid = _evaluate(setup, data, R, p, f)
     rp, Jp = _prior_terms(setup, data, R, p, f) if setup.has_prior else (None, None)
-    work = dict(data, R=R, p=p, f=f, r=r, J=J, rp=rp, Jp=Jp, phase=np.zeros(B, dtype=int))
+    work = dict(data, R=R, p=p, f=f, r=r, J=J, rp=rp, Jp=Jp)
+    work["threshold"], work["final"] = _starting_threshold(setup, data, r)
     work["index"] = np.arange(B)
     work["lam"] = np.full(B, lsq.LAMBDA_INITIAL)
-    work["cost"] = _objective(setup, work, r, work["phase"], rp)
+    work["cost"] = _objective(setup, work, r, work["threshold"], rp)
     out = {key: None if work[key] is None else work[key].copy() for key in _STATE}
     out["iterations"] = np.zeros(B, dtype=int)
     codes = np.where(valid, _MAX_ITERATIONS, _BAD_START)
@@ -465,12 +491,11 @@ def _iterate(setup, data, R, p, f, max_iterations):
         behind[:, 0] = np.sum((depth <= 0.0) & used, axis=-1)
         behind[:, 1] = np.sum(used, axis=-1)
         work = _take(work, valid)
-    two_phase = len(setup.kinds) == 2
     iteration = 0
     while iteration < max_iterations and len(work["index"]):
         iteration += 1
         R, p, f, r, lam = work["R"], work["p"], work["f"], work["r"], work["lam"]
-        robust_w = _robust_weights(setup, r, work["phase"])
+        robust_w = _robust_weights(setup, r, work["threshold"])
         A, g = lsq.normal_equations(work["J"], r, _combined_weights(work["w"], robust_w))
         if setup.has_prior:
             A, g = lsq.add_prior(A, g, work["precision"], work["rp"], work["Jp"])
@@ -482,7 +507,7 @@ def _iterate(setup, data, R, p, f, max_iterations):
             R_t, p_t, f_t = _retract(R, p, f, h)
             r_t, J_t, valid_t = _evaluate(setup, work, R_t, p_t, f_t)
             rp_t, Jp_t = _prior_terms(setup, work, R_t, p_t, f_t) if setup.has_prior else (None, None)
-            cost_t = _objective(setup, work, r_t, work["phase"], rp_t)
+            cost_t = _objective(setup, work, r_t, work["threshold"], rp_t)
             # Ties count as progress; an unusable trial (behind the camera, NaN) compares False.
             accept = valid_t & (flat | (cost_t <= work["cost"])) & ~small
             converged = small | (flat & accept)
@@ -498,14 +523,15 @@ def _iterate(setup, data, R, p, f, max_iterations):
                 work["lam"] = lsq.next_lambda(lam, accept)
                 diverged = ~converged & (work["lam"] > lsq.LAMBDA_MAX)
         all_converged = converged.all()
-        if two_phase:
-            switch = converged & (work["phase"] == 0)
-            if switch.any():
-                work["phase"] = work["phase"] + switch
-                work["lam"] = np.where(switch, lsq.LAMBDA_INITIAL, work["lam"])
-                work["cost"] = _objective(setup, work, work["r"], work["phase"], work["rp"])
-                converged = converged & ~switch
-                all_converged = converged.all()
+        regraduate = converged & ~work["final"]
+        if regraduate.any():
+            threshold, final = _graduate(setup, work, work["r"], work["threshold"])
+            work["threshold"] = np.where(regraduate, threshold, work["threshold"])
+            work["final"] = work["final"] | (regraduate & final)
+            work["lam"] = np.where(regraduate, lsq.LAMBDA_INITIAL, work["lam"])
+            work["cost"] = _objective(setup, work, work["r"], work["threshold"], work["rp"])
+            converged = converged & ~regraduate
+            all_converged = converged.all()
         if all_converged:
             codes[work["index"]] = _CONVERGED
             break
@@ -524,14 +550,15 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
     per-problem values as ``_iterate``, with a batch axis of one."""
     r, J, valid = _evaluate(setup, data, R, p, f)
     rp, Jp = _prior_terms(setup, data, R, p, f) if setup.has_prior else (None, None)
-    phase, last_phase = 0, len(setup.kinds) - 1
+    threshold, final = _starting_threshold(setup, data, r)
+    threshold, final = float(threshold), bool(final)
     code, iteration = (_MAX_ITERATIONS if valid else _BAD_START), 0
     if valid:
-        cost = float(_objective(setup, data, r, phase, rp))
+        cost = float(_objective(setup, data, r, threshold, rp))
         lam = lsq.LAMBDA_INITIAL
         while iteration < max_iterations:
             iteration += 1
-            A, g = lsq.normal_equations(J, r, _combined_weights(data["w"], _robust_weights(setup, r, phase)))
+            A, g = lsq.normal_equations(J, r, _combined_weights(data["w"], _robust_weights(setup, r, threshold)))
             if setup.has_prior:
                 A, g = lsq.add_prior(A, g, data["precision"], rp, Jp)
             h = lsq.solve_damped(A, g, lam)
@@ -540,7 +567,7 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
                 R_t, p_t, f_t = _retract(R, p, f, h)
                 r_t, J_t, valid_t = _evaluate(setup, data, R_t, p_t, f_t)
                 rp_t, Jp_t = _prior_terms(setup, data, R_t, p_t, f_t) if setup.has_prior else (None, None)
-                cost_t = float(_objective(setup, data, r_t, phase, rp_t)) if valid_t else np.inf
+                cost_t = float(_objective(setup, data, r_t, threshold, rp_t)) if valid_t else np.inf
                 if valid_t and (flat or cost_t <= cost):
                     R, p, f, r, J, rp, Jp, cost = R_t, p_t, f_t, r_t, J_t, rp_t, Jp_t, cost_t
                     lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
@@ -551,12 +578,14 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
                         code = _DIVERGED
                         break
             if small or flat:
-                if phase == last_phase:
+                if final:
                     code = _CONVERGED
                     break
-                phase, lam = phase + 1, lsq.LAMBDA_INITIAL
-                cost = float(_objective(setup, data, r, phase, rp))
-    state = {"R": R, "p": p, "f": f, "r": r, "J": J, "rp": rp, "Jp": Jp, "phase": np.array(phase)}
+                threshold, final = _graduate(setup, data, r, threshold)
+                threshold, final = float(threshold), bool(final)
+                lam = lsq.LAMBDA_INITIAL
+                cost = float(_objective(setup, data, r, threshold, rp))
+    state = {"R": R, "p": p, "f": f, "r": r, "J": J, "rp": rp, "Jp": Jp, "threshold": np.array(threshold)}
     state = {key: None if value is None else value[None] for key, value in state.items()}
     state["iterations"] = np.array([iteration])
     behind = np.zeros((1, 2), dtype=int)
@@ -582,7 +611,12 @@ def _finish(setup, data, state, codes, behind):
     """Conditioning and covariance at the solution, the statuses they imply, the result."""
     R, p, f, r, J = state["R"], state["p"], state["f"], state["r"], state["J"]
     B, P = len(R), setup.n_params
-    robust_w = _robust_weights(setup, r, state["phase"])
+    bad_start = codes == _BAD_START
+    if bad_start.any():
+        # Nothing was fitted: keep the numbers of a start behind the camera out of the arithmetic.
+        r = np.where(bad_start[:, None], 0.0, r)
+        J = np.where(bad_start[:, None, None], 1.0, J)
+    robust_w = _robust_weights(setup, r, state["threshold"])
     w = data["w"]
     weights = _combined_weights(w, robust_w)
     A, _ = lsq.normal_equations(J, r, weights)
@@ -592,14 +626,14 @@ def _finish(setup, data, state, codes, behind):
         sq, equations = weights * r * r, (weights > 0.0).sum(axis=-1)
     dof = equations - P
     variance = np.where(dof > 0, sq.sum(axis=-1) / np.maximum(dof, 1), 1.0)
-    A = A / variance[:, None, None]
+    # inv(A / s^2 + prior) = s^2 inv(A + s^2 prior), which stays finite for a noise-free fit (s = 0).
     if setup.has_prior:
-        A, _ = lsq.add_prior(A, np.zeros((B, P)), data["precision"], state["rp"], state["Jp"])
-    bad_start = codes == _BAD_START
-    if bad_start.any():
-        A = np.where(bad_start[:, None, None], np.eye(P), A)
-    covariance, cond = lsq.scaled_inverse(A)
-    codes = np.where(~bad_start & ~(cond <= lsq.ILL_CONDITIONED), _ILL_CONDITIONED, codes)
+        A, _ = lsq.add_prior(A, np.zeros((B, P)), data["precision"] * variance[:, None], state["rp"], state["Jp"])
+    inverse, cond = lsq.scaled_inverse(A)
+    determined = cond <= lsq.ILL_CONDITIONED
+    with np.errstate(invalid="ignore"):
+        covariance = np.where(determined[:, None, None], variance[:, None, None] * inverse, np.inf)
+    codes = np.where(~bad_start & ~determined, _ILL_CONDITIONED, codes)
     if w is None:
         rms = np.sqrt((r * r).mean(axis=-1))
     else:
@@ -757,7 +791,7 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
     line_used = np.full((B, n_lines), True) if line_w is None else line_w > 0.0
     stabilised = np.zeros(B, dtype=int) if prior_data is None else (prior_data["precision"] > 0.0).sum(axis=-1)
     counts = (point_used.sum(axis=-1), line_used.sum(axis=-1), stabilised)
-    kinds, robust_scale = _parse_robust(robust)
+    robust_kind, robust_scale = _parse_robust(robust)
     if L is not None:
         L = L.reshape(B, 2 * n_lines, 3)
     data = {"X": L if X is None else X if L is None else np.concatenate([X, L], axis=1)}
@@ -776,7 +810,7 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
     has_prior = prior_data is not None and bool((prior_data["precision"] > 0.0).any())
     if has_prior:
         data.update(prior_data)
-    setup = _Setup(projection, camera.principal, n_points, n_lines, n_params, kinds, robust_scale, has_prior, has_mask)
+    setup = _Setup(projection, camera.principal, n_points, n_lines, n_params, robust_kind, robust_scale, has_prior, has_mask)
     distance = np.maximum(np.sqrt((t0 * t0).sum(axis=-1)), np.abs(data["X"]).max(axis=(1, 2)))
     scale = np.ones((B, n_params))
     if projection == "perspective":
@@ -860,7 +894,9 @@ def fit_pose(
     prior: PosePrior for Lowe's stabilisation, or None.
     robust: None, "huber", "tukey" (scale for 1 px noise, DEFAULT_ROBUST_SCALE_PX) or
     (kind, scale_px) with the threshold in pixels; applied per residual (a point's du and dv,
-    a line's two endpoint distances). "tukey" converges under Huber first, then under Tukey.
+    a line's two endpoint distances). "tukey" starts with a threshold read from the residuals'
+    spread (4.685 x 1.4826 x median |r|) and shrinks it, one converged fit after another, to
+    its scale, so that a start many pixels off does not reject every feature.
     max_iterations: limit on linear solves.
     weights: (point_weights (N,), line_weights (M,)), either may be None; a feature's residuals
     count with its weight (0 leaves it out).
