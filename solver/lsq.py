@@ -164,14 +164,17 @@ def solve_damped(A, g, lam):
     if A.ndim == 2:
         # One system: the same arithmetic in fewer numpy calls (fit_pose runs this every iteration).
         diag = A.diagonal()
-        damped = A.copy()
-        damped.flat[:: len(diag) + 1] += np.maximum(diag, _DIAGONAL_FLOOR * diag.max() + _TINY) * lam
-        return np.linalg.solve(damped, -g)
+        damping = np.maximum(diag, _DIAGONAL_FLOOR * diag.max() + _TINY) * lam
+        return np.linalg.solve(A + _identity(len(diag)) * damping, -g)
+    P = A.shape[-1]
     diag = np.diagonal(A, axis1=-2, axis2=-1)
     damping = np.maximum(diag, _DIAGONAL_FLOOR * diag.max(axis=-1, keepdims=True) + _TINY)
     damping = damping * np.asarray(lam, dtype=float)[..., None]
-    damped = A + damping[..., None] * _identity(A.shape[-1])
-    return solve_spd(damped, -g[..., :, None])[..., 0]
+    if _few(A):
+        return np.linalg.solve(A + damping[..., None] * _identity(P), -g[..., :, None])[..., 0]
+    M = _stacked(A, -g[..., :, None])
+    M[np.arange(P), np.arange(P)] += damping.reshape(-1, P).T
+    return _unstacked(_eliminate(M), A.shape[:-2])[..., 0]
 
 
 _IDENTITIES = {}
@@ -200,25 +203,42 @@ def solve_spd(A, b):
     without pivoting, which positive definite matrices do not need. A singular system yields
     non-finite entries, never an exception.
     """
-    if A.ndim == 2 or int(np.prod(A.shape[:-2])) < _MANY_SYSTEMS:
+    if _few(A):
         try:
             return np.linalg.solve(A, b)
         except np.linalg.LinAlgError:
             pass
-    return _eliminate(A, b)
+    return _unstacked(_eliminate(_stacked(A, b)), A.shape[:-2])
 
 
-def _eliminate(A, b):
-    lead, P, K = A.shape[:-2], A.shape[-1], b.shape[-1]
-    # Batch last, so every operation runs along contiguous rows of systems.
-    M = np.concatenate([A, np.broadcast_to(b, lead + (P, K))], axis=-1).reshape(-1, P, P + K).transpose(1, 2, 0).copy()
+def _few(A):
+    return A.ndim == 2 or A.size < _MANY_SYSTEMS * A.shape[-1] ** 2
+
+
+def _stacked(A, b):
+    """[A | b] with the systems along the last axis, (P, P + K, n): every operation of the
+    elimination then runs along contiguous rows of systems."""
+    P, K = A.shape[-1], b.shape[-1]
+    M = np.empty((P, P + K, A.size // (P * P)))
+    M[:, :P] = A.reshape(-1, P, P).transpose(1, 2, 0)
+    M[:, P:] = np.broadcast_to(b, A.shape[:-2] + (P, K)).reshape(-1, P, K).transpose(1, 2, 0)
+    return M
+
+
+def _eliminate(M):
+    """Gauss-Jordan on stacked systems, in place, without pivoting: (P, P + K, n) -> x (P, K, n)."""
+    P = M.shape[0]
     with np.errstate(divide="ignore", invalid="ignore"):
         for k in range(P):
             M[k, k:] /= M[k, k].copy()
             M[k + 1 :, k:] -= M[k + 1 :, k, None] * M[k, None, k:]
         for k in range(P - 1, 0, -1):
             M[:k, P:] -= M[:k, k, None] * M[k, None, P:]
-    return M[:, P:].transpose(2, 0, 1).reshape(lead + (P, K))
+    return M[:, P:]
+
+
+def _unstacked(x, lead):
+    return x.transpose(2, 0, 1).reshape(lead + x.shape[:2])
 
 
 def scaled_inverse(A):
@@ -232,6 +252,8 @@ def scaled_inverse(A):
     P = A.shape[-1]
     diag = np.diagonal(A, axis1=-2, axis2=-1)
     seen = (diag > 0.0).all(axis=-1)
+    if A.ndim == 2:
+        return _scaled_inverse_one(A, diag) if seen else (np.full((P, P), np.inf), np.inf)
     s = 1.0 / np.sqrt(np.where(diag > 0.0, diag, 1.0))
     ss = s[..., :, None] * s[..., None, :]
     scaled = A * ss
@@ -240,6 +262,21 @@ def scaled_inverse(A):
     cond = np.where(seen & np.isfinite(cond), cond, np.inf)
     inverse = np.where((cond <= ILL_CONDITIONED)[..., None, None], scaled_inv * ss, np.inf)
     return inverse, cond
+
+
+def _scaled_inverse_one(A, diag):
+    """``scaled_inverse`` of one matrix in few numpy calls (fit_pose's every result needs it)."""
+    s = 1.0 / np.sqrt(diag)
+    ss = s[:, None] * s
+    scaled = A * ss
+    try:
+        scaled_inv = np.linalg.inv(scaled)
+    except np.linalg.LinAlgError:
+        return np.full(A.shape, np.inf), np.inf
+    cond = float(np.abs(scaled).sum(axis=0).max() * np.abs(scaled_inv).sum(axis=0).max())
+    if not cond <= ILL_CONDITIONED:
+        return np.full(A.shape, np.inf), cond if np.isfinite(cond) else np.inf
+    return scaled_inv * ss, cond
 
 
 def scaled_condition_number(A):

@@ -25,6 +25,14 @@ Residuals (pixels, predicted minus measured), in this order: each point's ``(du,
 each line the signed distances of the image segment's two endpoints from the infinite line through
 the projected model segment (normal form, differentiated exactly through the normal), so an image
 segment may be any visible stretch of the model segment.
+
+The iteration: Levenberg-Marquardt (``lsq``) with lambda starting at 1e-3, divided by ten after
+an accepted step and multiplied by ten after a rejected one. It stops, "converged", when a lightly
+damped step falls below 1e-10 (relative) or promises less than 1e-10 of the objective; "diverged"
+when no step lowers the objective (lambda above 1e10), when the part runs off beyond 1000 times its
+starting distance, or when the start already puts it behind the camera; "ill_conditioned" when the
+features leave a combination of parameters free (condition number of the Jacobi-scaled normal
+matrix above 1e12; the covariance is then inf); "max_iterations" otherwise.
 """
 from __future__ import annotations
 
@@ -50,9 +58,9 @@ __all__ = [
 
 PROJECTIONS = ("perspective", "paper")
 STATUSES = ("converged", "max_iterations", "diverged", "ill_conditioned")
-_CONVERGED, _MAX_ITERATIONS, _DIVERGED, _ILL_CONDITIONED, _BAD_START = range(5)
-# A start behind the camera is reported as "diverged": there is no fit to speak of.
-_STATUS_NAMES = STATUSES + ("diverged",)
+_CONVERGED, _MAX_ITERATIONS, _DIVERGED, _ILL_CONDITIONED, _BAD_START, _RAN_AWAY = range(6)
+# A start behind the camera and a part running off to infinity are "diverged" with their own messages.
+_STATUS_NAMES = STATUSES + ("diverged", "diverged")
 
 # Tukey's biweight at 4.685 and Huber at 1.345 noise sigmas are 95 % efficient on Gaussian noise;
 # a bare kind assumes 1 px image noise.
@@ -65,6 +73,9 @@ _STEP_TOLERANCE = 1e-10
 # pose is then within ~1e-5 standard deviations of the minimum before the step, and the step
 # (Gauss-Newton, lightly damped) moves it closer.
 _DECREASE_TOLERANCE = 1e-10
+# A part whose depth grows past this many times its starting distance has run off to infinity
+# (features that a vanishing part fits best, such as image points that coincide).
+_RUNAWAY = 1e3
 
 
 @dataclass(frozen=True)
@@ -105,9 +116,10 @@ class FitResult:
     by the feature weights (outliers included); residuals_px: (2N + 2M,) in the module's order;
     covariance: (P, P) over ``parameters``, ``inv(J^T W J / s^2 + prior)`` with ``s^2`` the
     weighted residual variance (1 px^2 when there are no more equations than unknowns), all inf
-    when the features do not determine the pose; condition_number: of the Jacobi-scaled normal
-    matrix at the solution. When the initial pose already puts the part behind the camera,
-    status is "diverged" and residuals, rms and condition number are NaN.
+    when the features do not determine the pose; condition_number: 1-norm condition number of the
+    Jacobi-scaled normal matrix at the solution. When the initial pose already puts the part
+    behind the camera, status is "diverged", the pose is the initial one and residuals, rms and
+    condition number are NaN.
     """
 
     pose: Pose
@@ -220,6 +232,11 @@ def _message(code, iterations, rms, cond, behind) -> str:
         return f"converged in {iterations} iterations, {fit}"
     if code == _MAX_ITERATIONS:
         return f"stopped after {iterations} iterations before the step fell below {_STEP_TOLERANCE:g}, {fit}"
+    if code == _RAN_AWAY:
+        return (
+            f"the part ran off to more than {_RUNAWAY:g} times its starting distance after {iterations} iterations, "
+            f"{fit}: the features fit a vanishing part best; check the correspondences or the initial pose"
+        )
     return (
         f"no step lowers the error any more (damping above {lsq.LAMBDA_MAX:.0e}) after {iterations} iterations, "
         f"{fit}: the initial pose is probably too far off"
@@ -328,39 +345,51 @@ _IMAGE_SHIFT = np.eye(2)
 _DEPTH_ONLY = np.array([0.0, 0.0, 1.0])
 
 
-def _image_jacobian(Y, xy, a, perspective, P):
-    """d uv / d (position, phi[, f]) for every point: (..., N, 2, P).
+def _project(setup, data, R, p, f):
+    """Image points uv (..., N, 2), d uv / d (position, phi[, f]) G (..., N, 2, P) and depths (..., N).
 
-    One formula, ``d uv / d X_cam = a [[1, 0, -x/z], [0, 1, -y/z]]`` times
-    ``d X_cam / d (position, phi) = [I | -skew(R p)]`` (the paper's Table 1), in two layouts: for
-    one problem a few operations on whole (N, 2, 6) blocks, since each numpy call costs more
-    than its arithmetic; for a batch one operation per entry along all points of all problems,
-    since numpy is slow along tiny trailing axes. For the paper model du/dDx = 1 (Table 2).
+    One formula, ``d uv / d X_cam = (f / z) [[1, 0, -x/z], [0, 1, -y/z]]`` times
+    ``d X_cam / d (position, phi) = [I | -skew(R p)]`` (the paper's Table 1; for the paper model
+    du/dDx = 1, Table 2), in two layouts. One problem: a few operations on whole (N, 2, 6)
+    blocks, since there each numpy call costs more than its arithmetic. A batch: one operation
+    per quantity on (N, B) arrays with the problems along the contiguous axis, since numpy is slow
+    along tiny trailing axes; one transpose at the end.
     """
-    if Y.ndim == 2:
-        T = (Y @ _MOTION).reshape(-1, 3, 6) + _MOTION_POSITION
-        G = a[:, :, None] * (T[:, :2] - xy[:, :, None] * T[:, 2:3])
-        if not perspective:
-            G[..., :2] = _IMAGE_SHIFT
-        return np.concatenate([G, xy[..., None]], axis=-1) if P == 7 else G
-    Yx, Yy, Yz = Y[..., 0], Y[..., 1], Y[..., 2]
-    xn, yn, a = xy[..., 0], xy[..., 1], a[..., 0]
-    axn, ayn, aYz = a * xn, a * yn, a * Yz
-    G = np.empty(Y.shape[:-1] + (2, P))
-    G[..., 0, 0] = G[..., 1, 1] = a if perspective else 1.0
-    G[..., 0, 1] = G[..., 1, 0] = 0.0
-    G[..., 0, 2] = -axn
-    G[..., 1, 2] = -ayn
-    G[..., 0, 3] = -axn * Yy
-    G[..., 1, 3] = -(aYz + ayn * Yy)
-    G[..., 0, 4] = aYz + axn * Yx
-    G[..., 1, 4] = ayn * Yx
-    G[..., 0, 5] = -a * Yy
-    G[..., 1, 5] = a * Yx
-    if P == 7:
-        G[..., 0, 6] = xn
-        G[..., 1, 6] = yn
-    return G
+    perspective, P = setup.projection == "perspective", setup.n_params
+    offset = setup.principal if perspective else p[..., None, :2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if R.ndim == 2:
+            Y = data["X"] @ R.T
+            # The paper model moves the depth by Dz but shifts the image by Dx, Dy (Eq. 4).
+            Xc = Y + (p if perspective else p * _DEPTH_ONLY)
+            inv_depth = 1.0 / Xc[:, 2:3]
+            xy = Xc[:, :2] * inv_depth
+            T = (Y @ _MOTION).reshape(-1, 3, 6) + _MOTION_POSITION
+            G = (f * inv_depth)[:, :, None] * (T[:, :2] - xy[:, :, None] * T[:, 2:3])
+            if not perspective:
+                G[..., :2] = _IMAGE_SHIFT
+            if P == 7:
+                G = np.concatenate([G, xy[..., None]], axis=-1)
+            return f * xy + offset, G, Xc[:, 2]
+        X, Rt, pt = data["X_T"], R.transpose(1, 2, 0), p.T
+        Yx, Yy, Yz = (Rt[i, 0] * X[0] + Rt[i, 1] * X[1] + Rt[i, 2] * X[2] for i in range(3))
+        depth = Yz + pt[2]
+        inv_depth = 1.0 / depth
+        xn = (Yx + pt[0] if perspective else Yx) * inv_depth
+        yn = (Yy + pt[1] if perspective else Yy) * inv_depth
+        a = f * inv_depth
+        axn, ayn, aYz = a * xn, a * yn, a * Yz
+        GT = np.empty((2, P) + xn.shape)
+        GT[0, 0] = GT[1, 1] = a if perspective else 1.0
+        GT[0, 1] = GT[1, 0] = 0.0
+        GT[0, 2], GT[1, 2] = -axn, -ayn
+        GT[0, 3], GT[1, 3] = -axn * Yy, -(aYz + ayn * Yy)
+        GT[0, 4], GT[1, 4] = aYz + axn * Yx, ayn * Yx
+        GT[0, 5], GT[1, 5] = -a * Yy, a * Yx
+        if P == 7:
+            GT[0, 6], GT[1, 6] = xn, yn
+        uv = np.stack([f * xn, f * yn], axis=-1).transpose(1, 0, 2) + offset
+        return uv, GT.transpose(3, 2, 0, 1), depth.T
 
 
 def _evaluate(setup, data, R, p, f):
@@ -370,15 +399,8 @@ def _evaluate(setup, data, R, p, f):
     """
     n, P = setup.n_points, setup.n_params
     lead = R.shape[:-2]
-    perspective = setup.projection == "perspective"
-    Y = data["X"] @ R.swapaxes(-1, -2)
-    # The paper model moves the depth by Dz but shifts the image by Dx, Dy (Eq. 4).
-    Xc = Y + (p[..., None, :] if perspective else p[..., None, :] * _DEPTH_ONLY)
+    uv, G, depth = _project(setup, data, R, p, f)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv_depth = 1.0 / Xc[..., 2:3]
-        xy = Xc[..., :2] * inv_depth
-        uv = f[..., None, None] * xy + (setup.principal if perspective else p[..., None, :2])
-        G = _image_jacobian(Y, xy, f[..., None, None] * inv_depth, perspective, P)
         if setup.n_lines:
             Ga, Gb = G[..., n::2, :, :], G[..., n + 1 :: 2, :, :]
             dist, dda, ddb = line_distances(uv[..., n::2, :], uv[..., n + 1 :: 2, :], data["q"], jacobian=True)
@@ -395,7 +417,7 @@ def _evaluate(setup, data, R, p, f):
                 r, J = dist.reshape(lead + (-1,)), Jl
         else:
             r, J = (uv - data["uv"]).reshape(lead + (2 * n,)), G.reshape(lead + (2 * n, P))
-    in_front = Xc[..., 2] > 0.0
+    in_front = depth > 0.0
     if setup.has_mask:
         # Masked (padding) features may hold anything, even zero-length segments behind the camera.
         in_front |= ~data["point_mask"]
@@ -502,7 +524,7 @@ def _iterate(setup, data, R, p, f, max_iterations):
         h = lsq.solve_damped(A, g, lam)
         small, flat = _stopping(g, h, work["inv_scale"], work["cost"], lam)
         converged = small
-        diverged = None
+        diverged = ran_away = None
         if not small.all():
             R_t, p_t, f_t = _retract(R, p, f, h)
             r_t, J_t, valid_t = _evaluate(setup, work, R_t, p_t, f_t)
@@ -522,6 +544,11 @@ def _iterate(setup, data, R, p, f, max_iterations):
                             work[key] = np.where(accept.reshape(accept.shape + (1,) * (new.ndim - 1)), new, work[key])
                 work["lam"] = lsq.next_lambda(lam, accept)
                 diverged = ~converged & (work["lam"] > lsq.LAMBDA_MAX)
+            ran_away = accept & ~converged & (np.abs(work["p"][:, 2]) * work["inv_scale"][:, 2] > _RUNAWAY)
+            if ran_away.any():
+                diverged = ran_away if diverged is None else diverged | ran_away
+            else:
+                ran_away = None
         all_converged = converged.all()
         regraduate = converged & ~work["final"]
         if regraduate.any():
@@ -538,7 +565,8 @@ def _iterate(setup, data, R, p, f, max_iterations):
         done = converged if diverged is None else converged | diverged
         if done.any():
             _store(out, work, done, iteration)
-            codes[work["index"][done]] = np.where(converged[done], _CONVERGED, _DIVERGED)
+            code = np.where(converged, _CONVERGED, _DIVERGED if ran_away is None else np.where(ran_away, _RAN_AWAY, _DIVERGED))
+            codes[work["index"][done]] = code[done]
             work = _take(work, ~done)
     _store(out, work, np.ones(len(work["index"]), dtype=bool), iteration)
     return out, codes, behind
@@ -547,7 +575,7 @@ def _iterate(setup, data, R, p, f, max_iterations):
 def _iterate_single(setup, data, R, p, f, max_iterations):
     """``_iterate`` for one problem (leading shape ()), in plain control flow: the lean path of
     ``fit_pose`` and the reference that ``fit_pose_batch`` must reproduce. Returns the same
-    per-problem values as ``_iterate``, with a batch axis of one."""
+    values as ``_iterate``, for the one problem."""
     r, J, valid = _evaluate(setup, data, R, p, f)
     rp, Jp = _prior_terms(setup, data, R, p, f) if setup.has_prior else (None, None)
     threshold, final = _starting_threshold(setup, data, r)
@@ -571,6 +599,9 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
                 if valid_t and (flat or cost_t <= cost):
                     R, p, f, r, J, rp, Jp, cost = R_t, p_t, f_t, r_t, J_t, rp_t, Jp_t, cost_t
                     lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
+                    if not flat and abs(p[2]) * data["inv_scale"][2] > _RUNAWAY:
+                        code = _RAN_AWAY
+                        break
                 else:
                     flat = False
                     lam *= lsq.LAMBDA_UP
@@ -585,14 +616,12 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
                 threshold, final = float(threshold), bool(final)
                 lam = lsq.LAMBDA_INITIAL
                 cost = float(_objective(setup, data, r, threshold, rp))
-    state = {"R": R, "p": p, "f": f, "r": r, "J": J, "rp": rp, "Jp": Jp, "threshold": np.array(threshold)}
-    state = {key: None if value is None else value[None] for key, value in state.items()}
-    state["iterations"] = np.array([iteration])
-    behind = np.zeros((1, 2), dtype=int)
+    state = {"R": R, "p": p, "f": f, "r": r, "J": J, "rp": rp, "Jp": Jp, "threshold": threshold, "iterations": iteration}
+    behind = (0, 0)
     if not valid:
         used = data["point_mask"] if setup.has_mask else np.ones(len(data["X"]), dtype=bool)
-        behind[0] = int(((data["X"] @ R[2] + p[2] <= 0.0) & used).sum()), int(used.sum())
-    return state, np.array([code]), behind
+        behind = int(((data["X"] @ R[2] + p[2] <= 0.0) & used).sum()), int(used.sum())
+    return state, np.array(code), behind
 
 
 def _store(out, work, which, iteration):
@@ -604,46 +633,46 @@ def _store(out, work, which, iteration):
 
 
 def _take(work, keep):
-    return {key: (None if value is None else value[keep]) for key, value in work.items()}
+    # X_T holds the problems along its last axis (see _project).
+    return {key: None if value is None else value[..., keep] if key == "X_T" else value[keep] for key, value in work.items()}
 
 
 def _finish(setup, data, state, codes, behind):
     """Conditioning and covariance at the solution, the statuses they imply, the result."""
     R, p, f, r, J = state["R"], state["p"], state["f"], state["r"], state["J"]
-    B, P = len(R), setup.n_params
+    P = setup.n_params
     bad_start = codes == _BAD_START
     if bad_start.any():
         # Nothing was fitted: keep the numbers of a start behind the camera out of the arithmetic.
-        r = np.where(bad_start[:, None], 0.0, r)
-        J = np.where(bad_start[:, None, None], 1.0, J)
+        r = np.where(bad_start[..., None], 0.0, r)
+        J = np.where(bad_start[..., None, None], 1.0, J)
     robust_w = _robust_weights(setup, r, state["threshold"])
     w = data["w"]
     weights = _combined_weights(w, robust_w)
-    A, _ = lsq.normal_equations(J, r, weights)
+    A, g = lsq.normal_equations(J, r, weights)
     if weights is None:
-        sq, equations = r * r, r.shape[-1]
+        squares, equations = _dot(r, r), r.shape[-1]
     else:
-        sq, equations = weights * r * r, (weights > 0.0).sum(axis=-1)
+        squares, equations = _dot(weights * r, r), (weights > 0.0).sum(axis=-1)
     dof = equations - P
-    variance = np.where(dof > 0, sq.sum(axis=-1) / np.maximum(dof, 1), 1.0)
+    variance = np.where(dof > 0, squares / np.maximum(dof, 1), 1.0)
     # inv(A / s^2 + prior) = s^2 inv(A + s^2 prior), which stays finite for a noise-free fit (s = 0).
     if setup.has_prior:
-        A, _ = lsq.add_prior(A, np.zeros((B, P)), data["precision"] * variance[:, None], state["rp"], state["Jp"])
+        A, _ = lsq.add_prior(A, g, data["precision"] * variance[..., None], state["rp"], state["Jp"])
     inverse, cond = lsq.scaled_inverse(A)
+    cond = np.asarray(cond)
     determined = cond <= lsq.ILL_CONDITIONED
     with np.errstate(invalid="ignore"):
-        covariance = np.where(determined[:, None, None], variance[:, None, None] * inverse, np.inf)
-    codes = np.where(~bad_start & ~determined, _ILL_CONDITIONED, codes)
-    if w is None:
-        rms = np.sqrt((r * r).mean(axis=-1))
-    else:
-        rms = np.sqrt((w * r * r).sum(axis=-1) / w.sum(axis=-1))
+        covariance = np.where(determined[..., None, None], variance[..., None, None] * inverse, np.inf)
+    # A fit that ran off or stalled says so; ill-conditioning there is a consequence, not the cause.
+    codes = np.where(((codes == _CONVERGED) | (codes == _MAX_ITERATIONS)) & ~determined, _ILL_CONDITIONED, codes)
+    rms = np.sqrt(_dot(r, r) / r.shape[-1] if w is None else _dot(w * r, r) / w.sum(axis=-1))
     t = p if setup.projection == "perspective" else _translation_from_paper(p, f, setup.principal)[0]
     if bad_start.any():
-        r = np.where(bad_start[:, None], np.nan, r)
+        r = np.where(bad_start[..., None], np.nan, r)
         rms = np.where(bad_start, np.nan, rms)
         cond = np.where(bad_start, np.nan, cond)
-        t = np.where(bad_start[:, None], data["t0"], t)
+        t = np.where(bad_start[..., None], data["t0"], t)
     return {
         "R": R, "t": t, "f": f, "codes": codes, "iterations": state["iterations"], "rms": rms, "r": r,
         "covariance": covariance, "cond": cond, "behind": behind,
@@ -823,6 +852,8 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
     if solve_focal:
         scale[:, 6] = f0
     data["inv_scale"] = 1.0 / np.maximum(scale, 1e-300)
+    if lead:
+        data["X_T"] = np.ascontiguousarray(data["X"].transpose(2, 1, 0))
     return setup, data, R0, p0, f0, counts
 
 
@@ -846,7 +877,8 @@ def _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, 
     if lead:
         state, codes, behind = _iterate(setup, data, R0.copy(), p0, f0, int(max_iterations))
     else:
-        state, codes, behind = _iterate_single(setup, _first(data), R0[0], p0[0], f0[0], int(max_iterations))
+        data = _first(data)
+        state, codes, behind = _iterate_single(setup, data, R0[0], p0[0], f0[0], int(max_iterations))
     return setup, _finish(setup, data, state, codes, behind)
 
 
@@ -905,17 +937,17 @@ def fit_pose(
     behind the camera, no progress, rank deficiency) is the result's status and message.
     """
     setup, out = _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, ())
-    code = int(out["codes"][0])
+    code = int(out["codes"])
     return FitResult(
-        pose=Pose(out["R"][0], out["t"][0]),
-        camera=camera.with_focal(out["f"][0]) if solve_focal else camera,
+        pose=Pose(out["R"], out["t"]),
+        camera=camera.with_focal(float(out["f"])) if solve_focal else camera,
         status=_STATUS_NAMES[code],
-        message=_message(code, int(out["iterations"][0]), float(out["rms"][0]), float(out["cond"][0]), out["behind"][0]),
-        iterations=int(out["iterations"][0]),
-        rms_px=float(out["rms"][0]),
-        residuals_px=out["r"][0],
-        covariance=out["covariance"][0],
-        condition_number=float(out["cond"][0]),
+        message=_message(code, out["iterations"], float(out["rms"]), float(out["cond"]), out["behind"]),
+        iterations=out["iterations"],
+        rms_px=float(out["rms"]),
+        residuals_px=out["r"],
+        covariance=out["covariance"],
+        condition_number=float(out["cond"]),
         projection=projection,
         n_points=setup.n_points,
     )

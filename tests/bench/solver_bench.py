@@ -2,8 +2,8 @@
 
 Run as a script: ``python tests/bench/solver_bench.py [problems]``. Every method sees the same
 8-point problems (1 px noise); ITERATIVE and fit_pose start from the same perturbed pose (15 deg,
-5 % depth), SQPNP needs no start. Each timing is the best of three rounds, to keep other load on
-the machine out of the figure.
+5 % depth), SQPNP needs no start. Times are process CPU time (all threads), the best of three
+interleaved rounds: the machine is shared, and wall time would count other people's work.
 """
 import sys
 import time
@@ -37,13 +37,15 @@ def rotation_error_deg(R_est, R_true):
     return np.degrees(np.linalg.norm(vector_from_rotation(R_est @ np.swapaxes(R_true, -1, -2)), axis=-1))
 
 
-def best_time(run):
-    best, result = np.inf, None
+def best_times(runs):
+    """Best wall time of each run over ROUNDS interleaved rounds, and each run's last result."""
+    best, results = {name: np.inf for name in runs}, {}
     for _ in range(ROUNDS):
-        start = time.perf_counter()
-        result = run()
-        best = min(best, time.perf_counter() - start)
-    return best, result
+        for name, run in runs.items():
+            start = time.process_time()
+            results[name] = run()
+            best[name] = min(best[name], time.process_time() - start)
+    return best, results
 
 
 def main(count=2000):
@@ -67,12 +69,11 @@ def main(count=2000):
     def batch():
         return fit_pose_batch(camera, Pose(R0, t0), points=(X, uv)).pose.R
 
-    rows = []
-    for name, run in (("cv2 SQPNP", sqpnp), ("cv2 ITERATIVE", iterative), ("fit_pose", single), ("fit_pose_batch", batch)):
-        seconds, R_est = best_time(run)
-        rows.append((name, float(np.median(rotation_error_deg(R_est, R))), seconds / count * 1e6))
+    runs = {"cv2 SQPNP": sqpnp, "cv2 ITERATIVE": iterative, "fit_pose": single, "fit_pose_batch": batch}
+    seconds, results = best_times(runs)
+    rows = [(name, float(np.median(rotation_error_deg(results[name], R))), seconds[name] / count * 1e6) for name in runs]
     us = {name: value for name, _, value in rows}
-    print(f"{count} problems, {N_POINTS} points, 1 px noise, start 15 deg / 5 % depth off (best of {ROUNDS} rounds)")
+    print(f"{count} problems, {N_POINTS} points, 1 px noise, start 15 deg / 5 % depth off (CPU time, best of {ROUNDS} interleaved rounds)")
     print(f"{'method':<16} {'median rot err (deg)':>21} {'us/problem':>11} {'vs SQPNP':>9} {'vs ITERATIVE':>13}")
     for name, error, value in rows:
         print(

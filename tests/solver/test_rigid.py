@@ -371,6 +371,18 @@ def test_start_behind_the_camera_is_a_status():
     assert np.isnan(fit.rms_px) and np.all(np.isinf(fit.covariance))
 
 
+def test_a_part_running_off_to_infinity_is_diverged_in_single_and_batch_fits():
+    rng = np.random.default_rng(61)
+    R, t, X, _ = random_part(rng, 8)
+    # Image points that all coincide are fitted best by a part infinitely far away.
+    uv = np.stack([project(R, t, X), np.tile([[640.0, 360.0]], (8, 1))])
+    single = fit_pose(CAMERA, Pose(R, t), points=(X, uv[1]))
+    assert single.status == "diverged" and "ran off to more than 1000 times its starting distance" in single.message
+    batch = fit_pose_batch(CAMERA, Pose(np.stack([R, R]), np.stack([t, t])), points=(np.stack([X, X]), uv))
+    assert list(batch.status) == ["converged", "diverged"]
+    assert batch.messages[1] == single.message and batch.iterations[1] == single.iterations
+
+
 def test_collinear_points_are_ill_conditioned():
     rng = np.random.default_rng(43)
     R, t, _, _ = random_part(rng)
