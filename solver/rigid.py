@@ -400,8 +400,8 @@ def _evaluate(setup, data, R, p, f):
     n, P = setup.n_points, setup.n_params
     lead = R.shape[:-2]
     uv, G, depth = _project(setup, data, R, p, f)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if setup.n_lines:
+    if setup.n_lines:
+        with np.errstate(divide="ignore", invalid="ignore"):
             Ga, Gb = G[..., n::2, :, :], G[..., n + 1 :: 2, :, :]
             dist, dda, ddb = line_distances(uv[..., n::2, :], uv[..., n + 1 :: 2, :], data["q"], jacobian=True)
             Jl = (
@@ -410,20 +410,20 @@ def _evaluate(setup, data, R, p, f):
                 + ddb[..., 0:1] * Gb[..., None, 0, :]
                 + ddb[..., 1:2] * Gb[..., None, 1, :]
             ).reshape(lead + (-1, P))
-            if n:
-                r = np.concatenate([(uv[..., :n, :] - data["uv"]).reshape(lead + (2 * n,)), dist.reshape(lead + (-1,))], axis=-1)
-                J = np.concatenate([G[..., :n, :, :].reshape(lead + (2 * n, P)), Jl], axis=-2)
-            else:
-                r, J = dist.reshape(lead + (-1,)), Jl
+        if n:
+            r = np.concatenate([(uv[..., :n, :] - data["uv"]).reshape(lead + (2 * n,)), dist.reshape(lead + (-1,))], axis=-1)
+            J = np.concatenate([G[..., :n, :, :].reshape(lead + (2 * n, P)), Jl], axis=-2)
         else:
-            r, J = (uv - data["uv"]).reshape(lead + (2 * n,)), G.reshape(lead + (2 * n, P))
+            r, J = dist.reshape(lead + (-1,)), Jl
+    else:
+        r, J = (uv - data["uv"]).reshape(lead + (2 * n,)), G.reshape(lead + (2 * n, P))
     in_front = depth > 0.0
     if setup.has_mask:
         # Masked (padding) features may hold anything, even zero-length segments behind the camera.
         in_front |= ~data["point_mask"]
         r = np.where(data["mask"], r, 0.0)
         J = np.where(data["mask"][..., None], J, 0.0)
-    valid = in_front.all(axis=-1) & (f > 0.0)
+    valid = in_front.all(axis=-1) & (f > 0.0) if lead else bool(in_front.all()) and f > 0.0
     if setup.n_lines:
         # A model segment seen end-on projects to a point: its line, and the distances, vanish.
         valid &= np.isfinite(r).all(axis=-1)
