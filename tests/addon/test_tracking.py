@@ -1,0 +1,176 @@
+"""The line tracker (``addon.tracking``) on a synthetic video of a textured figure with known truth.
+
+The tracker needs no Blender; these tests run in the Blender environments because that is where
+the extension's OpenCV and numpy versions are pinned.
+"""
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from video_animation_studio.addon import tracking
+from video_animation_studio.addon.errors import UserError
+
+import tracking_video
+
+FRAMES = 49
+
+
+@pytest.fixture(scope="module")
+def figure_movie(tmp_path_factory):
+    path = tmp_path_factory.mktemp("figure") / "figure.mp4"
+    return path, tracking_video.write_movie(path, FRAMES)
+
+
+def _drawn_every(truth, every):
+    drawn = np.full_like(truth, np.nan)
+    drawn[::every] = truth[::every]
+    return drawn
+
+
+def _endpoint_errors(result, truth):
+    """(F, L, 2) distances of tracked endpoints to the truth; NaN on drawn or untracked lines."""
+    errors = np.linalg.norm(np.nan_to_num(result.endpoints_px - truth, nan=np.inf), axis=3)
+    return np.where(result.tracked_mask()[..., None], errors, np.nan)
+
+
+def test_importing_the_tracker_does_not_import_blender():
+    code = "import sys, video_animation_studio.addon.tracking; assert 'bpy' not in sys.modules, 'bpy was imported'"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+
+
+@pytest.mark.parametrize("frame_start, frame_offset", [(1, 0), (10, 0), (10, 3)])
+def test_scene_frames_map_to_the_file_like_blender(tmp_path, frame_start, frame_offset):
+    first_file, _ = tracking_video.write_sequence(tmp_path / "seq", 8, size=(64, 48), first_number=5)
+    images = [cv2.imread(str(tmp_path / "seq" / f"frame_{5 + i:04d}.png"), cv2.IMREAD_GRAYSCALE) for i in range(8)]
+    source = tracking.FrameSource(first_file, is_sequence=True, frame_start=frame_start, frame_offset=frame_offset, block_frames=3)
+    assert source.size == (64, 48)
+    # Backwards, so every block is reached by seeking rather than by reading on.
+    for scene_frame in range(frame_start + 7 - frame_offset, frame_start - 1, -1):
+        np.testing.assert_array_equal(source.gray(scene_frame), images[scene_frame - frame_start + frame_offset])
+    with pytest.raises(UserError, match="no frame 9"):
+        source.gray(frame_start + 8 - frame_offset)
+    with pytest.raises(UserError, match="before the start"):
+        source.gray(frame_start - frame_offset - 1)
+
+
+def test_movie_frames_read_backwards_match_reading_forwards(figure_movie):
+    path, _ = figure_movie
+    forwards = tracking.FrameSource(path, block_frames=8)
+    ahead = [forwards.gray(f) for f in range(1, 30)]
+    backwards = tracking.FrameSource(path, block_frames=8, cached_blocks=1)
+    for f in range(29, 0, -1):
+        np.testing.assert_array_equal(backwards.gray(f), ahead[f - 1], err_msg=f"frame {f}")
+
+
+def test_unreadable_video_is_a_user_error(tmp_path):
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"not a video")
+    with pytest.raises(UserError, match="cannot open"):
+        tracking.FrameSource(junk)
+
+
+def test_lines_drawn_every_12th_frame_are_tracked_within_2px_median_6px_p95(figure_movie):
+    path, truth = figure_movie
+    drawn = _drawn_every(truth, 12)
+    result = tracking.LineTracker(tracking.FrameSource(path), 1, FRAMES, drawn).run()
+
+    np.testing.assert_array_equal(result.drawn, np.isfinite(drawn).all(axis=(2, 3)))
+    np.testing.assert_array_equal(result.endpoints_px[result.drawn], drawn[result.drawn])
+    assert result.tracked_mask().sum() == (~result.drawn).sum(), "some lines were lost"
+    errors = _endpoint_errors(result, truth)
+    median, p95 = np.nanmedian(errors), np.nanpercentile(errors, 95)
+    print(f"\nlines drawn every 12th frame: endpoint error median {median:.2f} px, p95 {p95:.2f} px, max {np.nanmax(errors):.2f} px")
+    assert median <= 2.0 and p95 <= 6.0
+    # Confidence says where the tracker is unsure: lines more than 3 px off are rated lower.
+    tracked = result.tracked_mask()
+    worst = errors.max(axis=2)[tracked]
+    confidence = result.confidence[tracked]
+    off = worst > 3.0
+    assert off.any() and np.median(confidence[off]) < np.median(confidence[~off]) - 0.3
+
+
+def test_drift_with_lines_drawn_on_the_first_frame_only(figure_movie):
+    path, truth = figure_movie
+    drawn = np.full_like(truth, np.nan)
+    drawn[0] = truth[0]
+    result = tracking.LineTracker(tracking.FrameSource(path), 1, FRAMES, drawn).run()
+    errors = _endpoint_errors(result, truth).mean(axis=2)
+    print("\ndrift with lines on frame 1 only (endpoint error over the lines still tracked, px):")
+    for frame in (6, 12, 24, 36, 48):
+        row = errors[frame]
+        print(f"  frame {frame + 1:2d}: mean {np.nanmean(row):5.2f}, max {np.nanmax(row):5.2f}, {np.isfinite(row).sum()}/{row.size} lines tracked, confidence {result.confidence[frame].mean():.2f}")
+    assert np.isfinite(errors[1:]).mean() > 0.9, "most lines should survive 48 frames"
+    assert np.nanmedian(errors[1:13]) < 1.0
+    # Only the forward track exists, so confidence can only fall along it.
+    assert (np.diff(result.confidence[1:], axis=0) <= 1e-12).all()
+
+
+def test_vectorised_tracking_matches_tracking_each_line_alone(figure_movie):
+    path, truth = figure_movie
+    drawn = _drawn_every(truth[:13], 12)
+    together = tracking.LineTracker(tracking.FrameSource(path), 1, 13, drawn).run()
+    for line in (0, 5, 9):
+        alone = tracking.LineTracker(tracking.FrameSource(path), 1, 13, drawn[:, line : line + 1]).run()
+        np.testing.assert_allclose(alone.endpoints_px[:, 0], together.endpoints_px[:, line], atol=1e-4)
+        np.testing.assert_allclose(alone.confidence[:, 0], together.confidence[:, line], atol=1e-6)
+
+
+def _bar_video(path, steps, size=(640, 240)):
+    """A textured bar that jumps ``steps[i]`` pixels right per frame on a smooth background."""
+    rng = np.random.default_rng(3)
+    bar = cv2.GaussianBlur(rng.normal(128, 60, (40, 120)).astype(np.float32), (0, 0), 1.2)
+    background = cv2.GaussianBlur(rng.normal(110, 30, size[::-1]).astype(np.float32), (0, 0), 6)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 24.0, size)
+    lines, x = [], 20.0
+    for step in [0, *steps]:
+        x += step
+        frame = background.copy()
+        frame[100:140, int(x) : int(x) + 120] = bar
+        writer.write(cv2.cvtColor(np.clip(frame, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR))
+        lines.append([[x + 10, 120.0], [x + 110, 120.0]])
+    writer.release()
+    return np.array(lines)[:, None]
+
+
+def test_solved_pose_prediction_carries_motion_too_fast_for_optical_flow(tmp_path):
+    truth = _bar_video(tmp_path / "bar.mp4", [120, 120, 120])
+    drawn = np.full_like(truth, np.nan)
+    drawn[0] = truth[0]
+    source = tracking.FrameSource(tmp_path / "bar.mp4")
+    settings = tracking.TrackSettings(pyramid_levels=2)
+    plain = tracking.LineTracker(source, 1, 4, drawn, settings=settings).run()
+    # Off by a constant, as a projected bone is from a line drawn beside it: only motion is used.
+    predicted = tracking.LineTracker(source, 1, 4, drawn, prediction=truth + [0.0, 15.0], settings=settings).run()
+    plain_error = np.linalg.norm(np.nan_to_num(plain.endpoints_px[1:] - truth[1:], nan=1e3), axis=3)
+    assert plain_error.max() > 20.0, "the jump should be beyond plain optical flow"
+    np.testing.assert_allclose(predicted.endpoints_px[1:], truth[1:], atol=1.0)
+    assert (predicted.confidence[1:] > 0.8).all()
+
+
+def test_snapping_puts_a_line_on_the_strongest_edge_along_its_normal():
+    image = np.full((100, 200), 60, np.uint8)
+    image[50:, :] = 200  # edge between rows 49 and 50: y = 50 in corner-origin pixels
+    image = cv2.GaussianBlur(image, (0, 0), 1.0)
+    settings = tracking.TrackSettings()
+    lines = np.array([[[20.0, 52.0], [180.0, 48.5]], [[20.0, 20.0], [180.0, 20.0]]])
+    snapped = tracking.snap_to_edges(image, lines, tracking.line_params(settings), settings)
+    np.testing.assert_allclose(snapped[0, :, 1], 50.0, atol=0.25)
+    np.testing.assert_allclose(snapped[0, :, 0], lines[0, :, 0], atol=0.5)
+    # Far from any edge: nothing to snap to, the line stays.
+    np.testing.assert_array_equal(snapped[1], lines[1])
+
+
+def test_line_fit_ignores_points_that_left_the_line():
+    settings = tracking.TrackSettings()
+    params = tracking.line_params(settings)
+    truth = np.array([[[10.0, 10.0], [110.0, 60.0]]])
+    points = tracking.points_on_lines(truth, params)
+    points[0, 2] += [9.0, -7.0]
+    points[0, 6] += [0.0, 25.0]
+    fitted, weights, _ = tracking.fit_lines(points, params, np.ones(points.shape[:2]), settings)
+    np.testing.assert_allclose(fitted, truth, atol=1e-6)
+    assert weights[0, 2] == 0.0 and weights[0, 6] == 0.0
