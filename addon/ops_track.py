@@ -1,0 +1,347 @@
+"""Tracking feature lines through the video: ``vas.track_features``, its panel, and the function the
+``track`` command and the overlay share.
+
+The tracker itself (``tracking``) needs OpenCV; this module imports it only when tracking runs, so
+the rest of the extension works without OpenCV and the operator says why it is disabled.
+
+Which lines belong together: on every frame, the lines drawn for one bone with the same model side
+are numbered in the order they were added; line n of a bone on one frame continues as line n of
+that bone on the next frame it was drawn on. Tracked lines are written with source 'TRACKED' and a
+``confidence`` custom property (0..1); their weight is the drawn line's weight times that
+confidence, so the solve trusts an uncertain line less. Lines the user made (drawn, from markers,
+annotations or a file) are never changed.
+"""
+import collections
+import textwrap
+import time
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, IntProperty
+
+from . import coords
+from .errors import UserError
+from .panels import CATEGORY
+from .properties import active_armature
+
+CONFIDENCE_KEY = "confidence"
+LOW_CONFIDENCE = 0.5
+# How long one modal step may keep the interface waiting, in seconds.
+_STEP_BUDGET_S = 0.1
+
+LowConfidenceMark = collections.namedtuple("LowConfidenceMark", "frame bone confidence index")
+
+_cv2_reason = []
+
+
+def tracking_unavailable_reason():
+    """None when OpenCV can be imported, else a sentence saying why tracking is disabled."""
+    if not _cv2_reason:
+        try:
+            import cv2  # noqa: F401  (only whether it imports matters here)
+
+            _cv2_reason.append(None)
+        except Exception as exc:  # a broken binary raises more than ImportError
+            _cv2_reason.append(
+                f"Feature tracking is disabled: OpenCV (cv2) could not be loaded ({exc}). "
+                "Install the build of this extension made for your platform, which bundles OpenCV"
+            )
+    return _cv2_reason[0]
+
+
+def low_confidence_marks(armature, threshold=LOW_CONFIDENCE):
+    """Tracked lines of ``armature`` whose confidence is below ``threshold``, sorted by frame.
+
+    Returns [LowConfidenceMark(frame, bone, confidence, index into armature.vas.features)].
+    """
+    marks = [
+        LowConfidenceMark(item.frame, item.bone, float(item.get(CONFIDENCE_KEY, 1.0)), index)
+        for index, item in enumerate(armature.vas.features)
+        if item.source == 'TRACKED' and item.get(CONFIDENCE_KEY, 1.0) < threshold
+    ]
+    return sorted(marks, key=lambda mark: (mark.frame, mark.bone))
+
+
+def _line_key(item):
+    model = () if item.use_bone_axis else tuple(round(v, 6) for v in item.model)
+    return item.bone, model, item.endpoints_are_joints
+
+
+def drawn_lines(features, first, last):
+    """Group the user's lines on frames first..last into tracks.
+
+    Returns (tracks, drawn): tracks is a list of (key, template feature index) and drawn maps
+    (frame, track number) -> feature index.
+    """
+    tracks, numbers, drawn = [], {}, {}
+    seen_on_frame = collections.Counter()
+    for index, item in enumerate(features):
+        if item.kind != 'LINE' or item.source == 'TRACKED' or not item.enabled or not first <= item.frame <= last:
+            continue
+        key = _line_key(item)
+        ordinal = seen_on_frame[item.frame, key]
+        seen_on_frame[item.frame, key] += 1
+        track_key = key + (ordinal,)
+        if track_key not in numbers:
+            numbers[track_key] = len(tracks)
+            tracks.append((track_key, index))
+        drawn[item.frame, numbers[track_key]] = index
+    return tracks, drawn
+
+
+def frame_source(clip):
+    """A ``tracking.FrameSource`` over the clip's own file with the clip's frame mapping."""
+    from . import tracking
+
+    path = bpy.path.abspath(clip.filepath, library=clip.library)
+    return tracking.FrameSource(path, is_sequence=clip.source == 'SEQUENCE', frame_start=clip.frame_start, frame_offset=clip.frame_offset)
+
+
+def solved_pose_segments(scene, armature, bones, frames, image_size):
+    """Where the keyed pose puts each bone on each frame: (F, L, 2, 2) pixels, NaN for unknown bones.
+
+    Evaluates the armature's animation frame by frame (the scene's frame is restored) and projects
+    each bone's head and tail through the armature's camera. None when the armature has no
+    animation or no camera.
+    """
+    camera_obj = armature.vas.camera
+    if camera_obj is None or armature.animation_data is None or armature.animation_data.action is None:
+        return None
+    camera = coords.solver_camera(camera_obj.data, scene.render, image_size)
+    out = np.full((len(frames), len(bones), 2, 2), np.nan)
+    known = [i for i, name in enumerate(bones) if name in armature.pose.bones]
+    current = scene.frame_current
+    try:
+        for f, frame in enumerate(frames):
+            scene.frame_set(int(frame))
+            pose, scale = coords.camera_from_armature(camera_obj, armature)
+            ends = np.array([[armature.pose.bones[bones[i]].head, armature.pose.bones[bones[i]].tail] for i in known], float)
+            if known:
+                out[f, known] = coords.project(camera, pose, scale, ends)
+    finally:
+        scene.frame_set(current)
+    return out
+
+
+class TrackingJob:
+    """Everything one tracking run needs, gathered before any data changes.
+
+    ``steps()`` advances the tracker and yields (done, total); ``apply()`` then writes the result
+    in one go, so an error or a cancel before it leaves the features as they were.
+    """
+
+    def __init__(self, scene, armature, first, last, use_solved_pose=True):
+        from . import tracking
+
+        if last < first:
+            raise UserError(f"The frame range {first}-{last} ends before it starts")
+        clip = armature.vas.clip
+        if clip is None:
+            raise UserError(f"Armature '{armature.name}' has no clip: load the video or choose its clip in the Video panel")
+        self.armature_name = armature.name
+        self.first, self.last = first, last
+        features = armature.vas.features
+        self.tracks, drawn = drawn_lines(features, first, last)
+        if not self.tracks:
+            raise UserError(f"No feature lines are drawn on frames {first}-{last}: draw the lines on at least one frame of the range first")
+        self.source = frame_source(clip)
+        size = self.source.size
+        drawn_px = np.full((last - first + 1, len(self.tracks), 2, 2), np.nan)
+        for (frame, number), index in drawn.items():
+            drawn_px[frame - first, number] = coords.normalised_to_pixels(np.reshape(features[index].image, (2, 2)), size)
+        bones = [key[0] for key, _ in self.tracks]
+        prediction = solved_pose_segments(scene, armature, bones, range(first, last + 1), size) if use_solved_pose else None
+        self.tracker = tracking.LineTracker(self.source, first, last, drawn_px, prediction=prediction)
+
+    def steps(self):
+        yield from self.tracker.steps()
+
+    def run(self):
+        for _ in self.steps():
+            pass
+
+    def apply(self):
+        """Replace the TRACKED lines on the range by the new ones; return the number written."""
+        result = self.tracker.result
+        self.source.close()
+        armature = bpy.data.objects[self.armature_name]
+        features = armature.vas.features
+        templates = [features[index] for _key, index in self.tracks]
+        new = []
+        size = self.source.size
+        for f, number in zip(*np.nonzero(result.tracked_mask())):
+            template = templates[number]
+            confidence = float(result.confidence[f, number])
+            image = coords.pixels_to_normalised(result.endpoints_px[f, number], size).ravel()
+            new.append((int(result.frames[f]), template.bone, tuple(image), template.use_bone_axis, tuple(template.model), template.endpoints_are_joints, template.weight * confidence, confidence))
+        stale = [i for i, item in enumerate(features) if item.source == 'TRACKED' and self.first <= item.frame <= self.last]
+        for index in reversed(stale):
+            features.remove(index)
+        for frame, bone, image, use_bone_axis, model, endpoints_are_joints, weight, confidence in new:
+            item = features.add()
+            item.frame, item.bone, item.kind, item.image = frame, bone, 'LINE', image
+            item.use_bone_axis, item.model, item.endpoints_are_joints = use_bone_axis, model, endpoints_are_joints
+            item.weight, item.source = weight, 'TRACKED'
+            item[CONFIDENCE_KEY] = confidence
+        armature.vas.active_feature_index = min(armature.vas.active_feature_index, len(features) - 1)
+        return len(new)
+
+    def summary(self, written):
+        marks = low_confidence_marks(bpy.data.objects[self.armature_name])
+        low = sum(self.first <= mark.frame <= self.last for mark in marks)
+        return f"Tracked {len(self.tracks)} feature lines over frames {self.first}-{self.last}: {written} lines written, {low} with low confidence"
+
+
+def track_armature(scene, armature, first, last, use_solved_pose=True):
+    """Track the armature's lines over scene frames first..last at once; return a summary sentence."""
+    job = TrackingJob(scene, armature, first, last, use_solved_pose)
+    job.run()
+    return job.summary(job.apply())
+
+
+def _frame_range(context):
+    scene = context.scene
+    if scene.use_preview_range:
+        return scene.frame_preview_start, scene.frame_preview_end
+    return scene.frame_start, scene.frame_end
+
+
+class VAS_OT_track_features(bpy.types.Operator):
+    """Track the feature lines drawn on some frames through the video to the frames between and around them"""
+
+    bl_idname = "vas.track_features"
+    bl_label = "Track Feature Lines"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    frame_start: IntProperty(name="Start", description="First scene frame to track (default: the scene's range)")
+    frame_end: IntProperty(name="End", description="Last scene frame to track (default: the scene's range)")
+    use_solved_pose: BoolProperty(
+        name="Use Solved Pose",
+        description="Let the armature's keyed pose guide the lines where it is animated",
+        default=True,
+    )
+
+    @classmethod
+    def poll(cls, context):
+        reason = tracking_unavailable_reason()
+        if reason is None:
+            armature = active_armature(context)
+            if armature is None:
+                reason = "Select the armature whose feature lines to track"
+            elif armature.vas.clip is None:
+                reason = "The armature has no clip: load the video first"
+        if reason is not None:
+            cls.poll_message_set(reason)
+        return reason is None
+
+    @classmethod
+    def description(cls, _context, _properties):
+        reason = tracking_unavailable_reason()
+        return cls.__doc__ if reason is None else f"{cls.__doc__}.\n{reason}"
+
+    def _range(self, context):
+        first, last = _frame_range(context)
+        if self.properties.is_property_set("frame_start"):
+            first = self.frame_start
+        if self.properties.is_property_set("frame_end"):
+            last = self.frame_end
+        self.frame_start, self.frame_end = first, last
+        return first, last
+
+    def _job(self, context):
+        return TrackingJob(context.scene, active_armature(context), *self._range(context), self.use_solved_pose)
+
+    def execute(self, context):
+        wm = context.window_manager
+        try:
+            job = self._job(context)
+            wm.progress_begin(0, 1)
+            try:
+                for done, total in job.steps():
+                    wm.progress_update(done / total)
+            finally:
+                wm.progress_end()
+            self.report({'INFO'}, job.summary(job.apply()))
+        except UserError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+    def invoke(self, context, _event):
+        if context.window is None:
+            return self.execute(context)
+        try:
+            self._tracking = self._job(context)
+        except UserError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self._steps = self._tracking.steps()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.01, window=context.window)
+        wm.progress_begin(0, 1)
+        wm.modal_handler_add(self)
+        context.workspace.status_text_set("Tracking feature lines: Esc to cancel")
+        return {'RUNNING_MODAL'}
+
+    def _stop(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+    def modal(self, context, event):
+        if event.type == 'ESC':
+            self._stop(context)
+            self.report({'WARNING'}, "Tracking cancelled: no feature lines were changed")
+            return {'CANCELLED'}
+        if event.type != 'TIMER':
+            return {'RUNNING_MODAL'}
+        deadline = time.perf_counter() + _STEP_BUDGET_S
+        try:
+            for done, total in self._steps:
+                if time.perf_counter() > deadline:
+                    context.window_manager.progress_update(done / total)
+                    return {'RUNNING_MODAL'}
+            self._stop(context)
+            self.report({'INFO'}, self._tracking.summary(self._tracking.apply()))
+        except UserError as exc:
+            self._stop(context)
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
+class CLIP_PT_vas_tracking(bpy.types.Panel):
+    bl_space_type = 'CLIP_EDITOR'
+    bl_region_type = 'UI'
+    bl_category = CATEGORY
+    bl_label = "Feature Tracking"
+    _MAX_LISTED = 12
+
+    def draw(self, context):
+        layout = self.layout
+        reason = tracking_unavailable_reason()
+        if reason is not None:
+            col = layout.column(align=True)
+            for n, line in enumerate(textwrap.wrap(reason, 40)):
+                col.label(text=line, icon='ERROR' if n == 0 else 'BLANK1')
+            return
+        first, last = _frame_range(context)
+        op = layout.operator(VAS_OT_track_features.bl_idname, text=f"Track Frames {first}-{last}", icon='TRACKER')
+        op.frame_start, op.frame_end = first, last
+        armature = active_armature(context)
+        if armature is None:
+            return
+        marks = low_confidence_marks(armature)
+        if not marks:
+            return
+        col = layout.column(align=True)
+        col.label(text=f"Low confidence ({len(marks)} lines):", icon='ERROR')
+        for mark in marks[: self._MAX_LISTED]:
+            col.label(text=f"Frame {mark.frame}: {mark.bone} ({mark.confidence:.2f})")
+        if len(marks) > self._MAX_LISTED:
+            col.label(text=f"... and {len(marks) - self._MAX_LISTED} more")
+
+
+classes = (VAS_OT_track_features, CLIP_PT_vas_tracking)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -1,0 +1,166 @@
+"""vas.track_features and the ``track`` command on the installed extension, with a real clip."""
+import importlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import tracking_video
+
+FRAMES = 25
+SIZE = (640, 360)
+
+
+@pytest.fixture(scope="module")
+def figure(tmp_path_factory):
+    path = tmp_path_factory.mktemp("figure") / "figure.mp4"
+    return path, tracking_video.write_movie(path, FRAMES, SIZE)
+
+
+def _installed(module):
+    return importlib.import_module(f"bl_ext.user_default.video_animation_studio.addon.{module}")
+
+
+def _scene_with_lines(bpy, figure, drawn_frames=(1, 13, 25)):
+    path, truth = figure
+    coords = _installed("coords")
+    rig = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    assert bpy.ops.vas.load_video(filepath=str(path)) == {"FINISHED"}
+    for frame in drawn_frames:
+        for line, bone in enumerate(tracking_video.NAMES):
+            item = rig.vas.features.add()
+            item.frame, item.bone, item.weight = frame, bone, 2.0
+            item.image = tuple(coords.pixels_to_normalised(truth[frame - 1, line], SIZE).ravel())
+    return rig
+
+
+def _lines(rig, source):
+    return {(item.frame, item.bone): tuple(item.image) for item in rig.vas.features if item.source == source}
+
+
+def test_tracks_the_frames_between_drawn_lines_and_keeps_them(blender, figure):
+    bpy = blender
+    _, truth = figure
+    coords = _installed("coords")
+    rig = _scene_with_lines(bpy, figure)
+    drawn_before = _lines(rig, 'DRAWN')
+
+    assert bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES) == {"FINISHED"}
+
+    assert _lines(rig, 'DRAWN') == drawn_before
+    tracked = [item for item in rig.vas.features if item.source == 'TRACKED']
+    assert {(item.frame, item.bone) for item in tracked} == {
+        (frame, bone) for frame in range(1, FRAMES + 1) if frame not in (1, 13, 25) for bone in tracking_video.NAMES
+    }
+    errors = []
+    for item in tracked:
+        px = coords.normalised_to_pixels(np.reshape(item.image, (2, 2)), SIZE)
+        errors.append(np.linalg.norm(px - truth[item.frame - 1, tracking_video.NAMES.index(item.bone)], axis=1))
+        assert 0.0 <= item["confidence"] <= 1.0
+        assert item.weight == pytest.approx(2.0 * item["confidence"], rel=1e-5)
+    assert np.median(errors) < 2.0 and np.percentile(errors, 95) < 6.0
+
+
+def test_tracking_again_replaces_tracked_lines_on_the_range_only(blender, figure):
+    bpy = blender
+    rig = _scene_with_lines(bpy, figure, drawn_frames=(1, 13))
+    bpy.ops.vas.track_features(frame_start=1, frame_end=13)
+    imported = rig.vas.features.add()
+    imported.frame, imported.bone, imported.source = 5, "Spine", 'IMPORTED'
+    imported.image = (0.1, 0.1, 0.2, 0.2)
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    first = _lines(rig, 'TRACKED')
+    assert len(first) == 10 * (FRAMES - 2) - 1  # the imported Spine line on frame 5 stays the user's
+    assert (5, "Spine") not in first and _lines(rig, 'IMPORTED') == {(5, "Spine"): pytest.approx((0.1, 0.1, 0.2, 0.2))}
+
+    bpy.ops.vas.track_features(frame_start=1, frame_end=13)
+    again = _lines(rig, 'TRACKED')
+    assert len(again) == len(first), "tracking again must replace, not add"
+    # Frames past 13 keep the lines of the first run (tracked forwards from frame 13 then as now).
+    assert {k: v for k, v in again.items() if k[0] > 13} == {k: v for k, v in first.items() if k[0] > 13}
+
+
+def test_a_failing_track_changes_nothing(blender, figure, tmp_path):
+    bpy = blender
+    rig = _scene_with_lines(bpy, figure, drawn_frames=(1, 13))
+    before = [tuple(item.image) for item in rig.vas.features]
+    # Frames beyond the end of the clip's file cannot be read.
+    with pytest.raises(RuntimeError, match="has no frame 26"):
+        bpy.ops.vas.track_features(frame_start=1, frame_end=40)
+    assert [tuple(item.image) for item in rig.vas.features] == before
+    with pytest.raises(RuntimeError, match="No feature lines are drawn on frames 2-12"):
+        bpy.ops.vas.track_features(frame_start=2, frame_end=12)
+
+
+def test_low_confidence_marks_list_the_uncertain_tracked_lines(blender, figure):
+    bpy = blender
+    ops_track = _installed("ops_track")
+    rig = _scene_with_lines(bpy, figure, drawn_frames=(1,))
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    confidences = {(item.frame, item.bone): item["confidence"] for item in rig.vas.features if item.source == 'TRACKED'}
+    threshold = float(np.median(list(confidences.values())))
+    marks = ops_track.low_confidence_marks(rig, threshold)
+    assert marks and [m.frame for m in marks] == sorted(m.frame for m in marks)
+    assert {(m.frame, m.bone) for m in marks} == {key for key, c in confidences.items() if c < threshold}
+    assert all(rig.vas.features[m.index].bone == m.bone for m in marks)
+    panel = bpy.types.CLIP_PT_vas_tracking
+    assert panel.bl_category == "Video & Animation" and panel.bl_space_type == 'CLIP_EDITOR'
+
+
+def test_solved_pose_predicts_where_a_keyed_bone_goes(blender):
+    bpy = blender
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    ops_track = _installed("ops_track")
+    scene = bpy.context.scene
+    scene.render.resolution_x, scene.render.resolution_y = SIZE
+    data = bpy.data.armatures.new("Rig")
+    rig = bpy.data.objects.new("Rig", data)
+    scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode='EDIT')
+    bone = data.edit_bones.new("Arm")
+    bone.head, bone.tail = (0.0, 0.0, 1.0), (0.4, 0.0, 1.2)
+    bpy.ops.object.mode_set(mode='POSE')
+    pose_bone = rig.pose.bones["Arm"]
+    for frame, x in ((1, 0.0), (3, 0.3)):
+        pose_bone.location = (x, 0.0, 0.0)
+        pose_bone.keyframe_insert("location", frame=frame)
+    rig.vas.camera = scene.camera
+    segments = ops_track.solved_pose_segments(scene, rig, ["Arm", "Missing"], range(1, 4), SIZE)
+    assert scene.frame_current == 1
+    for f in range(3):
+        scene.frame_set(f + 1)
+        for e, end in enumerate((pose_bone.head, pose_bone.tail)):
+            u, v, _ = world_to_camera_view(scene, scene.camera, rig.matrix_world @ Vector(end))
+            np.testing.assert_allclose(segments[f, 0, e], (u * SIZE[0], (1 - v) * SIZE[1]), atol=1e-3)
+    assert np.isnan(segments[:, 1]).all()
+    assert not np.allclose(segments[0, 0], segments[2, 0])
+
+
+def test_track_command_writes_the_tracked_scene(blender, figure, tmp_path):
+    bpy = blender
+    _scene_with_lines(bpy, figure, drawn_frames=(1, 13))
+    scene_file, output = tmp_path / "scene.blend", tmp_path / "tracked.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(scene_file))
+
+    def track(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "video_animation_studio", "track", str(scene_file), *args],
+            capture_output=True, text=True, timeout=180,
+        )
+
+    result = track("--armature", "Rig", "--frames", "1-13", "--output", str(output))
+    assert result.returncode == 0, result.stderr
+    assert "Tracked 10 feature lines over frames 1-13" in result.stdout
+    bpy.ops.wm.open_mainfile(filepath=str(output))
+    rig = bpy.data.objects["Rig"]
+    assert len(_lines(rig, 'TRACKED')) == 10 * 11 and len(_lines(rig, 'DRAWN')) == 20
+
+    missing = track("--armature", "Nobody", "--frames", "1-13", "--output", str(output))
+    assert missing.returncode == 1
+    assert "No armature object named 'Nobody'" in missing.stderr and "Rig" in missing.stderr
