@@ -208,14 +208,22 @@ def line_distances(a_uv: np.ndarray, b_uv: np.ndarray, q_uv: np.ndarray, jacobia
     a = np.asarray(a_uv, dtype=float)[..., None, :]
     b = np.asarray(b_uv, dtype=float)[..., None, :]
     q = np.asarray(q_uv, dtype=float)
-    d = b - a
-    length = np.sqrt(np.sum(d * d, axis=-1, keepdims=True))
-    n = np.concatenate([-d[..., 1:2], d[..., 0:1]], axis=-1) / length
-    s = q - a
-    dist = np.sum(n * s, axis=-1)
+    dist, d_da, d_db = _line_distances(a[..., 0], a[..., 1], b[..., 0], b[..., 1], q[..., 0], q[..., 1])
     if not jacobian:
         return dist
-    s_perp = np.concatenate([s[..., 1:2], -s[..., 0:1]], axis=-1)
-    d_db = (s_perp - dist[..., None] * d / length) / length
-    d_da = -d_db - n
-    return dist, d_da, d_db
+    return dist, np.stack(d_da, axis=-1), np.stack(d_db, axis=-1)
+
+
+def _line_distances(ax, ay, bx, by, qx, qy):
+    """``line_distances`` on separate coordinate arrays (any broadcasting shapes): the distances
+    and the (x, y) pairs of d d / d a and d d / d b. The rigid fit keeps coordinates apart, on the
+    first axis of its arrays, and calls this directly."""
+    dx, dy = bx - ax, by - ay
+    length = np.sqrt(dx * dx + dy * dy)
+    nx, ny = -dy / length, dx / length
+    sx, sy = qx - ax, qy - ay
+    dist = nx * sx + ny * sy
+    # d dist / d b = (s_perp - dist d / |d|) / |d| with s_perp = (sy, -sx); d dist / d a = -that - n.
+    dbx = (sy - dist * dx / length) / length
+    dby = (-sx - dist * dy / length) / length
+    return dist, (-dbx - nx, -dby - ny), (dbx, dby)

@@ -129,6 +129,43 @@ def normal_equations(J, r, weights=None):
     return JwT @ J, (JwT @ r[..., :, None])[..., 0]
 
 
+# The "last" variants take and give the problems on the LAST axes, parameters and residuals
+# first: J (P, K, ...), r (K, ...), A (P, P, ...), g (P, ...). Every operation then runs along the
+# contiguous batch axis (numpy is slow along tiny trailing axes), and one problem is the same
+# layout without batch axes. The rigid fit works in this layout.
+
+
+def _normal_equations_last(J, r, weights=None):
+    """J (P, K, ...), r (K, ...), weights (K, ...) or None -> A (P, P, ...), g (P, ...)."""
+    Jw = J if weights is None else J * weights
+    if J.ndim == 2:
+        return Jw @ J.T, Jw @ r
+    # One fused multiply-and-sum per entry (einsum makes no temporary): twice as fast as the
+    # product followed by the sum, and faster than one einsum over all entries.
+    P = len(J)
+    A = np.empty((P, P) + J.shape[2:])
+    for i in range(P):
+        for j in range(i, P):
+            np.einsum("k...,k...->...", Jw[i], J[j], out=A[i, j])
+            if j > i:
+                A[j, i] = A[i, j]
+    g = np.empty((P,) + J.shape[2:])
+    for i in range(P):
+        np.einsum("k...,k...->...", Jw[i], r, out=g[i])
+    return A, g
+
+
+def _add_prior_last(A, g, precision, residual, jacobian=None):
+    """``add_prior`` in the last-axes layout: precision, residual (Q, ...), jacobian (Q, P, ...) or None."""
+    if jacobian is None:
+        P = len(A)
+        A = A.copy()
+        A[np.arange(P), np.arange(P)] += precision
+        return A, g + precision * residual
+    A = A + np.einsum("qi...,qj...->ij...", jacobian * precision[:, None], jacobian)
+    return A, g + np.einsum("qi...,q...->i...", jacobian, precision * residual)
+
+
 def add_prior(A, g, precision, residual, jacobian=None):
     """Add Lowe's stabilisation rows ``sqrt(P) (rp + Jp h)`` to the normal equations.
 
@@ -167,14 +204,31 @@ def solve_damped(A, g, lam):
         damping = np.maximum(diag, _DIAGONAL_FLOOR * diag.max() + _TINY) * lam
         return np.linalg.solve(A + _identity(len(diag)) * damping, -g)
     P = A.shape[-1]
+    if not _few(A):
+        lead = A.shape[:-2]
+        lam = np.broadcast_to(np.asarray(lam, dtype=float), lead).reshape(-1)
+        h = _solve_damped_last(A.reshape(-1, P, P).transpose(1, 2, 0), g.reshape(-1, P).T, lam)
+        return h.T.reshape(lead + (P,))
     diag = np.diagonal(A, axis1=-2, axis2=-1)
     damping = np.maximum(diag, _DIAGONAL_FLOOR * diag.max(axis=-1, keepdims=True) + _TINY)
     damping = damping * np.asarray(lam, dtype=float)[..., None]
-    if _few(A):
-        return np.linalg.solve(A + damping[..., None] * _identity(P), -g[..., :, None])[..., 0]
-    M = _stacked(A, -g[..., :, None])
-    M[np.arange(P), np.arange(P)] += damping.reshape(-1, P).T
-    return _unstacked(_eliminate(M), A.shape[:-2])[..., 0]
+    return np.linalg.solve(A + damping[..., None] * _identity(P), -g[..., :, None])[..., 0]
+
+
+def _solve_damped_last(A, g, lam):
+    """``solve_damped`` in the last-axes layout: A (P, P, ...), g (P, ...), lam scalar or (...)."""
+    if A.ndim == 2:
+        return solve_damped(A, g, lam)
+    P = len(A)
+    diagonal = np.arange(P), np.arange(P)
+    diag = A[diagonal]
+    damping = np.maximum(diag, _DIAGONAL_FLOOR * diag.max(axis=0) + _TINY)
+    damping *= lam
+    M = np.empty((P, P + 1) + A.shape[2:])
+    M[:, :P] = A
+    np.negative(g, out=M[:, P])
+    M[diagonal] += damping
+    return _eliminate(M)[:, 0]
 
 
 _IDENTITIES = {}
@@ -250,17 +304,31 @@ def scaled_inverse(A):
     gives inf; where the number exceeds ILL_CONDITIONED the inverse is all inf.
     """
     P = A.shape[-1]
-    diag = np.diagonal(A, axis1=-2, axis2=-1)
-    seen = (diag > 0.0).all(axis=-1)
     if A.ndim == 2:
-        return _scaled_inverse_one(A, diag) if seen else (np.full((P, P), np.inf), np.inf)
+        return _scaled_inverse_last(A)
+    lead = A.shape[:-2]
+    inverse, cond = _scaled_inverse_last(A.reshape(-1, P, P).transpose(1, 2, 0))
+    return inverse.transpose(2, 0, 1).reshape(lead + (P, P)), cond.reshape(lead)
+
+
+def _scaled_inverse_last(A):
+    """``scaled_inverse`` in the last-axes layout: A (P, P, ...) -> A^-1 (P, P, ...), cond (...)."""
+    P = len(A)
+    diagonal = np.arange(P), np.arange(P)
+    diag = A[diagonal]
+    if A.ndim == 2:
+        return _scaled_inverse_one(A, diag) if (diag > 0.0).all() else (np.full((P, P), np.inf), np.inf)
+    seen = (diag > 0.0).all(axis=0)
     s = 1.0 / np.sqrt(np.where(diag > 0.0, diag, 1.0))
-    ss = s[..., :, None] * s[..., None, :]
+    ss = s[:, None] * s[None, :]
     scaled = A * ss
-    scaled_inv = solve_spd(scaled, np.broadcast_to(_identity(P), scaled.shape))
-    cond = np.abs(scaled).sum(axis=-2).max(axis=-1) * np.abs(scaled_inv).sum(axis=-2).max(axis=-1)
+    M = np.zeros((P, 2 * P) + A.shape[2:])
+    M[:, :P] = scaled
+    M[diagonal[0], P + diagonal[1]] = 1.0
+    scaled_inv = _eliminate(M)
+    cond = np.abs(scaled).sum(axis=0).max(axis=0) * np.abs(scaled_inv).sum(axis=0).max(axis=0)
     cond = np.where(seen & np.isfinite(cond), cond, np.inf)
-    inverse = np.where((cond <= ILL_CONDITIONED)[..., None, None], scaled_inv * ss, np.inf)
+    inverse = np.where(cond <= ILL_CONDITIONED, scaled_inv * ss, np.inf)
     return inverse, cond
 
 

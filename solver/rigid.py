@@ -36,12 +36,13 @@ matrix above 1e12; the covariance is then inf); "max_iterations" otherwise.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import lsq
-from .geometry import Camera, Pose, line_distances, rotation_from_vector, vector_from_rotation
+from .geometry import Camera, Pose, _line_distances, rotation_from_vector, vector_from_rotation
 from .validation import as_finite_array
 
 __all__ = [
@@ -256,6 +257,10 @@ class _Setup:
     robust_scale: float
     has_prior: bool
     has_mask: bool
+    # The principal point shaped to broadcast against image points (2, N'[, B]).
+    offset: np.ndarray
+    # Residual rows in the public order (each point's du, dv, then the lines'), from the iteration's.
+    order: np.ndarray
 
 
 def _parse_robust(robust):
@@ -270,17 +275,13 @@ def _parse_robust(robust):
     return kind, scale
 
 
-def _per_residual(scale):
-    return scale[..., None] if np.ndim(scale) else scale
-
-
 def _robust_weights(setup, r, scale):
-    """IRLS weights (..., K) at each problem's current threshold, None for plain least squares."""
-    return None if setup.robust is None else lsq.robust_weights(r, setup.robust, _per_residual(scale))
+    """IRLS weights (K, ...) at each problem's current threshold, None for plain least squares."""
+    return None if setup.robust is None else lsq.robust_weights(r, setup.robust, scale)
 
 
 def _robust_rho(setup, r, scale):
-    return 0.5 * r * r if setup.robust is None else lsq.robust_cost(r, setup.robust, _per_residual(scale))
+    return 0.5 * r * r if setup.robust is None else lsq.robust_cost(r, setup.robust, scale)
 
 
 # Tukey's threshold at 4.685 noise sigmas, the sigma estimated as 1.4826 median |r| (the MAD of
@@ -298,8 +299,8 @@ def _starting_threshold(setup, data, r):
     threshold read from the residuals themselves and shrinks it, fit after fit, to its scale.
     """
     if setup.robust != "tukey":
-        return np.full(r.shape[:-1], setup.robust_scale), np.ones(r.shape[:-1], dtype=bool)
-    return _graduate(setup, data, r, np.full(r.shape[:-1], np.inf))
+        return np.full(r.shape[1:], setup.robust_scale), np.ones(r.shape[1:], dtype=bool)
+    return _graduate(setup, data, r, np.full(r.shape[1:], np.inf))
 
 
 def _graduate(setup, data, r, threshold):
@@ -308,21 +309,26 @@ def _graduate(setup, data, r, threshold):
     if setup.has_mask:
         spread = np.where(data["mask"], spread, np.nan)
     with np.errstate(invalid="ignore"):
-        adaptive = _TUKEY_SPREAD * (np.nanmedian(spread, axis=-1) if setup.has_mask else np.median(spread, axis=-1))
+        adaptive = _TUKEY_SPREAD * (np.nanmedian(spread, axis=0) if setup.has_mask else np.median(spread, axis=0))
     final = (adaptive <= setup.robust_scale) | ~(adaptive < _SHRINK * threshold)
     return np.where(final, setup.robust_scale, adaptive), final
 
 
+def _column(v, ndim):
+    """A (C,) vector shaped (C, 1, ...) to broadcast against (C, ...) arrays of ``ndim`` axes."""
+    return v.reshape(v.shape + (1,) * (ndim - 1))
+
+
 def _translation_from_paper(D, f, principal):
-    """Paper parameters (Dx, Dy, Dz) -> pinhole t (module docstring) and d t / d (D, f)."""
-    Dz = D[..., 2]
-    offset = D[..., :2] - principal
-    t = np.concatenate([offset * (Dz / f)[..., None], Dz[..., None]], axis=-1)
-    jac = np.zeros(D.shape[:-1] + (3, 4))
-    jac[..., 0, 0] = jac[..., 1, 1] = Dz / f
-    jac[..., :2, 2] = offset / f[..., None]
-    jac[..., 2, 2] = 1.0
-    jac[..., :2, 3] = -offset * (Dz / (f * f))[..., None]
+    """Paper parameters D (3, ...) -> pinhole t (3, ...) (module docstring) and d t / d (D, f) (3, 4, ...)."""
+    Dz = D[2]
+    offset = D[:2] - _column(principal, D.ndim)
+    t = np.concatenate([offset * (Dz / f), Dz[None]])
+    jac = np.zeros((3, 4) + D.shape[1:])
+    jac[0, 0] = jac[1, 1] = Dz / f
+    jac[:2, 2] = offset / f
+    jac[2, 2] = 1.0
+    jac[:2, 3] = -offset * (Dz / (f * f))
     return t, jac
 
 
@@ -332,119 +338,118 @@ def _paper_from_translation(t, f, principal):
     return np.concatenate([uv0, t[..., 2:3]], axis=-1)
 
 
-def _motion_basis():
-    """(3, 18) C and (3, 6) T0 with ``(Y @ C).reshape(3, 6) + T0 = [I | -skew(Y)]``."""
-    C = np.zeros((3, 3, 6))
-    for k, i, j, sign in ((2, 0, 4, 1), (1, 0, 5, -1), (2, 1, 3, -1), (0, 1, 5, 1), (1, 2, 3, 1), (0, 2, 4, -1)):
-        C[k, i, j] = sign
-    return C.reshape(3, 18), np.eye(3, 6)
+# Layout of every array in the iteration ("structure of arrays"): components and features first,
+# problems last, e.g. model points (3, N'), Jacobian (P, K), normal matrix (P, P) for one problem
+# and (3, N', B), (P, K, B), (P, P, B) for B problems. Each quantity is then one numpy operation
+# on a whole array whatever the batch, the batch runs along the contiguous axis, and one problem
+# is simply the layout with no batch axis. Residual rows: every point's du, then every point's
+# dv, then each line's two endpoint distances; ``_Setup.order`` restores the public order.
 
 
-_MOTION, _MOTION_POSITION = _motion_basis()
-_IMAGE_SHIFT = np.eye(2)
-_DEPTH_ONLY = np.array([0.0, 0.0, 1.0])
+def _rotate(R, X):
+    """R (3, 3, ...) applied to X (3, N, ...): (3, N, ...)."""
+    if R.ndim == 2:
+        return R @ X
+    # One pass without temporaries (the broadcast products are three times slower at B = 2000).
+    return np.einsum("ij...,jn...->in...", R, X)
+
+
+def _compose(A, R):
+    """Matrix product A @ R of (3, 3, ...) stacks."""
+    if R.ndim == 2:
+        return A @ R
+    return np.einsum("ij...,jk...->ik...", A, R)
 
 
 def _project(setup, data, R, p, f):
-    """Image points uv (..., N, 2), d uv / d (position, phi[, f]) G (..., N, 2, P) and depths (..., N).
+    """Image points uv (2, N', ...), d uv / d (position, phi[, f]) G (P, 2, N', ...), depths (N', ...).
 
-    One formula, ``d uv / d X_cam = (f / z) [[1, 0, -x/z], [0, 1, -y/z]]`` times
-    ``d X_cam / d (position, phi) = [I | -skew(R p)]`` (the paper's Table 1; for the paper model
-    du/dDx = 1, Table 2), in two layouts. One problem: a few operations on whole (N, 2, 6)
-    blocks, since there each numpy call costs more than its arithmetic. A batch: one operation
-    per quantity on (N, B) arrays with the problems along the contiguous axis, since numpy is slow
-    along tiny trailing axes; one transpose at the end.
+    ``d uv / d X_cam = (f / z) [[1, 0, -x/z], [0, 1, -y/z]]`` times ``d X_cam / d (position, phi)
+    = [I | -skew(R p)]`` (the paper's Table 1; for the paper model du/dDx = 1, Table 2), written
+    out per column.
     """
-    perspective, P = setup.projection == "perspective", setup.n_params
-    offset = setup.principal if perspective else p[..., None, :2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if R.ndim == 2:
-            Y = data["X"] @ R.T
-            # The paper model moves the depth by Dz but shifts the image by Dx, Dy (Eq. 4).
-            Xc = Y + (p if perspective else p * _DEPTH_ONLY)
-            inv_depth = 1.0 / Xc[:, 2:3]
-            xy = Xc[:, :2] * inv_depth
-            T = (Y @ _MOTION).reshape(-1, 3, 6) + _MOTION_POSITION
-            G = (f * inv_depth)[:, :, None] * (T[:, :2] - xy[:, :, None] * T[:, 2:3])
-            if not perspective:
-                G[..., :2] = _IMAGE_SHIFT
-            if P == 7:
-                G = np.concatenate([G, xy[..., None]], axis=-1)
-            return f * xy + offset, G, Xc[:, 2]
-        X, Rt, pt = data["X_T"], R.transpose(1, 2, 0), p.T
-        Yx, Yy, Yz = (Rt[i, 0] * X[0] + Rt[i, 1] * X[1] + Rt[i, 2] * X[2] for i in range(3))
-        depth = Yz + pt[2]
-        inv_depth = 1.0 / depth
-        xn = (Yx + pt[0] if perspective else Yx) * inv_depth
-        yn = (Yy + pt[1] if perspective else Yy) * inv_depth
-        a = f * inv_depth
-        axn, ayn, aYz = a * xn, a * yn, a * Yz
-        GT = np.empty((2, P) + xn.shape)
-        GT[0, 0] = GT[1, 1] = a if perspective else 1.0
-        GT[0, 1] = GT[1, 0] = 0.0
-        GT[0, 2], GT[1, 2] = -axn, -ayn
-        GT[0, 3], GT[1, 3] = -axn * Yy, -(aYz + ayn * Yy)
-        GT[0, 4], GT[1, 4] = aYz + axn * Yx, ayn * Yx
-        GT[0, 5], GT[1, 5] = -a * Yy, a * Yx
-        if P == 7:
-            GT[0, 6], GT[1, 6] = xn, yn
-        uv = np.stack([f * xn, f * yn], axis=-1).transpose(1, 0, 2) + offset
-        return uv, GT.transpose(3, 2, 0, 1), depth.T
+    perspective = setup.projection == "perspective"
+    Y = _rotate(R, data["X"])
+    Yx, Yy, Yz = Y
+    depth = Yz + p[2]
+    inv_depth = 1.0 / depth
+    # The paper model moves the depth by Dz but shifts the image by Dx, Dy (Eq. 4).
+    xy = (Y[:2] + p[:2, None] if perspective else Y[:2]) * inv_depth
+    a = f * inv_depth
+    axy = a * xy
+    aYz = a * Yz
+    nYy = -Yy
+    G = np.empty((setup.n_params,) + xy.shape)
+    G[0, 0] = G[1, 1] = a if perspective else 1.0
+    G[0, 1] = G[1, 0] = 0.0
+    np.negative(axy, out=G[2])
+    np.multiply(axy, nYy, out=G[3])
+    G[3, 1] -= aYz
+    np.multiply(axy, Yx, out=G[4])
+    G[4, 0] += aYz
+    np.multiply(a, nYy, out=G[5, 0])
+    np.multiply(a, Yx, out=G[5, 1])
+    if setup.n_params == 7:
+        G[6] = xy
+    uv = f * xy
+    uv += setup.offset if perspective else p[:2, None]
+    return uv, G, depth
 
 
 def _evaluate(setup, data, R, p, f):
-    """Residuals (..., K), Jacobian (..., K, P) and whether the state is usable (...).
-
-    Leading axes: () for one problem, (B,) for a batch; data arrays carry the same leading axes.
-    """
-    n, P = setup.n_points, setup.n_params
-    lead = R.shape[:-2]
-    uv, G, depth = _project(setup, data, R, p, f)
-    if setup.n_lines:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            Ga, Gb = G[..., n::2, :, :], G[..., n + 1 :: 2, :, :]
-            dist, dda, ddb = line_distances(uv[..., n::2, :], uv[..., n + 1 :: 2, :], data["q"], jacobian=True)
-            Jl = (
-                dda[..., 0:1] * Ga[..., None, 0, :]
-                + dda[..., 1:2] * Ga[..., None, 1, :]
-                + ddb[..., 0:1] * Gb[..., None, 0, :]
-                + ddb[..., 1:2] * Gb[..., None, 1, :]
-            ).reshape(lead + (-1, P))
-        if n:
-            r = np.concatenate([(uv[..., :n, :] - data["uv"]).reshape(lead + (2 * n,)), dist.reshape(lead + (-1,))], axis=-1)
-            J = np.concatenate([G[..., :n, :, :].reshape(lead + (2 * n, P)), Jl], axis=-2)
+    """Residuals (K, ...), Jacobian (P, K, ...) and whether the state is usable (...)."""
+    n, m, P = setup.n_points, setup.n_lines, setup.n_params
+    lead = R.shape[2:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv, G, depth = _project(setup, data, R, p, f)
+        if m:
+            Ga, Gb = G[:, :, n::2, None], G[:, :, n + 1 :: 2, None]
+            a, b, q = uv[:, n::2, None], uv[:, n + 1 :: 2, None], data["q"]
+            dist, (dax, day), (dbx, dby) = _line_distances(a[0], a[1], b[0], b[1], q[0], q[1])
+            Jl = (dax * Ga[:, 0] + day * Ga[:, 1] + dbx * Gb[:, 0] + dby * Gb[:, 1]).reshape((P, 2 * m) + lead)
+            dist = dist.reshape((2 * m,) + lead)
+            if n:
+                r = np.concatenate([(uv[:, :n] - data["uv"]).reshape((2 * n,) + lead), dist])
+                J = np.concatenate([G[:, :, :n].reshape((P, 2 * n) + lead), Jl], axis=1)
+            else:
+                r, J = dist, Jl
         else:
-            r, J = dist.reshape(lead + (-1,)), Jl
-    else:
-        r, J = (uv - data["uv"]).reshape(lead + (2 * n,)), G.reshape(lead + (2 * n, P))
+            r = (uv - data["uv"]).reshape((2 * n,) + lead)
+            J = G.reshape((P, 2 * n) + lead)
     in_front = depth > 0.0
     if setup.has_mask:
         # Masked (padding) features may hold anything, even zero-length segments behind the camera.
         in_front |= ~data["point_mask"]
         r = np.where(data["mask"], r, 0.0)
-        J = np.where(data["mask"][..., None], J, 0.0)
-    valid = in_front.all(axis=-1) & (f > 0.0) if lead else bool(in_front.all()) and f > 0.0
-    if setup.n_lines:
+        J = np.where(data["mask"], J, 0.0)
+    valid = in_front.all(axis=0) & (f > 0.0) if lead else bool(in_front.all()) and f > 0.0
+    if m:
         # A model segment seen end-on projects to a point: its line, and the distances, vanish.
-        valid &= np.isfinite(r).all(axis=-1)
+        valid &= np.isfinite(r).all(axis=0)
     return r, J, valid
 
 
 def _prior_terms(setup, data, R, p, f):
-    """Stabilisation residuals (..., P), current minus target, and their Jacobian (..., P, P) or None."""
-    rotation = vector_from_rotation(R @ data["R_target"].swapaxes(-1, -2))
+    """Stabilisation residuals (P, ...), current minus target, and their Jacobian (P, P, ...) or None."""
+    Rt = data["R_target"]
+    if R.ndim == 2:
+        rotation = vector_from_rotation(R @ Rt.T)
+    else:
+        rotation = vector_from_rotation(np.einsum("ikb,jkb->bij", R, Rt)).T
+    P = setup.n_params
     if setup.projection == "perspective":
         t, jac = p, None
     else:
         t, dt = _translation_from_paper(p, f, setup.principal)
-        jac = np.broadcast_to(np.eye(setup.n_params), R.shape[:-2] + (setup.n_params, setup.n_params)).copy()
-        jac[..., :3, :3] = dt[..., :3]
-        if setup.n_params == 7:
-            jac[..., :3, 6] = dt[..., 3]
+        eye = np.eye(P).reshape((P, P) + (1,) * (R.ndim - 2))
+        jac = np.broadcast_to(eye, (P, P) + R.shape[2:]).copy()
+        jac[:3, :3] = dt[:, :3]
+        if P == 7:
+            jac[:3, 6] = dt[:, 3]
     parts = [t - data["t_target"], rotation]
-    if setup.n_params == 7:
-        parts.append((f - data["f_target"])[..., None])
-    return np.concatenate(parts, axis=-1), jac
+    if P == 7:
+        parts.append((f - data["f_target"])[None])
+    return np.concatenate(parts), jac
 
 
 def _objective(setup, data, r, threshold, prior_residual):
@@ -452,15 +457,18 @@ def _objective(setup, data, r, threshold, prior_residual):
         cost = 0.5 * _dot(r, r)
     else:
         rho = _robust_rho(setup, r, threshold)
-        cost = (rho if data["w"] is None else rho * data["w"]).sum(axis=-1)
+        cost = (rho if data["w"] is None else rho * data["w"]).sum(axis=0)
     if setup.has_prior:
-        cost = cost + lsq.prior_cost(data["precision"], prior_residual)
+        cost = cost + 0.5 * _dot(data["precision"] * prior_residual, prior_residual)
     return cost
 
 
 def _retract(R, p, f, h):
-    R = rotation_from_vector(h[..., 3:6]) @ R
-    return R, p + h[..., :3], (f + h[..., 6] if h.shape[-1] == 7 else f)
+    if R.ndim == 2:
+        R = rotation_from_vector(h[3:6]) @ R
+    else:
+        R = _compose(rotation_from_vector(h[3:6].T).transpose(1, 2, 0), R)
+    return R, p + h[:3], (f + h[6] if len(h) == 7 else f)
 
 
 def _stopping(g, h, inv_scale, cost, lam):
@@ -470,14 +478,14 @@ def _stopping(g, h, inv_scale, cost, lam):
     comparing two objectives resolves (their roundoff is ~1e-13 px on pixel coordinates), so the
     step is taken unverified and the fit is done."""
     light = lam <= lsq.LAMBDA_INITIAL
-    small = light & (np.abs(h * inv_scale).max(axis=-1) <= _STEP_TOLERANCE)
+    small = light & (np.abs(h * inv_scale).max(axis=0) <= _STEP_TOLERANCE)
     flat = light & (-0.5 * _dot(g, h) <= _DECREASE_TOLERANCE * cost)
     return small, flat
 
 
 def _dot(a, b):
-    """Row-wise dot product over the last axis: one call for one problem."""
-    return a @ b if a.ndim == 1 else (a * b).sum(axis=-1)
+    """Dot product over the first axis: one call for one problem."""
+    return a @ b if a.ndim == 1 else (a * b).sum(axis=0)
 
 
 _STATE = ("R", "p", "f", "r", "J", "rp", "Jp", "threshold")
@@ -489,13 +497,22 @@ def _combined_weights(feature_w, robust_w):
     return feature_w if robust_w is None else feature_w * robust_w
 
 
+def _normal_equations(setup, data, J, r, threshold, rp, Jp, precision=None):
+    """A, g of the (robustly reweighted, stabilised) normal equations, in the layout of J."""
+    A, g = lsq._normal_equations_last(J, r, _combined_weights(data["w"], _robust_weights(setup, r, threshold)))
+    if setup.has_prior:
+        A, g = lsq._add_prior_last(A, g, data["precision"] if precision is None else precision, rp, Jp)
+    return A, g
+
+
 def _iterate(setup, data, R, p, f, max_iterations):
-    """Levenberg-Marquardt over all problems at once; finished problems leave the working set.
+    """Levenberg-Marquardt over all problems at once (problems on the last axis); finished
+    problems leave the working set.
 
     Returns the final state per problem (``_STATE`` keys, residuals and Jacobians included),
     iterations, status codes and, for starts behind the camera, (points behind, points) counts.
     """
-    B = len(R)
+    B = R.shape[-1]
     r, J, valid = _evaluate(setup, data, R, p, f)
     rp, Jp = _prior_terms(setup, data, R, p, f) if setup.has_prior else (None, None)
     work = dict(data, R=R, p=p, f=f, r=r, J=J, rp=rp, Jp=Jp)
@@ -508,20 +525,18 @@ def _iterate(setup, data, R, p, f, max_iterations):
     codes = np.where(valid, _MAX_ITERATIONS, _BAD_START)
     behind = np.zeros((B, 2), dtype=int)
     if not valid.all():
-        depth = (data["X"] @ R[:, 2, :, None])[..., 0] + p[:, None, 2]
+        X = data["X"]
+        depth = R[2, 0] * X[0] + R[2, 1] * X[1] + R[2, 2] * X[2] + p[2]
         used = data["point_mask"] if setup.has_mask else np.ones(depth.shape, dtype=bool)
-        behind[:, 0] = np.sum((depth <= 0.0) & used, axis=-1)
-        behind[:, 1] = np.sum(used, axis=-1)
+        behind[:, 0] = np.sum((depth <= 0.0) & used, axis=0)
+        behind[:, 1] = np.sum(used, axis=0)
         work = _take(work, valid)
     iteration = 0
     while iteration < max_iterations and len(work["index"]):
         iteration += 1
         R, p, f, r, lam = work["R"], work["p"], work["f"], work["r"], work["lam"]
-        robust_w = _robust_weights(setup, r, work["threshold"])
-        A, g = lsq.normal_equations(work["J"], r, _combined_weights(work["w"], robust_w))
-        if setup.has_prior:
-            A, g = lsq.add_prior(A, g, work["precision"], work["rp"], work["Jp"])
-        h = lsq.solve_damped(A, g, lam)
+        A, g = _normal_equations(setup, work, work["J"], r, work["threshold"], work["rp"], work["Jp"])
+        h = lsq._solve_damped_last(A, g, lam)
         small, flat = _stopping(g, h, work["inv_scale"], work["cost"], lam)
         converged = small
         diverged = ran_away = None
@@ -541,10 +556,10 @@ def _iterate(setup, data, R, p, f, max_iterations):
                 if accept.any():
                     for key, new in trial.items():
                         if new is not None:
-                            work[key] = np.where(accept.reshape(accept.shape + (1,) * (new.ndim - 1)), new, work[key])
+                            work[key] = np.where(accept, new, work[key])
                 work["lam"] = lsq.next_lambda(lam, accept)
                 diverged = ~converged & (work["lam"] > lsq.LAMBDA_MAX)
-            ran_away = accept & ~converged & (np.abs(work["p"][:, 2]) * work["inv_scale"][:, 2] > _RUNAWAY)
+            ran_away = accept & ~converged & (np.abs(work["p"][2]) * work["inv_scale"][2] > _RUNAWAY)
             if ran_away.any():
                 diverged = ran_away if diverged is None else diverged | ran_away
             else:
@@ -573,7 +588,7 @@ def _iterate(setup, data, R, p, f, max_iterations):
 
 
 def _iterate_single(setup, data, R, p, f, max_iterations):
-    """``_iterate`` for one problem (leading shape ()), in plain control flow: the lean path of
+    """``_iterate`` for one problem (no batch axis), in plain control flow: the lean path of
     ``fit_pose`` and the reference that ``fit_pose_batch`` must reproduce. Returns the same
     values as ``_iterate``, for the one problem."""
     r, J, valid = _evaluate(setup, data, R, p, f)
@@ -581,16 +596,15 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
     threshold, final = _starting_threshold(setup, data, r)
     threshold, final = float(threshold), bool(final)
     code, iteration = (_MAX_ITERATIONS if valid else _BAD_START), 0
+    inv_scale = data["inv_scale"]
     if valid:
         cost = float(_objective(setup, data, r, threshold, rp))
         lam = lsq.LAMBDA_INITIAL
         while iteration < max_iterations:
             iteration += 1
-            A, g = lsq.normal_equations(J, r, _combined_weights(data["w"], _robust_weights(setup, r, threshold)))
-            if setup.has_prior:
-                A, g = lsq.add_prior(A, g, data["precision"], rp, Jp)
-            h = lsq.solve_damped(A, g, lam)
-            small, flat = _stopping(g, h, data["inv_scale"], cost, lam)
+            A, g = _normal_equations(setup, data, J, r, threshold, rp, Jp)
+            h = lsq._solve_damped_last(A, g, lam)
+            small, flat = _stopping(g, h, inv_scale, cost, lam)
             if not small:
                 R_t, p_t, f_t = _retract(R, p, f, h)
                 r_t, J_t, valid_t = _evaluate(setup, data, R_t, p_t, f_t)
@@ -599,7 +613,7 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
                 if valid_t and (flat or cost_t <= cost):
                     R, p, f, r, J, rp, Jp, cost = R_t, p_t, f_t, r_t, J_t, rp_t, Jp_t, cost_t
                     lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
-                    if not flat and abs(p[2]) * data["inv_scale"][2] > _RUNAWAY:
+                    if not flat and abs(p[2]) * inv_scale[2] > _RUNAWAY:
                         code = _RAN_AWAY
                         break
                 else:
@@ -619,8 +633,8 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
     state = {"R": R, "p": p, "f": f, "r": r, "J": J, "rp": rp, "Jp": Jp, "threshold": threshold, "iterations": iteration}
     behind = (0, 0)
     if not valid:
-        used = data["point_mask"] if setup.has_mask else np.ones(len(data["X"]), dtype=bool)
-        behind = int(((data["X"] @ R[2] + p[2] <= 0.0) & used).sum()), int(used.sum())
+        used = data["point_mask"] if setup.has_mask else np.ones(data["X"].shape[1], dtype=bool)
+        behind = int(((R[2] @ data["X"] + p[2] <= 0.0) & used).sum()), int(used.sum())
     return state, np.array(code), behind
 
 
@@ -628,55 +642,63 @@ def _store(out, work, which, iteration):
     index = work["index"][which]
     for key in _STATE:
         if out[key] is not None:
-            out[key][index] = work[key][which]
+            out[key][..., index] = work[key][..., which]
     out["iterations"][index] = iteration
 
 
 def _take(work, keep):
-    # X_T holds the problems along its last axis (see _project).
-    return {key: None if value is None else value[..., keep] if key == "X_T" else value[keep] for key, value in work.items()}
+    return {key: None if value is None else value[..., keep] for key, value in work.items()}
 
 
 def _finish(setup, data, state, codes, behind):
-    """Conditioning and covariance at the solution, the statuses they imply, the result."""
+    """Conditioning and covariance at the solution, the statuses they imply, the result (still in
+    the iteration's layout; ``_public`` converts it)."""
     R, p, f, r, J = state["R"], state["p"], state["f"], state["r"], state["J"]
     P = setup.n_params
     bad_start = codes == _BAD_START
     if bad_start.any():
         # Nothing was fitted: keep the numbers of a start behind the camera out of the arithmetic.
-        r = np.where(bad_start[..., None], 0.0, r)
-        J = np.where(bad_start[..., None, None], 1.0, J)
-    robust_w = _robust_weights(setup, r, state["threshold"])
+        r = np.where(bad_start, 0.0, r)
+        J = np.where(bad_start, 1.0, J)
     w = data["w"]
-    weights = _combined_weights(w, robust_w)
-    A, g = lsq.normal_equations(J, r, weights)
+    weights = _combined_weights(w, _robust_weights(setup, r, state["threshold"]))
+    A, g = lsq._normal_equations_last(J, r, weights)
     if weights is None:
-        squares, equations = _dot(r, r), r.shape[-1]
+        squares, equations = _dot(r, r), r.shape[0]
     else:
-        squares, equations = _dot(weights * r, r), (weights > 0.0).sum(axis=-1)
+        squares, equations = _dot(weights * r, r), (weights > 0.0).sum(axis=0)
     dof = equations - P
     variance = np.where(dof > 0, squares / np.maximum(dof, 1), 1.0)
     # inv(A / s^2 + prior) = s^2 inv(A + s^2 prior), which stays finite for a noise-free fit (s = 0).
     if setup.has_prior:
-        A, _ = lsq.add_prior(A, g, data["precision"] * variance[..., None], state["rp"], state["Jp"])
-    inverse, cond = lsq.scaled_inverse(A)
-    cond = np.asarray(cond)
-    determined = cond <= lsq.ILL_CONDITIONED
+        A, _ = lsq._add_prior_last(A, g, data["precision"] * variance, state["rp"], state["Jp"])
+    inverse, cond = lsq._scaled_inverse_last(A)
+    determined = np.asarray(cond) <= lsq.ILL_CONDITIONED
     with np.errstate(invalid="ignore"):
-        covariance = np.where(determined[..., None, None], variance[..., None, None] * inverse, np.inf)
+        covariance = np.where(determined, variance * inverse, np.inf)
     # A fit that ran off or stalled says so; ill-conditioning there is a consequence, not the cause.
     codes = np.where(((codes == _CONVERGED) | (codes == _MAX_ITERATIONS)) & ~determined, _ILL_CONDITIONED, codes)
-    rms = np.sqrt(_dot(r, r) / r.shape[-1] if w is None else _dot(w * r, r) / w.sum(axis=-1))
+    rms = np.sqrt(_dot(r, r) / r.shape[0] if w is None else _dot(w * r, r) / w.sum(axis=0))
     t = p if setup.projection == "perspective" else _translation_from_paper(p, f, setup.principal)[0]
     if bad_start.any():
-        r = np.where(bad_start[..., None], np.nan, r)
+        r = np.where(bad_start, np.nan, r)
         rms = np.where(bad_start, np.nan, rms)
         cond = np.where(bad_start, np.nan, cond)
-        t = np.where(bad_start[..., None], data["t0"], t)
+        t = np.where(bad_start, data["t0"], t)
     return {
         "R": R, "t": t, "f": f, "codes": codes, "iterations": state["iterations"], "rms": rms, "r": r,
         "covariance": covariance, "cond": cond, "behind": behind,
     }
+
+
+def _public(setup, out):
+    """``_finish``'s result in the public layout: the batch axis first, residuals in feature order."""
+    r = out["r"][setup.order]
+    if np.ndim(out["f"]):
+        out = dict(out, R=out["R"].transpose(2, 0, 1), t=out["t"].T, r=r.T, covariance=out["covariance"].transpose(2, 0, 1))
+    else:
+        out = dict(out, r=r)
+    return out
 
 
 def _pair(name, value, first, second):
@@ -829,7 +851,7 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
     if point_w is not None or line_w is not None:
         pw = np.ones((B, n_points)) if point_w is None else point_w
         lw = np.ones((B, n_lines)) if line_w is None else line_w
-        w = np.concatenate([np.repeat(pw, 2, axis=-1), np.repeat(lw, 2, axis=-1)], axis=-1)
+        w = np.concatenate([pw, pw, np.repeat(lw, 2, axis=-1)], axis=-1)
         has_mask = not np.all(w > 0.0)
         if has_mask:
             data["mask"] = w > 0.0
@@ -839,7 +861,11 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
     has_prior = prior_data is not None and bool((prior_data["precision"] > 0.0).any())
     if has_prior:
         data.update(prior_data)
-    setup = _Setup(projection, camera.principal, n_points, n_lines, n_params, robust_kind, robust_scale, has_prior, has_mask)
+    principal = camera.principal
+    setup = _Setup(
+        projection, principal, n_points, n_lines, n_params, robust_kind, robust_scale, has_prior, has_mask,
+        principal.reshape((2, 1) + (1,) * len(lead)), _residual_order(n_points, n_lines),
+    )
     distance = np.maximum(np.sqrt((t0 * t0).sum(axis=-1)), np.abs(data["X"]).max(axis=(1, 2)))
     scale = np.ones((B, n_params))
     if projection == "perspective":
@@ -852,9 +878,37 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
     if solve_focal:
         scale[:, 6] = f0
     data["inv_scale"] = 1.0 / np.maximum(scale, 1e-300)
-    if lead:
-        data["X_T"] = np.ascontiguousarray(data["X"].transpose(2, 1, 0))
-    return setup, data, R0, p0, f0, counts
+    return setup, _layout(data, lead), R0, p0, f0, counts
+
+
+@functools.lru_cache(maxsize=64)
+def _residual_order(n_points, n_lines):
+    order = np.arange(2 * (n_points + n_lines))
+    order[: 2 * n_points] = order[: 2 * n_points].reshape(2, n_points).T.ravel()
+    order.flags.writeable = False
+    return order
+
+
+# Axis orders from the validated (batch-first) arrays to the iteration's layout (the batch axis
+# 0 moves last); other arrays reverse their axes. One problem drops the batch axis first.
+_LAYOUT = {"X": (2, 1, 0), "uv": (2, 1, 0), "q": (3, 1, 2, 0), "R_target": (1, 2, 0)}
+_LAYOUT_ONE = {"X": (1, 0), "uv": (1, 0), "q": (2, 0, 1), "R_target": (0, 1)}
+
+
+def _layout(data, lead):
+    """Validated arrays with a leading batch axis -> components first, problems last (see
+    ``_rotate``); one problem (no ``lead``) drops the batch axis."""
+    out = {}
+    for key, value in data.items():
+        if value is not None:
+            if lead:
+                value = np.ascontiguousarray(value.transpose(_LAYOUT.get(key, tuple(range(value.ndim))[::-1])))
+            else:
+                value = value[0]
+                if value.ndim > 1 and key != "R_target":
+                    value = np.ascontiguousarray(value.transpose(_LAYOUT_ONE.get(key, tuple(range(value.ndim))[::-1])))
+        out[key] = value
+    return out
 
 
 def _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, lead):
@@ -875,11 +929,10 @@ def _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, 
             f"({', '.join(_parameter_names(projection, solve_focal))}): add features or a prior"
         )
     if lead:
-        state, codes, behind = _iterate(setup, data, R0.copy(), p0, f0, int(max_iterations))
+        state, codes, behind = _iterate(setup, data, R0.transpose(1, 2, 0).copy(), p0.T.copy(), f0, int(max_iterations))
     else:
-        data = _first(data)
         state, codes, behind = _iterate_single(setup, data, R0[0], p0[0], f0[0], int(max_iterations))
-    return setup, _finish(setup, data, state, codes, behind)
+    return setup, _public(setup, _finish(setup, data, state, codes, behind))
 
 
 def feature_residuals(camera, pose, points=None, lines=None, projection="perspective", solve_focal=False, weights=None):
@@ -893,13 +946,10 @@ def feature_residuals(camera, pose, points=None, lines=None, projection="perspec
     lead = (None,) if np.ndim(getattr(pose, "R", None)) == 3 else ()
     setup, data, R0, p0, f0, _ = _prepare(camera, pose, points, lines, weights, projection, solve_focal, None, None, lead)
     if lead:
-        return _evaluate(setup, data, R0, p0, f0)[:2]
-    return _evaluate(setup, _first(data), R0[0], p0[0], f0[0])[:2]
-
-
-def _first(data):
-    """One problem's data without the batch axis: the layout ``_iterate_single`` works in."""
-    return {key: None if value is None else value[0] for key, value in data.items()}
+        r, J, _ = _evaluate(setup, data, R0.transpose(1, 2, 0), p0.T, f0)
+        return r[setup.order].T, J[:, setup.order].transpose(2, 1, 0)
+    r, J, _ = _evaluate(setup, data, R0[0], p0[0], f0[0])
+    return r[setup.order], J[:, setup.order].T
 
 
 def fit_pose(
