@@ -5,8 +5,8 @@ import os
 from ..errors import UserError
 
 
-def open_scene(path):
-    """Open ``path`` as the current file; return ``bpy``."""
+def ensure_registered():
+    """Make sure the extension is registered in this Blender; return ``bpy``."""
     import bpy
 
     if not hasattr(bpy.types.Object, "vas"):
@@ -17,6 +17,12 @@ def open_scene(path):
 
         register()
         atexit.register(unregister)
+    return bpy
+
+
+def open_scene(path):
+    """Open ``path`` as the current file; return ``bpy``."""
+    bpy = ensure_registered()
     if not os.path.isfile(path):
         raise UserError(f"Scene file not found: '{path}'. Give the path of an existing .blend file")
     try:

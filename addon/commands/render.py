@@ -49,7 +49,8 @@ def _size(text, scene):
     return w, h
 
 
-def _set_engine(scene, engine):
+def use_engine(scene, engine):
+    """Set ``scene`` to render with 'workbench' (when it can start here) or 'cycles'; return the one used."""
     if engine == "workbench":
         if workbench_works():
             scene.render.engine = 'BLENDER_WORKBENCH'
@@ -61,7 +62,7 @@ def _set_engine(scene, engine):
     return "cycles"
 
 
-def _overlay_lines(bpy, scene, frame, size):
+def overlay_lines(bpy, scene, frame, size):
     """[(start px, end px, BGR colour)] of every armature's features and solved bones on ``frame``, in output pixels."""
     from .. import coords, overlay
     from ..keying import RESIDUAL_PROPERTY
@@ -80,6 +81,17 @@ def _overlay_lines(bpy, scene, frame, size):
     return lines
 
 
+def render_frame(bpy, scene, frame, directory):
+    """Render ``frame`` through a PNG in ``directory``; return it as OpenCV reads it (BGR, or BGRA
+    when the film is transparent)."""
+    import cv2
+
+    scene.frame_set(frame)
+    scene.render.filepath = os.path.join(directory, f"{frame:06d}.png")
+    bpy.ops.render.render(write_still=True)
+    return cv2.imread(scene.render.filepath, cv2.IMREAD_UNCHANGED)
+
+
 def run(args):
     bpy = open_scene(args.scene)
     import cv2
@@ -87,8 +99,9 @@ def run(args):
     scene = bpy.context.scene
     width, height = _size(args.size, scene)
     scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = width, height, 100
-    engine = _set_engine(scene, args.engine)
+    engine = use_engine(scene, args.engine)
     scene.render.image_settings.file_format = 'PNG'
+    scene.render.image_settings.color_mode = 'RGB'
     fps = scene.render.fps / scene.render.fps_base
     first, last = args.frames
     writer = cv2.VideoWriter(args.output, cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
@@ -97,12 +110,9 @@ def run(args):
     with tempfile.TemporaryDirectory(prefix="vas-render-") as tmp:
         try:
             for frame in range(first, last + 1):
-                scene.frame_set(frame)
-                scene.render.filepath = os.path.join(tmp, f"{frame:06d}.png")
-                bpy.ops.render.render(write_still=True)
-                image = cv2.imread(scene.render.filepath)
+                image = render_frame(bpy, scene, frame, tmp)
                 if args.overlay:
-                    for start, end, colour in _overlay_lines(bpy, scene, frame, (width, height)):
+                    for start, end, colour in overlay_lines(bpy, scene, frame, (width, height)):
                         cv2.line(image, tuple(int(round(v)) for v in start), tuple(int(round(v)) for v in end), colour, 2, cv2.LINE_AA)
                 writer.write(image)
                 print(f"render: frame {frame} ({frame - first + 1}/{last - first + 1}, {engine})", file=sys.stderr, flush=True)

@@ -1,0 +1,10 @@
+"""``demo [--output DIR] [--frames N]``: film the sample walker, solve it back, render the result."""
+from ._scene import ensure_registered
+
+
+def run(args):
+    ensure_registered()
+    from ..demo import run_demo
+
+    run_demo(args.output, frames=args.frames)
+    return 0

@@ -1,0 +1,285 @@
+"""The walking demo: film the sample walker, solve it back from the video, render the result.
+
+Stages (each prints a progress line):
+
+1. ``Truth``: the sample walker keyed with the procedural walk.
+2. ``input.mp4``: Truth rendered headless from a three-quarter camera (Workbench, Cycles when
+   Workbench cannot start), on a transparent film so the same render gives Truth's silhouette.
+3. Feature lines as a careful user makes them: bone head and tail from Truth's projection with
+   1 px noise, on every 12th frame, and tracked through the video in between (``vas.track_features``).
+4. The video loaded as the clip (``vas.load_video``), the lines put on a rest-pose copy ``Actor``,
+   the articulated solve (``vas.solve``).
+5. ``result.mp4``: the input with the solved Actor and the feature lines drawn over it;
+   ``contact_sheet.png``: six frames, input above result.
+6. ``report.json`` (summary and per-frame figures) and ``walk.blend``.
+
+Everything goes through the extension's public operators, so the demo exercises what a user runs.
+"""
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from . import coords
+from .errors import UserError
+
+FPS = 24
+IMAGE_SIZE = (640, 360)
+KEY_EVERY = 12
+NOISE_PX = 1.0
+BACKGROUND_BGR = (64, 60, 58)
+SEED = 131
+# Three-quarter view: ahead of the walker and to its left, at chest height, 50 mm lens.
+CAMERA_AZIMUTH_DEG = 45.0
+CAMERA_DISTANCE_M = 7.5
+CAMERA_HEIGHT_M = 1.3
+LENS_MM = 50.0
+
+
+def _log(message):
+    print(f"demo: {message}", file=sys.stderr, flush=True)
+
+
+def _look_at(obj, target):
+    from mathutils import Vector
+
+    direction = Vector(target) - obj.location
+    obj.rotation_mode = 'QUATERNION'
+    obj.rotation_quaternion = direction.to_track_quat('-Z', 'Y')
+
+
+def _camera(bpy, scene, path_start, path_end):
+    """The three-quarter camera aimed at the middle of the walk."""
+    middle = (np.asarray(path_start) + np.asarray(path_end)) / 2.0 + np.array([0.0, 0.0, 0.9])
+    azimuth = np.radians(CAMERA_AZIMUTH_DEG)
+    # The walker faces -Y; its left is +X. The camera stands ahead-left, looking back at it.
+    offset = CAMERA_DISTANCE_M * np.array([np.sin(azimuth), -np.cos(azimuth), 0.0])
+    data = bpy.data.cameras.new("Video Camera")
+    data.lens, data.sensor_width, data.sensor_fit = LENS_MM, 36.0, 'HORIZONTAL'
+    obj = bpy.data.objects.new("Video Camera", data)
+    scene.collection.objects.link(obj)
+    obj.location = tuple(middle + offset + np.array([0.0, 0.0, CAMERA_HEIGHT_M - 0.9]))
+    _look_at(obj, tuple(middle))
+    scene.camera = obj
+    return obj
+
+
+def _clean_scene(bpy, frames):
+    bpy.ops.wm.read_homefile(app_template="")
+    for obj in list(bpy.data.objects):
+        bpy.data.objects.remove(obj)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = FPS, 1.0
+    scene.frame_start, scene.frame_end = 1, frames
+    scene.render.resolution_x, scene.render.resolution_y = IMAGE_SIZE
+    scene.render.resolution_percentage = 100
+    scene.render.film_transparent = True
+    scene.render.image_settings.file_format = 'PNG'
+    scene.render.image_settings.color_mode = 'RGBA'
+    shading = scene.display.shading
+    shading.light, shading.color_type = 'STUDIO', 'VERTEX'
+    shading.show_cavity = True
+    return scene
+
+
+def _joints(armature):
+    """(J, 3) world positions of every bone's head and tail on the current frame."""
+    world = np.array(armature.matrix_world)
+    ends = np.array([[tuple(b.head), tuple(b.tail)] for b in armature.pose.bones]).reshape(-1, 3)
+    return ends @ world[:3, :3].T + world[:3, 3]
+
+
+def _truth_lines(bpy, scene, truth, camera_obj, frames):
+    """{frame: (B, 2, 2) normalised endpoints}: Truth's bones (head, tail) projected exactly."""
+    camera = coords.solver_camera(camera_obj.data, scene.render, IMAGE_SIZE)
+    lines = {}
+    for frame in frames:
+        scene.frame_set(frame)
+        pose, scale = coords.camera_from_armature(camera_obj, truth)
+        ends = np.array([[tuple(b.head), tuple(b.tail)] for b in truth.pose.bones])
+        lines[frame] = coords.pixels_to_normalised(coords.project(camera, pose, scale, ends), IMAGE_SIZE)
+    return lines
+
+
+def _tracking_errors(actor, exact):
+    """Pixel distances of every tracked endpoint from Truth's exact projection."""
+    bones = {b.name: i for i, b in enumerate(actor.data.bones)}
+    tracked = [f for f in actor.vas.features if f.source == 'TRACKED']
+    if not tracked:
+        return np.zeros(0)
+    got = np.array([tuple(f.image) for f in tracked]).reshape(-1, 2, 2)
+    want = np.stack([exact[f.frame][bones[f.bone]] for f in tracked])
+    return np.linalg.norm((got - want) * IMAGE_SIZE, axis=-1).ravel()
+
+
+def _add_lines(actor, lines):
+    bones = [b.name for b in actor.data.bones]
+    for frame, ends in lines.items():
+        for bone, image in zip(bones, ends):
+            item = actor.vas.features.add()
+            item.frame, item.bone, item.kind = frame, bone, 'LINE'
+            item.image = tuple(image.ravel())
+            item.endpoints_are_joints = True
+            item.source = 'DRAWN'
+
+
+def _only_visible(scene, visible):
+    """Hide every mesh but those of ``visible`` (an armature) from the render."""
+    for obj in scene.objects:
+        if obj.type == 'MESH':
+            obj.hide_render = obj.parent is not visible
+
+
+def _composite(rgba, background_bgr):
+    alpha = rgba[..., 3:4].astype(np.float32) / 255.0
+    return (rgba[..., :3] * alpha + np.array(background_bgr, np.float32) * (1.0 - alpha)).astype(np.uint8)
+
+
+def _mask(rgba):
+    return rgba[..., 3] > 127
+
+
+def _iou(a, b):
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def _draw_lines(image, lines):
+    import cv2
+
+    for start, end, colour in lines:
+        cv2.line(image, tuple(int(round(v)) for v in start), tuple(int(round(v)) for v in end), colour, 2, cv2.LINE_AA)
+
+
+def _contact_sheet(inputs, results, path):
+    import cv2
+
+    picks = np.linspace(0, len(inputs) - 1, 6).round().astype(int)
+    columns = [np.vstack([inputs[i], results[i]]) for i in picks]
+    sheet = np.hstack(columns)
+    cv2.imwrite(path, cv2.resize(sheet, (sheet.shape[1] // 2, sheet.shape[0] // 2), interpolation=cv2.INTER_AREA))
+
+
+def _write_video(path, images):
+    import cv2
+
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), float(FPS), IMAGE_SIZE)
+    if not writer.isOpened():
+        raise UserError(f"Cannot write the video '{path}': check that the output folder is writable")
+    try:
+        for image in images:
+            writer.write(image)
+    finally:
+        writer.release()
+
+
+def run_demo(output_dir, frames=72, engine="workbench"):
+    """Run the whole demo into ``output_dir``; return the report's summary dict."""
+    import bpy
+
+    from ..sample_rigs import build
+    from ..sample_rigs.walk import walk_cycle
+    from .commands.render import overlay_lines, render_frame, use_engine
+
+    if frames < KEY_EVERY + 1:
+        raise UserError(f"The demo needs at least {KEY_EVERY + 1} frames (lines are drawn every {KEY_EVERY}), got {frames}")
+    os.makedirs(output_dir, exist_ok=True)
+    started = time.perf_counter()
+    rng = np.random.default_rng(SEED)
+    frame_numbers = list(range(1, frames + 1))
+
+    scene = _clean_scene(bpy, frames)
+    truth = build.build_walker(bpy.context, "Truth")
+    build.key_walk(truth, walk_cycle(frames, float(FPS)))
+    scene.frame_set(frames)
+    path_end = np.array(truth.matrix_world @ truth.pose.bones[0].head) * np.array([1.0, 1.0, 0.0])
+    camera_obj = _camera(bpy, scene, (0.0, 0.0, 0.0), path_end)
+    used_engine = use_engine(scene, engine)
+    _log(f"1/6 Truth: the sample walker walks {frames} frames at {FPS} fps")
+
+    input_path = os.path.join(output_dir, "input.mp4")
+    truth_masks, inputs = [], []
+    with tempfile.TemporaryDirectory(prefix="vas-demo-") as tmp:
+        _only_visible(scene, truth)
+        for frame in frame_numbers:
+            rgba = render_frame(bpy, scene, frame, tmp)
+            truth_masks.append(_mask(rgba))
+            inputs.append(_composite(rgba, BACKGROUND_BGR))
+        _write_video(input_path, inputs)
+        _log(f"2/6 input.mp4: {frames} frames rendered with {used_engine}")
+
+        key_frames = frame_numbers[::KEY_EVERY]
+        exact = _truth_lines(bpy, scene, truth, camera_obj, frame_numbers)
+        drawn = {frame: exact[frame] + rng.normal(0.0, NOISE_PX, exact[frame].shape) / IMAGE_SIZE for frame in key_frames}
+        truth_joints = []
+        for frame in frame_numbers:
+            scene.frame_set(frame)
+            truth_joints.append(_joints(truth))
+
+        actor = build.build_walker(bpy.context, "Actor")
+        bpy.context.view_layer.objects.active = actor
+        if bpy.ops.vas.load_video(filepath=input_path) != {'FINISHED'}:
+            raise UserError("Loading the rendered video failed")
+        actor.vas.camera = camera_obj
+        scene.camera = camera_obj
+        _add_lines(actor, drawn)
+        tracked_started = time.perf_counter()
+        bpy.ops.vas.track_features(frame_start=1, frame_end=frames)
+        track_s = time.perf_counter() - tracked_started
+        tracking_error_px = _tracking_errors(actor, exact)
+        _log(f"3/6 feature lines: drawn on frames {key_frames}, tracked in between in {track_s:.1f} s "
+             f"({len(actor.vas.features)} lines; tracked endpoints off the truth by {np.median(tracking_error_px):.2f} px "
+             f"median, {np.percentile(tracking_error_px, 95):.2f} px p95)")
+
+        solve_started = time.perf_counter()
+        bpy.ops.vas.solve(frame_start=1, frame_end=frames, mode='ARTICULATED')
+        solve_s = time.perf_counter() - solve_started
+        _log(f"4/6 solved frames 1-{frames} on Actor in {solve_s:.1f} s")
+
+        _only_visible(scene, actor)
+        results, per_frame = [], []
+        for f, frame in enumerate(frame_numbers):
+            rgba = render_frame(bpy, scene, frame, tmp)
+            result = inputs[f].copy()
+            alpha = rgba[..., 3:4].astype(np.float32) / 255.0 * 0.75
+            result[:] = (rgba[..., :3] * alpha + result * (1.0 - alpha)).astype(np.uint8)
+            _draw_lines(result, overlay_lines(bpy, scene, frame, IMAGE_SIZE))
+            results.append(result)
+            joint_error_mm = np.linalg.norm(_joints(actor) - truth_joints[f], axis=1) * 1000.0
+            per_frame.append({
+                "frame": frame,
+                "mpjpe_mm": float(joint_error_mm.mean()),
+                "max_joint_error_mm": float(joint_error_mm.max()),
+                "reprojection_rms_px": float(actor.get("vas_residual_px", float("nan"))),
+                "silhouette_iou": _iou(truth_masks[f], _mask(rgba)),
+            })
+    _write_video(os.path.join(output_dir, "result.mp4"), results)
+    _contact_sheet(inputs, results, os.path.join(output_dir, "contact_sheet.png"))
+    _log("5/6 result.mp4 and contact_sheet.png written")
+
+    for obj in scene.objects:
+        obj.hide_render = False
+    scene.frame_set(1)
+    bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(os.path.join(output_dir, "walk.blend")))
+    summary = {
+        "mpjpe_mm": float(np.mean([p["mpjpe_mm"] for p in per_frame])),
+        "reprojection_rms_px": float(np.sqrt(np.nanmean([p["reprojection_rms_px"] ** 2 for p in per_frame]))),
+        "silhouette_iou": float(np.mean([p["silhouette_iou"] for p in per_frame])),
+        "frames": frames,
+        "tracked_lines": int(tracking_error_px.size // 2),
+        "tracking_median_px": float(np.median(tracking_error_px)) if tracking_error_px.size else None,
+        "tracking_p95_px": float(np.percentile(tracking_error_px, 95)) if tracking_error_px.size else None,
+        "engine": used_engine,
+        "track_s": round(track_s, 3),
+        "solve_s": round(solve_s, 3),
+        "total_s": round(time.perf_counter() - started, 3),
+    }
+    with open(os.path.join(output_dir, "report.json"), "w") as handle:
+        json.dump({"summary": summary, "frames": per_frame}, handle, indent=2)
+    _log(f"6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm, "
+         f"reprojection {summary['reprojection_rms_px']:.2f} px, silhouette IoU {summary['silhouette_iou']:.3f}, "
+         f"{summary['total_s']:.0f} s in all")
+    return summary
