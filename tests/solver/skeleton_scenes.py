@@ -269,7 +269,7 @@ def look_at_camera(eye, target, up=(0.0, 0.0, 1.0)) -> Pose:
     return Pose(R, -R @ eye)
 
 
-def walk_camera(rig: WalkRig, view: str, distance: float = 6.0, focal_px: float = 1200.0, size=(1280, 720), height: float = 0.3):
+def walk_camera(rig: WalkRig, view: str, distance: float = 4.5, focal_px: float = 1800.0, size=(1920, 1080), height: float = 0.55):
     """A camera ``distance`` metres from the middle of the walk, ``height`` above the hips, looking at
     it from the "side" (square to the direction of travel) or at "three_quarter" (45 degrees)."""
     centre = rig.joints[:, 0].mean(axis=0)
@@ -346,3 +346,75 @@ def walk_features(rig: WalkRig, camera: Camera, camera_from_armature: Pose, styl
         np.concatenate(model)[order],
         endpoints_are_joints=np.concatenate(joint)[order],
     )
+
+
+def stick_figure(hinge_knees: bool = True) -> Skeleton:
+    """An 11-bone figure in metres, Z up, facing -Y: pelvis (root), spine, head, two two-bone legs
+    and two two-bone arms. Thighs and upper arms hang from offsets, not from their parent's tail."""
+    names = ["pelvis", "spine", "head", "thigh.L", "shin.L", "thigh.R", "shin.R", "upper.L", "fore.L", "upper.R", "fore.R"]
+    parents = [-1, 0, 1, 0, 3, 0, 5, 1, 7, 1, 9]
+    heads = np.array([[0, 0, 1.0], [0, 0, 1.1], [0, 0, 1.5], [0.1, 0, 1.0], [0.1, 0, 0.55], [-0.1, 0, 1.0], [-0.1, 0, 0.55],
+                      [0.2, 0, 1.45], [0.2, 0, 1.15], [-0.2, 0, 1.45], [-0.2, 0, 1.15]])
+    tails = np.array([[0, 0, 1.1], [0, 0, 1.5], [0, 0, 1.7], [0.1, 0, 0.55], [0.1, 0.0, 0.1], [-0.1, 0, 0.55], [-0.1, 0, 0.1],
+                      [0.2, 0, 1.15], [0.2, 0, 0.9], [-0.2, 0, 1.15], [-0.2, 0, 0.9]])
+    lower = np.full((11, 3), -np.inf)
+    upper = np.full((11, 3), np.inf)
+    if hinge_knees:
+        for i in (4, 6):
+            lower[i], upper[i] = [np.radians(-5.0), 0.0, 0.0], [np.radians(150.0), 0.0, 0.0]
+    return Skeleton(names, parents, heads, tails, limits=(lower, upper))
+
+
+def stick_pose(skeleton: Skeleton, rng, spread: float = 0.35) -> SkeletonPose:
+    """A random pose: limbs swung by about ``spread`` radians, knees bent forward, root moved."""
+    rv = rng.normal(0.0, spread, (len(skeleton), 3))
+    for i, name in enumerate(skeleton.names):
+        if name.startswith("shin"):
+            rv[i] = [abs(rv[i, 0]) + 0.2, 0.0, 0.0]
+    loc = np.zeros((len(skeleton), 3))
+    loc[0] = rng.normal(0.0, 0.1, 3)
+    return SkeletonPose(rotation_from_vector(rv), loc)
+
+
+def stick_camera(distance: float = 4.0):
+    """1280x720, f = 1200 px, looking at the figure from the front-left, a little from above."""
+    cfa = look_at_camera([-0.6 * distance, -0.8 * distance, 1.6], [0.0, 0.0, 1.0])
+    return Camera(focal_px=1200.0, image_size=(1280, 720)), cfa
+
+
+def pose_features(skeleton: Skeleton, pose: SkeletonPose, camera: Camera, camera_from_armature: Pose, style: str = "joints",
+                  bones=None, noise_px: float = 0.0, seed: int = 0, frame: int = 0) -> FeatureSet:
+    """Features of one pose on ``bones`` (default all) in a ``walk_features`` style."""
+    rng = np.random.default_rng(seed)
+    bones = np.arange(len(skeleton)) if bones is None else np.asarray(bones)
+    W, H = skeleton.forward(pose)
+    L = skeleton.lengths[bones]
+    models, joints = [], []
+    axis = np.zeros((len(bones), 2, 3))
+    axis[:, 1, 1] = L
+    if style == "lines":
+        stretch = axis.copy()
+        stretch[:, 0, 1], stretch[:, 1, 1] = rng.uniform(0.1, 0.3, len(bones)) * L, rng.uniform(0.7, 0.9, len(bones)) * L
+        models.append(stretch)
+        joints.append(False)
+    else:
+        models.append(axis)
+        joints.append(True)
+    if style == "rich":
+        for offset_axis in (0, 2):
+            side = axis.copy()
+            side[:, :, offset_axis] = np.minimum(0.25 * L, 0.05)[:, None]
+            side[:, 0, 1], side[:, 1, 1] = 0.2 * L, 0.8 * L
+            models.append(side)
+            joints.append(False)
+    image, model, joint, owner = [], [], [], []
+    for m, j in zip(models, joints):
+        X = H[bones, None, :] + np.einsum("bij,bkj->bki", W[bones], m)
+        uv = project(camera, camera_from_armature, X.reshape(-1, 3)).reshape(X.shape[:-1] + (2,))
+        image.append(uv + rng.normal(0.0, noise_px, uv.shape))
+        model.append(m)
+        joint.append(np.full(len(bones), j))
+        owner.append(bones)
+    image = np.concatenate(image)
+    return FeatureSet.from_arrays(skeleton, np.full(len(image), frame), np.concatenate(owner), np.full(len(image), "line"),
+                                  image, np.concatenate(model), endpoints_are_joints=np.concatenate(joint))

@@ -1,0 +1,355 @@
+"""Frames in time: warm starts, the velocity prior, an optional smoothing pass, and jitter.
+
+Each frame is solved with ``articulated.solve_frame`` against a prior pose: the last solved frames
+extrapolated by their velocity (each bone's local rotation turned on by its last rotation per
+frame, each root moved on by its last displacement, both damped by ``velocity_damping`` so that a
+parameter the features cannot see comes to rest instead of drifting). The prior's sigmas grow with
+the number of frames since the last solved one. A frame that fails, or has no features, does not
+enter the history: its neighbours are predicted from the solved frames around it, and the gap
+shows in their priors' larger sigmas.
+
+Smoothing (``smooth=True``) is a second pass over each run of consecutive solved frames: one
+least-squares problem over all their poses at once, every frame's image rows plus a prior on the
+frame-to-frame acceleration of each local rotation (``smooth_sigma_rad`` per frame squared) and of
+the roots' locations (``smooth_sigma_m``). Its normal matrix is block-banded (each frame meets its
+two neighbours on either side), so it is solved in time linear in the number of frames. The image
+still decides where it is clear and the trajectory where the image is weak (mostly depth), with
+information from the frames after as well as before.
+
+Jitter (``jitter_mm``) is the mean norm of the frame-to-frame joint acceleration
+``x[k+1] - 2 x[k] + x[k-1]`` over consecutive solved frames, in millimetres per frame squared.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import lsq
+from .articulated import FeatureSet, FrameResult, SolveSettings, _view, frame_problem, inverse_right_jacobian, report_frame, solve_frame
+from .geometry import Camera, Pose, rotation_from_vector, vector_from_rotation
+from .skeleton import Skeleton, SkeletonPose, quaternion_from_matrix
+
+__all__ = ["SequenceResult", "solve_sequence", "extrapolate", "predicted_information", "jitter_mm", "continuous_quaternions"]
+
+
+@dataclass(frozen=True)
+class SequenceResult:
+    """Per-frame results stacked for keying (F frames, N bones).
+
+    frames: (F,) frame numbers; results: the FrameResults; status: (F,) frame statuses;
+    bone_status: (F, N); rms_px: (F,); quaternions: (F, N, 4) (w, x, y, z) with signs chosen so
+    consecutive keys interpolate the short way; locations: (F, N, 3); heads, tails: (F, N, 3)
+    armature space. Frames that are not "solved" hold their prior pose: key only ``solved``.
+    """
+
+    frames: np.ndarray
+    results: list
+    status: np.ndarray
+    bone_status: np.ndarray
+    rms_px: np.ndarray
+    quaternions: np.ndarray
+    locations: np.ndarray
+    heads: np.ndarray
+    tails: np.ndarray
+
+    @property
+    def solved(self) -> np.ndarray:
+        """(F,) bool: frames whose status is "solved"."""
+        return self.status == "solved"
+
+    def jitter_mm(self) -> float:
+        return jitter_mm(np.concatenate([self.heads, self.tails], axis=1), self.frames, self.solved)
+
+
+def continuous_quaternions(q: np.ndarray) -> np.ndarray:
+    """(F, N, 4) quaternions with each sign flipped to agree with the previous frame's."""
+    q = np.array(q, dtype=float)
+    agree = np.sum(q[1:] * q[:-1], axis=-1) >= 0.0
+    sign = np.cumprod(np.where(agree, 1.0, -1.0), axis=0)
+    q[1:] *= sign[..., None]
+    return q
+
+
+def extrapolate(history, frame: int, velocity_damping: float = 0.7):
+    """Prior for ``frame`` from the last two solved frames: (pose, prior_scale), or (None, 1.0).
+
+    history: [(frame, SkeletonPose), ...] of solved frames in increasing order.
+    """
+    if not history:
+        return None, 1.0
+    k2, p2 = history[-1]
+    gap = frame - k2
+    if gap <= 0:
+        raise ValueError(f"frame {frame} does not come after the last solved frame {k2}")
+    if len(history) == 1:
+        return p2, float(gap)
+    k1, p1 = history[-2]
+    step = velocity_damping * gap / (k2 - k1)
+    turn = vector_from_rotation(np.swapaxes(p1.rotations, -1, -2) @ p2.rotations)
+    rotations = p2.rotations @ rotation_from_vector(turn * step)
+    locations = p2.locations + (p2.locations - p1.locations) * step
+    return SkeletonPose(rotations, locations), float(gap)
+
+
+def predicted_information(skeleton: Skeleton, information: np.ndarray, gap: int, settings: SolveSettings) -> np.ndarray:
+    """A solved frame's precision A (P, P) carried ``gap`` frames ahead: (A^-1 + Q)^-1 with Q the
+    motion of ``gap`` frames (``rotation_sigma_rad`` per bone axis, ``location_sigma_m`` per root
+    axis), computed as (I + A Q)^-1 A so that parameters no feature saw (A singular) stay free."""
+    n = len(skeleton)
+    motion = gap * np.concatenate([np.full(3 * n, settings.rotation_sigma_rad**2), np.full(3 * len(skeleton.roots), settings.location_sigma_m**2)])
+    predicted = np.linalg.solve(np.eye(len(motion)) + information * motion[None, :], information)
+    return 0.5 * (predicted + predicted.T)
+
+
+def jitter_mm(joints: np.ndarray, frames=None, valid=None) -> float:
+    """Mean |x[k+1] - 2 x[k] + x[k-1]| in mm over joints and consecutive valid frames.
+
+    joints: (F, J, 3) metres; frames: (F,) numbers (default 0..F-1); valid: (F,) bool or None.
+    """
+    joints = np.asarray(joints, dtype=float)
+    F = len(joints)
+    frames = np.arange(F) if frames is None else np.asarray(frames)
+    valid = np.ones(F, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    ok = valid[:-2] & valid[1:-1] & valid[2:] & (np.diff(frames)[:-1] == 1) & (np.diff(frames)[1:] == 1)
+    if not ok.any():
+        return float("nan")
+    acc = joints[2:] - 2.0 * joints[1:-1] + joints[:-2]
+    return float(1000.0 * np.mean(np.linalg.norm(acc[ok], axis=-1)))
+
+
+def _banded_solve(D, U1, U2, b):
+    """Solve the symmetric positive definite block system with diagonal blocks D (F, P, P), first
+    and second superdiagonal blocks U1 (F-1, P, P), U2 (F-2, P, P) and right side b (F, P), by a
+    block Cholesky factorisation that keeps the band (cost linear in F)."""
+    F = len(D)
+    Linv = np.empty_like(D)
+    L1 = np.zeros((max(F - 1, 0),) + D.shape[1:])
+    L2 = np.zeros((max(F - 2, 0),) + D.shape[1:])
+    for k in range(F):
+        S = D[k].copy()
+        if k >= 1:
+            S -= L1[k - 1] @ L1[k - 1].T
+        if k >= 2:
+            S -= L2[k - 2] @ L2[k - 2].T
+        Linv[k] = np.linalg.inv(np.linalg.cholesky(S))
+        if k + 1 < F:
+            M = U1[k].T - (L2[k - 1] @ L1[k - 1].T if k >= 1 else 0.0)
+            L1[k] = M @ Linv[k].T
+        if k + 2 < F:
+            L2[k] = U2[k].T @ Linv[k].T
+    y = np.empty_like(b)
+    for k in range(F):
+        r = b[k] - (L1[k - 1] @ y[k - 1] if k >= 1 else 0.0) - (L2[k - 2] @ y[k - 2] if k >= 2 else 0.0)
+        y[k] = Linv[k] @ r
+    x = np.empty_like(b)
+    for k in reversed(range(F)):
+        r = y[k] - (L1[k].T @ x[k + 1] if k + 1 < F else 0.0) - (L2[k].T @ x[k + 2] if k + 2 < F else 0.0)
+        x[k] = Linv[k].T @ r
+    return x
+
+
+class _Acceleration:
+    """Second differences of every local rotation (in the tangent space, exact Jacobians) and of
+    the roots' locations, weighted 1 / sigma^2: the smoothing pass's prior over a run of frames."""
+
+    def __init__(self, skeleton: Skeleton, sigma_rad: float, sigma_m: float):
+        self.skeleton = skeleton
+        self.rot_precision = sigma_rad**-2
+        self.loc_precision = sigma_m**-2
+
+    def _terms(self, rotations, locations):
+        v = vector_from_rotation(np.swapaxes(rotations[:-1], -1, -2) @ rotations[1:])
+        a = v[1:] - v[:-1]
+        la = locations[2:] - 2.0 * locations[1:-1] + locations[:-2]
+        return v, a, la[:, self.skeleton.roots]
+
+    def cost(self, rotations, locations) -> float:
+        _, a, la = self._terms(rotations, locations)
+        return 0.5 * (self.rot_precision * np.sum(a * a) + self.loc_precision * np.sum(la * la))
+
+    def add(self, D, U1, U2, g, rotations, locations):
+        """Add the rows to the banded normal equations (in place)."""
+        sk = self.skeleton
+        n = len(sk)
+        v, a, la = self._terms(rotations, locations)
+        Jv = inverse_right_jacobian(v)
+        JvT = np.swapaxes(Jv, -1, -2)
+        # d a_k / d delta at frames k-1, k, k+1 (a_k = v_k+1 - v_k, v_k = log(R_k-1^T R_k)).
+        blocks = (JvT[:-1], -JvT[1:] - Jv[:-1], Jv[1:])
+        F = len(D)
+        frames = np.arange(F - 2)[:, None, None, None]
+        rows = (3 * np.arange(n)[:, None] + np.arange(3))[None, :, :, None]
+        cols = np.swapaxes(rows, -1, -2)
+        P = self.rot_precision
+        for p in range(3):
+            for q in range(p, 3):
+                # Block (p, q) of a_k's rows lands between frames k-1+p and k-1+q: diagonal or band.
+                target = (D, U1, U2)[q - p]
+                target[frames + p, rows, cols] += P * np.swapaxes(blocks[p], -1, -2) @ blocks[q]
+            g[p : p + F - 2, : 3 * n] += P * np.einsum("knji,knj->kni", blocks[p], a).reshape(F - 2, 3 * n)
+        coeff = (1.0, -2.0, 1.0)
+        loc = 3 * n + np.arange(3 * len(sk.roots))
+        for p in range(3):
+            for q in range(p, 3):
+                target = (D, U1, U2)[q - p]
+                target[p : p + F - 2, loc, loc] += self.loc_precision * coeff[p] * coeff[q]
+            g[p : p + F - 2, 3 * n :] += self.loc_precision * coeff[p] * la.reshape(F - 2, -1)
+
+
+def _smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, tolerance):
+    """Gauss-Newton / Levenberg-Marquardt over consecutive frames jointly: every frame's objective
+    (image rows, rest pull, limits) plus the acceleration prior. Returns the smoothed poses."""
+    P = skeleton.parameter_count
+    F = len(poses)
+    R = np.stack([p.rotations for p in poses])
+    loc = np.stack([p.locations for p in poses])
+
+    def total(R, loc):
+        frames = sum(float(pr.objective(SkeletonPose(R[k], loc[k]), focals[k])) for k, pr in enumerate(problems))
+        return frames + acceleration.cost(R, loc)
+
+    cost = total(R, loc)
+    lam = lsq.LAMBDA_INITIAL
+    for _ in range(max_iterations):
+        D = np.zeros((F, P, P))
+        g = np.zeros((F, P))
+        for k, pr in enumerate(problems):
+            A, gk = pr.normal_equations(SkeletonPose(R[k], loc[k]), focals[k])
+            D[k], g[k] = A[:P, :P], gk[:P]
+        U1 = np.zeros((F - 1, P, P))
+        U2 = np.zeros((F - 2, P, P))
+        acceleration.add(D, U1, U2, g, R, loc)
+        diag = np.diagonal(D, axis1=1, axis2=2)
+        floor = 1e-9 * diag.max()
+        while True:
+            damped = D.copy()
+            damped[:, np.arange(P), np.arange(P)] += lam * np.maximum(diag, floor)
+            h = _banded_solve(damped, U1, U2, -g)
+            n = len(skeleton)
+            R_new = R @ rotation_from_vector(h[:, : 3 * n].reshape(F, n, 3))
+            loc_new = loc.copy()
+            loc_new[:, skeleton.roots] += h[:, 3 * n :].reshape(F, -1, 3)
+            new_cost = total(R_new, loc_new)
+            if new_cost <= cost:
+                break
+            lam *= lsq.LAMBDA_UP
+            if lam > lsq.LAMBDA_MAX:
+                return [SkeletonPose(R[k], loc[k]) for k in range(F)]
+        done = cost - new_cost <= tolerance * F
+        R, loc, cost = R_new, loc_new, new_cost
+        lam = max(lam * lsq.LAMBDA_DOWN, 1e-12)
+        if done:
+            break
+    return [SkeletonPose(R[k], loc[k]) for k in range(F)]
+
+
+def solve_sequence(
+    skeleton: Skeleton,
+    camera: Camera,
+    camera_from_armature: Pose,
+    features,
+    frames=None,
+    *,
+    mode: str = "articulated",
+    settings: SolveSettings | None = None,
+    initial: SkeletonPose | None = None,
+    velocity_damping: float = 0.7,
+    smooth: bool = False,
+    smooth_sigma_rad: float = 0.05,
+    smooth_sigma_m: float = 0.01,
+    progress=None,
+) -> SequenceResult:
+    """Solve frames in order with warm starts and the velocity prior.
+
+    features: FeatureSet or list of Feature over any frames; frames: the frame numbers to solve
+    (default: every frame with features), increasing; initial: a pose taken as solved on the frame
+    before the first (the armature's current pose, or a frame the user flipped), else the first
+    frame starts cold; progress: called as progress(done, total) after each frame, and may return
+    True to stop (the frames solved so far are returned). Returns a SequenceResult.
+    """
+    settings = SolveSettings() if settings is None else settings
+    fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
+    frames = fs.frames if frames is None else np.asarray(frames, dtype=np.int64)
+    if frames.ndim != 1 or np.any(np.diff(frames) <= 0):
+        raise ValueError("frames must be a 1-D array of increasing frame numbers")
+    if not 0.0 <= velocity_damping <= 1.0:
+        raise ValueError(f"velocity_damping must be in [0, 1], got {velocity_damping!r}")
+    if not (smooth_sigma_rad > 0.0 and smooth_sigma_m > 0.0):
+        raise ValueError("smooth_sigma_rad and smooth_sigma_m must be positive")
+    by_frame = {int(k): np.flatnonzero(fs.frame == k) for k in frames}
+    history = [] if initial is None else [(int(frames[0]) - 1 if len(frames) else -1, initial)]
+    information = None
+    results = []
+    for done, k in enumerate(frames):
+        prior, scale = extrapolate(history, int(k), velocity_damping)
+        prior_information = None if information is None else predicted_information(skeleton, information, int(scale), settings)
+        result = solve_frame(
+            skeleton, camera, camera_from_armature, fs.select(by_frame[int(k)]), prior,
+            frame=int(k), prior_scale=scale, prior_information=prior_information, mode=mode, settings=settings,
+        )
+        results.append(result)
+        if result.solved:
+            history = history[-1:] + [(int(k), result.pose)]
+            information = result.information
+        if progress is not None and progress(done + 1, len(frames)):
+            frames = frames[: done + 1]
+            break
+
+    if smooth and results:
+        results = _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
+                            _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m))
+    return _stacked(frames, results, len(skeleton))
+
+
+def _runs(frames, solved):
+    """Index ranges of consecutive solved frames (frame numbers one apart)."""
+    runs, start = [], 0
+    while start < len(frames):
+        if not solved[start]:
+            start += 1
+            continue
+        stop = start
+        while stop + 1 < len(frames) and solved[stop + 1] and frames[stop + 1] == frames[stop] + 1:
+            stop += 1
+        runs.append(range(start, stop + 1))
+        start = stop + 1
+    return runs
+
+
+def _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings, acceleration):
+    """The smoothing pass over each run of three or more consecutive solved frames; FrameResults
+    rebuilt at the smoothed poses."""
+    view = _view(camera, camera_from_armature, False)
+    results = list(results)
+    for run in _runs(frames, np.array([r.solved for r in results])):
+        if len(run) < 3:
+            continue
+        subsets = [fs.select(by_frame[int(frames[i])]) for i in run]
+        problems = [frame_problem(skeleton, view, sub, mode, settings, results[i].pose) for sub, i in zip(subsets, run)]
+        focals = [results[i].camera.focal_px for i in run]
+        poses = _smooth_run(skeleton, problems, [results[i].pose for i in run], focals, acceleration,
+                            settings.max_iterations, settings.cost_tolerance)
+        for sub, i, pr, pose, f in zip(subsets, run, problems, poses, focals):
+            results[i] = report_frame(skeleton, view, sub, int(frames[i]), pr, pose, f, results[i].iterations,
+                                      results[i].bone_method, settings, results[i].bone_status == "ambiguous")
+    return results
+
+
+def _stacked(frames, results, n) -> SequenceResult:
+    if not results:
+        empty = np.zeros((0, n, 3))
+        return SequenceResult(np.zeros(0, dtype=np.int64), [], np.zeros(0, dtype=object), np.zeros((0, n), dtype=object),
+                              np.zeros(0), np.zeros((0, n, 4)), empty, empty, empty)
+    rotations = np.stack([r.pose.rotations for r in results])
+    return SequenceResult(
+        frames=np.asarray(frames),
+        results=results,
+        status=np.array([r.status for r in results], dtype=object),
+        bone_status=np.stack([r.bone_status for r in results]),
+        rms_px=np.array([r.rms_px for r in results]),
+        quaternions=continuous_quaternions(quaternion_from_matrix(rotations)),
+        locations=np.stack([r.pose.locations for r in results]),
+        heads=np.stack([r.heads for r in results]),
+        tails=np.stack([r.tails for r in results]),
+    )

@@ -1,0 +1,264 @@
+"""One frame of the whole-body solve: Jacobians, recovery, per-bone mode, statuses and bad input."""
+import numpy as np
+import pytest
+
+from video_animation_studio.solver import articulated as art
+from video_animation_studio.solver.articulated import Feature, FeatureSet, SolveSettings, flip_bone, solve_frame
+from video_animation_studio.solver.flips import branch_signs, mirror_poses
+from video_animation_studio.solver.geometry import Camera, Pose
+from skeleton_scenes import look_at_camera, pose_features, project, stick_camera, stick_figure, stick_pose
+
+# Priors too weak to move anything, and an iteration run to the end: for exact recovery.
+EXACT = SolveSettings(rest_sigma_rad=1e4, rotation_sigma_rad=1e4, location_sigma_m=1e4, step_tolerance=1e-11, cost_tolerance=0.0, max_iterations=60)
+
+
+@pytest.fixture
+def scene():
+    sk = stick_figure()
+    rng = np.random.default_rng(0)
+    pose = stick_pose(sk, rng)
+    camera, cfa = stick_camera()
+    return sk, pose, camera, cfa, rng
+
+
+def joint_error(sk, pose, truth):
+    h, t = sk.joints(pose)
+    h0, t0 = sk.joints(truth)
+    return max(np.abs(h - h0).max(), np.abs(t - t0).max())
+
+
+def finite_difference(f, problem, pose, focal, eps=1e-6):
+    P = problem.n_params
+    cols = []
+    for k in range(P):
+        h = np.zeros(P)
+        h[k] = eps
+        cols.append((f(*problem.apply(pose, focal, h)) - f(*problem.apply(pose, focal, -h))) / (2 * eps))
+    return np.stack(cols, axis=-1)
+
+
+@pytest.mark.parametrize("style, solve_focal", [("joints", False), ("lines", True), ("rich", True)])
+def test_image_rows_jacobian_matches_finite_differences(scene, style, solve_focal):
+    sk, pose, camera, cfa, rng = scene
+    view = art._view(camera, cfa, solve_focal)
+    fs = pose_features(sk, pose, camera, cfa, style, noise_px=2.0)
+    rows = art._ImageRows(sk, view, fs, 1.0)
+    problem = art._Problem(sk, view, [rows], art._Priors(sk, SolveSettings(), None, 1.0, camera, view), SolveSettings())
+    start = sk.apply_step(pose, rng.normal(0, 0.1, sk.parameter_count))
+    r, J = rows.linearise(start, camera.focal_px * 1.05)
+    Jn = finite_difference(lambda p, f: rows.residuals(p, f)[0], problem, start, camera.focal_px * 1.05)
+    err = np.abs(J - Jn).max()
+    print(f"{style}: image Jacobian {J.shape} vs finite differences max {err:.1e} of {np.abs(J).max():.0f}")
+    assert err < 1e-5 * np.abs(J).max()
+
+
+def test_objective_gradient_matches_finite_differences_with_every_prior(scene):
+    sk, pose, camera, cfa, rng = scene
+    view = art._view(camera, cfa, False)
+    fs = pose_features(sk, pose, camera, cfa, "joints", noise_px=1.0)
+    target = sk.apply_step(pose, rng.normal(0, 0.2, sk.parameter_count))
+    information = np.cov(rng.normal(size=(sk.parameter_count, 200))) * 50.0
+    settings = SolveSettings(robust="huber")
+    priors = art._Priors(sk, settings, target, 1.0, camera, view, information)
+    problem = art._Problem(sk, view, [art._ImageRows(sk, view, fs, 1.0)], priors, settings)
+    # Far enough from the target that the knee limits are active.
+    at = sk.apply_step(pose, rng.normal(0, 0.3, sk.parameter_count))
+    _, g = problem.normal_equations(at, camera.focal_px)
+    gn = finite_difference(lambda p, f: problem.objective(p, f), problem, at, camera.focal_px)
+    assert np.abs(g - gn).max() < 1e-6 * np.abs(g).max()
+
+
+def test_per_bone_pose_rows_jacobian_matches_finite_differences(scene):
+    sk, pose, camera, cfa, rng = scene
+    view = art._view(camera, cfa, False)
+    bones = np.array([0, 3, 4, 8])
+    W, H = sk.forward(pose)
+    R_fit = cfa.R @ W[bones] @ art.rotation_from_vector(rng.normal(0, 0.1, (4, 3)))
+    t_fit = H[bones] @ cfa.R.T + cfa.t + rng.normal(0, 0.02, (4, 3))
+    A = rng.normal(size=(4, 6, 6))
+    rows = art._PoseRows(sk, view, bones, R_fit, t_fit, A @ A.transpose(0, 2, 1) + np.eye(6))
+    problem = art._Problem(sk, view, [rows], art._Priors(sk, SolveSettings(), None, 1.0, camera, view), SolveSettings())
+    _, J = rows.linearise(pose, camera.focal_px)
+    Jn = finite_difference(lambda p, f: rows.residuals(p, f)[0], problem, pose, camera.focal_px)
+    assert np.abs(J - Jn).max() < 1e-5 * np.abs(J).max()
+
+
+@pytest.mark.parametrize("mode", ["articulated", "per_bone"])
+def test_three_lines_per_bone_recover_the_pose_exactly(scene, mode):
+    sk, pose, camera, cfa, rng = scene
+    fs = pose_features(sk, pose, camera, cfa, "rich")
+    start = sk.apply_step(pose, rng.normal(0, 0.1, sk.parameter_count))
+    r = solve_frame(sk, camera, cfa, fs, start, mode=mode, settings=EXACT)
+    err = joint_error(sk, r.pose, pose)
+    print(f"{mode}: {r.message}; joints off by {err:.1e} m")
+    assert r.status == "solved" and err < 1e-5
+    assert set(r.bone_method) == {"rigid" if mode == "per_bone" else "articulated"}
+
+
+def test_one_line_per_bone_is_solvable_and_keys_unit_quaternions(scene):
+    sk, pose, camera, cfa, rng = scene
+    fs = pose_features(sk, pose, camera, cfa, "joints", noise_px=1.0, seed=3)
+    r = solve_frame(sk, camera, cfa, fs, pose)
+    err = joint_error(sk, r.pose, pose)
+    print(f"one line per bone, 1 px, prior at the truth: {r.message}; worst joint {1000 * err:.1f} mm")
+    assert r.status == "solved" and 0.3 < r.rms_px < 2.0 and err < 0.05
+    np.testing.assert_allclose(np.linalg.norm(r.quaternions, axis=1), 1.0)
+    np.testing.assert_allclose(r.root_location, r.pose.locations[0])
+    assert r.residuals_px.shape == (len(fs),) and np.all(np.isfinite(r.residuals_px))
+
+
+def test_focal_length_is_refined_when_asked(scene):
+    sk, pose, camera, cfa, rng = scene
+    fs = pose_features(sk, pose, camera, cfa, "rich")
+    wrong = camera.with_focal(camera.focal_px * 1.1)
+    r = solve_frame(sk, wrong, cfa, fs, pose, settings=SolveSettings(solve_focal=True, step_tolerance=1e-10, cost_tolerance=0.0))
+    print(f"focal {wrong.focal_px:.0f} -> {r.camera.focal_px:.1f} px (truth {camera.focal_px:.0f})")
+    assert abs(r.camera.focal_px - camera.focal_px) < 1e-3 * camera.focal_px
+
+
+def test_robust_loss_shrugs_off_a_wrong_line(scene):
+    sk, pose, camera, cfa, rng = scene
+    fs = pose_features(sk, pose, camera, cfa, "rich", noise_px=0.5)
+    image = fs.image.copy()
+    image[2] += 60.0
+    bad = FeatureSet(fs.frame, fs.bone, fs.is_line, image, fs.model, fs.joints, fs.weight, fs.index)
+    plain = joint_error(sk, solve_frame(sk, camera, cfa, bad, pose).pose, pose)
+    robust = solve_frame(sk, camera, cfa, bad, pose, settings=SolveSettings(robust="tukey"))
+    print(f"60 px outlier: worst joint {1000 * plain:.0f} mm plain, {1000 * joint_error(sk, robust.pose, pose):.1f} mm with Tukey")
+    assert joint_error(sk, robust.pose, pose) < 0.25 * plain
+    assert robust.residuals_px[2] > 40.0 and np.median(robust.residuals_px) < 1.0
+
+
+def test_features_accept_names_explicit_model_points_and_map_back(scene):
+    sk, pose, camera, cfa, rng = scene
+    W, H = sk.forward(pose)
+    knee_local = np.array([0.0, 0.2, 0.03])
+    knee = H[4] + W[4] @ knee_local
+    feats = [Feature(7, name, "line", project(camera, cfa, np.stack([H[i], H[i] + W[i, :, 1] * sk.lengths[i]])), endpoints_are_joints=True)
+             for i, name in enumerate(sk.names)]
+    feats.append(Feature(7, "shin.L", "point", project(camera, cfa, knee[None])[0], model=knee_local, weight=2.0))
+    r = solve_frame(sk, camera, cfa, feats, pose)
+    assert r.frame == 7 and list(r.feature_index) == list(range(len(feats)))
+    assert r.residuals_px.max() < 0.5
+
+
+def test_unknown_bones_are_refused_naming_the_bone(scene):
+    sk, pose, camera, cfa, _ = scene
+    with pytest.raises(ValueError, match="'tail.L'"):
+        solve_frame(sk, camera, cfa, [Feature(0, "tail.L", "line", [[0, 0], [10, 10]])], pose)
+    with pytest.raises(ValueError, match="'wing'"):
+        FeatureSet.from_arrays(sk, [0], ["wing"], ["line"], np.zeros((1, 2, 2)) + [[0, 0], [5, 5]])
+
+
+@pytest.mark.parametrize(
+    "feature, message",
+    [
+        (Feature(0, "head", "curve", [[0, 0], [1, 1]]), "kind"),
+        (Feature(0, "head", "line", [[0, 0], [0, 0]]), "zero length"),
+        (Feature(0, "head", "line", [[0, 0], [np.nan, 1]]), "finite"),
+        (Feature(0, "head", "point", [1, 2], weight=-1.0), "weight"),
+        (Feature(1.5, "head", "point", [1, 2]), "frame"),
+    ],
+)
+def test_bad_features_are_refused_with_a_reason(scene, feature, message):
+    sk, pose, camera, cfa, _ = scene
+    with pytest.raises(ValueError, match=message):
+        FeatureSet.from_features(sk, [feature])
+
+
+def test_a_frame_without_features_holds_its_prior(scene):
+    sk, pose, camera, cfa, _ = scene
+    r = solve_frame(sk, camera, cfa, FeatureSet.from_features(sk, []), pose, frame=3)
+    assert r.status == "no_features" and r.frame == 3 and set(r.bone_status) == {"prior"}
+    assert np.all(np.isfinite(r.quaternions)) and np.allclose(r.pose.rotations, pose.rotations)
+
+
+def test_a_body_behind_the_camera_fails_without_nan(scene):
+    sk, pose, camera, cfa, _ = scene
+    fs = pose_features(sk, pose, camera, cfa, "joints")
+    behind = Pose(cfa.R, cfa.t - cfa.R @ np.array([0.0, 0.0, 0.0]) - np.array([0.0, 0.0, 10.0]))
+    r = solve_frame(sk, camera, behind, fs, pose)
+    assert r.status == "failed" and "behind the camera" in r.message
+    assert set(r.bone_status) == {"failed"} and np.all(np.isfinite(r.quaternions)) and np.all(np.isfinite(r.heads))
+
+
+def test_bones_no_feature_sees_are_held_by_the_prior(scene):
+    sk, pose, camera, cfa, _ = scene
+    arm = [sk.bone_index(n) for n in ("upper.R", "fore.R")]
+    fs = pose_features(sk, pose, camera, cfa, "joints", bones=[i for i in range(len(sk)) if i not in arm])
+    r = solve_frame(sk, camera, cfa, fs, pose)
+    assert all(r.bone_status[i] == "prior" and r.bone_method[i] == "prior" for i in arm)
+    assert r.bone_status[sk.bone_index("spine")] in ("solved", "ambiguous")
+
+
+def test_mirror_poses_keep_every_joint_image(scene):
+    sk, pose, camera, cfa, _ = scene
+    # Bones whose children hang from their tails (the spine's arms hang from offsets and would move).
+    limbs = [i for i, name in enumerate(sk.names) if name not in ("pelvis", "spine")]
+    flips = np.eye(len(sk), dtype=bool)[limbs]
+    mirrors, angles = mirror_poses(sk, pose, cfa, flips)
+    h0, t0 = sk.joints(pose)
+    h, t = sk.joints(mirrors)
+    moved = np.abs(project(camera, cfa, t.reshape(-1, 3)) - project(camera, cfa, np.tile(t0, (len(flips), 1)))).max()
+    print(f"{len(flips)} single-bone mirrors: joints' images move {moved:.1e} px; mirror angles {np.degrees(angles[np.arange(len(flips)), limbs]).round(0)}")
+    assert moved < 1e-6
+    np.testing.assert_allclose(np.linalg.norm(t - h, axis=-1), np.broadcast_to(sk.lengths, (len(flips), len(sk))), atol=1e-12)
+
+
+def test_flip_bone_puts_the_bone_on_its_other_branch_and_fits_as_well(scene):
+    sk, pose, camera, cfa, _ = scene
+    fs = pose_features(sk, pose, camera, cfa, "joints")
+    r = solve_frame(sk, camera, cfa, fs, pose)
+    i = int(np.argmax(np.where(np.char.startswith(np.array(sk.names), "upper"), r.flip_angle_deg, 0.0)))
+    flipped = flip_bone(sk, camera, cfa, fs, r, sk.names[i])
+
+    def branches(result):
+        return branch_signs(cfa.apply(result.heads), cfa.apply(result.tails))
+
+    print(f"flip {sk.names[i]} ({r.flip_angle_deg[i]:.0f} deg): rms {r.rms_px:.3f} -> {flipped.rms_px:.3f} px")
+    assert branches(flipped)[i] == -branches(r)[i]
+    assert flipped.status == "solved" and flipped.rms_px < 0.1
+    assert np.degrees(np.arccos(np.clip(np.dot(flipped.tails[i] - flipped.heads[i], r.tails[i] - r.heads[i]) / sk.lengths[i] ** 2, -1, 1))) > 10.0
+
+
+def test_an_ambiguous_bone_offers_its_alternative(scene):
+    sk, pose, camera, cfa, _ = scene
+    fs = pose_features(sk, pose, camera, cfa, "joints")
+    # Nothing but the image decides: the mirrors cost the same.
+    r = solve_frame(sk, camera, cfa, fs, pose, settings=SolveSettings(rotation_sigma_rad=5.0, location_sigma_m=5.0, rest_sigma_rad=50.0))
+    ambiguous = [sk.names[i] for i in np.flatnonzero(r.bone_status == "ambiguous")]
+    print(f"ambiguous: {ambiguous}; flip costs {dict(zip(sk.names, r.flip_cost.round(2)))}")
+    assert ambiguous and set(ambiguous) == set(r.alternatives)
+    for name in ambiguous:
+        assert r.flip_angle_deg[sk.bone_index(name)] >= SolveSettings().flip_min_angle_deg
+        assert r.alternatives[name].rotations.shape == (len(sk), 3, 3)
+
+
+def test_a_cold_frame_finds_a_body_turned_sideways(scene):
+    sk, _, camera, cfa, rng = scene
+    pose = stick_pose(sk, rng, spread=0.2)
+    turned = Pose(cfa.R @ art.rotation_from_vector([0.0, 0.0, np.pi / 2]), cfa.t)
+    fs = pose_features(sk, pose, camera, turned, "rich")
+    r = solve_frame(sk, camera, turned, fs, None)
+    err = joint_error(sk, r.pose, pose)
+    print(f"cold start, figure turned 90 deg: {r.message}; worst joint {1000 * err:.1f} mm")
+    assert r.status == "solved" and r.rms_px < 0.5 and err < 0.02
+
+
+def test_invalid_calls_are_refused(scene):
+    sk, pose, camera, cfa, _ = scene
+    fs = pose_features(sk, pose, camera, cfa, "joints")
+    with pytest.raises(ValueError, match="mode"):
+        solve_frame(sk, camera, cfa, fs, pose, mode="paper")
+    with pytest.raises(ValueError, match="SkeletonPose"):
+        solve_frame(sk, camera, cfa, fs, prior=np.eye(3))
+    with pytest.raises(ValueError, match="robust"):
+        SolveSettings(robust="cauchy")
+    two = FeatureSet.from_arrays(sk, [0, 1], ["head", "head"], ["point", "point"], np.ones((2, 2, 2)))
+    with pytest.raises(ValueError, match="which frame"):
+        solve_frame(sk, camera, cfa, two, pose)
+    with pytest.raises(ValueError, match="camera_from_armature"):
+        solve_frame(sk, camera, look_at_camera([0, -4, 1], [0, 0, 1]).R, fs, pose)
+    with pytest.raises(ValueError, match="Camera"):
+        solve_frame(sk, "camera", cfa, fs, pose)
+    assert isinstance(camera, Camera)

@@ -1,0 +1,151 @@
+"""Frames in time: the velocity prior, gaps, the smoothing pass and jitter."""
+import numpy as np
+import pytest
+
+from video_animation_studio.solver import sequence as seq_mod
+from video_animation_studio.solver.articulated import FeatureSet, SolveSettings
+from video_animation_studio.solver.geometry import rotation_from_vector
+from video_animation_studio.solver.sequence import continuous_quaternions, extrapolate, jitter_mm, solve_sequence
+from video_animation_studio.solver.skeleton import SkeletonPose
+from skeleton_scenes import pose_features, stick_camera, stick_figure
+
+
+def stick_motion(sk, frames=40):
+    """A smooth swing of every limb (about 0.3 rad at 1.5 Hz over 30 fps) while the body walks."""
+    t = np.arange(frames) / 30.0
+    phase = np.linspace(0.0, np.pi, len(sk))
+    rv = 0.3 * np.sin(2 * np.pi * 1.5 * t[:, None, None] + phase[None, :, None]) * np.array([1.0, 0.3, 0.5])
+    for i, name in enumerate(sk.names):
+        if name.startswith("shin"):
+            rv[:, i] = np.stack([0.6 + 0.4 * np.sin(2 * np.pi * 1.5 * t + phase[i]), 0 * t, 0 * t], axis=-1)
+    loc = np.zeros((frames, len(sk), 3))
+    loc[:, 0] = np.stack([0.4 * t, 0.02 * np.sin(2 * np.pi * 3 * t), 0 * t], axis=-1)
+    return SkeletonPose(rotation_from_vector(rv), loc)
+
+
+def motion_features(sk, motion, camera, cfa, style, noise_px, skip=()):
+    sets = [pose_features(sk, motion[k], camera, cfa, style, noise_px=noise_px, seed=k, frame=k)
+            for k in range(len(motion.rotations)) if k not in skip]
+    return FeatureSet(*(np.concatenate([getattr(s, f) for s in sets]) for f in FeatureSet.__dataclass_fields__))
+
+
+def errors(sk, result, motion, frames):
+    h, t = sk.joints(SkeletonPose(np.stack([r.pose.rotations for r in result.results]), result.locations))
+    h0, t0 = sk.joints(motion[np.asarray(frames)])
+    return np.maximum(np.linalg.norm(h - h0, axis=-1), np.linalg.norm(t - t0, axis=-1))
+
+
+def test_banded_solve_matches_a_dense_solve():
+    rng = np.random.default_rng(0)
+    F, P = 7, 5
+    B = np.zeros((F * P, F * P))
+    for k in range(F):
+        for j in range(k, min(F, k + 3)):
+            block = rng.normal(size=(P, P))
+            B[k * P:(k + 1) * P, j * P:(j + 1) * P] = block
+    A = B @ B.T + np.eye(F * P)
+    # Keep the band: A's blocks beyond the second superdiagonal are dropped, so make A banded.
+    for k in range(F):
+        for j in range(F):
+            if abs(k - j) > 2:
+                A[k * P:(k + 1) * P, j * P:(j + 1) * P] = 0.0
+    A += np.eye(F * P) * F * P * 10
+    D = np.stack([A[k * P:(k + 1) * P, k * P:(k + 1) * P] for k in range(F)])
+    U1 = np.stack([A[k * P:(k + 1) * P, (k + 1) * P:(k + 2) * P] for k in range(F - 1)])
+    U2 = np.stack([A[k * P:(k + 1) * P, (k + 2) * P:(k + 3) * P] for k in range(F - 2)])
+    b = rng.normal(size=(F, P))
+    np.testing.assert_allclose(seq_mod._banded_solve(D, U1, U2, b).ravel(), np.linalg.solve(A, b.ravel()), atol=1e-12)
+
+
+def test_acceleration_prior_gradient_matches_finite_differences():
+    sk = stick_figure()
+    rng = np.random.default_rng(1)
+    F = 6
+    R = rotation_from_vector(rng.normal(0, 0.5, (F, len(sk), 3)))
+    loc = rng.normal(0, 0.1, (F, len(sk), 3))
+    acc = seq_mod._Acceleration(sk, 0.05, 0.01)
+    P = sk.parameter_count
+    D, U1, U2, g = np.zeros((F, P, P)), np.zeros((F - 1, P, P)), np.zeros((F - 2, P, P)), np.zeros((F, P))
+    acc.add(D, U1, U2, g, R, loc)
+    eps = 1e-6
+    for k in (0, 2, 5):
+        for p in (0, 7, 3 * len(sk) + 1):
+            step = np.zeros(P)
+            step[p] = eps
+            plus, minus = R.copy(), R.copy()
+            plus[k] = sk.apply_step(SkeletonPose(R[k], loc[k]), step).rotations
+            minus[k] = sk.apply_step(SkeletonPose(R[k], loc[k]), -step).rotations
+            lp, lm = loc.copy(), loc.copy()
+            lp[k] = sk.apply_step(SkeletonPose(R[k], loc[k]), step).locations
+            lm[k] = sk.apply_step(SkeletonPose(R[k], loc[k]), -step).locations
+            fd = (acc.cost(plus, lp) - acc.cost(minus, lm)) / (2 * eps)
+            assert abs(fd - g[k, p]) < 1e-6 * max(1.0, abs(g[k, p]))
+
+
+def test_extrapolation_continues_the_last_motion():
+    sk = stick_figure()
+    turn = rotation_from_vector(np.tile([0.1, 0.0, 0.0], (len(sk), 1)))
+    p1 = SkeletonPose(np.broadcast_to(np.eye(3), (len(sk), 3, 3)), np.zeros((len(sk), 3)))
+    p2 = SkeletonPose(turn, np.full((len(sk), 3), 0.02))
+    pose, scale = extrapolate([(4, p1), (5, p2)], 7, velocity_damping=1.0)
+    np.testing.assert_allclose(pose.rotation_vectors[:, 0], 0.3, atol=1e-12)
+    np.testing.assert_allclose(pose.locations, 0.06, atol=1e-12)
+    assert scale == 2.0
+    assert extrapolate([], 3) == (None, 1.0)
+
+
+def test_quaternions_are_made_continuous_in_time():
+    q = np.array([[[1.0, 0, 0, 0]], [[-0.99, -0.1, 0, 0]], [[0.98, 0.2, 0, 0]]])
+    c = continuous_quaternions(q)
+    assert np.all(np.sum(c[1:] * c[:-1], axis=-1) > 0)
+
+
+def test_jitter_counts_only_consecutive_valid_frames():
+    x = np.zeros((6, 1, 3))
+    x[3, 0, 0] = 0.01
+    assert jitter_mm(x) == pytest.approx(1000 * (0.01 + 0.02 + 0.01) / 4)
+    assert jitter_mm(x, valid=np.array([1, 1, 1, 0, 1, 1], bool)) == pytest.approx(0.0)
+    assert np.isnan(jitter_mm(x, frames=np.array([0, 2, 4, 6, 8, 10])))
+
+
+def test_a_frame_without_features_does_not_disturb_its_neighbours():
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 12)
+    fs = motion_features(sk, motion, camera, cfa, "rich", 0.5, skip=(5,))
+    frames = np.arange(12)
+    with_gap = solve_sequence(sk, camera, cfa, fs, frames, initial=motion[0])
+    skipped = solve_sequence(sk, camera, cfa, fs, np.delete(frames, 5), initial=motion[0])
+    assert with_gap.status[5] == "no_features" and list(with_gap.status).count("solved") == 11
+    assert set(with_gap.bone_status[5]) == {"prior"} and np.all(np.isfinite(with_gap.quaternions))
+    # The empty frame enters no history: the frames around it solve as if it were not asked for.
+    for k in (4, 6, 7):
+        j = k if k < 5 else k - 1
+        np.testing.assert_allclose(with_gap.results[k].pose.rotations, skipped.results[j].pose.rotations, atol=1e-12)
+
+
+def test_progress_can_stop_a_long_solve():
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 10)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 0.0)
+    seen = []
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], progress=lambda done, total: seen.append((done, total)) or done == 4)
+    assert seen == [(1, 10), (2, 10), (3, 10), (4, 10)] and len(result.frames) == 4
+
+
+def test_tracking_three_lines_per_bone_and_smoothing_lowers_jitter():
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 40)
+    fs = motion_features(sk, motion, camera, cfa, "rich", 1.0)
+    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    smooth = solve_sequence(sk, camera, cfa, fs, initial=motion[0], smooth=True)
+    truth = np.concatenate(sk.joints(motion), axis=1)
+    e_plain, e_smooth = errors(sk, plain, motion, plain.frames), errors(sk, smooth, motion, smooth.frames)
+    j_plain, j_smooth, j_truth = plain.jitter_mm(), smooth.jitter_mm(), jitter_mm(truth)
+    print(f"stick figure, 3 lines per bone, 1 px: mean {1000 * e_plain.mean():.1f} -> {1000 * e_smooth.mean():.1f} mm smoothed; "
+          f"jitter {j_plain:.2f} -> {j_smooth:.2f} mm/frame^2 (truth {j_truth:.2f})")
+    assert np.all(plain.solved) and np.all(smooth.solved)
+    assert e_plain.mean() < 0.02 and e_smooth.mean() < e_plain.mean()
+    assert j_smooth < 0.7 * j_plain
