@@ -88,7 +88,7 @@ _FLIP_ITERATIONS = 5
 # A re-solve after lost track must fit this much better (rms ratio) to replace the tracked pose.
 _RECOVERY_GAIN = 0.7
 # A raw mirror worse than this (objective units) is not worth re-fitting.
-_FLIP_REFINE_MARGIN = 10.0
+_FLIP_REFINE_MARGIN = 2.0
 # Fewer equations than this and a bone's rigid fit is underdetermined (6 pose parameters).
 _RIGID_EQUATIONS = 6
 

@@ -30,6 +30,9 @@ from .articulated import FeatureSet, FrameResult, SolveSettings, _view, frame_pr
 from .geometry import Camera, Pose, rotation_from_vector, vector_from_rotation
 from .skeleton import Skeleton, SkeletonPose, quaternion_from_matrix
 
+# Gauss-Newton rounds of the smoothing pass: it starts from tracked poses, so a few do nearly all.
+_SMOOTH_ITERATIONS = 4
+
 __all__ = ["SequenceResult", "solve_sequence", "extrapolate", "predicted_information", "jitter_mm", "continuous_quaternions"]
 
 
@@ -329,7 +332,7 @@ def _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, resu
         problems = [frame_problem(skeleton, view, sub, mode, settings, results[i].pose) for sub, i in zip(subsets, run)]
         focals = [results[i].camera.focal_px for i in run]
         poses = _smooth_run(skeleton, problems, [results[i].pose for i in run], focals, acceleration,
-                            settings.max_iterations, settings.cost_tolerance)
+                            _SMOOTH_ITERATIONS, settings.cost_tolerance)
         for sub, i, pr, pose, f in zip(subsets, run, problems, poses, focals):
             results[i] = report_frame(skeleton, view, sub, int(frames[i]), pr, pose, f, results[i].iterations,
                                       results[i].bone_method, settings, results[i].bone_status == "ambiguous")
