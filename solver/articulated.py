@@ -32,7 +32,10 @@ rotation, 3 rotation parameters per bone (and the focal length when asked) with 
 stabilisation rows pull each bone towards a prior pose (the previous frame extrapolated by its
 velocity, see ``sequence``; the rest pose when there is none), every non-root bone weakly towards
 its rest pose (so a bone's twist, which a line along it cannot see, stays put), and soft joint
-limits. A bone with a single line is solvable.
+limits. A bone with a single line is solvable. When the image stops fitting (rms above
+``recover_factor`` sigmas: the prior has dragged the body off, mostly in depth) the frame is
+re-solved without the temporal rows. Each bone's depth flip (``flips``) is built, the most
+promising one re-fitted, and taken when it costs less: continuity and limits decide.
 
 ``"per_bone"`` (the paper, 2.2): every bone with at least 6 equations (three lines, or three
 points, or a line through its joints and one more line) is fitted rigidly with ``rigid.fit_pose``.
@@ -63,6 +66,7 @@ __all__ = [
     "FEATURE_KINDS",
     "BONE_STATUSES",
     "FRAME_STATUSES",
+    "BONE_METHODS",
     "Feature",
     "FeatureSet",
     "SolveSettings",

@@ -3,10 +3,12 @@
 Each frame is solved with ``articulated.solve_frame`` against a prior pose: the last solved frames
 extrapolated by their velocity (each bone's local rotation turned on by its last rotation per
 frame, each root moved on by its last displacement, both damped by ``velocity_damping`` so that a
-parameter the features cannot see comes to rest instead of drifting). The prior's sigmas grow with
-the number of frames since the last solved one. A frame that fails, or has no features, does not
-enter the history: its neighbours are predicted from the solved frames around it, and the gap
-shows in their priors' larger sigmas.
+parameter the features cannot see comes to rest instead of drifting). The prior's precision is the
+last solved frame's own (``FrameResult.information``) widened by the motion of the frames since
+(``predicted_information``: ``rotation_sigma_rad`` and ``location_sigma_m`` per frame), an
+information filter: what the last frame knew well holds, what it barely saw (depth) stays loose. A
+frame that fails, or has no features, does not enter the history: its neighbours are predicted
+from the solved frames around it, and the gap widens their prior.
 
 Smoothing (``smooth=True``) is a second pass over each run of consecutive solved frames: one
 least-squares problem over all their poses at once, every frame's image rows plus a prior on the
