@@ -951,6 +951,8 @@ def _flip_candidates(skeleton, view, fs, pose, settings):
 
 def _mirrors(skeleton, view, problem, pose, focal, candidates, settings):
     """Each candidate bone's depth flip: (poses (C,), angles_deg (C,), objectives (C,))."""
+    if len(candidates) == 0:  # a zero-size batch of poses cannot go through the residual reshapes
+        return SkeletonPose(np.zeros((0,) + pose.rotations.shape), np.zeros((0,) + pose.locations.shape)), np.zeros(0), np.zeros(0)
     flip = np.zeros((len(candidates), len(skeleton)), dtype=bool)
     flip[np.arange(len(candidates)), candidates] = True
     poses, angles = mirror_poses(skeleton, pose, Pose(view.R, view.t), flip, settings.limit_sigma_rad)

@@ -262,3 +262,12 @@ def test_invalid_calls_are_refused(scene):
     with pytest.raises(ValueError, match="Camera"):
         solve_frame(sk, "camera", cfa, fs, pose)
     assert isinstance(camera, Camera)
+
+
+def test_a_frame_with_no_flip_candidates_solves(scene):
+    # No bone's mirror reaches flip_min_angle_deg, so the flip check has zero poses to score.
+    sk, pose, camera, cfa, _ = scene
+    fs = pose_features(sk, pose, camera, cfa, "joints", noise_px=1.0, seed=3)
+    r = solve_frame(sk, camera, cfa, fs, pose, settings=SolveSettings(flip_min_angle_deg=180.0))
+    assert r.status == "solved" and np.all(np.isfinite(r.residuals_px))
+    assert not r.alternatives and "ambiguous" not in set(r.bone_status)
