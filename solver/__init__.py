@@ -4,8 +4,8 @@ from .rigid import BatchFitResult, FitResult, PosePrior, feature_residuals, fit_
 
 __all__ = ["Camera", "Pose", "PosePrior", "FitResult", "BatchFitResult", "fit_pose", "fit_pose_batch", "feature_residuals"]
 from .skeleton import Skeleton, SkeletonPose
-from .articulated import Feature, FeatureSet, FrameResult, SolveSettings, flip_bone, solve_frame
+from .articulated import Feature, FeatureSet, FrameResult, GroundContact, SolveSettings, flip_bone, solve_frame
 from .sequence import SequenceResult, jitter_mm, solve_sequence
 
-__all__ += ["Skeleton", "SkeletonPose", "Feature", "FeatureSet", "FrameResult", "SolveSettings", "solve_frame", "flip_bone",
+__all__ += ["Skeleton", "SkeletonPose", "Feature", "FeatureSet", "FrameResult", "GroundContact", "SolveSettings", "solve_frame", "flip_bone",
             "SequenceResult", "solve_sequence", "jitter_mm"]

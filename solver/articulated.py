@@ -69,6 +69,7 @@ __all__ = [
     "BONE_METHODS",
     "Feature",
     "FeatureSet",
+    "GroundContact",
     "SolveSettings",
     "FrameResult",
     "solve_frame",
@@ -239,6 +240,40 @@ def _frame_number(where, frame) -> int:
 
 
 @dataclass(frozen=True)
+class GroundContact:
+    """Feet on a floor: a prior for walking shots, where the image alone barely sees depth.
+
+    bones: names or indices of the bones that touch the floor (feet, toes); points: None for
+    every bone's head and tail, or per bone a (K, 3) array of bone-local rest points (metres, +Y
+    along the bone: e.g. the sole under the bone's axis) or None for its head and tail; plane: (normal (3,), offset) in
+    armature space, the floor being normal . X = offset with the normal pointing up (away from
+    below the floor). Per frame, no contact point goes below the floor (a one-sided row per point,
+    ``penetration_sigma_m``) and the lowest one touches it (``sigma_m``): something is always on
+    the ground when walking. Which point is lowest is re-chosen at every evaluation.
+    """
+
+    bones: tuple
+    points: tuple | None = None
+    plane: tuple = ((0.0, 0.0, 1.0), 0.0)
+    sigma_m: float = 0.01
+    penetration_sigma_m: float = 0.005
+
+    def __post_init__(self):
+        if len(self.bones) == 0:
+            raise ValueError("GroundContact needs at least one bone")
+        if self.points is not None and len(self.points) != len(self.bones):
+            raise ValueError(f"GroundContact points must give one array per bone ({len(self.bones)}), got {len(self.points)}")
+        normal, offset = self.plane
+        normal = as_finite_array("GroundContact plane normal", normal, (3,))
+        if not np.linalg.norm(normal) > 0.0 or not np.isfinite(float(offset)):
+            raise ValueError(f"GroundContact plane must be a non-zero normal and a finite offset, got {self.plane!r}")
+        for name in ("sigma_m", "penetration_sigma_m"):
+            value = float(getattr(self, name))
+            if not value > 0.0:
+                raise ValueError(f"GroundContact {name} must be positive, got {value!r}")
+
+
+@dataclass(frozen=True)
 class SolveSettings:
     """How a frame is solved. Sigmas are the standard deviations of Lowe's stabilisation rows.
 
@@ -263,6 +298,7 @@ class SolveSettings:
     flip_min_angle_deg, ambiguity_margin: a bone whose mirror (depth flip) is at least this far
         from the chosen pose and costs less than ``ambiguity_margin`` more (objective units, where
         one sigma of any row costs 0.5) is reported ambiguous, with its alternative.
+    ground: a ``GroundContact`` (feet on the floor), or None.
     """
 
     feature_sigma_px: float = 1.0
@@ -280,6 +316,7 @@ class SolveSettings:
     recover_factor: float = 2.0
     flip_min_angle_deg: float = 15.0
     ambiguity_margin: float = 2.0
+    ground: GroundContact | None = None
 
     def __post_init__(self):
         for name in ("feature_sigma_px", "rotation_sigma_rad", "location_sigma_m", "rest_sigma_rad", "limit_sigma_rad", "focal_sigma_px", "max_rms_px"):
@@ -289,6 +326,8 @@ class SolveSettings:
         if int(self.max_iterations) < 1:
             raise ValueError(f"SolveSettings max_iterations must be at least 1, got {self.max_iterations!r}")
         _robust_phases(self)
+        if self.ground is not None and not isinstance(self.ground, GroundContact):
+            raise ValueError(f"SolveSettings ground must be a GroundContact or None, got {type(self.ground).__name__}")
 
 
 def _robust_phases(settings: SolveSettings):
@@ -482,6 +521,72 @@ class _View:
     solve_focal: bool
 
 
+def _chain_points(skeleton: Skeleton, pose: SkeletonPose, bones, local, R=None, t=None):
+    """Bone frames and the points ``local`` (K, 3) on ``bones`` (K,) for any pose (batched), in
+    armature space or, given the rotation R and translation t, in the frame X' = R X + t (the
+    camera's): (W, H, X) ready for ``Skeleton.point_jacobian(W, H, bones, X, frame=R)``."""
+    W, H = skeleton.forward(pose)
+    if R is not None:
+        W = R @ W
+        H = H @ R.T + t
+    return W, H, skeleton.bone_points(W, H, bones, local)
+
+
+class _GroundRows:
+    """``GroundContact`` rows of one frame: one per contact point, its depth below the floor
+    (zero above it), weighted by penetration_sigma_m; and one for the lowest point's height
+    above the floor, weighted by sigma_m. Heights are in metres along the plane's unit normal."""
+
+    robust = False
+
+    def __init__(self, skeleton: Skeleton, view: _View, ground: GroundContact):
+        self.skeleton = skeleton
+        self.view = view
+        bones = [skeleton.bone_index(b) for b in ground.bones]
+        points = [None] * len(bones) if ground.points is None else ground.points
+        local = [np.array([[0.0, 0.0, 0.0], [0.0, skeleton.lengths[b], 0.0]]) if p is None else np.asarray(p, dtype=float).reshape(-1, 3)
+                 for b, p in zip(bones, points)]
+        if not all(np.all(np.isfinite(p)) for p in local):
+            raise ValueError("GroundContact points must be finite")
+        self.point_bone = np.concatenate([np.full(len(p), b, dtype=np.intp) for b, p in zip(bones, local)])
+        self.point_local = np.concatenate(local)
+        normal, offset = ground.plane
+        length = np.linalg.norm(normal)
+        self.normal = np.asarray(normal, dtype=float) / length
+        self.offset = float(offset) / length
+        K = len(self.point_bone)
+        self.weights = np.append(np.full(K, ground.penetration_sigma_m**-2), ground.sigma_m**-2)
+        self.n_rows = K + 1
+
+    def _heights(self, pose):
+        W, H, X = _chain_points(self.skeleton, pose, self.point_bone, self.point_local)
+        return W, H, X, X @ self.normal - self.offset
+
+    def residuals(self, pose, focal):
+        """(..., K + 1) metres: each point's depth below the floor, then the lowest point's height."""
+        _, _, _, h = self._heights(pose)
+        r = np.concatenate([np.minimum(h, 0.0), h.min(axis=-1, keepdims=True)], axis=-1)
+        return r, np.ones(h.shape[:-1], dtype=bool)
+
+    def linearise(self, pose, focal):
+        W, H, X, h = self._heights(pose)
+        dh = self.normal @ self.skeleton.point_jacobian(W, H, self.point_bone, X)
+        below = (h < 0.0)[:, None]
+        J = np.concatenate([np.where(below, dh, 0.0), dh[np.argmin(h)][None]])
+        if self.view.solve_focal:
+            J = np.concatenate([J, np.zeros((len(J), 1))], axis=-1)
+        return np.append(np.minimum(h, 0.0), h.min()), J
+
+
+def _frame_rows(skeleton, view, fs, settings):
+    """Rows of one frame's objective that depend on the pose: the image first (what the
+    reports and the lost-track check read), then the ground contact when asked."""
+    rows = [_ImageRows(skeleton, view, fs, settings.feature_sigma_px)]
+    if settings.ground is not None:
+        rows.append(_GroundRows(skeleton, view, settings.ground))
+    return rows
+
+
 class _ImageRows:
     """The image residuals of one frame's features, for any pose (batched) and linearised."""
 
@@ -515,10 +620,7 @@ class _ImageRows:
         self.feature_weight = features.weight
 
     def _camera_points(self, pose):
-        W, H = self.skeleton.forward(pose)
-        Wc = self.view.R @ W
-        Hc = H @ self.view.R.T + self.view.t
-        return Wc, Hc, self.skeleton.bone_points(Wc, Hc, self.point_bone, self.point_local)
+        return _chain_points(self.skeleton, pose, self.point_bone, self.point_local, self.view.R, self.view.t)
 
     def _stack(self, uv):
         a = uv[..., self.line_a, :]
@@ -847,6 +949,8 @@ def _per_bone_problem(skeleton, view, fs, priors, settings, base):
     rows = [_PoseRows(skeleton, view, bones, R_fit, t_fit, info)] if len(bones) else []
     if np.any(rest.weight > 0.0):
         rows.append(_ImageRows(skeleton, view, rest, settings.feature_sigma_px))
+    if settings.ground is not None:
+        rows.append(_GroundRows(skeleton, view, settings.ground))
     return _Problem(skeleton, view, rows, priors, settings), rigid
 
 
@@ -856,7 +960,7 @@ def frame_problem(skeleton, view, fs, mode, settings, pose):
     priors = _Priors(skeleton, settings, None, 1.0, view.camera, view)
     if mode == "per_bone":
         return _per_bone_problem(skeleton, view, fs, priors, settings, pose)[0]
-    return _Problem(skeleton, view, [_ImageRows(skeleton, view, fs, settings.feature_sigma_px)], priors, settings)
+    return _Problem(skeleton, view, _frame_rows(skeleton, view, fs, settings), priors, settings)
 
 
 def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flips):
@@ -865,7 +969,7 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
         return _unsolved(skeleton, view, fs, frame, base, "no_features", f"frame {frame} has no features with weight > 0: the pose is held", settings)
     focal = view.camera.focal_px
     cold = start is None and priors.target is None
-    problem = _Problem(skeleton, view, [_ImageRows(skeleton, view, fs, settings.feature_sigma_px)], priors, settings)
+    problem = _Problem(skeleton, view, _frame_rows(skeleton, view, fs, settings), priors, settings)
     method = np.where(_with_data(skeleton, fs), "articulated", "prior").astype(object)
     best = (base, focal, np.inf, 0)
     iterations = 0

@@ -1,0 +1,117 @@
+"""Feet on the floor (GroundContact): exact rows and what they buy on the sample walk."""
+import time
+
+import numpy as np
+import pytest
+
+from video_animation_studio.sample_rigs import humanoid
+from video_animation_studio.sample_rigs.walk import walk_cycle
+from video_animation_studio.solver import articulated as art
+from video_animation_studio.solver.articulated import FeatureSet, GroundContact, SolveSettings
+from video_animation_studio.solver.geometry import Camera, Pose
+from video_animation_studio.solver.sequence import solve_sequence
+from video_animation_studio.solver.skeleton import SkeletonPose
+
+# Measured 85 mm (202 mm without the floor): the margin covers the platforms (numpy 1.26 / 2.x).
+MPJPE_WITH_GROUND_MM = 100.0
+FEET = ("Foot.L", "Foot.R", "Toe.L", "Toe.R")
+
+
+def look_at(position, target):
+    z = np.asarray(target, float) - position
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])  # rows: camera right, down, forward in armature space
+    return Pose(R, -R @ position)
+
+
+@pytest.fixture(scope="module")
+def walker():
+    """The sample walk (72 frames at 24 fps, feet on z = 0) seen from 7.5 m at 45 degrees with a
+    50 mm lens on 640 x 360: the distance where the image barely sees depth."""
+    sk = humanoid.skeleton()
+    walk = walk_cycle(72, 24.0)
+    locations = np.zeros(walk.rotations.shape[:2] + (3,))
+    locations[:, walk.names.index("Hips")] = walk.root_location
+    truth = SkeletonPose(walk.rotations, locations)
+    heads, tails = sk.joints(truth)
+    middle = (heads[0, 0] + heads[-1, 0]) / 2 * np.array([1.0, 1.0, 0.0]) + [0.0, 0.0, 0.9]
+    a = np.radians(45.0)
+    cfa = look_at(middle + 7.5 * np.array([np.sin(a), -np.cos(a), 0.0]) + [0.0, 0.0, 0.4], middle)
+    camera = Camera(50.0 / 36.0 * 640.0, image_size=(640, 360))
+    return sk, truth, camera, cfa
+
+
+def joint_lines(sk, truth, camera, cfa, frames, noise_px, seed=131):
+    """One line per bone whose endpoints are its joints, on ``frames`` (0-based), with noise."""
+    rng = np.random.default_rng(seed)
+    heads, tails = sk.joints(truth)
+    ends = np.stack([heads[frames], tails[frames]], axis=2)  # (F, N, 2, 3)
+    X = ends @ cfa.R.T + cfa.t
+    uv = camera.focal_px * X[..., :2] / X[..., 2:] + camera.principal + rng.normal(0.0, noise_px, X.shape[:-1] + (2,))
+    n = len(sk)
+    return FeatureSet.from_arrays(sk, frame=np.repeat(np.asarray(frames) + 1, n), bone=list(sk.names) * len(frames),
+                                  kind=["line"] * (n * len(frames)), image=uv.reshape(-1, 2, 2), endpoints_are_joints=True)
+
+
+def mpjpe_mm(sk, result, truth):
+    heads, tails = sk.joints(truth)
+    return 1000.0 * np.mean(np.concatenate([np.linalg.norm(result.heads - heads, axis=-1),
+                                            np.linalg.norm(result.tails - tails, axis=-1)], axis=1))
+
+
+@pytest.mark.parametrize("solve_focal", [False, True])
+def test_ground_rows_jacobian_matches_finite_differences(walker, solve_focal):
+    from test_articulated import finite_difference
+
+    sk, truth, camera, cfa = walker
+    view = art._view(camera, cfa, solve_focal)
+    # A tilted floor and explicit sole points, so that some points are below it and others above.
+    ground = GroundContact(FEET, points=([[0.0, 0.0, -0.07], [0.0, 0.13, -0.03]], [[0.0, 0.05, -0.05]], [[0.0, 0.05, 0.0]], None),
+                           plane=((0.1, -0.2, 2.0), 0.05))
+    rows = art._GroundRows(sk, view, ground)
+    settings = SolveSettings(ground=ground)
+    problem = art._Problem(sk, view, [rows], art._Priors(sk, settings, None, 1.0, camera, view), settings)
+    rng = np.random.default_rng(3)
+    at = sk.apply_step(truth[10], rng.normal(0.0, 0.05, sk.parameter_count))
+    r, J = rows.linearise(at, camera.focal_px)
+    assert np.any(r[:-1] < 0.0) and np.any(r[:-1] == 0.0)
+    Jn = finite_difference(lambda p, f: rows.residuals(p, f)[0], problem, at, camera.focal_px)
+    err = np.abs(J - Jn).max()
+    print(f"ground Jacobian {J.shape} vs finite differences max {err:.1e} of {np.abs(J).max():.2f}")
+    assert err < 1e-6 * np.abs(J).max()
+    assert np.allclose(r, rows.residuals(at, camera.focal_px)[0])
+
+
+def test_ground_contact_refuses_bad_input(walker):
+    sk, _, camera, cfa = walker
+    with pytest.raises(ValueError, match="at least one bone"):
+        GroundContact(())
+    with pytest.raises(ValueError, match="one array per bone"):
+        GroundContact(FEET, points=([[0.0, 0.0, 0.0]],))
+    with pytest.raises(ValueError, match="non-zero normal"):
+        GroundContact(FEET, plane=((0.0, 0.0, 0.0), 0.0))
+    with pytest.raises(ValueError, match="sigma_m must be positive"):
+        GroundContact(FEET, sigma_m=0.0)
+    with pytest.raises(ValueError, match="GroundContact"):
+        SolveSettings(ground=FEET)
+    with pytest.raises(ValueError, match="Knee"):
+        art._GroundRows(sk, art._view(camera, cfa, False), GroundContact(("Knee",)))
+
+
+def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
+    """Lines every frame, 1 px noise, started at the true pose: without the floor the body drifts
+    in depth (the image barely sees it); with it the lowest foot pins the depth along its ray."""
+    sk, truth, camera, cfa = walker
+    F = len(truth.rotations)
+    fs = joint_lines(sk, truth, camera, cfa, np.arange(F), 1.0)
+    frames = np.arange(1, F + 1)
+    errors = {}
+    for label, ground in (("without ground", None), ("with ground", GroundContact(FEET))):
+        t = time.perf_counter()
+        result = solve_sequence(sk, camera, cfa, fs, frames, settings=SolveSettings(ground=ground), initial=truth[0])
+        errors[label] = mpjpe_mm(sk, result, truth)
+        print(f"{label}: MPJPE {errors[label]:.1f} mm ({time.perf_counter() - t:.1f} s)")
+    assert errors["with ground"] < MPJPE_WITH_GROUND_MM
+    assert errors["with ground"] < 0.6 * errors["without ground"]
