@@ -24,6 +24,8 @@ MODAL_MIN_FRAMES = 8
 _BASE_ROTATION_SIGMA_RAD = 0.15
 _BASE_LOCATION_SIGMA_M = 0.05
 _KEYED_BONE_STATUSES = ("solved", "ambiguous")
+# Bones named with one of these (any case) stand on the floor when Floor Bones is empty.
+_GROUND_WORDS = ("foot", "toe", "ankle")
 
 
 @dataclass
@@ -76,17 +78,38 @@ def frame_ranges(frames):
     return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
 
 
-def solve_settings(settings):
-    """SolveSettings from the armature's panel settings; prior strength 0 switches the prior off."""
+def solve_settings(armature, skel, scale):
+    """SolveSettings from the armature's panel settings; prior strength 0 switches the prior off.
+    skel, scale: the solver's skeleton of the armature and its metres per armature unit."""
     from ..solver.articulated import SolveSettings
 
+    settings = armature.vas
     strength = settings.prior_strength
     robust = None if settings.robust_loss == 'NONE' else (settings.robust_loss.lower(), settings.robust_scale_px)
     return SolveSettings(
         rotation_sigma_rad=_BASE_ROTATION_SIGMA_RAD / strength if strength > 0 else np.inf,
         location_sigma_m=_BASE_LOCATION_SIGMA_M / strength if strength > 0 else np.inf,
         robust=robust,
+        ground=ground_contact(armature, skel, scale) if settings.use_ground else None,
     )
+
+
+def ground_contact(armature, skel, scale):
+    """The panel's floor (world Z = ground_height) as a GroundContact in the solver's armature space."""
+    from ..solver.articulated import GroundContact
+
+    settings = armature.vas
+    listed = [name.strip() for name in settings.ground_bones.split(",") if name.strip()]
+    bones = listed or [name for name in skel.names if any(word in name.lower() for word in _GROUND_WORDS)]
+    if not bones:
+        raise UserError(f"Armature '{armature.name}' has no bone named like a foot, toe or ankle: list the bones on the floor in Floor Bones")
+    unknown = [name for name in bones if name not in skel.names]
+    if unknown:
+        raise UserError(f"Floor Bones names {', '.join(repr(n) for n in unknown)}, not bones of armature '{armature.name}'")
+    # World z = h with X_world = L X_armature + T and solver points X = scale X_armature:
+    # (L^T e_z / scale) . X = h - T_z, and L / scale is a rotation, so that normal is a unit vector.
+    M = np.array(armature.matrix_world)
+    return GroundContact(tuple(bones), plane=(M[2, :3] / scale, settings.ground_height - M[2, 3]))
 
 
 def _was_solved(armature, frame):
@@ -128,7 +151,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     initial = pose_at(context.scene, armature, before, skel, scale) if _was_solved(armature, before) else None
     return SolveJob(
         armature.name, skel, camera, cam_pose, scale, features,
-        np.arange(frame_start, frame_end + 1), mode, solve_settings(settings), initial,
+        np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale), initial,
     )
 
 

@@ -101,6 +101,11 @@ class _SolvePanel(_ArmaturePanel):
         if settings.robust_loss != 'NONE':
             col.prop(settings, "robust_scale_px")
         col = layout.column(align=True)
+        col.prop(settings, "use_ground")
+        if settings.use_ground:
+            col.prop(settings, "ground_bones")
+            col.prop(settings, "ground_height")
+        col = layout.column(align=True)
         frame = scene.frame_current
         op = col.operator("vas.solve", text="Solve Frame", icon='POSE_HLT')
         op.frame_start = op.frame_end = frame

@@ -103,6 +103,19 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         default='HUBER',
     )
     robust_scale_px: FloatProperty(name="Robust Scale", description="Residual, in pixels, beyond which a feature counts as an outlier", default=4.0, min=0.1, subtype='PIXEL')
+    use_ground: BoolProperty(
+        name="Feet on Floor",
+        description="Walking shots: no foot bone goes below the floor and the lowest one touches it, "
+        "which pins the body's distance from the camera that the video alone barely shows",
+        default=False,
+    )
+    ground_bones: StringProperty(
+        name="Floor Bones",
+        description="Comma-separated bones that touch the floor (their heads and tails); "
+        "empty: every bone whose name contains foot, toe or ankle",
+        default="",
+    )
+    ground_height: FloatProperty(name="Floor Height", description="World Z of the floor", default=0.0, subtype='DISTANCE')
     active_bone: StringProperty(name="Bone", description="Bone that new feature lines are drawn for")
     active_bone_index: IntProperty(
         name="Active Bone Index", description="Row of the bone list; choosing a row chooses the bone to draw for",

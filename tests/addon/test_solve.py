@@ -102,3 +102,37 @@ def test_flip_bone_keys_the_mirrored_pose(filmed):
     assert not np.allclose(before[:3, 1], after[:3, 1], atol=1e-3), "the shin points the other way in depth"
     projected = _projected(bpy, rig, 2)
     assert np.abs(projected["Shin.L"] - truth[2]["Shin.L"]).max() < 1.0, "and still projects onto its line"
+
+
+def test_feet_on_floor_reach_the_solver_in_armature_space(filmed):
+    bpy, rig, _ = filmed
+    ops_solve = installed("ops_solve")
+    skel = installed("rig").skeleton(rig)
+    assert ops_solve.solve_settings(rig, skel, 1.0).ground is None
+    rig.vas.use_ground = True
+    # No bone of the chain is named like a foot: the solve says what to do.
+    assert "Floor Bones" in _solve_error(bpy)
+    rig.vas.ground_bones = "Shin.L, Thigh.L"
+    rig.vas.ground_height = 0.3
+    rig.location = (0.2, -1.0, 0.5)
+    rig.rotation_euler = (0.3, 0.0, 0.7)
+    bpy.context.view_layer.update()
+    ground = ops_solve.solve_settings(rig, skel, 1.0).ground
+    assert ground.bones == ("Shin.L", "Thigh.L")
+    normal, offset = ground.plane
+    M = np.array(rig.matrix_world)
+    # Armature-space points the world puts on the floor (z = 0.3) are on the solver's plane, and up is up.
+    for world in ((0.0, 0.0, 0.3), (3.0, -2.0, 0.3)):
+        local = np.linalg.solve(M, np.append(world, 1.0))[:3]
+        assert abs(np.dot(normal, local) - offset) < 1e-6
+    assert np.dot(normal, np.linalg.solve(M[:3, :3], (0.0, 0.0, 1.0))) > 0.0
+    rig.vas.ground_bones = "Shin.L, Foot"
+    assert "'Foot'" in _solve_error(bpy)
+
+
+def _solve_error(bpy):
+    ops_solve = installed("ops_solve")
+    errors = installed("errors")
+    with pytest.raises(errors.UserError) as info:
+        ops_solve.prepare(bpy.context, bpy.context.active_object, 1, 2)
+    return str(info.value)
