@@ -66,7 +66,8 @@ dist: $(VENV)/$(STAMP)
 	$(VENV)/bin/python tools/build_dist.py --output-dir dist
 
 bench: venvs
-	@for bench in tests/bench/*_bench.py; do echo "==> $$bench"; $(VENV)/bin/python $$bench || exit 1; done
+	@missed=""; for bench in tests/bench/*_bench.py; do echo "==> $$bench"; $(VENV)/bin/python $$bench || missed="$$missed $$bench"; done; \
+	if [ -n "$$missed" ]; then echo "==> make bench: a target was missed or a benchmark failed in:$$missed"; exit 1; fi
 
 demo: $(VENV)/$(STAMP)
 	$(VENV)/bin/python -m video_animation_studio demo --output output/demo

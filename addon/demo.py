@@ -224,6 +224,8 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         if bpy.ops.vas.load_video(filepath=input_path) != {'FINISHED'}:
             raise UserError("Loading the rendered video failed")
         actor.vas.camera = camera_obj
+        # A walking shot: a foot is always on the floor, which pins the depth a single view leaves loose.
+        actor.vas.use_ground = True
         scene.camera = camera_obj
         _add_lines(actor, drawn)
         tracked_started = time.perf_counter()
