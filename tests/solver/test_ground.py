@@ -115,3 +115,19 @@ def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
         print(f"{label}: MPJPE {errors[label]:.1f} mm ({time.perf_counter() - t:.1f} s)")
     assert errors["with ground"] < MPJPE_WITH_GROUND_MM
     assert errors["with ground"] < 0.6 * errors["without ground"]
+
+
+@pytest.mark.xfail(strict=True, reason="open defect: a bone passing through the plane parallel to the image (its depth "
+                   "branch point) is carried onto its mirror branch, so even exact lines from the true pose end ~80 mm off")
+def test_exact_lines_from_the_true_pose_keep_every_bone_on_its_branch(walker):
+    """Noise-free joint lines on every frame with the floor, started at the true pose: only the
+    discrete depth flips are left open, and continuity should keep every bone on its true branch.
+    Measured 78.6 mm (the per-frame error grows from 12 to ~100 mm as limbs cross their branch
+    points); strict, so a fix shows up here as XPASS: then tighten to the new figure."""
+    sk, truth, camera, cfa = walker
+    F = len(truth.rotations)
+    fs = joint_lines(sk, truth, camera, cfa, np.arange(F), 0.0)
+    result = solve_sequence(sk, camera, cfa, fs, np.arange(1, F + 1), settings=SolveSettings(ground=GroundContact(FEET)), initial=truth[0])
+    error = mpjpe_mm(sk, result, truth)
+    print(f"noise-free from the true pose, with ground: MPJPE {error:.1f} mm")
+    assert error < 15.0
