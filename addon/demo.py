@@ -154,13 +154,26 @@ def _draw_lines(image, lines):
         cv2.line(image, tuple(int(round(v)) for v in start), tuple(int(round(v)) for v in end), colour, 2, cv2.LINE_AA)
 
 
-def _contact_sheet(inputs, results, path):
+def _crop_around(mask, shape, size):
+    """(rows, cols) slices of a ``size`` (w, h) window centred on the mask, kept inside the image."""
+    w, h = size
+    ys, xs = np.nonzero(mask)
+    cy, cx = (int(ys.mean()), int(xs.mean())) if len(ys) else (shape[0] // 2, shape[1] // 2)
+    top = min(max(cy - h // 2, 0), shape[0] - h)
+    left = min(max(cx - w // 2, 0), shape[1] - w)
+    return slice(top, top + h), slice(left, left + w)
+
+
+def _contact_sheet(inputs, results, masks, path, crop=(200, 320)):
+    """Six frames, input above result, each cropped around the walker."""
     import cv2
 
     picks = np.linspace(0, len(inputs) - 1, 6).round().astype(int)
-    columns = [np.vstack([inputs[i], results[i]]) for i in picks]
-    sheet = np.hstack(columns)
-    cv2.imwrite(path, cv2.resize(sheet, (sheet.shape[1] // 2, sheet.shape[0] // 2), interpolation=cv2.INTER_AREA))
+    columns = []
+    for i in picks:
+        rows, cols = _crop_around(masks[i], inputs[i].shape, crop)
+        columns.append(np.vstack([inputs[i][rows, cols], results[i][rows, cols]]))
+    cv2.imwrite(path, np.hstack(columns))
 
 
 def _write_video(path, images):
@@ -259,7 +272,7 @@ def run_demo(output_dir, frames=72, engine="workbench"):
                 "silhouette_iou": _iou(truth_masks[f], _mask(rgba)),
             })
     _write_video(os.path.join(output_dir, "result.mp4"), results)
-    _contact_sheet(inputs, results, os.path.join(output_dir, "contact_sheet.png"))
+    _contact_sheet(inputs, results, truth_masks, os.path.join(output_dir, "contact_sheet.png"))
     _log("5/6 result.mp4 and contact_sheet.png written")
 
     for obj in scene.objects:

@@ -1,0 +1,65 @@
+"""The walking demo's pipeline, shortened: film, track, solve, render, compare with the truth."""
+import importlib
+import json
+
+import cv2
+import pytest
+
+FRAMES = 24
+
+
+@pytest.fixture(scope="module")
+def demo(installed_extension, tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    summary = importlib.import_module(installed_extension + ".addon.demo").run_demo(str(out), frames=FRAMES)
+    print(f"\ndemo on {FRAMES} frames: {summary}")
+    return out, summary
+
+
+def test_demo_fits_the_video(demo):
+    # What the pipeline reaches today, as a guard against regressions (figures in the closing note).
+    _, summary = demo
+    assert summary["frames"] == FRAMES
+    assert summary["reprojection_rms_px"] <= 3.0, summary
+    assert summary["silhouette_iou"] >= 0.75, summary
+    assert summary["mpjpe_mm"] <= 400.0, summary
+    assert summary["tracking_median_px"] <= 2.0, summary
+
+
+@pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
+                   "(about 250 mm mean joint error, IoU 0.82 on 24 frames)")
+def test_demo_meets_the_issue_accuracy_target(demo):
+    _, summary = demo
+    assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
+
+
+@pytest.mark.xfail(strict=True, reason="issue 7 target not reached on the rendered walker: limbs hidden behind "
+                   "the body drift (p95 about 12 px)")
+def test_tracking_on_the_rendered_walker_meets_the_issue_target(demo):
+    _, summary = demo
+    assert summary["tracking_p95_px"] <= 6.0, summary
+
+
+def test_demo_writes_every_output(demo):
+    out, summary = demo
+    report = json.loads((out / "report.json").read_text())
+    assert report["summary"] == summary
+    assert [f["frame"] for f in report["frames"]] == list(range(1, FRAMES + 1))
+    for name in ("input.mp4", "result.mp4"):
+        video = cv2.VideoCapture(str(out / name))
+        assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES, name
+        assert (video.get(cv2.CAP_PROP_FRAME_WIDTH), video.get(cv2.CAP_PROP_FRAME_HEIGHT)) == (640, 360), name
+        video.release()
+    sheet = cv2.imread(str(out / "contact_sheet.png"))
+    assert sheet is not None and sheet.shape[1] > sheet.shape[0]
+
+
+def test_demo_blend_holds_truth_actor_clip_and_camera(demo, blender):
+    out, _ = demo
+    bpy = blender
+    bpy.ops.wm.open_mainfile(filepath=str(out / "walk.blend"))
+    assert {"Truth", "Actor", "Video Camera"} <= set(bpy.data.objects.keys())
+    actor = bpy.data.objects["Actor"]
+    assert actor.vas.clip is not None and actor.vas.clip.frame_duration == FRAMES
+    assert actor.animation_data is not None and actor.animation_data.action is not None
+    assert bpy.context.scene.camera.name == "Video Camera"
