@@ -201,8 +201,9 @@ def solve_damped(A, g, lam):
     if A.ndim == 2:
         # One system: the same arithmetic in fewer numpy calls (fit_pose runs this every iteration).
         diag = A.diagonal()
-        damping = np.maximum(diag, _DIAGONAL_FLOOR * diag.max() + _TINY) * lam
-        return np.linalg.solve(A + _identity(len(diag)) * damping, -g)
+        M = A.copy()
+        M.ravel()[:: len(diag) + 1] += np.maximum(diag, _DIAGONAL_FLOOR * float(diag.max()) + _TINY) * lam
+        return np.linalg.solve(M, -g)
     P = A.shape[-1]
     if not _few(A):
         lead = A.shape[:-2]

@@ -365,35 +365,57 @@ def _project(setup, data, R, p, f):
     """Image points uv (2, N', ...), d uv / d (position, phi[, f]) G (P, 2, N', ...), depths (N', ...).
 
     ``d uv / d X_cam = (f / z) [[1, 0, -x/z], [0, 1, -y/z]]`` times ``d X_cam / d (position, phi)
-    = [I | -skew(R p)]`` (the paper's Table 1; for the paper model du/dDx = 1, Table 2), written
-    out per column.
+    = [I | -skew(R p)]`` (the paper's Table 1; for the paper model du/dDx = 1, Table 2). Every
+    entry of G is one of the factors ``s = (a x, a y, a)`` (``a = f / z``, ``x, y`` the normalised
+    image point) or of their products with ``R p``, or a sum of two of them: one product of a
+    constant matrix (``_G_FROM_FACTORS``) with the stacked factors gives all of G, in a handful of
+    numpy calls for one problem or many.
     """
     perspective = setup.projection == "perspective"
     Y = _rotate(R, data["X"])
-    Yx, Yy, Yz = Y
-    depth = Yz + p[2]
+    depth = Y[2] + p[2]
     inv_depth = 1.0 / depth
     # The paper model moves the depth by Dz but shifts the image by Dx, Dy (Eq. 4).
     xy = (Y[:2] + p[:2, None] if perspective else Y[:2]) * inv_depth
     a = f * inv_depth
-    axy = a * xy
-    aYz = a * Yz
-    nYy = -Yy
-    G = np.empty((setup.n_params,) + xy.shape)
-    G[0, 0] = G[1, 1] = a if perspective else 1.0
-    G[0, 1] = G[1, 0] = 0.0
-    np.negative(axy, out=G[2])
-    np.multiply(axy, nYy, out=G[3])
-    G[3, 1] -= aYz
-    np.multiply(axy, Yx, out=G[4])
-    G[4, 0] += aYz
-    np.multiply(a, nYy, out=G[5, 0])
-    np.multiply(a, Yx, out=G[5, 1])
+    shape = xy.shape[1:]
+    factors = np.empty((12,) + shape)
+    np.multiply(a, xy, out=factors[:2])
+    factors[2] = a
+    np.multiply(factors[:3, None], Y[None], out=factors[3:].reshape((3, 3) + shape))
+    G = np.empty((setup.n_params, 2) + shape)
+    np.matmul(_G_FROM_FACTORS, factors.reshape(12, -1), out=G[:6].reshape(12, -1))
+    if not perspective:
+        G[0, 0] = G[1, 1] = 1.0
     if setup.n_params == 7:
         G[6] = xy
     uv = f * xy
     uv += setup.offset if perspective else p[:2, None]
     return uv, G, depth
+
+
+def _g_from_factors():
+    """(12, 12): rows G[k, c] (parameter k, image axis c) from the factors of ``_project``: s_0..2 =
+    (a x, a y, a), then s_i Y_j at 3 + 3 i + j. Coefficients 0 and +-1, so G is exact."""
+    ax, ay, a = 0, 1, 2
+    s = lambda i, j: 3 + 3 * i + j  # noqa: E731
+    X_, Y_, Z_ = 0, 1, 2
+    rows = {
+        (0, 0): {a: 1}, (1, 1): {a: 1},
+        (2, 0): {ax: -1}, (2, 1): {ay: -1},
+        (3, 0): {s(ax, Y_): -1}, (3, 1): {s(ay, Y_): -1, s(a, Z_): -1},
+        (4, 0): {s(ax, X_): 1, s(a, Z_): 1}, (4, 1): {s(ay, X_): 1},
+        (5, 0): {s(a, Y_): -1}, (5, 1): {s(a, X_): 1},
+    }
+    C = np.zeros((12, 12))
+    for (k, c), terms in rows.items():
+        for column, value in terms.items():
+            C[2 * k + c, column] = value
+    C.flags.writeable = False
+    return C
+
+
+_G_FROM_FACTORS = _g_from_factors()
 
 
 def _evaluate(setup, data, R, p, f):
@@ -477,6 +499,12 @@ def _stopping(g, h, inv_scale, cost, lam):
     the Gauss-Newton model promises a decrease (-g.h / 2 for a lightly damped step) below what
     comparing two objectives resolves (their roundoff is ~1e-13 px on pixel coordinates), so the
     step is taken unverified and the fit is done."""
+    if h.ndim == 1:
+        # One problem: plain floats (the same tests, without array round trips).
+        if not lam <= lsq.LAMBDA_INITIAL:
+            return False, False
+        small = float(np.abs(h * inv_scale).max()) <= _STEP_TOLERANCE
+        return small, -0.5 * float(g @ h) <= _DECREASE_TOLERANCE * cost
     light = lam <= lsq.LAMBDA_INITIAL
     small = light & (np.abs(h * inv_scale).max(axis=0) <= _STEP_TOLERANCE)
     flat = light & (-0.5 * _dot(g, h) <= _DECREASE_TOLERANCE * cost)
