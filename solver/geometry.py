@@ -87,7 +87,7 @@ class Pose:
             raise ValueError(f"Pose R must have shape (..., 3, 3), got {R.shape}")
         if t.shape[-1:] != (3,) or t.shape[:-1] != R.shape[:-2]:
             raise ValueError(f"Pose t must have shape {R.shape[:-2] + (3,)} to match R {R.shape}, got {t.shape}")
-        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+        if not (np.isfinite(R).all() and np.isfinite(t).all()):
             raise ValueError("Pose R and t must be finite (found NaN or infinity)")
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "t", t)

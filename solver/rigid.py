@@ -373,10 +373,16 @@ def _project(setup, data, R, p, f):
     """
     perspective = setup.projection == "perspective"
     Y = _rotate(R, data["X"])
-    depth = Y[2] + p[2]
+    if perspective:
+        X_cam = Y + p[:, None]
+        depth = X_cam[2]
+        xy = X_cam[:2]
+    else:
+        # The paper model moves the depth by Dz but shifts the image by Dx, Dy (Eq. 4).
+        depth = Y[2] + p[2]
+        xy = Y[:2]
     inv_depth = 1.0 / depth
-    # The paper model moves the depth by Dz but shifts the image by Dx, Dy (Eq. 4).
-    xy = (Y[:2] + p[:2, None] if perspective else Y[:2]) * inv_depth
+    xy = xy * inv_depth
     a = f * inv_depth
     shape = xy.shape[1:]
     factors = np.empty((12,) + shape)
@@ -384,7 +390,11 @@ def _project(setup, data, R, p, f):
     factors[2] = a
     np.multiply(factors[:3, None], Y[None], out=factors[3:].reshape((3, 3) + shape))
     G = np.empty((setup.n_params, 2) + shape)
-    np.matmul(_G_FROM_FACTORS, factors.reshape(12, -1), out=G[:6].reshape(12, -1))
+    if R.ndim == 2:
+        np.matmul(_G_FROM_FACTORS, factors, out=G[:6].reshape(12, -1))
+    else:
+        # Not matmul: BLAS would spread this thin product over threads, at several times the CPU time.
+        np.einsum("ij,j...->i...", _G_FROM_FACTORS, factors, out=G[:6].reshape((12,) + shape))
     if not perspective:
         G[0, 0] = G[1, 1] = 1.0
     if setup.n_params == 7:
@@ -696,16 +706,26 @@ def _finish(setup, data, state, codes, behind):
     else:
         squares, equations = _dot(weights * r, r), (weights > 0.0).sum(axis=0)
     dof = equations - P
-    variance = np.where(dof > 0, squares / np.maximum(dof, 1), 1.0)
+    one = r.ndim == 1
+    if one:
+        variance = float(squares) / int(dof) if dof > 0 else 1.0
+    else:
+        variance = np.where(dof > 0, squares / np.maximum(dof, 1), 1.0)
     # inv(A / s^2 + prior) = s^2 inv(A + s^2 prior), which stays finite for a noise-free fit (s = 0).
     if setup.has_prior:
         A, _ = lsq._add_prior_last(A, g, data["precision"] * variance, state["rp"], state["Jp"])
     inverse, cond = lsq._scaled_inverse_last(A)
-    determined = np.asarray(cond) <= lsq.ILL_CONDITIONED
-    with np.errstate(invalid="ignore"):
-        covariance = np.where(determined, variance * inverse, np.inf)
     # A fit that ran off or stalled says so; ill-conditioning there is a consequence, not the cause.
-    codes = np.where(((codes == _CONVERGED) | (codes == _MAX_ITERATIONS)) & ~determined, _ILL_CONDITIONED, codes)
+    if one:
+        determined = cond <= lsq.ILL_CONDITIONED
+        covariance = variance * inverse if determined else np.full((P, P), np.inf)
+        if not determined and int(codes) in (_CONVERGED, _MAX_ITERATIONS):
+            codes = np.array(_ILL_CONDITIONED)
+    else:
+        determined = cond <= lsq.ILL_CONDITIONED
+        with np.errstate(invalid="ignore"):
+            covariance = np.where(determined, variance * inverse, np.inf)
+        codes = np.where(((codes == _CONVERGED) | (codes == _MAX_ITERATIONS)) & ~determined, _ILL_CONDITIONED, codes)
     rms = np.sqrt(_dot(r, r) / r.shape[0] if w is None else _dot(w * r, r) / w.sum(axis=0))
     t = p if setup.projection == "perspective" else _translation_from_paper(p, f, setup.principal)[0]
     if bad_start.any():
@@ -866,10 +886,12 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
     n_params = 7 if solve_focal else 6
     f0 = np.full(B, camera.focal_px)
     prior_data = None if prior is None else _prior_arrays(prior, B, n_params, R0, t0, f0, lead)
-    point_used = np.full((B, n_points), True) if point_w is None else point_w > 0.0
-    line_used = np.full((B, n_lines), True) if line_w is None else line_w > 0.0
+    point_used = None if point_w is None else point_w > 0.0
+    line_used = None if line_w is None else line_w > 0.0
     stabilised = np.zeros(B, dtype=int) if prior_data is None else (prior_data["precision"] > 0.0).sum(axis=-1)
-    counts = (point_used.sum(axis=-1), line_used.sum(axis=-1), stabilised)
+    counts = tuple(
+        np.full(B, n) if used is None else used.sum(axis=-1) for used, n in ((point_used, n_points), (line_used, n_lines))
+    ) + (stabilised,)
     robust_kind, robust_scale = _parse_robust(robust)
     if L is not None:
         L = L.reshape(B, 2 * n_lines, 3)
@@ -882,6 +904,8 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
         w = np.concatenate([pw, pw, np.repeat(lw, 2, axis=-1)], axis=-1)
         has_mask = not np.all(w > 0.0)
         if has_mask:
+            point_used = np.full((B, n_points), True) if point_used is None else point_used
+            line_used = np.full((B, n_lines), True) if line_used is None else line_used
             data["mask"] = w > 0.0
             data["point_mask"] = np.concatenate([point_used, np.repeat(line_used, 2, axis=-1)], axis=-1)
         if (w != 1.0).any():
