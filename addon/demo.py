@@ -242,7 +242,8 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         scene.camera = camera_obj
         _add_lines(actor, drawn)
         tracked_started = time.perf_counter()
-        bpy.ops.vas.track_features(frame_start=1, frame_end=frames)
+        if bpy.ops.vas.track_features(frame_start=1, frame_end=frames) != {'FINISHED'}:
+            raise UserError("Tracking the demo's feature lines did not finish")
         track_s = time.perf_counter() - tracked_started
         tracking_error_px = _tracking_errors(actor, exact)
         _log(f"3/6 feature lines: drawn on frames {key_frames}, tracked in between in {track_s:.1f} s "
@@ -250,7 +251,8 @@ def run_demo(output_dir, frames=72, engine="workbench"):
              f"median, {np.percentile(tracking_error_px, 95):.2f} px p95)")
 
         solve_started = time.perf_counter()
-        bpy.ops.vas.solve(frame_start=1, frame_end=frames, mode='ARTICULATED')
+        if bpy.ops.vas.solve(frame_start=1, frame_end=frames, mode='ARTICULATED') != {'FINISHED'}:
+            raise UserError("Solving the demo's walk did not finish")
         solve_s = time.perf_counter() - solve_started
         _log(f"4/6 solved frames 1-{frames} on Actor in {solve_s:.1f} s")
 
