@@ -389,16 +389,27 @@ def _project(setup, data, R, p, f):
     np.multiply(a, xy, out=factors[:2])
     factors[2] = a
     np.multiply(factors[:3, None], Y[None], out=factors[3:].reshape((3, 3) + shape))
-    G = np.empty((setup.n_params, 2) + shape)
     if R.ndim == 2:
-        np.matmul(_G_FROM_FACTORS, factors, out=G[:6].reshape(12, -1))
+        # One problem: one matrix product.
+        G = (_G_FROM_FACTORS @ factors).reshape((6, 2) + shape)
+        if setup.n_params == 7:
+            G = np.concatenate([G, xy[None]])
     else:
-        # Not matmul: BLAS would spread this thin product over threads, at several times the CPU time.
-        np.einsum("ij,j...->i...", _G_FROM_FACTORS, factors, out=G[:6].reshape((12,) + shape))
+        # Not matmul (BLAS spreads this thin product over threads, at several times the CPU
+        # time): the same product over the nonzero coefficients, one numpy call per entry.
+        G = np.empty((setup.n_params, 2) + shape)
+        for out, terms in zip(G[:6].reshape((12,) + shape), _G_TERMS):
+            if not terms:
+                out[...] = 0.0
+                continue
+            np.multiply(factors[terms[0][0]], terms[0][1], out=out)
+            if len(terms) == 2:
+                column, sign = terms[1]
+                (np.add if sign > 0.0 else np.subtract)(out, factors[column], out=out)
+        if setup.n_params == 7:
+            G[6] = xy
     if not perspective:
         G[0, 0] = G[1, 1] = 1.0
-    if setup.n_params == 7:
-        G[6] = xy
     uv = f * xy
     uv += setup.offset if perspective else p[:2, None]
     return uv, G, depth
@@ -426,6 +437,8 @@ def _g_from_factors():
 
 
 _G_FROM_FACTORS = _g_from_factors()
+# Each row's nonzero (column, coefficient) pairs, for the batch (coefficients are +-1).
+_G_TERMS = tuple(tuple((int(i), float(row[i])) for i in np.flatnonzero(row)) for row in _G_FROM_FACTORS)
 
 
 def _evaluate(setup, data, R, p, f):
@@ -913,10 +926,8 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
     has_prior = prior_data is not None and bool((prior_data["precision"] > 0.0).any())
     if has_prior:
         data.update(prior_data)
-    principal = camera.principal
-    setup = _Setup(
-        projection, principal, n_points, n_lines, n_params, robust_kind, robust_scale, has_prior, has_mask,
-        principal.reshape((2, 1) + (1,) * len(lead)), _residual_order(n_points, n_lines),
+    setup = _setup(
+        projection, camera.principal_px, n_points, n_lines, n_params, robust_kind, robust_scale, has_prior, has_mask, len(lead)
     )
     distance = np.maximum(np.sqrt((t0 * t0).sum(axis=-1)), np.abs(data["X"]).max(axis=(1, 2)))
     scale = np.ones((B, n_params))
@@ -931,6 +942,17 @@ def _prepare(camera, pose, points, lines, weights, projection, solve_focal, prio
         scale[:, 6] = f0
     data["inv_scale"] = 1.0 / np.maximum(scale, 1e-300)
     return setup, _layout(data, lead), R0, p0, f0, counts
+
+
+@functools.lru_cache(maxsize=256)
+def _setup(projection, principal_px, n_points, n_lines, n_params, robust_kind, robust_scale, has_prior, has_mask, batch_axes):
+    """The ``_Setup`` of these settings, built once (its arrays are read-only)."""
+    principal = np.array(principal_px, dtype=float)
+    principal.flags.writeable = False
+    return _Setup(
+        projection, principal, n_points, n_lines, n_params, robust_kind, robust_scale, has_prior, has_mask,
+        principal.reshape((2, 1) + (1,) * batch_axes), _residual_order(n_points, n_lines),
+    )
 
 
 @functools.lru_cache(maxsize=64)
