@@ -21,6 +21,7 @@ from bpy.props import BoolProperty, IntProperty
 
 from . import coords
 from .errors import UserError
+from .ops_features import actor_clip
 from .panels import CATEGORY
 from .properties import active_armature
 
@@ -135,9 +136,7 @@ class TrackingJob:
 
         if last < first:
             raise UserError(f"The frame range {first}-{last} ends before it starts")
-        clip = armature.vas.clip
-        if clip is None:
-            raise UserError(f"Armature '{armature.name}' has no clip: load the video or choose its clip in the Video panel")
+        clip = actor_clip(armature)
         self.armature_name = armature.name
         self.first, self.last = first, last
         features = armature.vas.features
