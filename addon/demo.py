@@ -147,13 +147,6 @@ def _iou(a, b):
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
 
 
-def _draw_lines(image, lines):
-    import cv2
-
-    for start, end, colour in lines:
-        cv2.line(image, tuple(int(round(v)) for v in start), tuple(int(round(v)) for v in end), colour, 2, cv2.LINE_AA)
-
-
 def _crop_around(mask, shape, size):
     """(rows, cols) slices of a ``size`` (w, h) window centred on the mask, kept inside the image."""
     w, h = size
@@ -195,7 +188,7 @@ def run_demo(output_dir, frames=72, engine="workbench"):
 
     from ..sample_rigs import build
     from ..sample_rigs.walk import walk_cycle
-    from .commands.render import overlay_lines, render_frame, use_engine
+    from .commands.render import draw_lines, overlay_lines, render_frame, use_engine
 
     if frames < KEY_EVERY + 1:
         raise UserError(f"The demo needs at least {KEY_EVERY + 1} frames (lines are drawn every {KEY_EVERY}), got {frames}")
@@ -263,7 +256,7 @@ def run_demo(output_dir, frames=72, engine="workbench"):
             result = inputs[f].copy()
             alpha = rgba[..., 3:4].astype(np.float32) / 255.0 * 0.75
             result[:] = (rgba[..., :3] * alpha + result * (1.0 - alpha)).astype(np.uint8)
-            _draw_lines(result, overlay_lines(bpy, scene, frame, IMAGE_SIZE))
+            draw_lines(result, overlay_lines(bpy, scene, frame, IMAGE_SIZE))
             results.append(result)
             joint_error_mm = np.linalg.norm(_joints(actor) - truth_joints[f], axis=1) * 1000.0
             per_frame.append({

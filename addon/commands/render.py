@@ -81,6 +81,14 @@ def overlay_lines(bpy, scene, frame, size):
     return lines
 
 
+def draw_lines(image, lines):
+    """Draw ``overlay_lines`` output onto ``image`` (BGR), in place."""
+    import cv2
+
+    for start, end, colour in lines:
+        cv2.line(image, tuple(int(round(v)) for v in start), tuple(int(round(v)) for v in end), colour, 2, cv2.LINE_AA)
+
+
 def render_frame(bpy, scene, frame, directory):
     """Render ``frame`` through a PNG in ``directory``; return it as OpenCV reads it (BGR, or BGRA
     when the film is transparent)."""
@@ -112,8 +120,7 @@ def run(args):
             for frame in range(first, last + 1):
                 image = render_frame(bpy, scene, frame, tmp)
                 if args.overlay:
-                    for start, end, colour in overlay_lines(bpy, scene, frame, (width, height)):
-                        cv2.line(image, tuple(int(round(v)) for v in start), tuple(int(round(v)) for v in end), colour, 2, cv2.LINE_AA)
+                    draw_lines(image, overlay_lines(bpy, scene, frame, (width, height)))
                 writer.write(image)
                 print(f"render: frame {frame} ({frame - first + 1}/{last - first + 1}, {engine})", file=sys.stderr, flush=True)
         finally:
