@@ -50,3 +50,12 @@ def save_scene(bpy, path):
     if not os.path.isdir(directory):
         raise UserError(f"Folder '{directory}' does not exist: create it or choose another --output")
     bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(path))
+
+
+def read_feature_file(path):
+    """The text of the feature file at ``path``; UserError when it cannot be read."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.read()
+    except OSError as exc:
+        raise UserError(f"Cannot read feature file '{path}' ({exc})") from None

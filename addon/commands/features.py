@@ -2,7 +2,7 @@
 import sys
 
 from ..errors import UserError
-from ._scene import find_object, open_scene, save_scene
+from ._scene import find_object, open_scene, read_feature_file, save_scene
 
 
 def run(args):
@@ -19,11 +19,7 @@ def run(args):
             raise UserError(f"Cannot write '{args.file}' ({exc}): choose a folder you can write to") from None
         print(f"features: exported {len(armature.vas.features)} features to {args.file}", file=sys.stderr)
         return 0
-    try:
-        with open(args.file, encoding="utf-8") as f:
-            text = f.read()
-    except OSError as exc:
-        raise UserError(f"Cannot read feature file '{args.file}' ({exc})") from None
+    text = read_feature_file(args.file)
     count, note = ops_features.import_features(bpy.context, armature, text)
     save_scene(bpy, args.output)
     print(f"features: imported {count} features{note}", file=sys.stderr)

@@ -3,7 +3,7 @@ import json
 import sys
 
 from ..errors import UserError
-from ._scene import find_object, open_scene, save_scene
+from ._scene import find_object, open_scene, read_feature_file, save_scene
 
 # A progress line on stderr after every this many frames (and after the last).
 PROGRESS_CHUNK = 10
@@ -41,12 +41,7 @@ def run(args):
     armature = find_object(bpy, args.armature, 'ARMATURE')
     armature.vas.camera = find_object(bpy, args.camera, 'CAMERA')
     if args.features:
-        try:
-            with open(args.features, encoding="utf-8") as f:
-                text = f.read()
-        except OSError as exc:
-            raise UserError(f"Cannot read feature file '{args.features}' ({exc})") from None
-        count, _ = ops_features.import_features(bpy.context, armature, text, replace=True)
+        count, _ = ops_features.import_features(bpy.context, armature, read_feature_file(args.features), replace=True)
         print(f"solve: imported {count} features from {args.features}", file=sys.stderr)
     mode = {"articulated": 'ARTICULATED', "per_bone": 'PER_BONE'}[args.mode]
     summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=_progress)
