@@ -159,10 +159,14 @@ class TrackingJob:
         for _ in self.steps():
             pass
 
+    def close(self):
+        """Release the video; safe to call again (apply, cancel and errors all end here)."""
+        self.source.close()
+
     def apply(self):
         """Replace the TRACKED lines on the range by the new ones; return the number written."""
         result = self.tracker.result
-        self.source.close()
+        self.close()
         armature = bpy.data.objects[self.armature_name]
         features = armature.vas.features
         templates = [features[index] for _key, index in self.tracks]
@@ -194,7 +198,10 @@ class TrackingJob:
 def track_armature(scene, armature, first, last, use_solved_pose=True):
     """Track the armature's lines over scene frames first..last at once; return a summary sentence."""
     job = TrackingJob(scene, armature, first, last, use_solved_pose)
-    job.run()
+    try:
+        job.run()
+    finally:
+        job.close()
     return job.summary(job.apply())
 
 
@@ -260,6 +267,7 @@ class VAS_OT_track_features(bpy.types.Operator):
                     wm.progress_update(done / total)
             finally:
                 wm.progress_end()
+                job.close()
             self.report({'INFO'}, job.summary(job.apply()))
         except UserError as exc:
             self.report({'ERROR'}, str(exc))
@@ -283,6 +291,7 @@ class VAS_OT_track_features(bpy.types.Operator):
         return {'RUNNING_MODAL'}
 
     def _stop(self, context):
+        self._tracking.close()
         wm = context.window_manager
         wm.event_timer_remove(self._timer)
         wm.progress_end()
