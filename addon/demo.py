@@ -116,14 +116,13 @@ def _tracking_errors(actor, exact):
 
 
 def _add_lines(actor, lines):
+    """The user's lines, one per bone from its head to its tail, on each frame of ``lines``."""
+    from .ops_features import add_line
+
     bones = [b.name for b in actor.data.bones]
     for frame, ends in lines.items():
         for bone, image in zip(bones, ends):
-            item = actor.vas.features.add()
-            item.frame, item.bone, item.kind = frame, bone, 'LINE'
-            item.image = tuple(image.ravel())
-            item.endpoints_are_joints = True
-            item.source = 'DRAWN'
+            add_line(actor.vas.features, frame, bone, image.ravel(), 'DRAWN').endpoints_are_joints = True
 
 
 def _only_visible(scene, visible):
@@ -253,9 +252,8 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         results, per_frame = [], []
         for f, frame in enumerate(frame_numbers):
             rgba = render_frame(bpy, scene, frame, tmp)
-            result = inputs[f].copy()
             alpha = rgba[..., 3:4].astype(np.float32) / 255.0 * 0.75
-            result[:] = (rgba[..., :3] * alpha + result * (1.0 - alpha)).astype(np.uint8)
+            result = (rgba[..., :3] * alpha + inputs[f] * (1.0 - alpha)).astype(np.uint8)
             draw_lines(result, overlay_lines(bpy, scene, frame, IMAGE_SIZE))
             results.append(result)
             joint_error_mm = np.linalg.norm(_joints(actor) - truth_joints[f], axis=1) * 1000.0

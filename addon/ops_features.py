@@ -128,7 +128,8 @@ def _has_feature(features, frame, bone, image):
     return any(f.frame == frame and f.bone == bone and np.allclose(tuple(f.image), image, atol=1e-7) for f in features)
 
 
-def _add_line(features, frame, bone, image, source):
+def add_line(features, frame, bone, image, source):
+    """Append a feature line on ``frame`` for ``bone``: image (4,) normalised clip coordinates."""
     item = features.add()
     item.frame, item.bone, item.kind, item.image, item.source = frame, bone, 'LINE', tuple(image), source
     return item
@@ -174,7 +175,7 @@ def features_from_tracks(armature):
     for frame, image in lines:
         # Running the operator again on the same tracks adds nothing twice.
         if not _has_feature(features, frame, bone, image):
-            _add_line(features, frame, bone, image, 'TRACKS')
+            add_line(features, frame, bone, image, 'TRACKS')
             added += 1
     return added, (first.name, second.name)
 
@@ -246,7 +247,7 @@ def features_from_annotations(armature):
         if features[i].source == 'ANNOTATION':
             features.remove(i)
     for frame, bone, image in lines:
-        _add_line(features, frame, bone, image, 'ANNOTATION')
+        add_line(features, frame, bone, image, 'ANNOTATION')
     return len(lines), skipped
 
 
@@ -351,7 +352,7 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
             if hit is not None:
                 self._drag = (indices[hit[0]], hit[1])
             else:
-                _add_line(features, context.scene.frame_current, armature.vas.active_bone, (*uv, *uv), 'DRAWN')
+                add_line(features, context.scene.frame_current, armature.vas.active_bone, (*uv, *uv), 'DRAWN')
                 self._drag = (len(features) - 1, 1)
             self._changed = True
             return {'RUNNING_MODAL'}
