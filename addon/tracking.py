@@ -214,6 +214,8 @@ def fit_lines(points_px, params, weights, settings, iterations=3):
         used = w > 0
         scale = _masked_median(residuals, used) * 1.4826
         scale = np.maximum(np.nan_to_num(scale, nan=settings.min_scale_px), settings.min_scale_px)
+        # Unsolvable lines (NaN residuals) can have an infinite median; their weights are zeroed below anyway.
+        scale = np.where(solvable, scale, settings.min_scale_px)
         u = residuals / (settings.tukey_c * scale[:, None])
         w = np.where(used & (u < 1.0), weights * (1.0 - u**2) ** 2, 0.0)
         w[~solvable] = 0.0
