@@ -155,15 +155,22 @@ def _rotation_from_one_vector(x: float, y: float, z: float) -> np.ndarray:
 def vector_from_rotation(R: np.ndarray) -> np.ndarray:
     """Inverse of ``rotation_from_vector``: (..., 3, 3) -> (..., 3), angles in [0, pi]."""
     R = np.asarray(R, dtype=float)
-    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    # The same arithmetic as clip(trace) / stack / where, in fewer and cheaper numpy calls.
+    cos = (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) / 2.0
+    cos = np.minimum(np.maximum(cos, -1.0), 1.0)
     theta = np.arccos(cos)
-    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
-    sin = np.sin(theta)
+    v = np.empty(R.shape[:-1])
+    np.subtract(R[..., 2, 1], R[..., 1, 2], out=v[..., 0])
+    np.subtract(R[..., 0, 2], R[..., 2, 0], out=v[..., 1])
+    np.subtract(R[..., 1, 0], R[..., 0, 1], out=v[..., 2])
     small = theta < 1e-6
     near_pi = theta > np.pi - 1e-4
-    scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, sin)))
+    if small.any():
+        scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, np.sin(theta))))
+    else:
+        scale = theta / (2.0 * np.sin(theta))
     w = v * scale[..., None]
-    if np.any(near_pi):
+    if near_pi.any():
         # Near pi the antisymmetric part vanishes: take the axis from the symmetric part instead.
         B = (R[near_pi] + np.eye(3)) / 2.0
         k = np.argmax(np.diagonal(B, axis1=-2, axis2=-1), axis=-1)
