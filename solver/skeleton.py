@@ -307,12 +307,12 @@ class Skeleton:
         """
         n = len(self)
         moves = self.ancestors[bones]
-        # omega x (X - head_a) with omega = W_a delta_a, for every (point, bone) pair.
-        J_rot = -skew(points[:, None, :] - H[None, :, :]) @ W[None]
-        J_rot *= moves[:, :, None, None]
+        # omega x (X - head_a) with omega = W_a delta_a, for every (point, ancestor) pair; the
+        # other pairs are zero.
         K = len(bones)
-        J = np.empty((K, 3, self.parameter_count))
-        J[:, :, : 3 * n] = J_rot.transpose(0, 2, 1, 3).reshape(K, 3, 3 * n)
+        J = np.zeros((K, 3, self.parameter_count))
+        kk, aa = np.nonzero(moves)
+        J[:, :, : 3 * n].reshape(K, 3, n, 3)[kk, :, aa, :] = -skew(points[kk] - H[aa]) @ W[aa]
         # A root's location is in its rest frame and moves the root's whole tree rigidly.
         loc_frame = self.offset_rotations[self.roots]
         if frame is not None:
