@@ -522,10 +522,12 @@ class _Priors:
             P = len(r)
             # d r / d step: Jr^-1(rt) per bone on the rotations, identity on the locations.
             Jr = inverse_right_jacobian(rt)
-            J = np.eye(P)
-            J[: 3 * n, : 3 * n].reshape(n, 3, n, 3)[diag, :, diag, :] = Jr
-            JtL = J.T @ self.information
-            JtLJ = JtL @ J
+            # J = blockdiag(Jr, I): J^T L and (J^T L) J one 3x3 block row / column at a time.
+            m = 3 * n
+            JtL = self.information.copy()
+            JtL[:m] = (np.swapaxes(Jr, -1, -2) @ self.information[:m].reshape(n, 3, P)).reshape(m, P)
+            JtLJ = JtL.copy()
+            JtLJ[:, :m] = (JtL[:, :m].reshape(P, n, 3).transpose(1, 0, 2) @ Jr).transpose(1, 0, 2).reshape(P, m)
             A[:P, :P] += JtLJ
             g[:P] += JtL @ r
         if self.focal_precision:
