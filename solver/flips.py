@@ -100,14 +100,13 @@ def mirror_poses(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: P
         ray = rays[bb]
         along = np.sum(head * ray, axis=-1)
         root = np.sqrt(np.maximum(along**2 - np.sum(head * head, axis=-1) + L[bb] ** 2, 0.0))
-        seats = []
-        for sign in (branch[bb], -branch[bb]):
-            direction = (along + sign * root)[:, None] * ray - head
-            direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
-            local = rotation_from_y(np.einsum("kji,kj->ki", parent_frame, direction)) @ twists[bb]
-            seats.append(local)
+        # Both seats at once: axis 0 is (this branch, the other).
+        sign = np.stack([branch[bb], -branch[bb]])
+        direction = (along + sign * root)[..., None] * ray - head
+        direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+        seats = rotation_from_y(np.einsum("kji,skj->ski", parent_frame, direction)) @ twists[bb]
         same, other = seats
-        costs = [plausibility(skeleton, vector_from_rotation(local), bb, limit_sigma_rad) for local in seats]
+        costs = plausibility(skeleton, vector_from_rotation(seats), bb, limit_sigma_rad)
         pick_other = flips[cc, bb] | (~flips[cc, bb] & (costs[1] < costs[0]))
         local = np.where(pick_other[:, None, None], other, same)
         H_new[cc, bb] = head

@@ -63,9 +63,14 @@ def rotation_from_y(v: np.ndarray) -> np.ndarray:
     regular = (theta_alt > 1e-24) | (y > 0.0)
     theta = np.where(regular, theta, 1.0)
     B = np.empty(v.shape + (3,))
-    B[..., :, 0] = np.stack([1.0 - x * x / theta, -x, -x * z / theta], axis=-1)
+    xz = -x * z / theta
+    B[..., 0, 0] = 1.0 - x * x / theta
+    B[..., 1, 0] = -x
+    B[..., 2, 0] = xz
     B[..., :, 1] = v
-    B[..., :, 2] = np.stack([-x * z / theta, -z, 1.0 - z * z / theta], axis=-1)
+    B[..., 0, 2] = xz
+    B[..., 1, 2] = -z
+    B[..., 2, 2] = 1.0 - z * z / theta
     B[~regular] = np.diag([-1.0, -1.0, 1.0])
     return B
 
