@@ -423,6 +423,24 @@ def inverse_right_jacobian(phi):
     return np.eye(3) + 0.5 * K + coeff[..., None, None] * (K @ K)
 
 
+class _LastArgument:
+    """``function`` remembered for the last argument it was called with, matched by identity.
+
+    The LM loop evaluates a pose's objective and then linearises at that same pose object, so
+    each piece of work the two share is done once. Poses are never changed in place.
+    """
+
+    def __init__(self, function):
+        self.function = function
+        self.argument = self.value = None
+
+    def __call__(self, argument):
+        if argument is not self.argument:
+            self.value = self.function(argument)
+            self.argument = argument
+        return self.value
+
+
 class _Priors:
     """Lowe's stabilisation rows on the pose parameters: temporal, rest and soft joint limits.
 
@@ -451,21 +469,12 @@ class _Priors:
         self.focal_target = camera.focal_px
         self.focal_precision = settings.focal_sigma_px**-2 if view.solve_focal else 0.0
         # One entry each, keyed by the identity of the (immutable) pose or rotations asked last.
-        self._rotation_cache = None
-        self._temporal_cache = None
-
-    def _rotation_terms(self, R):
-        """Rest pull and limits, both functions of the local rotation vectors rv (..., N, 3):
-        returns rv, the precision of each term (..., N, 3) and its residual."""
-        # The LM loop asks for the same rotations in the objective and then the normal equations.
-        cached = self._rotation_cache
-        if cached is not None and cached[0] is R:
-            return cached[1]
-        out = self._rotation_terms_of(R)
-        self._rotation_cache = (R, out)
-        return out
+        self._rotation_terms = _LastArgument(self._rotation_terms_of)
+        self._temporal_residual = _LastArgument(self._temporal_residual_of)
 
     def _rotation_terms_of(self, R):
+        """Rest pull and limits, both functions of the local rotation vectors rv (..., N, 3):
+        returns rv, the precision of each term (..., N, 3) and its residual."""
         rv = vector_from_rotation(R)
         terms = [(np.broadcast_to(self.rest_precision, rv.shape), rv)]
         if self.limits is not None:
@@ -474,17 +483,9 @@ class _Priors:
             terms.append((np.where(excess != 0.0, self.limit_precision, 0.0), excess))
         return rv, terms
 
-    def _temporal_residual(self, pose: SkeletonPose):
+    def _temporal_residual_of(self, pose: SkeletonPose):
         """(..., P) current minus target, rotations in the tangent at the target, then locations;
         and the rotation vectors (..., N, 3)."""
-        cached = self._temporal_cache
-        if cached is not None and cached[0] is pose:
-            return cached[1]
-        out = self._temporal_residual_of(pose)
-        self._temporal_cache = (pose, out)
-        return out
-
-    def _temporal_residual_of(self, pose: SkeletonPose):
         rt = vector_from_rotation(np.swapaxes(self.target.rotations, -1, -2) @ pose.rotations)
         roots = self.skeleton.roots
         rl = pose.locations[..., roots, :] - self.target.locations[roots]
@@ -640,16 +641,7 @@ class _ImageRows:
         self.feature_endpoints = np.where(line, 2.0, 1.0)
         self.n_rows = len(owner)
         self.feature_weight = features.weight
-        self._points_cache = None
-
-    def _camera_points(self, pose):
-        # The LM loop evaluates a pose's objective and then linearises at that same pose object.
-        cached = self._points_cache
-        if cached is not None and cached[0] is pose:
-            return cached[1]
-        out = self._camera_points_of(pose)
-        self._points_cache = (pose, out)
-        return out
+        self._camera_points = _LastArgument(self._camera_points_of)
 
     def _camera_points_of(self, pose):
         return _chain_points(self.skeleton, pose, self.point_bone, self.point_local, self.view.R, self.view.t)
