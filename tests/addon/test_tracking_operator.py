@@ -163,4 +163,4 @@ def test_track_command_writes_the_tracked_scene(blender, figure, tmp_path):
 
     missing = track("--armature", "Nobody", "--frames", "1-13", "--output", str(output))
     assert missing.returncode == 1
-    assert "No armature object named 'Nobody'" in missing.stderr and "Rig" in missing.stderr
+    assert "has no armature object 'Nobody'" in missing.stderr and "Rig" in missing.stderr
