@@ -9,10 +9,13 @@ by half a pixel on their way in and out of OpenCV.
 
 How a line is tracked: it is sampled at ``points_per_line`` points; every point of every line is
 moved from frame to frame by one ``calcOpticalFlowPyrLK`` call, checked by tracking it back
-(forward-backward error), and a line is fitted robustly to the points that survive, keeping each
-point's fraction along the line (which an affine motion of the limb preserves). Each drawn line
-starts a forward track and a backward track; between two drawn lines the two are blended, weighted
-by how near each one's start is and by its confidence.
+(forward-backward error) and by its appearance (its patch, in the line's own frame, against the
+same patch on the drawn frame: a point that slid onto a limb passing in front no longer looks the
+same), and a line is fitted robustly to the points that survive, keeping each point's fraction
+along the line (which an affine motion of the limb preserves). Each drawn line starts a forward
+track and a backward track; a track that reaches the line's next drawn frame far from the drawn
+line loses confidence over the whole stretch it covered. Between two drawn lines the two tracks
+are blended, weighted by how near each one's start is and by its confidence.
 """
 import collections
 import dataclasses
@@ -26,6 +29,8 @@ from .errors import UserError
 _CV_OFFSET = 0.5
 # A line that only the prediction carried over a frame is far less certain than a tracked one.
 PREDICTED_QUALITY = 0.3
+# A step on which too few points look like the drawn frame's (the limb is probably covered).
+DOUBTFUL_QUALITY = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +52,17 @@ class TrackSettings:
     disagreement_px: float = 4.0
     snap_to_edges: bool = False
     snap_radius_px: float = 3.0
+    # Appearance check: each point's patch, sampled in the line's own frame (so that the limb's
+    # rotation and change of length do not matter), is compared with its patch on the drawn frame
+    # the track started from; a point whose RMS difference exceeds max_patch_rms (in units of the
+    # patches' contrast) has most likely slid onto whatever passes in front of the limb, and is
+    # left out of the line fit; when too few points would be left, the line keeps its plain fit
+    # but the step counts as doubtful (DOUBTFUL_QUALITY). 0 turns the check off.
+    max_patch_rms: float = 1.0
+    patch_half_px: float = 2.0
+    # A track that arrives this far (mean endpoint distance) from the next drawn line of its line
+    # loses about 40 % of its weight and confidence over the whole stretch it covered; 0: off.
+    closure_px: float = 4.0
 
 
 @dataclasses.dataclass
@@ -222,6 +238,14 @@ def fit_lines(points_px, params, weights, settings, iterations=3):
     return endpoints, w, residuals
 
 
+def _patch_rms(patches, reference, noise=5.0):
+    """RMS difference of (M, K, S) patches from their references, relative to the patches'
+    contrast (the RMS of both about their means, plus ``noise`` grey levels): (M, K). About 0.4
+    for a point that stays on its texture, above 1 for one that has left it."""
+    spread = 0.5 * (patches.var(axis=2) + reference.var(axis=2))
+    return np.sqrt(((patches - reference) ** 2).mean(axis=2) / (spread + noise**2))
+
+
 def _masked_median(values, mask):
     """Median of ``values`` (L, K) over ``mask`` per row; NaN for empty rows.
 
@@ -300,6 +324,8 @@ class LineTracker:
         self.params = line_params(settings)
         self.predict = _as_prediction(prediction, self.frames, self.drawn_px.shape[1])
         self.result = None
+        grid = np.arange(-settings.patch_half_px, settings.patch_half_px + 0.5, 1.0)
+        self._patch_offsets = np.stack(np.meshgrid(grid, grid, indexing="ij"), axis=-1).reshape(-1, 2)
         self._lk = dict(
             winSize=(settings.window_px, settings.window_px),
             maxLevel=settings.pyramid_levels,
@@ -331,6 +357,10 @@ class LineTracker:
         current = np.full((lines, 2, 2), np.nan)
         current_confidence = np.zeros(lines)
         current_age = np.zeros(lines)
+        reference = np.full((lines, len(self.params), len(self._patch_offsets)), np.nan, np.float32)
+        # How far each track ended from the next drawn line of its line, over the frames it covered.
+        closure = np.full((count, lines), np.nan)
+        started = np.full(lines, -1)
         order = range(count) if direction > 0 else range(count - 1, -1, -1)
         previous = None
         for step, i in enumerate(order):
@@ -338,19 +368,39 @@ class LineTracker:
             active = np.isfinite(current).all(axis=(1, 2))
             if previous is not None and active.any():
                 frame0, frame1 = int(self.frames[i - direction]), int(self.frames[i])
-                points[active], current[active], quality = self._advance(previous, image, frame0, frame1, active, points[active], current[active])
+                points[active], current[active], quality = self._advance(previous, image, frame0, frame1, active, points[active], current[active], reference[active])
                 current_confidence[active] *= quality
                 current_age[active] += 1
             drawn = np.isfinite(self.drawn_px[i]).all(axis=(1, 2))
+            for line in np.nonzero(drawn & (started >= 0))[0]:
+                span = slice(min(started[line], i), max(started[line], i) + 1)
+                if np.isfinite(current[line]).all():
+                    closure[span, line] = np.linalg.norm(current[line] - self.drawn_px[i, line], axis=1).mean()
+            started[drawn] = i
             current[drawn] = self.drawn_px[i, drawn]
             points[drawn] = points_on_lines(current[drawn], self.params)
+            if self.settings.max_patch_rms > 0 and drawn.any():
+                reference[drawn] = self._patches(image, points[drawn], current[drawn])
             current_confidence[drawn], current_age[drawn] = 1.0, 0.0
             out[i], confidence[i], age[i] = current, current_confidence, current_age
             previous = image
             yield done + step + 1, total
+        if self.settings.closure_px > 0:
+            # Floored: a contradicted track is barely trusted, but still better than no line at all.
+            factor = np.maximum(np.exp(-0.5 * (np.nan_to_num(closure, nan=0.0) / self.settings.closure_px) ** 2), 1e-3)
+            confidence = confidence * np.where(age > 0, factor, 1.0)
         return out, confidence, age
 
-    def _advance(self, image0, image1, frame0, frame1, active, points, lines):
+    def _patches(self, image, points, lines):
+        """(M, K, S) float32 patches round the (M, K, 2) points, in the frame of their (M, 2, 2) lines."""
+        direction = lines[:, 1] - lines[:, 0]
+        direction = direction / np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
+        normal = np.stack([-direction[:, 1], direction[:, 0]], axis=1)
+        along, across = self._patch_offsets[:, 0], self._patch_offsets[:, 1]
+        xy = points[:, :, None, :] + along[None, None, :, None] * direction[:, None, None, :] + across[None, None, :, None] * normal[:, None, None, :]
+        return _sample(image.astype(np.float32) if image.dtype != np.float32 else image, np.nan_to_num(xy, nan=-1e4))
+
+    def _advance(self, image0, image1, frame0, frame1, active, points, lines, reference=None):
         """Move the points of the M active lines from one frame to the next.
 
         active: (L,) bool; points: (M, K, 2); lines: (M, 2, 2). Returns the new points, the new
@@ -367,11 +417,21 @@ class LineTracker:
         moved, ok = moved.reshape(m, k, 2), ok.reshape(m, k)
         fitted, weights, _ = fit_lines(moved, self.params, ok.astype(float), settings)
         found = np.isfinite(fitted).all(axis=(1, 2))
+        doubtful = np.zeros(m, bool)
+        if settings.max_patch_rms > 0 and found.any():
+            rms = _patch_rms(self._patches(image1, moved[found], fitted[found]), reference[found])
+            looks = ok.copy()
+            looks[found] &= rms <= settings.max_patch_rms
+            checked, checked_weights, _ = fit_lines(moved, self.params, looks.astype(float), settings)
+            kept = np.isfinite(checked).all(axis=(1, 2))
+            fitted[kept], weights[kept] = checked[kept], checked_weights[kept]
+            doubtful = found & ~kept
         if settings.snap_to_edges and found.any():
             fitted[found] = snap_to_edges(image1, fitted[found], self.params, settings)
         # Inliers stay on the texture they follow; the others restart where the fitted line says.
         new_points = np.where((weights > 0)[..., None], moved, points_on_lines(fitted, self.params))
         quality = np.where(found, (weights > 0).sum(axis=1) / k, 0.0)
+        quality[doubtful] *= DOUBTFUL_QUALITY
         if motion is not None:
             carried = ~found & np.isfinite(motion[0]).all(axis=(1, 2)) & np.isfinite(motion[1]).all(axis=(1, 2))
             fitted[carried] = similarity_motion(motion[0][carried], motion[1][carried], lines[carried])

@@ -85,11 +85,11 @@ def test_lines_drawn_every_12th_frame_are_tracked_within_2px_median_6px_p95(figu
     median, p95 = np.nanmedian(errors), np.nanpercentile(errors, 95)
     print(f"\nlines drawn every 12th frame: endpoint error median {median:.2f} px, p95 {p95:.2f} px, max {np.nanmax(errors):.2f} px")
     assert median <= 2.0 and p95 <= 6.0
-    # Confidence says where the tracker is unsure: lines more than 3 px off are rated lower.
+    # Confidence says where the tracker is unsure: lines more than 1.5 px off are rated lower.
     tracked = result.tracked_mask()
     worst = errors.max(axis=2)[tracked]
     confidence = result.confidence[tracked]
-    off = worst > 3.0
+    off = worst > 1.5
     assert off.any() and np.median(confidence[off]) < np.median(confidence[~off]) - 0.3
 
 
@@ -149,6 +149,54 @@ def test_solved_pose_prediction_carries_motion_too_fast_for_optical_flow(tmp_pat
     assert plain_error.max() > 20.0, "the jump should be beyond plain optical flow"
     np.testing.assert_allclose(predicted.endpoints_px[1:], truth[1:], atol=1.0)
     assert (predicted.confidence[1:] > 0.8).all()
+
+
+def _occluder_video(path, frames=12, size=(320, 200)):
+    """A still textured limb with another textured limb sweeping across it, 12 px a frame."""
+    rng = np.random.default_rng(5)
+
+    def texture(shape):
+        return np.clip(cv2.GaussianBlur(rng.normal(128, 60, shape).astype(np.float32), (0, 0), 1.2), 0, 255)
+
+    background = cv2.GaussianBlur(rng.normal(110, 30, size[::-1]).astype(np.float32), (0, 0), 6)
+    limb, occluder = texture((20, 160)), texture((140, 36))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 24.0, size)
+    for f in range(frames):
+        frame = background.copy()
+        frame[90:110, 80:240] = limb
+        frame[30:170, 60 + 12 * f : 96 + 12 * f] = occluder
+        writer.write(cv2.cvtColor(np.clip(frame, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    return np.array([[[90.0, 100.0], [230.0, 100.0]]])
+
+
+def test_a_limb_passing_in_front_does_not_drag_the_line_along(tmp_path):
+    line = _occluder_video(tmp_path / "occluder.mp4")
+    drawn = np.full((12, 1, 2, 2), np.nan)
+    drawn[0] = line
+    source = tracking.FrameSource(tmp_path / "occluder.mp4")
+    without_check = tracking.LineTracker(source, 1, 12, drawn, settings=tracking.TrackSettings(max_patch_rms=0.0)).run()
+    result = tracking.LineTracker(source, 1, 12, drawn).run()
+    dragged = np.linalg.norm(np.nan_to_num(without_check.endpoints_px[:, 0] - line[0], nan=0.0), axis=2).max()
+    assert dragged > 20.0, "without the appearance check the occluder should drag the line"
+    # Points that slid onto the occluder no longer look like the limb: the line stays while enough
+    # of it shows, and once the occluder covers too much of it the line is rated doubtful.
+    errors = np.linalg.norm(result.endpoints_px[:, 0] - line[0], axis=2).max(axis=1)
+    assert result.tracked_mask()[:, 0][1:].all()
+    assert (errors[:6] < 1.0).all(), errors
+    off = errors > 1.0
+    assert (result.confidence[off, 0] < 0.1).all(), (errors, result.confidence[:, 0])
+
+
+def test_a_track_that_misses_the_next_drawn_line_loses_confidence(figure_movie):
+    path, truth = figure_movie
+    drawn = _drawn_every(truth[:13], 12)
+    # The second drawn line of line 0 is drawn 15 px away from where the video puts it.
+    drawn[12, 0] += [15.0, 0.0]
+    result = tracking.LineTracker(tracking.FrameSource(path), 1, 13, drawn).run()
+    plain = tracking.LineTracker(tracking.FrameSource(path), 1, 13, drawn, settings=tracking.TrackSettings(closure_px=0.0)).run()
+    assert (result.confidence[1:12, 0] < 0.5 * plain.confidence[1:12, 0]).all()
+    np.testing.assert_allclose(result.confidence[1:12, 1:], plain.confidence[1:12, 1:], atol=0.1)
 
 
 def test_snapping_puts_a_line_on_the_strongest_edge_along_its_normal():
