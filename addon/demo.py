@@ -6,7 +6,8 @@ Stages (each prints a progress line):
 2. ``input.mp4``: Truth rendered headless from a three-quarter camera (Workbench, Cycles when
    Workbench cannot start), on a transparent film so the same render gives Truth's silhouette.
 3. Feature lines as a careful user makes them: bone head and tail from Truth's projection with
-   1 px noise, on every 12th frame, and tracked through the video in between (``vas.track_features``).
+   1 px noise, on every 12th frame and the last, and tracked through the video in between
+   (``vas.track_features``).
 4. The video loaded as the clip (``vas.load_video``), the lines put on a rest-pose copy ``Actor``,
    the articulated solve (``vas.solve``).
 5. ``result.mp4``: the input with the solved Actor and the feature lines drawn over it;
@@ -216,7 +217,8 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         _write_video(input_path, inputs)
         _log(f"2/6 input.mp4: {frames} frames rendered with {used_engine}")
 
-        key_frames = frame_numbers[::KEY_EVERY]
+        # Every 12th frame and the last: every tracked frame then lies between two drawn ones.
+        key_frames = sorted(set(frame_numbers[::KEY_EVERY]) | {frame_numbers[-1]})
         exact = _truth_lines(bpy, scene, truth, camera_obj, frame_numbers)
         drawn = {frame: exact[frame] + rng.normal(0.0, NOISE_PX, exact[frame].shape) / IMAGE_SIZE for frame in key_frames}
         truth_joints = []

@@ -21,20 +21,21 @@ def test_demo_fits_the_video(demo):
     _, summary = demo
     assert summary["frames"] == FRAMES
     assert summary["reprojection_rms_px"] <= 3.0, summary
-    assert summary["silhouette_iou"] >= 0.75, summary
+    assert summary["silhouette_iou"] >= 0.8, summary
     assert summary["mpjpe_mm"] <= 400.0, summary
     assert summary["tracking_median_px"] <= 2.0, summary
+    assert summary["tracking_p95_px"] <= 9.0, summary
 
 
 @pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
-                   "(about 250 mm mean joint error, IoU 0.82 on 24 frames)")
+                   "(about 130 mm mean joint error, IoU 0.90 on 24 frames)")
 def test_demo_meets_the_issue_accuracy_target(demo):
     _, summary = demo
     assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
 
 
-@pytest.mark.xfail(strict=True, reason="issue 7 target not reached on the rendered walker: limbs hidden behind "
-                   "the body drift (p95 about 12 px)")
+@pytest.mark.xfail(strict=True, reason="issue 7 target not reached on the rendered walker: a foot swinging past "
+                   "the standing one and limbs passing in front drag some lines (p95 about 7 px)")
 def test_tracking_on_the_rendered_walker_meets_the_issue_target(demo):
     _, summary = demo
     assert summary["tracking_p95_px"] <= 6.0, summary
