@@ -216,6 +216,111 @@ def solve_damped(A, g, lam):
     return np.linalg.solve(A + damping[..., None] * _identity(P), -g[..., :, None])[..., 0]
 
 
+def _entry(i, j):
+    return f"m{min(i, j)}_{max(i, j)}"
+
+
+def _eliminate_lines(P, rhs):
+    """Straight-line Gaussian elimination (no pivoting) of a symmetric system held in the upper
+    triangle ``m{i}_{j}`` (and right-hand side ``b{i}`` when ``rhs``): the arithmetic of
+    ``_eliminate``'s forward sweep, with the lower triangle read from the upper. Every update
+    makes a new value (on arrays: the inputs are never written, so need no copy)."""
+    lines = []
+    for k in range(P - 1):
+        lines.append(f"    p = 1.0 / {_entry(k, k)}")
+        for i in range(k + 1, P):
+            lines.append(f"    f = {_entry(k, i)} * p")
+            for j in range(i, P):
+                lines.append(f"    {_entry(i, j)} = {_entry(i, j)} - f * {_entry(k, j)}")
+            if rhs:
+                lines.append(f"    b{i} = b{i} - f * b{k}")
+    return lines
+
+
+def _damped_solver_source(P, arrays):
+    """Source of ``solve_damped`` for one P x P system given as nested lists (``arrays`` False:
+    Python floats) or for many systems, A (P, P, B) and g (P, B) with lam (B,) (``arrays`` True:
+    every entry a (B,) array, so each operation runs over all systems at once). Straight-line
+    symmetric Gaussian elimination without pivoting: one system costs a few microseconds this way
+    against ~10 for ``np.linalg.solve`` (whose LAPACK call may wake threads on some builds), and
+    many run several times faster than ``_solve_damped_last``. Equal to ``solve_damped`` up to
+    roundoff. A zero pivot raises ZeroDivisionError on floats (the caller falls back) and gives
+    non-finite entries on arrays."""
+    m = _entry
+    name = f"_solve_damped_{'arrays' if arrays else 'lists'}_{P}"
+    lines = [f"def {name}(A, g, lam):"]
+    lines.append("    " + ", ".join(f"r{i}" for i in range(P)) + " = A")
+    for i in range(P):
+        lines.append("    " + ", ".join("_" if j < i else m(i, j) for j in range(P)) + f" = r{i}")
+    lines.append("    " + ", ".join(f"b{i}" for i in range(P)) + " = g")
+    diagonal = ", ".join(m(i, i) for i in range(P))
+    top = f"np.maximum.reduce(({diagonal}))" if arrays else f"max({diagonal})"
+    lines.append(f"    floor = {_DIAGONAL_FLOOR!r} * {top} + {_TINY!r}")
+    for i in range(P):
+        damping = f"np.maximum({m(i, i)}, floor)" if arrays else f"({m(i, i)} if {m(i, i)} > floor else floor)"
+        lines.append(f"    {m(i, i)} = {m(i, i)} + {damping} * lam")
+    lines += _eliminate_lines(P, rhs=True)
+    for k in range(P - 1, -1, -1):
+        terms = "".join(f" - {m(k, j)} * x{j}" for j in range(k + 1, P))
+        lines.append(f"    x{k} = (-b{k}{terms}) / {m(k, k)}")
+    result = ", ".join(f"x{i}" for i in range(P))
+    lines.append(f"    return np.array(({result},))" if arrays else f"    return [{result}]")
+    return "\n".join(lines) + "\n"
+
+
+def _inverse_source(P):
+    """Source of the inverse of many symmetric positive definite matrices, every entry a (B,)
+    array: elimination of the upper triangle, then back substitution for the upper triangle of
+    the inverse only (its lower triangle is the same by symmetry, and the eliminated identity
+    is zero above the diagonal). Returns the P * P entries of the inverse, row by row."""
+    m = _entry
+    lines = [f"def _inverse_arrays_{P}(A):"]
+    lines.append("    " + ", ".join(f"r{i}" for i in range(P)) + " = A")
+    for i in range(P):
+        lines.append("    " + ", ".join("_" if j < i else m(i, j) for j in range(P)) + f" = r{i}")
+    lines += _eliminate_lines(P, rhs=False)
+    x = lambda i, j: f"x{min(i, j)}_{max(i, j)}"  # noqa: E731
+    for c in range(P - 1, -1, -1):
+        for k in range(c, -1, -1):
+            terms = "".join(f" - {m(k, j)} * {x(j, c)}" for j in range(k + 1, P))
+            lines.append(f"    {x(k, c)} = ({'1.0' if k == c else ''}{terms}) / {m(k, k)}")
+    lines.append("    return (" + ", ".join(x(i, j) for i in range(P) for j in range(P)) + ",)")
+    return "\n".join(lines) + "\n"
+
+
+def _compiled(source, name):
+    namespace = {"np": np}
+    exec(source, namespace)  # noqa: S102 - generated from the fixed templates above
+    return namespace[name]
+
+
+# solve_damped on one system of lists, by size P: (A as P lists of P floats, g as P floats, lam) -> h as a list.
+_SOLVE_DAMPED_LISTS = {P: _compiled(_damped_solver_source(P, False), f"_solve_damped_lists_{P}") for P in (6, 7)}
+# solve_damped on many systems, A (P, P, B), g (P, B), lam (B,) -> h (P, B).
+_SOLVE_DAMPED_ARRAYS = {6: _compiled(_damped_solver_source(6, True), "_solve_damped_arrays_6")}
+_INVERSE_ARRAYS = {6: _compiled(_inverse_source(6), "_inverse_arrays_6")}
+
+
+def _scaled_inverse_arrays(A):
+    """``_scaled_inverse_last`` for many 6 x 6 matrices A (6, 6, B) by ``_INVERSE_ARRAYS``;
+    equal up to roundoff."""
+    P = len(A)
+    diagonal = np.arange(P), np.arange(P)
+    diag = A[diagonal]
+    seen = (diag > 0.0).all(axis=0)
+    s = 1.0 / np.sqrt(np.where(diag > 0.0, diag, 1.0))
+    ss = s[:, None] * s[None, :]
+    scaled = A * ss
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        scaled_inv = np.array(_INVERSE_ARRAYS[P](scaled)).reshape(A.shape)
+        cond = np.abs(scaled).sum(axis=0).max(axis=0) * np.abs(scaled_inv).sum(axis=0).max(axis=0)
+    cond = np.where(seen & np.isfinite(cond), cond, np.inf)
+    scaled_inv *= ss
+    determined = cond <= ILL_CONDITIONED
+    inverse = scaled_inv if determined.all() else np.where(determined, scaled_inv, np.inf)
+    return inverse, cond
+
+
 def _solve_damped_last(A, g, lam):
     """``solve_damped`` in the last-axes layout: A (P, P, ...), g (P, ...), lam scalar or (...)."""
     if A.ndim == 2:

@@ -37,12 +37,15 @@ matrix above 1e12; the covariance is then inf); "max_iterations" otherwise.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import lsq
-from .geometry import Camera, Pose, _line_distances, rotation_from_vector, vector_from_rotation
+from .geometry import (
+    Camera, Pose, _line_distances, _rotation_from_one_vector, rotation_from_vector, vector_from_rotation,
+)
 from .validation import as_finite_array
 
 __all__ = [
@@ -1026,6 +1029,136 @@ def feature_residuals(camera, pose, points=None, lines=None, projection="perspec
     return r[setup.order], J[:, setup.order].T
 
 
+# The common case of fit_pose: perspective, points only, fixed focal length, no prior, no robust
+# loss, no weights. The same iteration as ``_iterate_single`` (and the same arithmetic up to
+# roundoff) in fewer numpy calls: one problem is a few small arrays, so the time is per-call
+# overhead, and the 6 x 6 algebra runs on Python floats.
+
+
+def _plain_points(points, pose, max_iterations):
+    """(X (N, 3), uv (N, 2)) ready for ``_fit_plain``, or None to take the general path (which
+    also raises any ValueError)."""
+    if type(points) is not tuple or len(points) != 2 or type(max_iterations) is not int or max_iterations < 1:
+        return None
+    X, uv = points
+    if type(X) is not np.ndarray or type(uv) is not np.ndarray or X.dtype != np.float64 or uv.dtype != np.float64:
+        return None
+    if X.ndim != 2 or uv.ndim != 2 or X.shape[1] != 3 or uv.shape[1] != 2 or len(X) != len(uv) or len(X) < 3:
+        return None
+    if pose.R.ndim != 2 or not (np.isfinite(X).all() and np.isfinite(uv).all()):
+        return None
+    return X, uv
+
+
+def _fit_plain(camera, pose, X, uv, max_iterations):
+    """``fit_pose`` on validated plain points (``_plain_points``)."""
+    n = len(X)
+    f = camera.focal_px
+    Xm = np.ascontiguousarray(X.T)
+    # Residual = f * xy + (principal - uv), rows (du of every point, dv of every point).
+    offset = (np.array(camera.principal_px).reshape(2, 1) - uv.T).ravel()
+    R, t = pose.R, pose.t
+    distance = max(math.sqrt(float(t @ t)), float(np.abs(X).max()))
+    inv_distance = 1.0 / max(distance, 1e-300)
+    factors = np.empty((12, n))
+
+    def evaluate(R, t):
+        Y = R @ Xm
+        depth = Y[2] + t[2]
+        if not depth.min() > 0.0:
+            return None
+        inv_depth = 1.0 / depth
+        xy = (Y[:2] + t[:2, None]) * inv_depth
+        a = f * inv_depth
+        np.multiply(a, xy, out=factors[:2])
+        factors[2] = a
+        np.multiply(factors[:3, None], Y[None], out=factors[3:].reshape(3, 3, n))
+        r = (f * xy).ravel()
+        r += offset
+        return r, (_G_FROM_FACTORS @ factors).reshape(6, 2 * n)
+
+    state = evaluate(R, t)
+    code, iteration = _MAX_ITERATIONS, 0
+    if state is None:
+        code = _BAD_START
+    else:
+        r, J = state
+        cost = 0.5 * float(r @ r)
+        lam = lsq.LAMBDA_INITIAL
+        solve = lsq._SOLVE_DAMPED_LISTS[6]
+        while iteration < max_iterations:
+            iteration += 1
+            A = J @ J.T
+            g = J @ r
+            gl = g.tolist()
+            try:
+                h = solve(A.tolist(), gl, lam)
+            except ZeroDivisionError:
+                h = lsq.solve_damped(A, g, lam).tolist()
+            h0, h1, h2, h3, h4, h5 = h
+            small = flat = False
+            if lam <= lsq.LAMBDA_INITIAL:
+                small = max(abs(h0) * inv_distance, abs(h1) * inv_distance, abs(h2) * inv_distance, abs(h3), abs(h4), abs(h5)) <= _STEP_TOLERANCE
+                decrease = -0.5 * (gl[0] * h0 + gl[1] * h1 + gl[2] * h2 + gl[3] * h3 + gl[4] * h4 + gl[5] * h5)
+                flat = decrease <= _DECREASE_TOLERANCE * cost
+            if not small:
+                R_t = _rotation_from_one_vector(h3, h4, h5) @ R
+                t_t = t + np.array((h0, h1, h2))
+                trial = evaluate(R_t, t_t)
+                cost_t = np.inf if trial is None else 0.5 * float(trial[0] @ trial[0])
+                if trial is not None and (flat or cost_t <= cost):
+                    R, t, cost = R_t, t_t, cost_t
+                    r, J = trial
+                    lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
+                    if not flat and abs(float(t[2])) * inv_distance > _RUNAWAY:
+                        code = _RAN_AWAY
+                        break
+                else:
+                    flat = False
+                    lam *= lsq.LAMBDA_UP
+                    if lam > lsq.LAMBDA_MAX:
+                        code = _DIVERGED
+                        break
+            if small or flat:
+                code = _CONVERGED
+                break
+    if code == _BAD_START:
+        depth = R[2] @ Xm + t[2]
+        behind = int((depth <= 0.0).sum()), n
+        P = 6
+        residuals = np.full(2 * n, np.nan)
+        rms = cond = np.nan
+        covariance = np.full((P, P), np.inf)
+    else:
+        behind = (0, 0)
+        squares = float(r @ r)
+        dof = 2 * n - 6
+        variance = squares / dof if dof > 0 else 1.0
+        inverse, cond = lsq._scaled_inverse_last(J @ J.T)
+        cond = float(cond)
+        if cond <= lsq.ILL_CONDITIONED:
+            covariance = variance * inverse
+        else:
+            covariance = np.full((6, 6), np.inf)
+            if code in (_CONVERGED, _MAX_ITERATIONS):
+                code = _ILL_CONDITIONED
+        rms = math.sqrt(squares / (2 * n))
+        residuals = r.reshape(2, n).T.ravel()
+    return FitResult(
+        pose=Pose(R, t),
+        camera=camera,
+        status=_STATUS_NAMES[code],
+        message=_message(code, iteration, rms, cond, behind),
+        iterations=iteration,
+        rms_px=rms,
+        residuals_px=residuals,
+        covariance=covariance,
+        condition_number=cond,
+        projection="perspective",
+        n_points=n,
+    )
+
+
 def fit_pose(
     camera: Camera,
     initial_pose: Pose,
@@ -1060,6 +1193,13 @@ def fit_pose(
     Invalid input raises ValueError naming the array; everything the iteration finds (a start
     behind the camera, no progress, rank deficiency) is the result's status and message.
     """
+    if (
+        lines is None and weights is None and prior is None and robust is None and not solve_focal
+        and projection == "perspective" and type(camera) is Camera and type(initial_pose) is Pose
+    ):
+        plain = _plain_points(points, initial_pose, max_iterations)
+        if plain is not None:
+            return _fit_plain(camera, initial_pose, *plain, max_iterations)
     setup, out = _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, ())
     code = int(out["codes"])
     return FitResult(
@@ -1074,6 +1214,282 @@ def fit_pose(
         condition_number=float(out["cond"]),
         projection=projection,
         n_points=setup.n_points,
+    )
+
+
+def _plain_batch(points, poses, max_iterations):
+    """(X (B, N, 3), uv (B, N, 2)) ready for ``_fit_plain_batch``, or None to take the general path."""
+    if type(points) is not tuple or len(points) != 2 or type(max_iterations) is not int or max_iterations < 1:
+        return None
+    X, uv = points
+    if type(X) is not np.ndarray or type(uv) is not np.ndarray or X.dtype != np.float64 or uv.dtype != np.float64:
+        return None
+    R = poses.R
+    if X.ndim != 3 or uv.ndim != 3 or X.shape[2] != 3 or uv.shape[2] != 2 or X.shape[:2] != uv.shape[:2]:
+        return None
+    if R.ndim != 3 or len(R) != len(X) or len(X) == 0 or X.shape[1] < 3:
+        return None
+    if not (np.isfinite(X).all() and np.isfinite(uv).all()):
+        return None
+    return X, uv
+
+
+# numpy 2's einsum runs this contraction fastest; numpy 1's is twice as slow as nine products.
+_EINSUM_ROTATES = np.lib.NumpyVersion(np.__version__) >= "2.0.0"
+
+
+def _rotate_many(R, X):
+    """``_rotate`` for many problems: R (3, 3, B), X (3, N, B) -> (3, N, B)."""
+    if _EINSUM_ROTATES:
+        return np.einsum("ij...,jn...->in...", R, X)
+    Y = np.empty(X.shape)
+    tmp = np.empty(X.shape[1:])
+    for i in range(3):
+        np.multiply(R[i, 0], X[0], out=Y[i])
+        np.multiply(R[i, 1], X[1], out=tmp)
+        Y[i] += tmp
+        np.multiply(R[i, 2], X[2], out=tmp)
+        Y[i] += tmp
+    return Y
+
+
+def _retract_many(R, h):
+    """``_retract``'s rotation for many problems: rotation_from_vector(h[3:6]) @ R with R (3, 3, B),
+    Rodrigues' formula entry by entry (the arithmetic of ``rotation_from_vector``)."""
+    x, y, z = h[3], h[4], h[5]
+    theta2 = x * x + y * y + z * z
+    small = theta2 < 1e-16
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = np.sqrt(theta2)
+        a = np.sin(theta) / theta
+        b = (1.0 - np.cos(theta)) / theta2
+    if small.any():
+        a = np.where(small, 1.0 - theta2 / 6.0, a)
+        b = np.where(small, 0.5 - theta2 / 24.0, b)
+    ax, ay, az = a * x, a * y, a * z
+    bx, by = b * x, b * y
+    bxy, bxz, byz = bx * y, bx * z, by * z
+    bxx, byy, bzz = bx * x, by * y, b * z * z
+    K = np.empty(R.shape)
+    K[0, 0], K[0, 1], K[0, 2] = 1.0 - (byy + bzz), bxy - az, bxz + ay
+    K[1, 0], K[1, 1], K[1, 2] = bxy + az, 1.0 - (bxx + bzz), byz - ax
+    K[2, 0], K[2, 1], K[2, 2] = bxz - ay, byz + ax, 1.0 - (bxx + byy)
+    out = np.empty(R.shape)
+    tmp = np.empty(R.shape[1:])
+    for i in range(3):
+        np.multiply(K[i, 0], R[0], out=out[i])
+        np.multiply(K[i, 1], R[1], out=tmp)
+        out[i] += tmp
+        np.multiply(K[i, 2], R[2], out=tmp)
+        out[i] += tmp
+    return out
+
+
+def _plain_evaluate(f, X, offset, R, t, scratch):
+    """Residuals r (2, N, B), half their sum of squares (B,), the normal equations A (6, 6, B),
+    g (6, B) of the points' Jacobian, and whether every point is in front (B,).
+
+    Row ``(k, c)`` of the Jacobian (parameter k, image axis c) is ``a * UV`` with ``a = f / z``:
+    ``u = (1, 0, -x, -x Y1, x Y0 + Y2, -Y1)``, ``v = (0, 1, -y, -y Y1 - Y2, y Y0, Y0)`` (the rows of
+    ``_G_FROM_FACTORS``), ``(x, y)`` the normalised image point and ``Y = R p``. The constant
+    entries make most of ``A = J J^T`` plain sums; the rest are ten sums of products over the
+    points, one fused multiply-and-sum each. ``scratch`` holds the temporaries between calls
+    (fresh large arrays cost their page faults every time).
+    """
+    n, B = X.shape[1:]
+    if scratch.get("B") != B:
+        scratch.clear()
+        scratch.update(B=B, UV=np.empty((4, 2, n, B)), wUV=np.empty((4, 2, n, B)), xy=np.empty((2, n, B)), w=np.empty((n, B)))
+    UV, wUV, xy, w = scratch["UV"], scratch["wUV"], scratch["xy"], scratch["w"]
+    Y = _rotate_many(R, X)
+    depth = np.add(Y[2], t[2], out=w)
+    valid = depth.min(axis=0) > 0.0
+    a = np.divide(f, depth, out=w)
+    np.add(Y[:2], t[:2, None], out=xy)
+    xy *= a
+    r = np.add(xy, offset, out=np.empty((2, n, B)))
+    xy /= f
+    rr = r.reshape(2 * n, B)
+    cost = 0.5 * np.einsum("k...,k...->...", rr, rr)
+    np.negative(xy, out=UV[0])
+    np.multiply(UV[0], Y[1], out=UV[1])
+    UV[1, 1] -= Y[2]
+    np.multiply(xy, Y[0], out=UV[2])
+    UV[2, 0] += Y[2]
+    np.negative(Y[1], out=UV[3, 0])
+    UV[3, 1] = Y[0]
+    ar = np.multiply(r, a, out=xy)
+    np.multiply(a, a, out=a)
+    np.multiply(UV, a, out=wUV)
+    A = np.empty((6, 6, B))
+    np.sum(a, axis=0, out=A[0, 0])
+    A[1, 1] = A[0, 0]
+    A[0, 1] = A[1, 0] = 0.0
+    sums = wUV.sum(axis=2)
+    A[0, 2:] = A[2:, 0] = sums[:, 0]
+    A[1, 2:] = A[2:, 1] = sums[:, 1]
+    UV = UV.reshape(4, 2 * n, B)
+    wUV = wUV.reshape(4, 2 * n, B)
+    for k in range(4):
+        for l in range(k, 4):
+            np.einsum("k...,k...->...", wUV[k], UV[l], out=A[2 + k, 2 + l])
+            if l > k:
+                A[2 + l, 2 + k] = A[2 + k, 2 + l]
+    g = np.empty((6, B))
+    np.sum(ar, axis=1, out=g[:2])
+    ar = ar.reshape(2 * n, B)
+    for k in range(4):
+        np.einsum("k...,k...->...", UV[k], ar, out=g[2 + k])
+    return r, cost, A, g, valid
+
+
+def _fit_plain_batch(camera, poses, X, uv, max_iterations):
+    """``fit_pose_batch`` on validated plain points (``_plain_batch``): the iteration of ``_iterate``."""
+    B, n = X.shape[:2]
+    f = camera.focal_px
+    Xm = np.ascontiguousarray(X.transpose(2, 1, 0))
+    offset = np.array(camera.principal_px).reshape(2, 1, 1) - uv.transpose(2, 1, 0)
+    R0, t0 = poses.R, poses.t
+    R = np.ascontiguousarray(R0.transpose(1, 2, 0))
+    t = np.ascontiguousarray(t0.T)
+    distance = np.maximum(np.sqrt((t * t).sum(axis=0)), np.abs(Xm).reshape(3 * n, B).max(axis=0))
+    inv_distance = 1.0 / np.maximum(distance, 1e-300)
+    scratch = {}
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r, cost, A, g, valid = _plain_evaluate(f, Xm, offset, R, t, scratch)
+    codes = np.where(valid, _MAX_ITERATIONS, _BAD_START)
+    behind = np.zeros((B, 2), dtype=int)
+    # Every problem's final state is stored into these as it finishes (a bad start's is its start).
+    out = {"R": np.empty_like(R), "t": np.empty_like(t), "r": np.empty_like(r), "cost": np.empty_like(cost), "A": np.empty_like(A)}
+    iterations = np.zeros(B, dtype=int)
+    index = np.arange(B)
+    lam = np.full(B, lsq.LAMBDA_INITIAL)
+    work = {"X": Xm, "offset": offset, "R": R, "t": t, "r": r, "cost": cost, "A": A, "g": g, "inv_distance": inv_distance}
+    if not valid.all():
+        behind[:, 0] = ((R[2, 0] * Xm[0] + R[2, 1] * Xm[1] + R[2, 2] * Xm[2] + t[2]) <= 0.0).sum(axis=0)
+        behind[:, 1] = n
+        start = {"R": R, "t": t, "r": r, "cost": cost, "A": A}
+        for key in out:
+            out[key][..., ~valid] = start[key][..., ~valid]
+        work = {key: value[..., valid] for key, value in work.items()}
+        index, lam = index[valid], lam[valid]
+    solve = lsq._SOLVE_DAMPED_ARRAYS[6]
+    iteration = 0
+
+    # Problems that finish leave the working set only once a quarter of it has finished (a
+    # gather over every array costs more than a few more problems' arithmetic); until then
+    # ``alive`` marks those still iterating.
+    alive = np.ones(len(index), dtype=bool)
+
+    def finish(which, code):
+        """Store the problems ``which`` (mask over the working set) as done with ``code``."""
+        nonlocal work, index, lam, alive
+        which = which & alive
+        done = index[which]
+        for key in out:
+            out[key][..., done] = work[key][..., which]
+        iterations[done] = iteration
+        codes[done] = code if np.ndim(code) == 0 else code[which]
+        alive = alive & ~which
+        count = int(alive.sum())
+        if count <= 0.75 * len(alive):
+            keep = np.flatnonzero(alive)
+            work = {key: value[..., keep] for key, value in work.items()}
+            index, lam, alive = index[keep], lam[keep], alive[keep]
+            return keep
+        return None
+
+    def compacted(values, keep):
+        return values if keep is None else [value[..., keep] for value in values]
+
+    # Finished problems still in the working set may step on to anything: no warnings from them.
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        while iteration < max_iterations and len(index):
+            iteration += 1
+            h = solve(work["A"], work["g"], lam)
+            light = lam <= lsq.LAMBDA_INITIAL
+            step = np.abs(h[:3]).max(axis=0) * work["inv_distance"]
+            small = light & (np.maximum(step, np.abs(h[3:]).max(axis=0)) <= _STEP_TOLERANCE)
+            flat = light & (-0.5 * np.einsum("k...,k...->...", work["g"], h) <= _DECREASE_TOLERANCE * work["cost"])
+            if small.any():
+                # Done without a trial.
+                if (small | ~alive).all():
+                    finish(small, _CONVERGED)
+                    break
+                h, flat = compacted((h, flat), finish(small, _CONVERGED))
+            R_t = _retract_many(work["R"], h)
+            t_t = work["t"] + h[:3]
+            r_t, cost_t, A_t, g_t, valid_t = _plain_evaluate(f, work["X"], work["offset"], R_t, t_t, scratch)
+            accept = valid_t & (flat | (cost_t <= work["cost"]))
+            converged = flat & accept
+            diverged = None
+            trial = {"R": R_t, "t": t_t, "r": r_t, "cost": cost_t, "A": A_t, "g": g_t}
+            if accept.all():
+                work.update(trial)
+                lam = np.maximum(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
+            else:
+                if accept.any():
+                    # Keep the trial arrays and put the rejected problems' state back.
+                    rejected = np.flatnonzero(~accept)
+                    for key, new in trial.items():
+                        new[..., rejected] = work[key][..., rejected]
+                        work[key] = new
+                lam = lsq.next_lambda(lam, accept)
+                diverged = ~converged & (lam > lsq.LAMBDA_MAX)
+            ran_away = accept & ~converged & (np.abs(work["t"][2]) * work["inv_distance"] > _RUNAWAY)
+            if ran_away.any():
+                diverged = ran_away if diverged is None else diverged | ran_away
+            else:
+                ran_away = None
+            done = converged if diverged is None else converged | diverged
+            if (done | ~alive).all():
+                code = np.where(converged, _CONVERGED, _DIVERGED if ran_away is None else np.where(ran_away, _RAN_AWAY, _DIVERGED))
+                finish(done, code)
+                break
+            if done.any():
+                finish(done, np.where(converged, _CONVERGED, _DIVERGED if ran_away is None else np.where(ran_away, _RAN_AWAY, _DIVERGED)))
+    keep = np.flatnonzero(alive)
+    if len(keep):
+        for key in out:
+            out[key][..., index[keep]] = work[key][..., keep]
+        iterations[index[keep]] = iteration
+    # The state's normal equations are the covariance's (no weights): no second pass.
+    squares = 2.0 * out["cost"]
+    dof = 2 * n - 6
+    variance = squares / dof if dof > 0 else np.ones(B)
+    bad_start = codes == _BAD_START
+    A = out["A"]
+    if bad_start.any():
+        A[..., bad_start] = 0.0
+    inverse, cond = lsq._scaled_inverse_arrays(A)
+    determined = cond <= lsq.ILL_CONDITIONED
+    with np.errstate(invalid="ignore"):
+        covariance = inverse * variance
+    if not determined.all():
+        covariance = np.where(determined, covariance, np.inf)
+        codes = np.where(((codes == _CONVERGED) | (codes == _MAX_ITERATIONS)) & ~determined, _ILL_CONDITIONED, codes)
+    rms = np.sqrt(squares / (2 * n))
+    residuals = out["r"].transpose(2, 1, 0).reshape(B, 2 * n)
+    R, t = out["R"].transpose(2, 0, 1), out["t"].T
+    if bad_start.any():
+        residuals = np.where(bad_start[:, None], np.nan, residuals)
+        rms = np.where(bad_start, np.nan, rms)
+        cond = np.where(bad_start, np.nan, cond)
+        t = np.where(bad_start[:, None], t0, t)
+    return BatchFitResult(
+        pose=Pose(R, t),
+        camera=camera,
+        focal_px=np.full(B, f),
+        status=np.array(_STATUS_NAMES)[codes],
+        iterations=iterations,
+        rms_px=rms,
+        residuals_px=residuals,
+        covariance=covariance.transpose(2, 0, 1),
+        condition_number=cond,
+        projection="perspective",
+        n_points=n,
+        _codes=codes,
+        _behind=behind,
     )
 
 
@@ -1097,6 +1513,13 @@ def fit_pose_batch(
     values). All problems share the camera and the settings; prior fields may carry the batch axis.
     Each problem gets the same answer as ``fit_pose`` on its unpadded features.
     """
+    if (
+        lines is None and weights is None and prior is None and robust is None and not solve_focal
+        and projection == "perspective" and type(camera) is Camera and type(initial_poses) is Pose
+    ):
+        plain = _plain_batch(points, initial_poses, max_iterations)
+        if plain is not None:
+            return _fit_plain_batch(camera, initial_poses, *plain, max_iterations)
     setup, out = _fit(camera, initial_poses, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, (None,))
     return BatchFitResult(
         pose=Pose(out["R"], out["t"]),

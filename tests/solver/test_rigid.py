@@ -468,3 +468,43 @@ def test_bad_batch_input_names_the_problem():
         fit_pose_batch(CAMERA, poses, lines=(L2, np.stack([l, l])))
     with pytest.raises(ValueError, match="holds 3 problems but the initial poses hold 2"):
         fit_pose_batch(CAMERA, poses, points=(np.stack([X] * 3), np.stack([uv] * 3)))
+
+
+def test_plain_point_fits_agree_with_the_general_path():
+    """fit_pose and fit_pose_batch take a lean path for plain points (perspective, no focal, prior,
+    robust loss or weights); unit weights force the general path, which must give the same fits."""
+    rng = np.random.default_rng(67)
+    B, R0s, t0s, Xs, uvs = 12, [], [], [], []
+    for b in range(B):
+        R, t, X, _ = random_part(rng, 8)
+        uv = project(R, t, X) + rng.normal(0.0, 1.0, (8, 2))
+        if b == 3:
+            uv = np.tile([[640.0, 360.0]], (8, 1))  # runs off to infinity
+        R0, t0 = perturbed(rng, R, t, rng.uniform(5.0, 40.0))
+        if b == 5:
+            t0 = -t0  # starts behind the camera
+        R0s.append(R0), t0s.append(t0), Xs.append(X), uvs.append(uv)
+    poses, points = Pose(np.stack(R0s), np.stack(t0s)), (np.stack(Xs), np.stack(uvs))
+    lean = fit_pose_batch(CAMERA, poses, points=points)
+    general = fit_pose_batch(CAMERA, poses, points=points, weights=(np.ones((B, 8)), None))
+    assert list(lean.status) == list(general.status) and lean.messages == general.messages
+    np.testing.assert_array_equal(lean.iterations, general.iterations)
+    assert lean.status[3] == "diverged" and lean.status[5] == "diverged"
+    fine = np.ones(B, dtype=bool)
+    fine[[3, 5]] = False
+    for name in ("R", "t"):
+        np.testing.assert_allclose(getattr(lean.pose, name)[fine], getattr(general.pose, name)[fine], atol=1e-9)
+    np.testing.assert_allclose(lean.covariance, general.covariance, rtol=1e-6, atol=1e-15)
+    np.testing.assert_allclose(lean.residuals_px, general.residuals_px, atol=1e-7)
+    np.testing.assert_allclose(lean.rms_px, general.rms_px, rtol=1e-9)
+    np.testing.assert_allclose(lean.condition_number, general.condition_number, rtol=1e-6)
+    for b in range(B):
+        one = fit_pose(CAMERA, Pose(R0s[b], t0s[b]), points=(Xs[b], uvs[b]))
+        reference = fit_pose(CAMERA, Pose(R0s[b], t0s[b]), points=(Xs[b], uvs[b]), weights=(np.ones(8), None))
+        assert one.status == reference.status == lean.status[b] and one.message == reference.message
+        assert one.iterations == reference.iterations == lean.iterations[b]
+        if fine[b]:
+            assert np.abs(one.pose.R - reference.pose.R).max() <= 1e-9 and np.abs(one.pose.R - lean.pose.R[b]).max() <= 1e-9
+            assert np.abs(one.pose.t - reference.pose.t).max() <= 1e-9 and np.abs(one.pose.t - lean.pose.t[b]).max() <= 1e-9
+        np.testing.assert_allclose(one.covariance, reference.covariance, rtol=1e-6, atol=1e-15)
+        np.testing.assert_allclose(one.residuals_px, reference.residuals_px, atol=1e-7)
