@@ -10,6 +10,15 @@ information filter: what the last frame knew well holds, what it barely saw (dep
 frame that fails, or has no features, does not enter the history: its neighbours are predicted
 from the solved frames around it, and the gap widens their prior.
 
+Depth flips across frames: a limb seen along one line has two mirror poses that meet where it
+swings through the plane parallel to the image (its branch point), and a frame cannot tell a limb
+that swings through from one that bounces back. When the wrong one was taken, frames later its
+joint limits or its children may stop the image from fitting: such a lost frame (rms above
+``recover_factor`` sigmas) looks back over the last ``_BACKTRACK_FRAMES`` solved frames, flips each
+bone that came near its branch point there from that frame on, and keeps the flip that lets it fit
+(``SequenceResult.corrections``). A wrong branch that never conflicts with the image stays: the
+add-on's per-bone flip is for those.
+
 Smoothing (``smooth=True``) is a second pass over each run of consecutive solved frames: one
 least-squares problem over all their poses at once, every frame's image rows plus a prior on the
 frame-to-frame acceleration of each local rotation (``smooth_sigma_rad`` per frame squared) and of
@@ -23,17 +32,27 @@ Jitter (``jitter_mm``) is the mean norm of the frame-to-frame joint acceleration
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import lsq
-from .articulated import FeatureSet, FrameResult, SolveSettings, _view, frame_problem, inverse_right_jacobian, report_frame, solve_frame
+from .articulated import (
+    FeatureSet, FrameResult, SolveSettings, _view, frame_problem, inverse_right_jacobian, report_frame, solve_frame,
+)
+from .flips import mirror_angles, mirror_poses
 from .geometry import Camera, Pose, rotation_from_vector, vector_from_rotation
 from .skeleton import Skeleton, SkeletonPose, quaternion_from_matrix
 
 # Gauss-Newton rounds of the smoothing pass: it starts from tracked poses, so a few do nearly all.
 _SMOOTH_ITERATIONS = 4
+# A frame that loses track looks this many solved frames back for the depth flip that lost it:
+# a bone that came within _SUSPECT_ANGLE_DEG of its branch point there is a suspect.
+_BACKTRACK_FRAMES = 10
+_SUSPECT_ANGLE_DEG = 20.0
+# A suspect's flip is taken when the lost frame then fits this much better (rms ratio).
+_BACKTRACK_GAIN = 0.7
 
 __all__ = ["SequenceResult", "solve_sequence", "extrapolate", "predicted_information", "jitter_mm", "continuous_quaternions"]
 
@@ -46,6 +65,8 @@ class SequenceResult:
     bone_status: (F, N); rms_px: (F,); quaternions: (F, N, 4) (w, x, y, z) with signs chosen so
     consecutive keys interpolate the short way; locations: (F, N, 3); heads, tails: (F, N, 3)
     armature space. Frames that are not "solved" hold their prior pose: key only ``solved``.
+    corrections: [(frame, bone, first, last)]: frame lost track until ``bone`` was flipped onto
+    its other depth branch on frames first..last (where it had crossed its branch point).
     """
 
     frames: np.ndarray
@@ -57,6 +78,7 @@ class SequenceResult:
     locations: np.ndarray
     heads: np.ndarray
     tails: np.ndarray
+    corrections: list = field(default_factory=list)
 
     @property
     def solved(self) -> np.ndarray:
@@ -263,6 +285,7 @@ def solve_sequence(
     smooth: bool = False,
     smooth_sigma_rad: float = 0.05,
     smooth_sigma_m: float = 0.01,
+    backtrack: bool = True,
     progress=None,
 ) -> SequenceResult:
     """Solve frames in order with warm starts and the velocity prior.
@@ -270,8 +293,10 @@ def solve_sequence(
     features: FeatureSet or list of Feature over any frames; frames: the frame numbers to solve
     (default: every frame with features), increasing; initial: a pose taken as solved on the frame
     before the first (the armature's current pose, or a frame the user flipped), else the first
-    frame starts cold; progress: called as progress(done, total) after each frame, and may return
-    True to stop (the frames solved so far are returned). Returns a SequenceResult.
+    frame starts cold; backtrack: when a frame loses track (rms above ``recover_factor`` sigmas),
+    look back for the limb that crossed its depth branch point on the wrong side and flip it there
+    (``SequenceResult.corrections``); progress: called as progress(done, total) after each frame,
+    and may return True to stop (the frames solved so far are returned). Returns a SequenceResult.
     """
     settings = SolveSettings() if settings is None else settings
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
@@ -283,20 +308,45 @@ def solve_sequence(
     if not (smooth_sigma_rad > 0.0 and smooth_sigma_m > 0.0):
         raise ValueError("smooth_sigma_rad and smooth_sigma_m must be positive")
     by_frame = {int(k): np.flatnonzero(fs.frame == k) for k in frames}
-    history = [] if initial is None else [(int(frames[0]) - 1 if len(frames) else -1, initial)]
-    information = None
-    results = []
-    for done, k in enumerate(frames):
-        prior, scale = extrapolate(history, int(k), velocity_damping)
+
+    def solve(k, history, information, settings=settings):
+        prior, scale = extrapolate(history, k, velocity_damping)
         prior_information = None if information is None else predicted_information(skeleton, information, int(scale), settings)
-        result = solve_frame(
-            skeleton, camera, camera_from_armature, fs.select(by_frame[int(k)]), prior,
-            frame=int(k), prior_scale=scale, prior_information=prior_information, mode=mode, settings=settings,
+        return solve_frame(
+            skeleton, camera, camera_from_armature, fs.select(by_frame[k]), prior,
+            frame=k, prior_scale=scale, prior_information=prior_information, mode=mode, settings=settings,
         )
-        results.append(result)
+
+    view = _view(camera, camera_from_armature, settings.solve_focal)
+
+    def flipped(result, bone):
+        """``result`` with ``bone`` on its other depth branch, every joint's image kept."""
+        pose = _flipped_pose(skeleton, result.pose, camera_from_armature, bone, settings)
+        sub = fs.select(by_frame[result.frame])
+        problem = frame_problem(skeleton, view, sub, mode, settings, pose)
+        return report_frame(skeleton, view, sub, result.frame, problem, pose, result.camera.focal_px, result.iterations,
+                            result.bone_method, settings)
+
+    start = [] if initial is None else [(int(frames[0]) - 1 if len(frames) else -1, initial)]
+    results = []
+    solved = []  # indices into results
+    corrections = []
+    for done, k in enumerate(frames):
+        k = int(k)
+        recent = [results[i] for i in solved[-2:]]
+        history = start[len(start) + len(recent) - 2:] + [(r.frame, r.pose) for r in recent]
+        result = solve(k, history, recent[-1].information if recent else None)
+        if backtrack and _lost(result, settings) and len(solved) >= 2:
+            past = solved[-_BACKTRACK_FRAMES:]
+            fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, solve, flipped, settings)
+            if fix is not None:
+                result, replaced, bone = fix
+                for i, r in zip(past[len(past) - len(replaced):], replaced):
+                    results[i] = r
+                corrections.append((k, skeleton.names[bone], replaced[0].frame, replaced[-1].frame))
         if result.solved:
-            history = history[-1:] + [(int(k), result.pose)]
-            information = result.information
+            solved.append(len(results))
+        results.append(result)
         if progress is not None and progress(done + 1, len(frames)):
             frames = frames[: done + 1]
             break
@@ -304,7 +354,51 @@ def solve_sequence(
     if smooth and results:
         results = _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
                             _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m))
-    return _stacked(frames, results, len(skeleton))
+    return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections)
+
+
+def _flipped_pose(skeleton, pose, camera_from_armature, bone, settings):
+    """``pose`` with ``bone`` on its other depth branch (``flips.mirror_poses``)."""
+    flip = np.zeros((1, len(skeleton)), dtype=bool)
+    flip[0, bone] = True
+    return mirror_poses(skeleton, pose, camera_from_armature, flip, settings.limit_sigma_rad)[0][0]
+
+
+def _lost(result: FrameResult, settings: SolveSettings) -> bool:
+    """A solved frame whose image no longer fits: rms above recover_factor noise sigmas."""
+    return result.solved and result.rms_px > settings.recover_factor * settings.feature_sigma_px
+
+
+def _backtracked(skeleton, camera_from_armature, past, lost, solve, flipped, settings):
+    """A lost frame after a wrong depth branch: a limb that swung through the plane parallel to the
+    image (its branch point, where its two mirror poses meet) was carried on the wrong side, and
+    frames later its joint limits or its children no longer let the image fit.
+
+    past: the last solved FrameResults before ``lost``. Each bone that came within
+    _SUSPECT_ANGLE_DEG of its branch point there is flipped from that frame on (its mirror pose,
+    which keeps the image of every joint) and the lost frame re-solved from that history; the best
+    suspect is kept when it fits clearly better (_BACKTRACK_GAIN). flipped(result, bone): the
+    FrameResult with the bone flipped. Returns (result, the flipped past frames, bone) or None."""
+    angles = np.degrees(np.stack([mirror_angles(skeleton, r.pose, camera_from_armature) for r in past]))
+    observed = np.stack([r.bone_status != "prior" for r in past])
+    angles = np.where(observed, angles, np.inf)
+    trial_settings = dataclasses.replace(settings, recover_factor=np.inf)
+    best_rms, best = _BACKTRACK_GAIN * lost.rms_px, None
+    for bone in np.flatnonzero(angles.min(axis=0) < _SUSPECT_ANGLE_DEG):
+        first = int(np.argmin(angles[:, bone]))
+        history = [(r.frame, _flipped_pose(skeleton, r.pose, camera_from_armature, bone, settings) if i >= first else r.pose)
+                   for i, r in enumerate(past)][-2:]
+        trial = solve(lost.frame, history, past[-1].information, trial_settings)
+        if trial.solved and trial.rms_px < best_rms:
+            best_rms, best = trial.rms_px, (bone, first)
+    if best is None:
+        return None
+    bone, first = best
+    replaced = [flipped(r, bone) for r in past[first:]]
+    kept = past[:first] + replaced
+    history = [(r.frame, r.pose) for r in kept[-2:]]
+    # The prior's precision is the tracked frame's: the mirror is seen as well as the pose it mirrors.
+    return solve(lost.frame, history, past[-1].information), replaced, bone
 
 
 def _runs(frames, solved):

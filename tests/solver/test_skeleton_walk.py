@@ -81,3 +81,28 @@ def test_tracking_the_walk_from_a_posed_first_frame(rig, view):
               f"{over:5.1f}% of frames, jitter {jitter:5.1f} mm/frame^2 (truth {truth_jitter:.1f}), {ambiguous} ambiguous bone-frames")
     assert out[True][2] < out[False][2]
     assert out[False][0] < 250.0 and out[True][0] < 250.0
+
+
+def test_a_frame_that_loses_track_takes_back_the_flip_that_lost_it(rig):
+    """Three-quarter view: the right leg crosses its branch point on the wrong side and frames later
+    the knee can no longer bend to the image (rms above 2 px); the tracker finds the bone that
+    crossed, flips it from there, and the frame fits again."""
+    camera, cfa = walk_camera(rig, "three_quarter")
+    fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=2)
+    sk = rig.skeleton
+    rng = np.random.default_rng(5)
+    noise = np.concatenate([rng.normal(0, np.radians(10) / np.sqrt(3), 3 * len(sk)), rng.normal(0, 0.05 / np.sqrt(3), 3)])
+    initial = sk.apply_step(rig.poses[0], noise)
+    frames = np.arange(60)
+    out = {}
+    for backtrack in (False, True):
+        result = solve_sequence(sk, camera, cfa, fs, frames, initial=initial, backtrack=backtrack)
+        joints = evaluation_joints(sk, SkeletonPose(np.stack([r.pose.rotations for r in result.results]), result.locations))
+        out[backtrack] = (summary(np.linalg.norm(joints - rig.joints[frames], axis=-1)), result)
+    (plain, _), (taken_back, result) = out[False], out[True]
+    print(f"tracked 60 frames: mean {plain[0]:.1f} mm without backtracking, {taken_back[0]:.1f} mm with; corrections {result.corrections}")
+    assert result.corrections and out[False][1].corrections == []
+    for frame, bone, first, last in result.corrections:
+        assert bone in sk.names and first <= last < frame
+        assert result.rms_px[list(result.frames).index(frame)] <= 2.0
+    assert taken_back[0] < 0.75 * plain[0]
