@@ -6,8 +6,10 @@ the rest of the extension works without OpenCV and the operator says why it is d
 
 Which lines belong together: on every frame, the lines drawn for one bone with the same model side
 are numbered in the order they were added; line n of a bone on one frame continues as line n of
-that bone on the next frame it was drawn on. Tracked lines are written with source 'TRACKED' and a
-``confidence`` custom property (0..1); their weight is the drawn line's weight times that
+that bone on the next frame it was drawn on. Lines whose endpoints are joints are tied together
+where the armature joins their bones (a bone's tail is its connected child's head), so a line
+dragged off a joint is put back by its partners. Tracked lines are written with source 'TRACKED'
+and a ``confidence`` custom property (0..1); their weight is the drawn line's weight times that
 confidence, so the solve trusts an uncertain line less. Lines the user made (drawn, from markers,
 annotations or a file) are never changed.
 """
@@ -90,6 +92,55 @@ def drawn_lines(features, first, last):
     return tracks, drawn
 
 
+def _endpoint_joint(bone, model, end):
+    """The joint (bone name, 'head' or 'tail') that a line's model endpoint is, or None.
+
+    model: None for the bone's own axis, else the line's (2, 3) bone-local rest points."""
+    if model is None:
+        return bone.name, ("head", "tail")[end]
+    point = np.asarray(model[end], float)
+    tolerance = 1e-4 * max(bone.length, 1e-3)
+    if np.linalg.norm(point) < tolerance:
+        return bone.name, "head"
+    if np.linalg.norm(point - (0.0, bone.length, 0.0)) < tolerance:
+        return bone.name, "tail"
+    return None
+
+
+def joint_groups(armature, tracks, features):
+    """Groups of (track, end) whose endpoints are one joint of ``armature``, for ``LineTracker``.
+
+    Only lines whose endpoints are joints (``endpoints_are_joints``) take part. A bone's head is
+    its parent's tail when it is connected to the parent or sits on the parent's tail in the rest
+    pose; two lines of one bone share both joints. Bones the armature lacks are left out.
+    """
+    bones = armature.data.bones
+    parent = {}
+
+    def root(node):
+        while parent.setdefault(node, node) != node:
+            node = parent[node]
+        return node
+
+    for bone in bones:
+        up = bone.parent
+        if up is not None:
+            tolerance = 1e-4 * max(up.length, 1e-3)
+            if bone.use_connect or (bone.head_local - up.tail_local).length < tolerance:
+                parent[root((bone.name, "head"))] = root((up.name, "tail"))
+    members = collections.defaultdict(list)
+    for number, (_key, index) in enumerate(tracks):
+        item = features[index]
+        if not item.endpoints_are_joints or item.bone not in bones:
+            continue
+        model = None if item.use_bone_axis else np.reshape(item.model, (2, 3))
+        for end in (0, 1):
+            joint = _endpoint_joint(bones[item.bone], model, end)
+            if joint is not None:
+                members[root(joint)].append((number, end))
+    return [group for group in members.values() if len(group) >= 2]
+
+
 def frame_source(clip):
     """A ``tracking.FrameSource`` over the clip's own file with the clip's frame mapping."""
     from . import tracking
@@ -150,7 +201,8 @@ class TrackingJob:
             drawn_px[frame - first, number] = coords.normalised_to_pixels(np.reshape(features[index].image, (2, 2)), size)
         bones = [key[0] for key, _ in self.tracks]
         prediction = solved_pose_segments(scene, armature, bones, range(first, last + 1), size) if use_solved_pose else None
-        self.tracker = tracking.LineTracker(self.source, first, last, drawn_px, prediction=prediction)
+        joints = joint_groups(armature, self.tracks, features)
+        self.tracker = tracking.LineTracker(self.source, first, last, drawn_px, prediction=prediction, joints=joints or None)
 
     def steps(self):
         yield from self.tracker.steps()

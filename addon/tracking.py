@@ -12,10 +12,13 @@ moved from frame to frame by one ``calcOpticalFlowPyrLK`` call, checked by track
 (forward-backward error) and by its appearance (its patch, in the line's own frame, against the
 same patch on the drawn frame: a point that slid onto a limb passing in front no longer looks the
 same), and a line is fitted robustly to the points that survive, keeping each point's fraction
-along the line (which an affine motion of the limb preserves). Each drawn line starts a forward
-track and a backward track; a track that reaches the line's next drawn frame far from the drawn
-line loses confidence over the whole stretch it covered. Between two drawn lines the two tracks
-are blended, weighted by how near each one's start is and by its confidence.
+along the line (which an affine motion of the limb preserves). Lines that share a joint (a bone's
+tail and its child's head) can be tied together: a line dragged off the joint is put back on the
+estimate its partners agree on. Each drawn line starts a forward track and a backward track; a
+track that reaches the line's next drawn frame far from the drawn line loses confidence over the
+whole stretch it covered. Between two drawn lines the two tracks are blended, weighted by how near
+each one's start is and by its confidence (and shared joints are set to what their lines' tracks
+agree on).
 """
 import collections
 import dataclasses
@@ -63,6 +66,11 @@ class TrackSettings:
     # A track that arrives this far (mean endpoint distance) from the next drawn line of its line
     # loses about 40 % of its weight and confidence over the whole stretch it covered; 0: off.
     closure_px: float = 4.0
+    # Shared joints (``LineTracker(joints=...)``): the estimates of one joint (every member line's
+    # forward and backward track) within about 3 * joint_px of the best-supported one are averaged,
+    # weighted by confidence and nearness to their drawn frames, and outvote the others; while
+    # tracking, a line more than 2 * joint_px off its joint's consensus is put back on it.
+    joint_px: float = 3.0
 
 
 @dataclasses.dataclass
@@ -300,6 +308,61 @@ def _checked_prediction(value, line_count):
     return value
 
 
+def _as_joint_groups(joints, line_count):
+    """Normalise joint groups to a list of ((K,) lines, (K,) ends) int arrays, K >= 2.
+
+    Groups that share an endpoint are one joint and are merged; endpoints in no group with
+    another are left out."""
+    if joints is None:
+        return []
+    parent = {}
+
+    def root(node):
+        while parent.setdefault(node, node) != node:
+            parent[node] = parent[parent[node]]
+            node = parent[node]
+        return node
+
+    for group in joints:
+        members = [(int(line), int(end)) for line, end in group]
+        for line, end in members:
+            if not 0 <= line < line_count or end not in (0, 1):
+                raise ValueError(f"a joint is a (line, end) pair with 0 <= line < {line_count} and end 0 or 1, got {(line, end)}")
+            parent[root((line, end))] = root(members[0])
+    merged = collections.defaultdict(list)
+    for node in parent:
+        merged[root(node)].append(node)
+    groups = []
+    for members in merged.values():
+        if len(members) >= 2:
+            members = np.array(sorted(members))
+            groups.append((members[:, 0], members[:, 1]))
+    return sorted(groups, key=lambda group: (group[0][0], group[1][0]))
+
+
+def _joint_consensus(estimates, confidence, age, sigma):
+    """The joint the most weight supports, from (N, M, 2) estimates (NaN: none) of N joints.
+
+    Each estimate weighs its confidence over its age (frames since its drawn line, as in the
+    blend); the estimate with the most weight within about ``sigma`` pixels of it wins and the
+    estimates near it are averaged. Returns the joints (N, 2), their confidences (N,) (the
+    agreeing estimates' mean confidence times their share of the weight) and found (N,) bool.
+    """
+    known = np.isfinite(estimates).all(axis=2)
+    weight = np.where(known, confidence / np.maximum(age, 0.1), 0.0)
+    estimates = np.nan_to_num(estimates)
+    distance = np.linalg.norm(estimates[:, :, None] - estimates[:, None], axis=3)  # (N, M, M)
+    kernel = np.where(distance < 3.0 * sigma, np.exp(-0.5 * (distance / sigma) ** 2), 0.0)
+    support = np.where(known, (kernel * weight[:, None, :]).sum(axis=2), -1.0)
+    agreeing = weight * kernel[np.arange(len(estimates)), support.argmax(axis=1)]
+    total = agreeing.sum(axis=1)
+    found = total > 0
+    safe = np.where(found, total, 1.0)
+    joint = (agreeing[..., None] * estimates).sum(axis=1) / safe[:, None]
+    joint_confidence = (agreeing * confidence).sum(axis=1) / safe * total / np.where(found, weight.sum(axis=1), 1.0)
+    return joint, joint_confidence, found
+
+
 class LineTracker:
     """Track L lines through scene frames ``first..last`` from the lines drawn on some of them.
 
@@ -310,11 +373,19 @@ class LineTracker:
         it starts each point's optical-flow search and carries a lost line along (with low
         confidence), so it need not coincide with the drawn line.
 
+    joints: optional groups of line endpoints that are one image point, such as a bone's tail and
+        its connected child's head: a sequence of groups, each a sequence of (line, end) pairs with
+        end 0 (start) or 1 (end). While tracking, a line whose endpoint strays more than
+        ``2 * joint_px`` from its group's consensus has failed: it is put on the consensus and its
+        points start afresh there; when the tracks are blended, each group's endpoints are set to
+        the estimate the most weight supports (averaged with those near it). None: every line is
+        tracked on its own.
+
     ``steps()`` is a generator yielding ``(done, total)`` so a modal operator can interleave the
     work with the user interface; ``run()`` does it all at once. The result is in ``self.result``.
     """
 
-    def __init__(self, source, first, last, drawn_px, *, prediction=None, settings=TrackSettings()):
+    def __init__(self, source, first, last, drawn_px, *, prediction=None, joints=None, settings=TrackSettings()):
         self.source = source
         self.frames = np.arange(first, last + 1)
         self.drawn_px = np.asarray(drawn_px, float)
@@ -323,6 +394,7 @@ class LineTracker:
         self.settings = settings
         self.params = line_params(settings)
         self.predict = _as_prediction(prediction, self.frames, self.drawn_px.shape[1])
+        self.joints = _as_joint_groups(joints, self.drawn_px.shape[1])
         self.result = None
         grid = np.arange(-settings.patch_half_px, settings.patch_half_px + 0.5, 1.0)
         self._patch_offsets = np.stack(np.meshgrid(grid, grid, indexing="ij"), axis=-1).reshape(-1, 2)
@@ -382,6 +454,8 @@ class LineTracker:
             if self.settings.max_patch_rms > 0 and drawn.any():
                 reference[drawn] = self._patches(image, points[drawn], current[drawn])
             current_confidence[drawn], current_age[drawn] = 1.0, 0.0
+            if self.joints:
+                self._join_tracks(current, points, current_confidence, current_age, drawn)
             out[i], confidence[i], age[i] = current, current_confidence, current_age
             previous = image
             yield done + step + 1, total
@@ -390,6 +464,26 @@ class LineTracker:
             factor = np.maximum(np.exp(-0.5 * (np.nan_to_num(closure, nan=0.0) / self.settings.closure_px) ** 2), 1e-3)
             confidence = confidence * np.where(age > 0, factor, 1.0)
         return out, confidence, age
+
+    def _join_tracks(self, current, points, confidence, age, drawn):
+        """In place: a tracked line whose endpoint is more than ``2 * joint_px`` from its joint's
+        consensus (on this frame, weighted by the tracks' running confidence and age; lines drawn
+        on this frame are the strongest) has lost its joint: it is put on the consensus and its
+        points start afresh along it. Lines within that distance are left to the flow."""
+        shift = np.zeros(current.shape)
+        for lines, tips in self.joints:
+            joint, _, found = _joint_consensus(current[None, lines, tips], confidence[None, lines], age[None, lines], self.settings.joint_px)
+            if not found[0]:
+                continue
+            for line, tip in zip(lines, tips):
+                if not drawn[line] and np.isfinite(current[line]).all():
+                    step = joint[0] - current[line, tip]
+                    if np.linalg.norm(step) > 2.0 * self.settings.joint_px:
+                        shift[line, tip] = step
+        moved = np.nonzero(np.abs(shift).sum(axis=(1, 2)) > 0)[0]
+        if moved.size:
+            current[moved] += shift[moved]
+            points[moved] = points_on_lines(current[moved], self.params)
 
     def _patches(self, image, points, lines):
         """(M, K, S) float32 patches round the (M, K, 2) points, in the frame of their (M, 2, 2) lines."""
@@ -463,10 +557,37 @@ class LineTracker:
         confidence *= np.exp(-0.5 * (share * disagreement / self.settings.disagreement_px) ** 2)
         ends[~usable] = np.nan
         confidence[~usable] = 0.0
+        if self.joints:
+            ends, confidence = self._share_joints(forward, backward, ends, confidence)
         drawn = np.isfinite(self.drawn_px).all(axis=(2, 3))
         ends[drawn] = self.drawn_px[drawn]
         confidence[drawn] = 1.0
         return TrackResult(self.frames, ends, confidence, drawn)
+
+    def _share_joints(self, forward, backward, ends, confidence):
+        """Put every joint group's endpoints on the estimate of the joint the most weight supports.
+
+        Each member line's forward and backward track is one estimate of the joint, weighted as
+        in the blend (its confidence over its frames since the drawn line); see
+        ``_joint_consensus``. Only lines the blend kept are changed: a line's confidence becomes
+        the geometric mean of its two endpoints' (a joint's is the agreeing estimates' confidence
+        times their share of the weight, a free endpoint's the line's own), so a line put back on
+        a sure joint is still doubted when its other end is.
+        """
+        (ends_f, conf_f, age_f), (ends_b, conf_b, age_b) = forward, backward
+        kept = np.isfinite(ends).all(axis=(2, 3))
+        ends = ends.copy()
+        end_confidence = np.repeat(confidence[..., None], 2, axis=2)
+        for lines, tips in self.joints:
+            estimates = np.concatenate([ends_f[:, lines, tips], ends_b[:, lines, tips]], axis=1)  # (F, 2K, 2)
+            conf = np.concatenate([conf_f[:, lines], conf_b[:, lines]], axis=1)
+            age = np.concatenate([age_f[:, lines], age_b[:, lines]], axis=1)
+            joint, joint_confidence, found = _joint_consensus(estimates, conf, age, self.settings.joint_px)
+            for line, tip in zip(lines, tips):
+                change = found & kept[:, line]
+                ends[change, line, tip] = joint[change]
+                end_confidence[change, line, tip] = joint_confidence[change]
+        return ends, np.where(kept, np.sqrt(end_confidence.prod(axis=2)), confidence)
 
     def _flow(self, image0, image1, points, guess):
         """LK from image0 to image1 starting at ``guess``, and back; returns (N, 2) points and

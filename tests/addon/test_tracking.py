@@ -222,3 +222,46 @@ def test_line_fit_ignores_points_that_left_the_line():
     fitted, weights, _ = tracking.fit_lines(points, params, np.ones(points.shape[:2]), settings)
     np.testing.assert_allclose(fitted, truth, atol=1e-6)
     assert weights[0, 2] == 0.0 and weights[0, 6] == 0.0
+
+
+def _jointed_limbs_video(path, frames=12, size=(360, 200)):
+    """Two still textured limbs meeting at a joint (x = 160), and a textured bar sweeping over the
+    second one from just past the joint, 10 px a frame; returns the two lines (2, 2, 2)."""
+    rng = np.random.default_rng(5)
+
+    def texture(shape):
+        return np.clip(cv2.GaussianBlur(rng.normal(128, 60, shape).astype(np.float32), (0, 0), 1.2), 0, 255)
+
+    background = cv2.GaussianBlur(rng.normal(110, 30, size[::-1]).astype(np.float32), (0, 0), 6)
+    upper, lower, occluder = texture((20, 130)), texture((20, 130)), texture((140, 36))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 24.0, size)
+    for f in range(frames):
+        frame = background.copy()
+        frame[90:110, 30:160] = upper
+        frame[90:110, 160:290] = lower
+        frame[30:170, 165 + 10 * f : 201 + 10 * f] = occluder
+        writer.write(cv2.cvtColor(np.clip(frame, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    return np.array([[[40.0, 100.0], [160.0, 100.0]], [[160.0, 100.0], [280.0, 100.0]]])
+
+
+def test_a_shared_joint_keeps_a_dragged_line_on_its_partner(tmp_path):
+    lines = _jointed_limbs_video(tmp_path / "joint.mp4")
+    drawn = np.full((12, 2, 2, 2), np.nan)
+    drawn[0] = lines
+    source = tracking.FrameSource(tmp_path / "joint.mp4")
+    alone = tracking.LineTracker(source, 1, 12, drawn).run()
+    # The first line's end and the second line's start are one joint (a bone's tail, its child's head).
+    joined = tracking.LineTracker(source, 1, 12, drawn, joints=[[(0, 1), (1, 0)]]).run()
+    alone_error = np.linalg.norm(alone.endpoints_px[:, 1, 0] - lines[1, 0], axis=1)
+    assert alone_error.max() > 20.0, "on its own the second line should be dragged off the joint"
+    joint_error = np.linalg.norm(joined.endpoints_px[:, :, :] - lines, axis=3)
+    assert joined.tracked_mask()[1:].all()
+    assert (joint_error[:, 1, 0] < 1.0).all(), joint_error[:, 1, 0]
+    assert (joint_error[:, 0] < 1.0).all(), "the line in view stays where it is"
+    # Its far end, still under the bar, is not vouched for by the joint: the line stays doubted.
+    far_off = joint_error[:, 1, 1] > 6.0
+    assert far_off.any() and (joined.confidence[far_off, 1] < 0.3).all(), joined.confidence[:, 1]
+    np.testing.assert_array_equal(joined.endpoints_px[0], lines)
+    with pytest.raises(ValueError, match="joint"):
+        tracking.LineTracker(source, 1, 12, drawn, joints=[[(0, 1), (2, 0)]])

@@ -164,3 +164,33 @@ def test_track_command_writes_the_tracked_scene(blender, figure, tmp_path):
     missing = track("--armature", "Nobody", "--frames", "1-13", "--output", str(output))
     assert missing.returncode == 1
     assert "has no armature object 'Nobody'" in missing.stderr and "Rig" in missing.stderr
+
+
+def test_lines_share_the_joints_the_armature_connects(blender):
+    bpy = blender
+    ops_track = _installed("ops_track")
+    data = bpy.data.armatures.new("Rig")
+    rig = bpy.data.objects.new("Rig", data)
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode='EDIT')
+    upper = data.edit_bones.new("Upper")
+    upper.head, upper.tail = (0.0, 0.0, 1.0), (0.4, 0.0, 1.0)
+    for name, head, tail, connect in (
+        ("Lower", (0.4, 0.0, 1.0), (0.8, 0.0, 1.0), True),
+        ("Touching", (0.4, 0.0, 1.0), (0.4, 0.0, 1.4), False),  # not connected, but starts on Upper's tail
+        ("Apart", (0.0, 0.1, 1.0), (0.0, 0.5, 1.0), False),
+    ):
+        bone = data.edit_bones.new(name)
+        bone.head, bone.tail, bone.parent, bone.use_connect = head, tail, upper, connect
+    bpy.ops.object.mode_set(mode='OBJECT')
+    for frame in (1, 13):
+        for bone, joints in (("Upper", True), ("Lower", True), ("Touching", True), ("Apart", True), ("Lower", False), ("Missing", True)):
+            item = rig.vas.features.add()
+            item.frame, item.bone, item.endpoints_are_joints = frame, bone, joints
+    tracks, _ = ops_track.drawn_lines(rig.vas.features, 1, 13)
+    number = {key[0] + ("" if key[2] else " (axis only)"): n for n, (key, _index) in enumerate(tracks)}
+    groups = ops_track.joint_groups(rig, tracks, rig.vas.features)
+    # Upper's tail is Lower's and Touching's head; Apart's head is off Upper's tail; a line that only
+    # lies along its bone, or whose bone the armature lacks, shares nothing.
+    assert [sorted(group) for group in groups] == [sorted([(number["Upper"], 1), (number["Lower"], 0), (number["Touching"], 0)])]
