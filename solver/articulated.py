@@ -419,8 +419,10 @@ def inverse_right_jacobian(phi):
     safe = np.where(small, 1.0, theta)
     # Beyond ~3 rad the coefficient blows up as sin -> 0; the rows only steer, so cap it there.
     coeff = np.where(small, 1.0 / 12.0 + theta2 / 720.0, 1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.maximum(np.sin(safe), 1e-3)))
-    K = skew(phi)
-    return np.eye(3) + 0.5 * K + coeff[..., None, None] * (K @ K)
+    # I + K / 2 + coeff K^2 with K = skew(phi), K^2 = phi phi^T - theta^2 I.
+    J = coeff[..., None, None] * (phi[..., :, None] * phi[..., None, :]) + 0.5 * skew(phi)
+    J.reshape(J.shape[:-2] + (9,))[..., ::4] += (1.0 - coeff * theta2)[..., None]
+    return J
 
 
 class _LastArgument:
@@ -463,7 +465,9 @@ class _Priors:
             diag = np.concatenate([np.full(3 * n, (settings.rotation_sigma_rad * scale) ** -2),
                                    np.full(3 * len(skeleton.roots), (settings.location_sigma_m * scale) ** -2)])
             information = np.diag(diag)
-        self.information = information
+        # Only the symmetric part of a precision counts (exactly the same matrix when symmetric);
+        # ``add`` relies on the symmetry.
+        self.information = None if information is None else 0.5 * (information + information.T)
         self.limits = skeleton.limits
         self.limit_precision = settings.limit_sigma_rad**-2
         self.focal_target = camera.focal_px
@@ -497,7 +501,7 @@ class _Priors:
         total = sum(lsq.prior_cost(p, r).sum(axis=-1) for p, r in terms)
         if self.target is not None:
             r, _ = self._temporal_residual(pose)
-            total = total + 0.5 * np.einsum("...i,ij,...j->...", r, self.information, r)
+            total = total + 0.5 * np.sum((r @ self.information) * r, axis=-1)
         if self.focal_precision:
             total = total + 0.5 * self.focal_precision * (np.asarray(focal) - self.focal_target) ** 2
         return total
@@ -521,19 +525,24 @@ class _Priors:
         if self.target is not None:
             r, rt = self._temporal_residual(pose)
             P = len(r)
-            # d r / d step: Jr^-1(rt) per bone on the rotations, identity on the locations.
-            Jr = inverse_right_jacobian(rt)
-            # J = blockdiag(Jr, I): J^T L and (J^T L) J one 3x3 block row / column at a time.
-            m = 3 * n
-            JtL = self.information.copy()
-            JtL[:m] = (np.swapaxes(Jr, -1, -2) @ self.information[:m].reshape(n, 3, P)).reshape(m, P)
-            JtLJ = JtL.copy()
-            JtLJ[:, :m] = (JtL[:, :m].reshape(P, n, 3).transpose(1, 0, 2) @ Jr).transpose(1, 0, 2).reshape(P, m)
-            A[:P, :P] += JtLJ
+            # d r / d step: J = blockdiag(Jr^-1(rt) per bone, I on the locations). L is symmetric,
+            # so J^T L J = J^T (J^T L)^T: twice J^T applied to the rows of a matrix.
+            JrT = np.swapaxes(inverse_right_jacobian(rt), -1, -2)
+            JtL = _block_rows_product(JrT, self.information)
+            A[:P, :P] += _block_rows_product(JrT, JtL.T)
             g[:P] += JtL @ r
         if self.focal_precision:
             A[-1, -1] += self.focal_precision
             g[-1] += self.focal_precision * (focal - self.focal_target)
+
+
+def _block_rows_product(blocks, X):
+    """blockdiag(blocks, I) @ X: blocks (n, 3, 3) act on the first 3n rows of X (P, Q), the
+    remaining rows (the roots' locations) are copied. Returns a new (P, Q) array."""
+    m = 3 * len(blocks)
+    out = X.copy()
+    out[:m] = (blocks @ X[:m].reshape(len(blocks), 3, -1)).reshape(m, -1)
+    return out
 
 
 @dataclass(frozen=True)

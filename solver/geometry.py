@@ -97,20 +97,17 @@ class Pose:
         return np.einsum("...ij,...nj->...ni", self.R, X_model) + self.t[..., None, :]
 
 
+# skew(w) == (w @ _SKEW).reshape(3, 3): one matrix product instead of six assignments, which is
+# most of the cost on the small arrays of a single fit's iterations (and exact: each entry is one
+# component times +-1).
+_SKEW = np.array([[0, 0, 0, 0, 0, -1, 0, 1, 0], [0, 0, 1, 0, 0, 0, -1, 0, 0], [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=float)
+_IDENTITY = np.eye(3)
+
+
 def skew(w: np.ndarray) -> np.ndarray:
     """(..., 3) -> (..., 3, 3) cross-product matrices, ``skew(w) @ v == cross(w, v)``."""
     w = np.asarray(w, dtype=float)
-    S = np.zeros(w.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2] = -w[..., 2], w[..., 1]
-    S[..., 1, 0], S[..., 1, 2] = w[..., 2], -w[..., 0]
-    S[..., 2, 0], S[..., 2, 1] = -w[..., 1], w[..., 0]
-    return S
-
-
-# skew(w) == (w @ _SKEW).reshape(3, 3): one matrix product instead of six assignments, which is
-# most of the cost on the small arrays of a single fit's iterations.
-_SKEW = skew(np.eye(3)).reshape(3, 9)
-_IDENTITY = np.eye(3)
+    return (w @ _SKEW).reshape(w.shape[:-1] + (3, 3))
 
 
 def rotation_from_vector(w: np.ndarray) -> np.ndarray:

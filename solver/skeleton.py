@@ -214,7 +214,7 @@ class Skeleton:
         self.rest_matrices = rest
         self.depth = _depths(names, parents)
         self.levels = tuple(np.flatnonzero(self.depth == d) for d in range(int(self.depth.max()) + 1))
-        self._levels_below_roots = tuple((level, parents[level]) for level in self.levels[1:])
+        self._jumps = _pointer_jumps(parents)
         self.roots = np.flatnonzero(parents < 0)
         self.index = {name: i for i, name in enumerate(names)}
         # ancestors[b, a]: bone a is bone b or one of its ancestors, i.e. a moves what b carries.
@@ -267,20 +267,21 @@ class Skeleton:
         """Forward kinematics: local pose -> armature-space bone frames.
 
         Returns W (..., N, 3, 3), the rotation of ``pose_bone.matrix``, and heads (..., N, 3), its
-        translation. Vectorised over bones of one depth: the loop runs over the chain depth only.
+        translation. Vectorised over bones: the loop runs over log2 of the chain depth only.
         """
         R, loc = pose.rotations, pose.locations
         if R.shape[-3] != len(self):
             raise ValueError(f"pose has {R.shape[-3]} bones, the skeleton {len(self)}")
         # Each bone's transform in its parent's frame, (rest_parent^-1 rest) @ basis, as 4x4s so
-        # that one product per level composes rotation and translation together.
+        # that one product composes rotation and translation together.
         M = np.empty(R.shape[:-2] + (4, 4))
         M[..., :3, :3] = self.offset_rotations @ R
-        M[..., :3, 3] = self.offset_translations + np.einsum("nij,...nj->...ni", self.offset_rotations, loc)
-        M[..., 3, :3] = 0.0
-        M[..., 3, 3] = 1.0
-        for level, parents in self._levels_below_roots:
-            M[..., level, :, :] = M[..., parents, :, :] @ M[..., level, :, :]
+        M[..., :3, 3] = self.offset_translations + (self.offset_rotations @ loc[..., None])[..., 0]
+        M[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
+        # Pointer jumping: each round prepends the product held by the bone's current jump target,
+        # so chains of depth D compose in ceil(log2(D + 1)) rounds over all bones at once.
+        for bones, targets in self._jumps:
+            M[..., bones, :, :] = M[..., targets, :, :] @ M[..., bones, :, :]
         return M[..., :3, :3], M[..., :3, 3]
 
     def matrices(self, pose: SkeletonPose) -> np.ndarray:
@@ -333,6 +334,19 @@ class Skeleton:
         loc = pose.locations.copy()
         loc[self.roots] += step[3 * n :].reshape(-1, 3)
         return SkeletonPose(R, loc)
+
+
+def _pointer_jumps(parents) -> tuple:
+    """Rounds of ``forward``'s pointer jumping: ((bones, targets), ...), each bone's product
+    prefixed with its target's in one round; a bone's target starts as its parent and jumps to the
+    target's target after each round, until it passes the root."""
+    jump = np.asarray(parents).copy()
+    rounds = []
+    while np.any(jump >= 0):
+        bones = np.flatnonzero(jump >= 0)
+        rounds.append((bones, jump[bones]))
+        jump[bones] = jump[jump[bones]]
+    return tuple(rounds)
 
 
 def _depths(names, parents) -> np.ndarray:

@@ -75,10 +75,14 @@ def main():
     last = seq.results[k].pose
     t_drag, drag = best_cpu(lambda: [solve_frame(sk, camera, cfa, dragged, prior, start=last) for _ in range(20)])
     t_cold, cold = best_cpu(lambda: [solve_frame(sk, camera, cfa, dragged, prior) for _ in range(5)])
-    t_peer, peer = best_cpu(lambda: [scipy_peer(sk, camera, cfa, dragged, prior, prior) for _ in range(2)], rounds=2)
-    ours = art._Problem(sk, art._view(camera, cfa, False), [art._ImageRows(sk, art._view(camera, cfa, False), dragged, 1.0)],
-                        art._Priors(sk, SolveSettings(), prior, 1.0, camera, art._view(camera, cfa, False)), SolveSettings())
-    peer_cost = float(ours.objective(sk.apply_step(prior, peer[0].x), camera.focal_px))
+    try:
+        t_peer, peer = best_cpu(lambda: [scipy_peer(sk, camera, cfa, dragged, prior, prior) for _ in range(2)], rounds=2)
+    except ImportError:  # an interpreter without scipy (Blender's) still times the solver
+        peer = None
+    else:
+        ours = art._Problem(sk, art._view(camera, cfa, False), [art._ImageRows(sk, art._view(camera, cfa, False), dragged, 1.0)],
+                            art._Priors(sk, SolveSettings(), prior, 1.0, camera, art._view(camera, cfa, False)), SolveSettings())
+        peer_cost = float(ours.objective(sk.apply_step(prior, peer[0].x), camera.focal_px))
 
     print(f"{len(sk)} bones, {len(frames)} frames ({rig.fps:.0f} fps), one line per bone through its joints, 1 px noise")
     print(f"{'case':52s} {'CPU s':>8s} {'per frame ms':>13s}  notes")
@@ -88,8 +92,11 @@ def main():
     print(f"{'one frame after a 3 px drag, warm (start = last)':52s} {t_drag / 20:8.4f} {1000 * t_drag / 20:13.1f}  "
           f"{drag[0].iterations} iterations, objective {drag[0].objective:.2f}, target <= 16 ms")
     print(f"{'same frame from the prior only':52s} {t_cold / 5:8.4f} {1000 * t_cold / 5:13.1f}  {cold[0].iterations} iterations")
-    print(f"{'scipy least_squares trf, same objective, 2-point jac':52s} {t_peer / 2:8.4f} {1000 * t_peer / 2:13.1f}  "
-          f"{peer[0].nfev} evaluations, objective {peer_cost:.2f}")
+    if peer is None:
+        print(f"{'scipy least_squares trf, same objective, 2-point jac':52s} {'-':>8s} {'-':>13s}  scipy not installed")
+    else:
+        print(f"{'scipy least_squares trf, same objective, 2-point jac':52s} {t_peer / 2:8.4f} {1000 * t_peer / 2:13.1f}  "
+              f"{peer[0].nfev} evaluations, objective {peer_cost:.2f}")
 
 
 if __name__ == "__main__":
