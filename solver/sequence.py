@@ -51,8 +51,11 @@ _SMOOTH_ITERATIONS = 4
 # a bone that came within _SUSPECT_ANGLE_DEG of its branch point there is a suspect.
 _BACKTRACK_FRAMES = 10
 _SUSPECT_ANGLE_DEG = 20.0
-# A suspect's flip is taken when the lost frame then fits this much better (rms ratio).
+# A suspect's flip is taken when the lost frame then fits this much better (rms ratio). Suspects
+# are tried nearest their branch point first, each with a short solve, and the first that makes
+# the frame fit again ends the search.
 _BACKTRACK_GAIN = 0.7
+_TRIAL_ITERATIONS = 8
 
 __all__ = ["SequenceResult", "solve_sequence", "extrapolate", "predicted_information", "jitter_mm", "continuous_quaternions"]
 
@@ -376,21 +379,25 @@ def _backtracked(skeleton, camera_from_armature, past, lost, solve, flipped, set
 
     past: the last solved FrameResults before ``lost``. Each bone that came within
     _SUSPECT_ANGLE_DEG of its branch point there is flipped from that frame on (its mirror pose,
-    which keeps the image of every joint) and the lost frame re-solved from that history; the best
-    suspect is kept when it fits clearly better (_BACKTRACK_GAIN). flipped(result, bone): the
+    which keeps the image of every joint) and the lost frame re-solved from that history; the
+    suspect that fits clearly best (_BACKTRACK_GAIN) is kept. flipped(result, bone): the
     FrameResult with the bone flipped. Returns (result, the flipped past frames, bone) or None."""
     angles = np.degrees(np.stack([mirror_angles(skeleton, r.pose, camera_from_armature) for r in past]))
     observed = np.stack([r.bone_status != "prior" for r in past])
     angles = np.where(observed, angles, np.inf)
-    trial_settings = dataclasses.replace(settings, recover_factor=np.inf)
+    trial_settings = dataclasses.replace(settings, recover_factor=np.inf, max_iterations=_TRIAL_ITERATIONS)
     best_rms, best = _BACKTRACK_GAIN * lost.rms_px, None
-    for bone in np.flatnonzero(angles.min(axis=0) < _SUSPECT_ANGLE_DEG):
+    nearest = angles.min(axis=0)
+    suspects = [b for b in np.argsort(nearest, kind="stable") if nearest[b] < _SUSPECT_ANGLE_DEG]
+    for bone in suspects:
         first = int(np.argmin(angles[:, bone]))
         history = [(r.frame, _flipped_pose(skeleton, r.pose, camera_from_armature, bone, settings) if i >= first else r.pose)
                    for i, r in enumerate(past)][-2:]
         trial = solve(lost.frame, history, past[-1].information, trial_settings)
         if trial.solved and trial.rms_px < best_rms:
             best_rms, best = trial.rms_px, (bone, first)
+            if not _lost(trial, settings):
+                break
     if best is None:
         return None
     bone, first = best
