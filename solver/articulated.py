@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import lsq
+from .blas import single_threaded
 from .flips import mirror_angles, mirror_poses
 from .geometry import Camera, Pose, line_distances, project_points, rotation_from_vector, skew, vector_from_rotation
 from .rigid import DEFAULT_ROBUST_SCALE_PX, fit_pose_batch
@@ -1149,6 +1150,7 @@ def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, me
     )
 
 
+@single_threaded
 def solve_frame(
     skeleton: Skeleton,
     camera: Camera,
@@ -1193,6 +1195,7 @@ def solve_frame(
     return _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flips=True)
 
 
+@single_threaded
 def flip_bone(
     skeleton: Skeleton,
     camera: Camera,

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import lsq
+from .blas import single_threaded
 from .geometry import (
     Camera, Pose, _line_distances, _rotation_from_one_vector, rotation_from_vector, vector_from_rotation,
 )
@@ -1159,6 +1160,7 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
     )
 
 
+@single_threaded
 def fit_pose(
     camera: Camera,
     initial_pose: Pose,
@@ -1493,6 +1495,7 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
     )
 
 
+@single_threaded
 def fit_pose_batch(
     camera: Camera,
     initial_poses: Pose,

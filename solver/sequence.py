@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import lsq
+from .blas import single_threaded
 from .articulated import (
     FeatureSet, FrameResult, SolveSettings, _view, frame_problem, inverse_right_jacobian, report_frame, solve_frame,
 )
@@ -274,6 +275,7 @@ def _smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations,
     return [SkeletonPose(R[k], loc[k]) for k in range(F)]
 
 
+@single_threaded
 def solve_sequence(
     skeleton: Skeleton,
     camera: Camera,
