@@ -393,8 +393,9 @@ def _backtracked(skeleton, camera_from_armature, past, lost, solve, flipped, set
     suspects = [b for b in np.argsort(nearest, kind="stable") if nearest[b] < _SUSPECT_ANGLE_DEG]
     for bone in suspects:
         first = int(np.argmin(angles[:, bone]))
+        # The prior needs the last two frames only: mirror just those (when they lie past ``first``).
         history = [(r.frame, _flipped_pose(skeleton, r.pose, camera_from_armature, bone, settings) if i >= first else r.pose)
-                   for i, r in enumerate(past)][-2:]
+                   for i, r in list(enumerate(past))[-2:]]
         trial = solve(lost.frame, history, past[-1].information, trial_settings)
         if trial.solved and trial.rms_px < best_rms:
             best_rms, best = trial.rms_px, (bone, first)
