@@ -34,6 +34,8 @@ _CV_OFFSET = 0.5
 PREDICTED_QUALITY = 0.3
 # A step on which too few points look like the drawn frame's (the limb is probably covered).
 DOUBTFUL_QUALITY = 0.3
+# A joint's winning estimate needs this many times the support of any estimate far from it.
+JOINT_VOTE_MARGIN = 1.25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,11 +205,20 @@ def snap_to_edges(gray, lines_px, params, settings):
     return np.where(np.isfinite(snapped).all(axis=(1, 2))[:, None, None], snapped, lines_px)
 
 
+# cv2.remap's maps must be under 32767 wide: many samples go in rows of this many.
+_REMAP_ROW = 4096
+
+
 def _sample(image, xy_px):
     """Bilinear samples of a float32 image at (..., 2) points in our pixel convention."""
-    flat = (xy_px.reshape(1, -1, 2) - _CV_OFFSET).astype(np.float32)
-    values = cv2.remap(image, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return values.reshape(xy_px.shape[:-1])
+    flat = (xy_px.reshape(-1, 2) - _CV_OFFSET).astype(np.float32)
+    n = len(flat)
+    if n > _REMAP_ROW:
+        rows = -(-n // _REMAP_ROW)
+        flat = np.concatenate([flat, np.zeros((rows * _REMAP_ROW - n, 2), np.float32)])
+    grid = flat.reshape(-1, min(max(n, 1), _REMAP_ROW), 2) if n else np.zeros((1, 1, 2), np.float32)
+    values = cv2.remap(image, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return values.reshape(-1)[:n].reshape(xy_px.shape[:-1])
 
 
 def fit_lines(points_px, params, weights, settings, iterations=3):
@@ -354,7 +365,14 @@ def _joint_consensus(estimates, confidence, age, sigma):
     distance = np.linalg.norm(estimates[:, :, None] - estimates[:, None], axis=3)  # (N, M, M)
     kernel = np.where(distance < 3.0 * sigma, np.exp(-0.5 * (distance / sigma) ** 2), 0.0)
     support = np.where(known, (kernel * weight[:, None, :]).sum(axis=2), -1.0)
-    agreeing = weight * kernel[np.arange(len(estimates)), support.argmax(axis=1)]
+    best = support.argmax(axis=1)
+    agreeing = weight * kernel[np.arange(len(estimates)), best]
+    # A vote between far-apart estimates must be clear: when an estimate outside the winner's
+    # neighbourhood has nearly its support, the joint is undecided (each line keeps its own
+    # track) rather than settled by which line happens to come first.
+    rival = np.where(known & (kernel[np.arange(len(estimates)), best] == 0.0), support, 0.0).max(axis=1, initial=0.0)
+    decided = support.max(axis=1, initial=0.0) >= JOINT_VOTE_MARGIN * rival
+    agreeing = np.where(decided[:, None], agreeing, 0.0)
     total = agreeing.sum(axis=1)
     found = total > 0
     safe = np.where(found, total, 1.0)
@@ -455,7 +473,7 @@ class LineTracker:
                 reference[drawn] = self._patches(image, points[drawn], current[drawn])
             current_confidence[drawn], current_age[drawn] = 1.0, 0.0
             if self.joints:
-                self._join_tracks(current, points, current_confidence, current_age, drawn)
+                self._join_tracks(current, points, current_confidence, current_age, drawn, image, reference)
             out[i], confidence[i], age[i] = current, current_confidence, current_age
             previous = image
             yield done + step + 1, total
@@ -465,14 +483,18 @@ class LineTracker:
             confidence = confidence * np.where(age > 0, factor, 1.0)
         return out, confidence, age
 
-    def _join_tracks(self, current, points, confidence, age, drawn):
+    def _join_tracks(self, current, points, confidence, age, drawn, image, reference):
         """In place: a tracked line whose endpoint is more than ``2 * joint_px`` from its joint's
         consensus (on this frame, weighted by the tracks' running confidence and age; lines drawn
         on this frame are the strongest) has lost its joint: it is put on the consensus and its
         points start afresh along it. Lines within that distance are left to the flow."""
         shift = np.zeros(current.shape)
         for lines, tips in self.joints:
-            joint, _, found = _joint_consensus(current[None, lines, tips], confidence[None, lines], age[None, lines], self.settings.joint_px)
+            # Each track's vote also weighs how much the image at its end of the line still looks
+            # like the drawn frame there: of two equally sure tracks the one dragged off by
+            # something passing in front loses.
+            looks = self._end_looks(image, current, reference, lines, tips)
+            joint, _, found = _joint_consensus(current[None, lines, tips], (confidence[lines] * looks)[None], age[None, lines], self.settings.joint_px)
             if not found[0]:
                 continue
             for line, tip in zip(lines, tips):
@@ -484,6 +506,20 @@ class LineTracker:
         if moved.size:
             current[moved] += shift[moved]
             points[moved] = points_on_lines(current[moved], self.params)
+
+    def _end_looks(self, image, current, reference, lines, tips):
+        """(K,) factors in (0, 1]: how well the point nearest each member line's ``tip`` end
+        matches its patch on the line's drawn frame (1 when unknown or the check is off)."""
+        looks = np.ones(len(lines))
+        if self.settings.max_patch_rms <= 0:
+            return looks
+        index = np.where(tips == 0, 0, len(self.params) - 1)
+        ok = np.isfinite(current[lines]).all(axis=(1, 2)) & np.isfinite(reference[lines, index]).all(axis=1)
+        if ok.any():
+            at = points_on_lines(current[lines[ok]], self.params)[np.arange(ok.sum()), index[ok]][:, None]
+            rms = _patch_rms(self._patches(image, at, current[lines[ok]]), reference[lines[ok], index[ok]][:, None])[:, 0]
+            looks[ok] = np.exp(-0.5 * (rms / self.settings.max_patch_rms) ** 2)
+        return looks
 
     def _patches(self, image, points, lines):
         """(M, K, S) float32 patches round the (M, K, 2) points, in the frame of their (M, 2, 2) lines."""

@@ -265,3 +265,45 @@ def test_a_shared_joint_keeps_a_dragged_line_on_its_partner(tmp_path):
     np.testing.assert_array_equal(joined.endpoints_px[0], lines)
     with pytest.raises(ValueError, match="joint"):
         tracking.LineTracker(source, 1, 12, drawn, joints=[[(0, 1), (2, 0)]])
+
+
+def test_a_shared_joint_does_not_depend_on_the_order_of_the_lines(tmp_path):
+    """The same two limbs given in the other order: the dragged line still loses the vote (the
+    image at its end no longer looks like its drawn frame), never the line in view."""
+    lines = _jointed_limbs_video(tmp_path / "joint.mp4")[::-1].copy()
+    drawn = np.full((12, 2, 2, 2), np.nan)
+    drawn[0] = lines
+    source = tracking.FrameSource(tmp_path / "joint.mp4")
+    joined = tracking.LineTracker(source, 1, 12, drawn, joints=[[(1, 1), (0, 0)]]).run()
+    joint_error = np.linalg.norm(joined.endpoints_px - lines, axis=3)
+    assert (joint_error[:, 0, 0] < 1.0).all(), joint_error[:, 0, 0]
+    assert (joint_error[:, 1] < 1.0).all(), "the line in view stays where it is"
+
+
+def test_an_even_vote_between_far_apart_estimates_moves_nobody():
+    estimates = np.array([[[0.0, 0.0], [30.0, 0.0]]])
+    joint, _, found = tracking._joint_consensus(estimates, np.array([[0.8, 0.8]]), np.array([[1.0, 1.0]]), 3.0)
+    assert not found[0]
+    joint, _, found = tracking._joint_consensus(estimates, np.array([[0.9, 0.3]]), np.array([[1.0, 1.0]]), 3.0)
+    assert found[0] and np.allclose(joint[0], [0.0, 0.0])
+
+
+def test_the_appearance_check_samples_any_number_of_lines(tmp_path):
+    """Hundreds of lines on a frame (a rig with fingers, several lines a bone) go through OpenCV's
+    remap, whose maps must stay under 32767 samples wide."""
+    frames = np.full((2, 120, 200), 0, np.uint8)
+    rng = np.random.default_rng(2)
+    texture = cv2.GaussianBlur(rng.normal(128, 60, (120, 200)).astype(np.float32), (0, 0), 1.2)
+    path = tmp_path / "many.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 24.0, (200, 120))
+    for f in range(len(frames)):
+        writer.write(cv2.cvtColor(np.clip(np.roll(texture, f, axis=1), 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    count = 300
+    start = np.stack([rng.uniform(30, 150, count), rng.uniform(20, 100, count)], axis=1)
+    lines = np.stack([start, start + [20.0, 5.0]], axis=1)
+    drawn = np.full((2, count, 2, 2), np.nan)
+    drawn[0] = lines
+    result = tracking.LineTracker(tracking.FrameSource(path), 1, 2, drawn).run()
+    assert result.tracked_mask()[1].mean() > 0.9
+    assert np.nanmedian(np.abs(result.endpoints_px[1, :, :, 0] - lines[:, :, 0] - 1.0)) < 0.5
