@@ -408,7 +408,12 @@ def _backtracked(skeleton, camera_from_armature, past, lost, solve, flipped, set
     kept = past[:first] + replaced
     history = [(r.frame, r.pose) for r in kept[-2:]]
     # The prior's precision is the tracked frame's: the mirror is seen as well as the pose it mirrors.
-    return solve(lost.frame, history, past[-1].information), replaced, bone
+    result = solve(lost.frame, history, past[-1].information)
+    # The full solve may still land elsewhere than the short trial (recovery, flips): the frames
+    # are only rewritten when it too fits clearly better.
+    if not (result.solved and result.rms_px < _BACKTRACK_GAIN * lost.rms_px):
+        return None
+    return result, replaced, bone
 
 
 def _runs(frames, solved):

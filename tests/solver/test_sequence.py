@@ -1,4 +1,6 @@
 """Frames in time: the velocity prior, gaps, the smoothing pass and jitter."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -149,3 +151,22 @@ def test_tracking_three_lines_per_bone_and_smoothing_lowers_jitter():
     assert np.all(plain.solved) and np.all(smooth.solved)
     assert e_plain.mean() < 0.02 and e_smooth.mean() < e_plain.mean()
     assert j_smooth < 0.7 * j_plain
+
+
+def test_a_lost_frame_that_no_flip_explains_leaves_the_frames_before_it_alone():
+    """A feature 100 px off on one frame loses track there; flipping a limb in the frames before
+    it cannot make that frame fit, so backtracking changes nothing and reports nothing."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 12)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 0.3)
+    bad = np.flatnonzero((fs.frame == 8) & (fs.bone == sk.bone_index("fore.L")))[0]
+    image = fs.image.copy()
+    image[bad, 1] += [90.0, -60.0]
+    fs = dataclasses.replace(fs, image=image)
+    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0], backtrack=False)
+    searched = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    assert plain.rms_px[8] > 2.0, "the corrupt feature should lose track on its frame"
+    assert searched.corrections == []
+    for a, b in zip(plain.results, searched.results):
+        np.testing.assert_array_equal(a.pose.rotations, b.pose.rotations)
