@@ -8,6 +8,10 @@ solver calls run with OpenBLAS set to one thread and put the caller's setting ba
 
 Found through the library numpy loaded, by ctypes (what threadpoolctl does, without the
 dependency). A numpy on another BLAS (Accelerate, MKL) is left as it is.
+
+The switch is process-wide (OpenBLAS has no per-thread setting): while a solve runs, in the
+add-on's worker thread too, every other numpy call in Blender also runs on one BLAS thread, and a
+count set by someone else during the solve is replaced by the one found when it started.
 """
 from __future__ import annotations
 

@@ -98,8 +98,8 @@ class Pose:
 
 
 # skew(w) == (w @ _SKEW).reshape(3, 3): one matrix product instead of six assignments, which is
-# most of the cost on the small arrays of a single fit's iterations (and exact: each entry is one
-# component times +-1).
+# most of the cost on the small arrays of a single fit's iterations (and exact for finite input:
+# each entry is one component times +-1; an infinite component would spread NaN).
 _SKEW = np.array([[0, 0, 0, 0, 0, -1, 0, 1, 0], [0, 0, 1, 0, 0, 0, -1, 0, 0], [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=float)
 _IDENTITY = np.eye(3)
 

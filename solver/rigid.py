@@ -1146,7 +1146,8 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
         rms = math.sqrt(squares / (2 * n))
         residuals = r.reshape(2, n).T.ravel()
     return FitResult(
-        pose=Pose(R, t),
+        # Never the caller's own arrays (a start behind the camera, or no step taken).
+        pose=Pose(R.copy() if R is pose.R else R, t.copy() if t is pose.t else t),
         camera=camera,
         status=_STATUS_NAMES[code],
         message=_message(code, iteration, rms, cond, behind),

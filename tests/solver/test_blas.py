@@ -12,7 +12,7 @@ from skeleton_scenes import pose_features, stick_camera, stick_figure, stick_pos
 
 @pytest.fixture
 def two_threads():
-    """OpenBLAS set to two threads for the test (one-core machines run with one), put back after."""
+    """OpenBLAS set to two threads for the test whatever the machine has, put back after."""
     if blas.blas_threads() is None:
         pytest.skip("this numpy does not use OpenBLAS, so there is no thread count to manage")
     before = blas.blas_threads()
@@ -51,3 +51,33 @@ def test_a_rigid_fit_leaves_the_count_as_it_found_it(two_threads):
     fit = fit_pose(camera, Pose(np.eye(3), t + [0.05, 0.0, 0.2]), points=(X, uv))
     assert fit.status == "converged"
     assert blas.blas_threads() == 2
+
+
+def test_the_switch_holds_inside_nested_calls_and_comes_back_after_an_error(two_threads):
+    seen = []
+
+    @blas.single_threaded
+    def inner():
+        seen.append(("inner", blas.blas_threads()))
+
+    @blas.single_threaded
+    def outer(fail):
+        seen.append(("outer", blas.blas_threads()))
+        inner()
+        seen.append(("after inner", blas.blas_threads()))
+        if fail:
+            raise ValueError("bad input")
+
+    outer(False)
+    assert seen == [("outer", 1), ("inner", 1), ("after inner", 1)] and blas.blas_threads() == 2
+    with pytest.raises(ValueError):
+        outer(True)
+    assert blas.blas_threads() == 2
+
+
+def test_every_public_solver_call_is_switched():
+    from video_animation_studio.solver import articulated, rigid, sequence
+
+    # A decorated function runs the decorator's wrapper code (the switch), whatever it wraps.
+    for function in (rigid.fit_pose, rigid.fit_pose_batch, articulated.solve_frame, articulated.flip_bone, sequence.solve_sequence):
+        assert function.__code__ is blas.single_threaded(lambda: None).__code__, function.__name__

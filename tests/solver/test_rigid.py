@@ -364,10 +364,13 @@ def test_covariance_predicts_the_spread_of_the_fits():
 def test_start_behind_the_camera_is_a_status():
     rng = np.random.default_rng(41)
     R, t, X, _ = random_part(rng, 8)
-    fit = fit_pose(CAMERA, Pose(R, -t), points=(X, project(R, t, X)))
+    start = Pose(R, -t)
+    fit = fit_pose(CAMERA, start, points=(X, project(R, t, X)))
     assert fit.status == "diverged"
     assert "8 of 8 model points" in fit.message and "behind the camera" in fit.message
     np.testing.assert_array_equal(fit.pose.t, -t)
+    # The result holds its own arrays: changing it leaves the caller's start alone.
+    assert not np.shares_memory(fit.pose.R, start.R) and not np.shares_memory(fit.pose.t, start.t)
     assert np.isnan(fit.rms_px) and np.all(np.isinf(fit.covariance))
 
 
