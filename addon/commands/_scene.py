@@ -45,10 +45,15 @@ def find_object(bpy, name, kind):
     return obj
 
 
-def save_scene(bpy, path):
+def check_output(path, option="--output"):
+    """Refuse an output whose folder does not exist, before any long work is done."""
     directory = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(directory):
-        raise UserError(f"Folder '{directory}' does not exist: create it or choose another --output")
+        raise UserError(f"Folder '{directory}' does not exist: create it or choose another {option}")
+
+
+def save_scene(bpy, path):
+    check_output(path)
     bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(path))
 
 

@@ -3,7 +3,7 @@ import json
 import sys
 
 from ..errors import UserError
-from ._scene import find_object, open_scene, read_feature_file, save_scene
+from ._scene import check_output, find_object, open_scene, read_feature_file, save_scene
 
 # A progress line on stderr after every this many frames (and after the last).
 PROGRESS_CHUNK = 10
@@ -35,6 +35,9 @@ def report(summary):
 
 
 def run(args):
+    check_output(args.output)
+    if args.report:
+        check_output(args.report, "--report")
     bpy = open_scene(args.scene)
     from .. import ops_features, ops_solve
 

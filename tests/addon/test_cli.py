@@ -47,3 +47,14 @@ def test_registered_as_blender_cli_command(installed_extension):
     addon_utils.enable(installed_extension, default_set=True)
     installed_cli = importlib.import_module(installed_extension + ".addon.cli")
     assert installed_cli._cli_handle is not None
+
+
+def test_an_output_folder_that_does_not_exist_is_refused_before_any_work(tmp_path):
+    """A typo in --output must not cost a whole track or solve: refused first, with the fix."""
+    missing = tmp_path / "no_such_folder" / "out.blend"
+    for command in (["track", "missing.blend", "--armature", "A", "--frames", "1-5", "--output", str(missing)],
+                    ["solve", "missing.blend", "--armature", "A", "--camera", "C", "--frames", "1-5", "--output", str(missing)]):
+        result = _run(*command, cwd=tmp_path)
+        assert result.returncode == 1, result.stderr
+        assert "no_such_folder' does not exist" in result.stderr and "--output" in result.stderr, result.stderr
+        assert "Scene file not found" not in result.stderr, "the output should be checked before the scene is opened"
