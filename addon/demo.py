@@ -106,14 +106,18 @@ def _truth_lines(bpy, scene, truth, camera_obj, frames):
 
 
 def _tracking_errors(actor, exact):
-    """Pixel distances of every tracked endpoint from Truth's exact projection."""
+    """Pixel distances of every tracked endpoint from Truth's exact projection, and whether its
+    line is doubted (below the confidence the Feature Tracking panel lists), per endpoint."""
+    from .ops_track import CONFIDENCE_KEY, LOW_CONFIDENCE
+
     bones = {b.name: i for i, b in enumerate(actor.data.bones)}
     tracked = [f for f in actor.vas.features if f.source == 'TRACKED']
     if not tracked:
-        return np.zeros(0)
+        return np.zeros(0), np.zeros(0, bool)
     got = np.array([tuple(f.image) for f in tracked]).reshape(-1, 2, 2)
     want = np.stack([exact[f.frame][bones[f.bone]] for f in tracked])
-    return np.linalg.norm((got - want) * IMAGE_SIZE, axis=-1).ravel()
+    doubted = np.repeat([f.get(CONFIDENCE_KEY, 1.0) < LOW_CONFIDENCE for f in tracked], 2)
+    return np.linalg.norm((got - want) * IMAGE_SIZE, axis=-1).ravel(), doubted
 
 
 def _add_lines(actor, lines):
@@ -239,10 +243,11 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         if bpy.ops.vas.track_features(frame_start=1, frame_end=frames) != {'FINISHED'}:
             raise UserError("Tracking the demo's feature lines did not finish")
         track_s = time.perf_counter() - tracked_started
-        tracking_error_px = _tracking_errors(actor, exact)
+        tracking_error_px, doubted = _tracking_errors(actor, exact)
         _log(f"3/6 feature lines: drawn on frames {key_frames}, tracked in between in {track_s:.1f} s "
              f"({len(actor.vas.features)} lines; tracked endpoints off the truth by {np.median(tracking_error_px):.2f} px "
-             f"median, {np.percentile(tracking_error_px, 95):.2f} px p95)")
+             f"median, {np.percentile(tracking_error_px, 95):.2f} px p95; {100 * doubted.mean():.0f} % doubted and listed for "
+             f"redrawing, the others {np.percentile(tracking_error_px[~doubted], 95):.2f} px p95)")
 
         solve_started = time.perf_counter()
         if bpy.ops.vas.solve(frame_start=1, frame_end=frames, mode='ARTICULATED') != {'FINISHED'}:
@@ -282,6 +287,9 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         "tracked_lines": int(tracking_error_px.size // 2),
         "tracking_median_px": float(np.median(tracking_error_px)) if tracking_error_px.size else None,
         "tracking_p95_px": float(np.percentile(tracking_error_px, 95)) if tracking_error_px.size else None,
+        # The lines the panel lists for redrawing, and how good the others are.
+        "tracking_doubted_share": float(doubted.mean()) if doubted.size else None,
+        "tracking_p95_trusted_px": float(np.percentile(tracking_error_px[~doubted], 95)) if (~doubted).any() else None,
         "engine": used_engine,
         "track_s": round(track_s, 3),
         "solve_s": round(solve_s, 3),

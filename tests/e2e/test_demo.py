@@ -25,6 +25,8 @@ def test_demo_fits_the_video(demo):
     assert summary["mpjpe_mm"] <= 400.0, summary
     assert summary["tracking_median_px"] <= 2.0, summary
     assert summary["tracking_p95_px"] <= 9.0, summary
+    # The confidence is what the panel lists lines by: the bad tracks must be among the doubted.
+    assert summary["tracking_p95_trusted_px"] <= 3.0 and summary["tracking_doubted_share"] <= 0.35, summary
 
 
 @pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
