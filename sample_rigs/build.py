@@ -3,6 +3,8 @@
 Everything here copies arrays from the bpy-free modules (``humanoid``, ``body``, ``walk``) into
 Blender data, so two builds are identical and the geometry is what the tests check without Blender.
 """
+import math
+
 import bpy
 import numpy as np
 
@@ -34,7 +36,25 @@ def _armature_object(context, collection, name, location):
             bone.use_connect = spec.connected
     bpy.ops.object.mode_set(mode='OBJECT')
     view_layer.objects.active = previous
+    _set_joint_limits(obj)
     return obj
+
+
+def _set_joint_limits(armature_obj):
+    """``humanoid.JOINT_LIMITS_DEG`` as IK limits and locks on the pose bones (what Blender's IK
+    respects and what the solver reads as joint limits)."""
+    for pose_bone in armature_obj.pose.bones:
+        limits = humanoid.joint_limits(pose_bone.name)
+        if limits is None:
+            continue
+        for axis, a in enumerate("xyz"):
+            low, high = limits[0][axis], limits[1][axis]
+            if low == high == 0.0:
+                setattr(pose_bone, f"lock_ik_{a}", True)
+            else:
+                setattr(pose_bone, f"use_ik_limit_{a}", True)
+                setattr(pose_bone, f"ik_min_{a}", math.radians(low))
+                setattr(pose_bone, f"ik_max_{a}", math.radians(high))
 
 
 def _limb_materials(name):

@@ -98,6 +98,25 @@ _LEFT = (
 
 # Parents come before their children, which is the order Blender's edit bones are created in.
 BONES: tuple[BoneSpec, ...] = _CENTRE + _LEFT + tuple(_mirrored_bone(b) for b in _LEFT)
+# Joint limits in degrees, (lower xyz, upper xyz) on each bone's local rotation (x: bend forward
+# or back, y: twist about the bone, z: sideways), the same for both sides (every range is
+# symmetric where the sides mirror, in y and z). A rigger's anatomical ranges, not the walk's:
+# knees, elbows and toes are hinges (z locked; y too but for the forearm's twist) that bend one way.
+# Set on the Blender rig as IK limits and locks, which is where the solver reads them from
+# (``addon.rig``); the hips (root) and upper arms are free. An axis with 0 .. 0 is locked.
+JOINT_LIMITS_DEG = {
+    "Spine": ((-30.0, -30.0, -30.0), (30.0, 30.0, 30.0)),
+    "Chest": ((-30.0, -30.0, -30.0), (30.0, 30.0, 30.0)),
+    "Neck": ((-45.0, -45.0, -45.0), (45.0, 45.0, 45.0)),
+    "Head": ((-45.0, -60.0, -45.0), (45.0, 60.0, 45.0)),
+    "Shoulder": ((-20.0, -20.0, -20.0), (20.0, 20.0, 20.0)),
+    "LowerArm": ((-150.0, -90.0, 0.0), (0.0, 90.0, 0.0)),
+    "Hand": ((-70.0, -20.0, -30.0), (70.0, 20.0, 30.0)),
+    "Thigh": ((-120.0, -45.0, -45.0), (30.0, 45.0, 45.0)),
+    "Shin": ((0.0, 0.0, 0.0), (150.0, 0.0, 0.0)),
+    "Foot": ((-50.0, -20.0, -30.0), (40.0, 20.0, 30.0)),
+    "Toe": ((-70.0, 0.0, 0.0), (40.0, 0.0, 0.0)),
+}
 NAMES: tuple[str, ...] = tuple(b.name for b in BONES)
 ROOT = "Hips"
 
@@ -145,6 +164,21 @@ def rest_arrays():
     return NAMES, parents, heads, tails, rolls
 
 
+def joint_limits(name):
+    """(lower, upper) degrees (3,) each of bone ``name``'s local rotation, or None when free."""
+    return JOINT_LIMITS_DEG.get(name.split(".")[0])
+
+
+def limits():
+    """(lower, upper) (N, 3) radians in ``BONES`` order, -inf / inf on free axes (``Skeleton``'s
+    ``limits``)."""
+    lower, upper = np.full((len(BONES), 3), -np.inf), np.full((len(BONES), 3), np.inf)
+    for i, name in enumerate(NAMES):
+        if joint_limits(name) is not None:
+            lower[i], upper[i] = np.radians(joint_limits(name))
+    return lower, upper
+
+
 def rest_matrices() -> np.ndarray:
     """(N, 4, 4) ``bone.matrix_local`` of every bone, as Blender computes it from head, tail and roll."""
     _, _, heads, tails, rolls = rest_arrays()
@@ -154,4 +188,4 @@ def rest_matrices() -> np.ndarray:
 def skeleton() -> Skeleton:
     """The walker's rest skeleton for the solver."""
     names, parents, heads, tails, _ = rest_arrays()
-    return Skeleton(names, parents, heads, tails, rest_matrices=rest_matrices())
+    return Skeleton(names, parents, heads, tails, rest_matrices=rest_matrices(), limits=limits())

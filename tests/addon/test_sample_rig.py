@@ -165,6 +165,29 @@ def test_blender_poses_the_walker_as_the_walk_says(walking):
         np.testing.assert_allclose(tail, tails[frame - 1, order], atol=1e-5)
 
 
+def test_joints_have_a_riggers_limits_that_the_solver_reads_and_the_walk_keeps(walking):
+    """Knees and toes are one-way hinges, elbows hinges with a twist: as IK limits and locks on
+    the pose bones, read back by the add-on as the solver's joint limits, and the sample walk
+    stays inside them (the truth is a pose its own rig allows)."""
+    bpy, rig = walking
+    humanoid = _installed("humanoid")
+    shin = rig.pose.bones["Shin.L"]
+    assert shin.use_ik_limit_x and shin.lock_ik_y and shin.lock_ik_z
+    assert (np.degrees(shin.ik_min_x), np.degrees(shin.ik_max_x)) == pytest.approx((0.0, 150.0))
+    assert not any(getattr(rig.pose.bones["Hips"], f"use_ik_limit_{a}") for a in "xyz")
+    skeleton = importlib.import_module(f"{MODULE}.addon.rig").skeleton(rig)
+    lower, upper = humanoid.limits()
+    order = [humanoid.NAMES.index(name) for name in skeleton.names]
+    np.testing.assert_allclose(skeleton.limits[0], lower[order], atol=1e-6)
+    np.testing.assert_allclose(skeleton.limits[1], upper[order], atol=1e-6)
+    walk = _installed("walk").walk_cycle(72, 24.0)
+    rotation_vectors = importlib.import_module(f"{MODULE}.solver.geometry").vector_from_rotation(walk.rotations)
+    # The walk's forearms lean out of the elbow's hinge by up to 1.3 degrees (its swing is planned
+    # in armature space): inside the solver's soft limits (sigma about 1.1 degrees).
+    slack = np.radians(1.5)
+    assert np.all(rotation_vectors >= lower - slack) and np.all(rotation_vectors <= upper + slack)
+
+
 def test_feet_alternate_on_the_ground_and_the_body_follows(walking):
     bpy, rig = walking
     names = [b.name for b in rig.pose.bones]

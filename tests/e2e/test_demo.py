@@ -30,14 +30,14 @@ def test_demo_fits_the_video(demo):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
-                   "(about 150-165 mm mean joint error, IoU 0.88-0.90 on 24 frames)")
+                   "(about 80-100 mm mean joint error, IoU 0.89-0.90 on 24 frames)")
 def test_demo_meets_the_issue_accuracy_target(demo):
     _, summary = demo
     assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
 
 
 @pytest.mark.xfail(strict=True, reason="issue 7 target not reached on the rendered walker: a foot swinging past "
-                   "the standing one and limbs passing in front drag some lines (p95 6.5-7.0 px)")
+                   "the standing one and limbs passing in front drag some lines (p95 6.4-6.5 px)")
 def test_tracking_on_the_rendered_walker_meets_the_issue_target(demo):
     _, summary = demo
     assert summary["tracking_p95_px"] <= 6.0, summary

@@ -12,7 +12,8 @@ from video_animation_studio.solver.geometry import Camera, Pose
 from video_animation_studio.solver.sequence import solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
 
-# Measured 85 mm (202 mm without the floor): the margin covers the platforms (numpy 1.26 / 2.x).
+# Measured 78 mm (93 mm without the floor; 85 and 202 mm before the walker had joint limits): the
+# margin covers the platforms (numpy 1.26 / 2.x).
 MPJPE_WITH_GROUND_MM = 100.0
 FEET = ("Foot.L", "Foot.R", "Toe.L", "Toe.R")
 
@@ -114,7 +115,8 @@ def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
         errors[label] = mpjpe_mm(sk, result, truth)
         print(f"{label}: MPJPE {errors[label]:.1f} mm ({time.perf_counter() - t:.1f} s)")
     assert errors["with ground"] < MPJPE_WITH_GROUND_MM
-    assert errors["with ground"] < 0.6 * errors["without ground"]
+    # The knees' and elbows' hinges already keep much of the depth; the floor still takes a sixth.
+    assert errors["with ground"] < 0.9 * errors["without ground"]
 
 
 @pytest.mark.xfail(strict=True, reason="open defect: a bone passing through the plane parallel to the image (its depth "
@@ -122,8 +124,8 @@ def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
 def test_exact_lines_from_the_true_pose_keep_every_bone_on_its_branch(walker):
     """Noise-free joint lines on every frame with the floor, started at the true pose: only the
     discrete depth flips are left open, and continuity should keep every bone on its true branch.
-    Measured 78.6 mm (the per-frame error grows from 12 to ~100 mm as limbs cross their branch
-    points); strict, so a fix shows up here as XPASS: then tighten to the new figure."""
+    Measured 80.8 mm with the walker's joint limits, 78.6 mm without (the per-frame error grows
+    from 12 to ~100 mm as limbs cross their branch points); strict, so a fix shows up here as XPASS: then tighten to the new figure."""
     sk, truth, camera, cfa = walker
     F = len(truth.rotations)
     fs = joint_lines(sk, truth, camera, cfa, np.arange(F), 0.0)
