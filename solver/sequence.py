@@ -336,19 +336,26 @@ def solve_sequence(
     results = []
     solved = []  # indices into results
     corrections = []
+    searched = False  # a search found nothing on the lost frame before this one
     for done, k in enumerate(frames):
         k = int(k)
         recent = [results[i] for i in solved[-2:]]
         history = start[len(start) + len(recent) - 2:] + [(r.frame, r.pose) for r in recent]
         result = solve(k, history, recent[-1].information if recent else None)
-        if backtrack and _lost(result, settings) and len(solved) >= 2:
+        lost = _lost(result, settings)
+        # One search per run of lost frames: a run that one search cannot explain by a flip is
+        # lost to its features (a bad tracked line), and the search would only repeat itself.
+        if backtrack and lost and not searched and len(solved) >= 2:
             past = solved[-_BACKTRACK_FRAMES:]
             fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, solve, flipped, settings)
+            searched = fix is None
             if fix is not None:
                 result, replaced, bone = fix
                 for i, r in zip(past[len(past) - len(replaced):], replaced):
                     results[i] = r
                 corrections.append((k, skeleton.names[bone], replaced[0].frame, replaced[-1].frame))
+        if not lost:
+            searched = False
         if result.solved:
             solved.append(len(results))
         results.append(result)
