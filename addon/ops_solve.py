@@ -42,6 +42,7 @@ class SolveJob:
     mode: str
     settings: object
     initial: object
+    smooth: bool = False
 
 
 @dataclass
@@ -152,6 +153,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     return SolveJob(
         armature.name, skel, camera, cam_pose, scale, features,
         np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale), initial,
+        smooth=settings.use_smoothing,
     )
 
 
@@ -161,7 +163,7 @@ def run(job, progress=None):
 
     return solve_sequence(
         job.skeleton, job.camera, job.camera_from_armature, job.features, job.frames,
-        mode=job.mode, settings=job.settings, initial=job.initial, progress=progress,
+        mode=job.mode, settings=job.settings, initial=job.initial, smooth=job.smooth, progress=progress,
     )
 
 

@@ -100,6 +100,7 @@ class _SolvePanel(_ArmaturePanel):
         col.prop(settings, "robust_loss")
         if settings.robust_loss != 'NONE':
             col.prop(settings, "robust_scale_px")
+        layout.prop(settings, "use_smoothing")
         col = layout.column(align=True)
         col.prop(settings, "use_ground")
         if settings.use_ground:

@@ -103,6 +103,13 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         default='HUBER',
     )
     robust_scale_px: FloatProperty(name="Robust Scale", description="Residual, in pixels, beyond which a feature counts as an outlier", default=4.0, min=0.1, subtype='PIXEL')
+    use_smoothing: BoolProperty(
+        name="Smooth Motion",
+        description="After solving frame by frame, refine each run of solved frames together with a "
+        "penalty on joint acceleration: far less jitter and a steadier depth, at the cost of a little "
+        "image fit and some more time",
+        default=True,
+    )
     use_ground: BoolProperty(
         name="Feet on Floor",
         description="Walking shots: no foot bone goes below the floor and the lowest one touches it, "

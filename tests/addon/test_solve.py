@@ -136,3 +136,36 @@ def _solve_error(bpy):
     with pytest.raises(errors.UserError) as info:
         ops_solve.prepare(bpy.context, bpy.context.active_object, 1, 2)
     return str(info.value)
+
+
+def test_smooth_motion_takes_the_jitter_out_of_noisy_lines(blender, movie_file):
+    """Lines with 2 px of noise on 12 frames: solved frame by frame the keys jitter; Smooth Motion
+    (the default) refines the range together and the keyed joints move far more steadily."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    frames = list(range(1, 13))
+    filmed_features(bpy, rig, frames, _walk)
+    rng = np.random.default_rng(7)
+    size = np.array(tuple(rig.vas.clip.size) * 2, float)
+    for item in rig.vas.features:
+        item.image = tuple(np.array(tuple(item.image)) + rng.normal(0.0, 2.0, 4) / size)
+    assert rig.vas.use_smoothing, "Smooth Motion should be on by default"
+
+    def keyed_joints():
+        scene = bpy.context.scene
+        joints = []
+        for frame in frames:
+            scene.frame_set(frame)
+            joints.append([tuple(b.tail) for b in rig.pose.bones])
+        return np.array(joints)
+
+    def jitter(joints):
+        return np.linalg.norm(joints[2:] - 2 * joints[1:-1] + joints[:-2], axis=-1).mean()
+
+    jitters = {}
+    for smooth in (False, True):
+        rig.vas.use_smoothing = smooth
+        assert bpy.ops.vas.solve(frame_start=1, frame_end=12) == {"FINISHED"}
+        jitters[smooth] = jitter(keyed_joints())
+    print(f"jitter of the keyed joints: {jitters[False]:.4f} frame by frame, {jitters[True]:.4f} smoothed")
+    assert jitters[True] < 0.5 * jitters[False], jitters

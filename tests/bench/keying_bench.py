@@ -73,10 +73,11 @@ def bench_keyframe_insert():
     return time.perf_counter() - start
 
 
-def bench_solve_operator(movie):
+def bench_solve_operator(movie, smooth):
     from video_animation_studio.addon import coords
 
     rig = fresh_rig()
+    rig.vas.use_smoothing = smooth
     bpy.ops.vas.load_video(filepath=movie)
     rig.vas.clip, rig.vas.camera = bpy.context.scene.active_clip, bpy.context.scene.camera
     camera_obj = rig.vas.camera
@@ -125,8 +126,12 @@ def main():
     insert = bench_keyframe_insert()
     rows.append(("keyframe_insert, same keys", insert, None))
     with tempfile.TemporaryDirectory() as tmp:
-        solve = bench_solve_operator(_movie(f"{tmp}/bench.mp4", FRAMES))
+        movie = _movie(f"{tmp}/bench.mp4", FRAMES)
+        solve = bench_solve_operator(movie, smooth=False)
+        smoothed = bench_solve_operator(movie, smooth=True)
     rows.append((f"vas.solve, {FRAMES} frames x {BONES} bones", solve, 5.0))
+    # Smooth Motion (the panel's default) adds a pass over the whole range; no target of its own.
+    rows.append(("vas.solve with Smooth Motion", smoothed, None))
     print(f"{'benchmark':<44}{'seconds':>10}{'target':>10}")
     failed = False
     for name, seconds, target in rows:
