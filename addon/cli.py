@@ -47,6 +47,8 @@ def _add_commands(subparsers):
     solve.add_argument("--features", help="feature file (JSON) to import first; default: the features in the scene")
     solve.add_argument("--frames", type=frame_range, required=True, help="scene frames to solve, e.g. 1-72")
     solve.add_argument("--mode", choices=("articulated", "per_bone"), default="articulated")
+    solve.add_argument("--smooth", choices=("scene", "on", "off"), default="scene",
+                       help="Smooth Motion after the frame-by-frame solve: the armature's setting in the scene (default), on or off")
     solve.add_argument("--output", required=True, help="the .blend file to save the keyed result to")
     solve.add_argument("--report", help="write per-frame residuals and statuses to this JSON file")
 

@@ -1,4 +1,4 @@
-"""``solve SCENE.blend --armature A --camera C [--features F.json] --frames A-B [--mode] --output OUT.blend [--report R.json]``."""
+"""``solve SCENE.blend --armature A --camera C [--features F.json] --frames A-B [--mode] [--smooth scene|on|off] --output OUT.blend [--report R.json]``."""
 import json
 import sys
 
@@ -46,6 +46,8 @@ def run(args):
     if args.features:
         count, _ = ops_features.import_features(bpy.context, armature, read_feature_file(args.features), replace=True)
         print(f"solve: imported {count} features from {args.features}", file=sys.stderr)
+    if args.smooth != "scene":
+        armature.vas.use_smoothing = args.smooth == "on"
     mode = {"articulated": 'ARTICULATED', "per_bone": 'PER_BONE'}[args.mode]
     summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=_progress)
     print(f"solve: {summary.message()}", file=sys.stderr)

@@ -55,6 +55,19 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
     rig = bpy.data.objects["Rig"]
     assert len(rig.vas.features) == 5 * len(FILMED)
     assert rig.animation_data is not None and rig.animation_data.action is not None
+    assert rig.vas.use_smoothing, "without --smooth the scene's own setting is kept"
+
+
+def test_solve_command_turns_smoothing_off_and_saves_the_choice(scene, tmp_path):
+    path, features = scene
+    out = tmp_path / "solved.blend"
+    result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
+                  "--frames", "1-3", "--smooth", "off", "--output", str(out), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    assert not bpy.data.objects["Rig"].vas.use_smoothing
 
 
 @pytest.mark.parametrize("args, message", [
