@@ -247,7 +247,7 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         _log(f"3/6 feature lines: drawn on frames {key_frames}, tracked in between in {track_s:.1f} s "
              f"({len(actor.vas.features)} lines; tracked endpoints off the truth by {np.median(tracking_error_px):.2f} px "
              f"median, {np.percentile(tracking_error_px, 95):.2f} px p95; {100 * doubted.mean():.0f} % doubted and listed for "
-             f"redrawing, the others {np.percentile(tracking_error_px[~doubted], 95):.2f} px p95)")
+             f"redrawing" + (f", the others {np.percentile(tracking_error_px[~doubted], 95):.2f} px p95)" if (~doubted).any() else ")"))
 
         solve_started = time.perf_counter()
         if bpy.ops.vas.solve(frame_start=1, frame_end=frames, mode='ARTICULATED') != {'FINISHED'}:

@@ -301,7 +301,8 @@ def solve_sequence(
     frame starts cold; backtrack: when a frame loses track (rms above ``recover_factor`` sigmas),
     look back for the limb that crossed its depth branch point on the wrong side and flip it there
     (``SequenceResult.corrections``); progress: called as progress(done, total) after each frame,
-    and may return True to stop (the frames solved so far are returned). Returns a SequenceResult.
+    and may return True to stop (the frames solved so far are returned, without the smoothing
+    pass). Returns a SequenceResult.
     """
     settings = SolveSettings() if settings is None else settings
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
@@ -337,6 +338,7 @@ def solve_sequence(
     solved = []  # indices into results
     corrections = []
     searched = False  # a search found nothing on the lost frame before this one
+    stopped = False
     for done, k in enumerate(frames):
         k = int(k)
         recent = [results[i] for i in solved[-2:]]
@@ -361,9 +363,11 @@ def solve_sequence(
         results.append(result)
         if progress is not None and progress(done + 1, len(frames)):
             frames = frames[: done + 1]
+            stopped = True
             break
 
-    if smooth and results:
+    # A stopped solve is wanted back at once: its frames come unsmoothed.
+    if smooth and results and not stopped:
         results = _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
                             _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m))
     return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections)

@@ -170,3 +170,34 @@ def test_a_lost_frame_that_no_flip_explains_leaves_the_frames_before_it_alone():
     assert searched.corrections == []
     for a, b in zip(plain.results, searched.results):
         np.testing.assert_array_equal(a.pose.rotations, b.pose.rotations)
+
+
+def test_a_stopped_solve_comes_back_unsmoothed():
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 12)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    stop = lambda done, total: done == 6  # noqa: E731
+    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0], progress=stop)
+    smoothed = solve_sequence(sk, camera, cfa, fs, initial=motion[0], progress=stop, smooth=True)
+    assert len(smoothed.frames) == 6
+    for a, b in zip(plain.results, smoothed.results):
+        np.testing.assert_array_equal(a.pose.rotations, b.pose.rotations)
+
+
+def test_a_run_of_lost_frames_is_searched_once(monkeypatch):
+    """Three frames in a row lose track to a bad feature: one backtracking search, not three."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 14)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 0.3)
+    image = fs.image.copy()
+    for frame in (8, 9, 10):
+        image[np.flatnonzero((fs.frame == frame) & (fs.bone == sk.bone_index("fore.L")))[0], 1] += [90.0, -60.0]
+    fs = dataclasses.replace(fs, image=image)
+    searches = []
+    real = seq_mod._backtracked
+    monkeypatch.setattr(seq_mod, "_backtracked", lambda *args: searches.append(args[3].frame) or real(*args))
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    assert all(result.rms_px[k] > 2.0 for k in (8, 9, 10)), result.rms_px
+    assert searches == [8] and result.corrections == []
