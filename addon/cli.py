@@ -48,7 +48,8 @@ def _add_commands(subparsers):
     solve.add_argument("--frames", type=frame_range, required=True, help="scene frames to solve, e.g. 1-72")
     solve.add_argument("--mode", choices=("articulated", "per_bone"), default="articulated")
     solve.add_argument("--smooth", choices=("scene", "on", "off"), default="scene",
-                       help="Smooth Motion after the frame-by-frame solve: the armature's setting in the scene (default), on or off")
+                       help="Smooth Motion after the frame-by-frame solve: the armature's setting in the scene (default), "
+                       "on or off; the choice is saved with --output")
     solve.add_argument("--output", required=True, help="the .blend file to save the keyed result to")
     solve.add_argument("--report", help="write per-frame residuals and statuses to this JSON file")
 

@@ -101,7 +101,8 @@ BONES: tuple[BoneSpec, ...] = _CENTRE + _LEFT + tuple(_mirrored_bone(b) for b in
 # Joint limits in degrees, (lower xyz, upper xyz) on each bone's local rotation (x: bend forward
 # or back, y: twist about the bone, z: sideways), the same for both sides (every range is
 # symmetric where the sides mirror, in y and z). A rigger's anatomical ranges, not the walk's:
-# knees, elbows and toes are hinges (z locked; y too but for the forearm's twist) that bend one way.
+# knees, elbows and toes are hinges that bend one way (y and z locked: the solver's limits bound
+# the rotation vector's components, in which a twist of a bent joint would also show as z).
 # Set on the Blender rig as IK limits and locks, which is where the solver reads them from
 # (``addon.rig``); the hips (root) and upper arms are free. An axis with 0 .. 0 is locked.
 JOINT_LIMITS_DEG = {
@@ -110,7 +111,7 @@ JOINT_LIMITS_DEG = {
     "Neck": ((-45.0, -45.0, -45.0), (45.0, 45.0, 45.0)),
     "Head": ((-45.0, -60.0, -45.0), (45.0, 60.0, 45.0)),
     "Shoulder": ((-20.0, -20.0, -20.0), (20.0, 20.0, 20.0)),
-    "LowerArm": ((-150.0, -90.0, 0.0), (0.0, 90.0, 0.0)),
+    "LowerArm": ((-150.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
     "Hand": ((-70.0, -20.0, -30.0), (70.0, 20.0, 30.0)),
     "Thigh": ((-120.0, -45.0, -45.0), (30.0, 45.0, 45.0)),
     "Shin": ((0.0, 0.0, 0.0), (150.0, 0.0, 0.0)),

@@ -58,6 +58,21 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
     assert rig.vas.use_smoothing, "without --smooth the scene's own setting is kept"
 
 
+def test_solve_command_keeps_the_scenes_smoothing_setting(scene, tmp_path):
+    import bpy
+
+    path, features = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    bpy.data.objects["Rig"].vas.use_smoothing = False
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    out = tmp_path / "solved.blend"
+    result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
+                  "--frames", "1-3", "--output", str(out), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    assert not bpy.data.objects["Rig"].vas.use_smoothing
+
+
 def test_solve_command_turns_smoothing_off_and_saves_the_choice(scene, tmp_path):
     path, features = scene
     out = tmp_path / "solved.blend"

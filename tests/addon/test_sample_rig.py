@@ -166,7 +166,7 @@ def test_blender_poses_the_walker_as_the_walk_says(walking):
 
 
 def test_joints_have_a_riggers_limits_that_the_solver_reads_and_the_walk_keeps(walking):
-    """Knees and toes are one-way hinges, elbows hinges with a twist: as IK limits and locks on
+    """Knees, elbows and toes are one-way hinges: as IK limits and locks on
     the pose bones, read back by the add-on as the solver's joint limits, and the sample walk
     stays inside them (the truth is a pose its own rig allows)."""
     bpy, rig = walking
@@ -182,8 +182,8 @@ def test_joints_have_a_riggers_limits_that_the_solver_reads_and_the_walk_keeps(w
     np.testing.assert_allclose(skeleton.limits[1], upper[order], atol=1e-6)
     walk = _installed("walk").walk_cycle(72, 24.0)
     rotation_vectors = importlib.import_module(f"{MODULE}.solver.geometry").vector_from_rotation(walk.rotations)
-    # The walk's forearms lean out of the elbow's hinge by up to 1.3 degrees (its swing is planned
-    # in armature space): inside the solver's soft limits (sigma about 1.1 degrees).
+    # The walk's forearms leave the elbow's hinge by up to 1.3 degrees (its swing is planned in
+    # armature space): inside the solver's soft limits (sigma about 1.1 degrees).
     slack = np.radians(1.5)
     assert np.all(rotation_vectors >= lower - slack) and np.all(rotation_vectors <= upper + slack)
 

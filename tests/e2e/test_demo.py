@@ -30,7 +30,7 @@ def test_demo_fits_the_video(demo):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
-                   "(about 70-90 mm mean joint error, IoU 0.90-0.92 on 24 frames)")
+                   "(about 65-90 mm mean joint error, IoU 0.90-0.92 on 24 frames)")
 def test_demo_meets_the_issue_accuracy_target(demo):
     _, summary = demo
     assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
