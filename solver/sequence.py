@@ -228,29 +228,35 @@ class _Acceleration:
             g[p : p + F - 2, 3 * n :] += self.loc_precision * coeff[p] * la.reshape(F - 2, -1)
 
 
-def _smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, tolerance):
+def _smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, tolerance, anchor=None):
     """Gauss-Newton / Levenberg-Marquardt over consecutive frames jointly: every frame's objective
-    (image rows, rest pull, limits) plus the acceleration prior. Returns the smoothed poses."""
+    (image rows, rest pull, limits) plus the acceleration prior. anchor: the pose of the frame just
+    before the run, held fixed (a solve continued from a solved or flipped frame), so the run joins
+    it smoothly. Returns the smoothed poses."""
     P = skeleton.parameter_count
     F = len(poses)
-    R = np.stack([p.rotations for p in poses])
-    loc = np.stack([p.locations for p in poses])
+    fixed = 0 if anchor is None else 1
+    R = np.stack(([anchor.rotations] if fixed else []) + [p.rotations for p in poses])
+    loc = np.stack(([anchor.locations] if fixed else []) + [p.locations for p in poses])
 
     def total(R, loc):
-        frames = sum(float(pr.objective(SkeletonPose(R[k], loc[k]), focals[k])) for k, pr in enumerate(problems))
+        frames = sum(float(pr.objective(SkeletonPose(R[fixed + k], loc[fixed + k]), focals[k])) for k, pr in enumerate(problems))
         return frames + acceleration.cost(R, loc)
 
     cost = total(R, loc)
     lam = lsq.LAMBDA_INITIAL
     for _ in range(max_iterations):
-        D = np.zeros((F, P, P))
-        g = np.zeros((F, P))
+        D = np.zeros((fixed + F, P, P))
+        g = np.zeros((fixed + F, P))
         for k, pr in enumerate(problems):
-            A, gk = pr.normal_equations(SkeletonPose(R[k], loc[k]), focals[k])
-            D[k], g[k] = A[:P, :P], gk[:P]
-        U1 = np.zeros((F - 1, P, P))
-        U2 = np.zeros((F - 2, P, P))
+            A, gk = pr.normal_equations(SkeletonPose(R[fixed + k], loc[fixed + k]), focals[k])
+            D[fixed + k], g[fixed + k] = A[:P, :P], gk[:P]
+        U1 = np.zeros((fixed + F - 1, P, P))
+        U2 = np.zeros((fixed + F - 2, P, P))
         acceleration.add(D, U1, U2, g, R, loc)
+        # The anchor does not move: its rows and columns leave the system (its acceleration terms
+        # stay in the other frames' blocks and gradients).
+        D, U1, U2, g = D[fixed:], U1[fixed:], U2[fixed:], g[fixed:]
         diag = np.diagonal(D, axis1=1, axis2=2)
         floor = 1e-9 * diag.max()
         while True:
@@ -258,21 +264,22 @@ def _smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations,
             damped[:, np.arange(P), np.arange(P)] += lam * np.maximum(diag, floor)
             h = _banded_solve(damped, U1, U2, -g)
             n = len(skeleton)
-            R_new = R @ rotation_from_vector(h[:, : 3 * n].reshape(F, n, 3))
+            R_new = R.copy()
+            R_new[fixed:] = R[fixed:] @ rotation_from_vector(h[:, : 3 * n].reshape(F, n, 3))
             loc_new = loc.copy()
-            loc_new[:, skeleton.roots] += h[:, 3 * n :].reshape(F, -1, 3)
+            loc_new[fixed:, skeleton.roots] += h[:, 3 * n :].reshape(F, -1, 3)
             new_cost = total(R_new, loc_new)
             if new_cost <= cost:
                 break
             lam *= lsq.LAMBDA_UP
             if lam > lsq.LAMBDA_MAX:
-                return [SkeletonPose(R[k], loc[k]) for k in range(F)]
+                return [SkeletonPose(R[fixed + k], loc[fixed + k]) for k in range(F)]
         done = cost - new_cost <= tolerance * F
         R, loc, cost = R_new, loc_new, new_cost
         lam = max(lam * lsq.LAMBDA_DOWN, 1e-12)
         if done:
             break
-    return [SkeletonPose(R[k], loc[k]) for k in range(F)]
+    return [SkeletonPose(R[fixed + k], loc[fixed + k]) for k in range(F)]
 
 
 @single_threaded
@@ -369,7 +376,7 @@ def solve_sequence(
     # A stopped solve is wanted back at once: its frames come unsmoothed.
     if smooth and results and not stopped:
         results = _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
-                            _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m))
+                            _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m), start[0] if start else None)
     return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections)
 
 
@@ -442,9 +449,10 @@ def _runs(frames, solved):
     return runs
 
 
-def _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings, acceleration):
+def _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings, acceleration, anchor=None):
     """The smoothing pass over each run of three or more consecutive solved frames; FrameResults
-    rebuilt at the smoothed poses."""
+    rebuilt at the smoothed poses. anchor: (frame, pose) taken as solved before the first frame
+    (``solve_sequence``'s ``initial``): a run starting right after it joins it smoothly."""
     view = _view(camera, camera_from_armature, False)
     results = list(results)
     for run in _runs(frames, np.array([r.solved for r in results])):
@@ -453,8 +461,9 @@ def _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, resu
         subsets = [fs.select(by_frame[int(frames[i])]) for i in run]
         problems = [frame_problem(skeleton, view, sub, mode, settings, results[i].pose) for sub, i in zip(subsets, run)]
         focals = [results[i].camera.focal_px for i in run]
+        held = anchor[1] if anchor is not None and int(frames[run[0]]) == anchor[0] + 1 else None
         poses = _smooth_run(skeleton, problems, [results[i].pose for i in run], focals, acceleration,
-                            _SMOOTH_ITERATIONS, settings.cost_tolerance)
+                            _SMOOTH_ITERATIONS, settings.cost_tolerance, held)
         for sub, i, pr, pose, f in zip(subsets, run, problems, poses, focals):
             results[i] = report_frame(skeleton, view, sub, int(frames[i]), pr, pose, f, results[i].iterations,
                                       results[i].bone_method, settings, results[i].bone_status == "ambiguous")

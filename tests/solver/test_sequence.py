@@ -201,3 +201,20 @@ def test_a_run_of_lost_frames_is_searched_once(monkeypatch):
     result = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
     assert all(result.rms_px[k] > 2.0 for k in (8, 9, 10)), result.rms_px
     assert searches == [8] and result.corrections == []
+
+
+def test_smoothing_joins_the_frame_it_continues_from():
+    """A solve continued from a solved (or flipped) frame, ``initial``: the smoothed run holds that
+    frame fixed in its acceleration terms, so the join is no rougher than the rest of the run
+    (it was about 1.5x the run's mean acceleration when the run was smoothed on its own)."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 20)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 2.0)
+    result = solve_sequence(sk, camera, cfa, fs, np.arange(1, 20), initial=motion[0], smooth=True)
+    rotations = np.concatenate([motion[0].rotations[None], np.stack([r.pose.rotations for r in result.results])])
+    h, t = sk.joints(SkeletonPose(rotations, np.concatenate([motion[0].locations[None], result.locations])))
+    joints = np.concatenate([h, t], axis=1)
+    acceleration = np.linalg.norm(joints[2:] - 2 * joints[1:-1] + joints[:-2], axis=-1).mean(axis=1)
+    print(f"acceleration at the join {1000 * acceleration[0]:.1f} mm/frame^2, in the run {1000 * acceleration[1:].mean():.1f}")
+    assert acceleration[0] <= acceleration[1:].mean()
