@@ -244,10 +244,11 @@ def run_demo(output_dir, frames=72, engine="workbench"):
             raise UserError("Tracking the demo's feature lines did not finish")
         track_s = time.perf_counter() - tracked_started
         tracking_error_px, doubted = _tracking_errors(actor, exact)
+        trusted_p95 = float(np.percentile(tracking_error_px[~doubted], 95)) if (~doubted).any() else None
         _log(f"3/6 feature lines: drawn on frames {key_frames}, tracked in between in {track_s:.1f} s "
              f"({len(actor.vas.features)} lines; tracked endpoints off the truth by {np.median(tracking_error_px):.2f} px "
              f"median, {np.percentile(tracking_error_px, 95):.2f} px p95; {100 * doubted.mean():.0f} % doubted and listed for "
-             f"redrawing" + (f", the others {np.percentile(tracking_error_px[~doubted], 95):.2f} px p95)" if (~doubted).any() else ")"))
+             f"redrawing" + (")" if trusted_p95 is None else f", the others {trusted_p95:.2f} px p95)"))
 
         solve_started = time.perf_counter()
         if bpy.ops.vas.solve(frame_start=1, frame_end=frames, mode='ARTICULATED') != {'FINISHED'}:
@@ -289,7 +290,7 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         "tracking_p95_px": float(np.percentile(tracking_error_px, 95)) if tracking_error_px.size else None,
         # The lines the panel lists for redrawing, and how good the others are.
         "tracking_doubted_share": float(doubted.mean()) if doubted.size else None,
-        "tracking_p95_trusted_px": float(np.percentile(tracking_error_px[~doubted], 95)) if (~doubted).any() else None,
+        "tracking_p95_trusted_px": trusted_p95,
         "engine": used_engine,
         "track_s": round(track_s, 3),
         "solve_s": round(solve_s, 3),

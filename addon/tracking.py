@@ -213,10 +213,10 @@ def _sample(image, xy_px):
     """Bilinear samples of a float32 image at (..., 2) points in our pixel convention."""
     flat = (xy_px.reshape(-1, 2) - _CV_OFFSET).astype(np.float32)
     n = len(flat)
-    if n > _REMAP_ROW:
-        rows = -(-n // _REMAP_ROW)
-        flat = np.concatenate([flat, np.zeros((rows * _REMAP_ROW - n, 2), np.float32)])
-    grid = flat.reshape(-1, min(max(n, 1), _REMAP_ROW), 2) if n else np.zeros((1, 1, 2), np.float32)
+    width = min(max(n, 1), _REMAP_ROW)
+    grid = np.zeros((-(-max(n, 1) // width) * width, 2), np.float32)  # padded to whole rows
+    grid[:n] = flat
+    grid = grid.reshape(-1, width, 2)
     values = cv2.remap(image, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return values.reshape(-1)[:n].reshape(xy_px.shape[:-1])
 

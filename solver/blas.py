@@ -58,22 +58,18 @@ def _find():
     return None
 
 
-_LIBRARY = None
-_FOUND = False
 _LOCK = threading.Lock()
 _DEPTH = 0
 _SAVED = None
 
 
+@functools.cache
 def _library():
-    global _LIBRARY, _FOUND
-    if not _FOUND:
-        try:
-            _LIBRARY = _find()
-        except Exception:  # a strange install must not stop the solver: leave BLAS as it is
-            _LIBRARY = None
-        _FOUND = True
-    return _LIBRARY
+    """``_find``'s answer, looked up once."""
+    try:
+        return _find()
+    except Exception:  # a strange install must not stop the solver: leave BLAS as it is
+        return None
 
 
 def blas_threads() -> int | None:
