@@ -427,21 +427,29 @@ def inverse_right_jacobian(phi):
 
 
 class _LastArgument:
-    """``function`` remembered for the last argument it was called with, matched by identity.
+    """``function`` remembered for the last two arguments it was called with, matched by identity.
 
     The LM loop evaluates a pose's objective and then linearises at that same pose object, so
-    each piece of work the two share is done once. Poses are never changed in place.
+    each piece of work the two share is done once. Two entries, because between the solve and
+    its report the depth flips evaluate a batch of mirror poses, which would otherwise push the
+    solved pose out. Poses are never changed in place (and the entries hold them, so an identity
+    is never reused while remembered).
     """
 
     def __init__(self, function):
         self.function = function
         self.argument = self.value = None
+        self.previous = (None, None)
 
     def __call__(self, argument):
-        if argument is not self.argument:
-            self.value = self.function(argument)
-            self.argument = argument
-        return self.value
+        if argument is self.argument:
+            return self.value
+        previous, value = self.previous
+        if argument is not previous:
+            value = self.function(argument)
+        self.previous = (self.argument, self.value)
+        self.argument, self.value = argument, value
+        return value
 
 
 class _Priors:
@@ -473,25 +481,35 @@ class _Priors:
         self.limit_precision = settings.limit_sigma_rad**-2
         self.focal_target = camera.focal_px
         self.focal_precision = settings.focal_sigma_px**-2 if view.solve_focal else 0.0
-        # One entry each, keyed by the identity of the (immutable) pose or rotations asked last.
+        # Keyed by the identity of the (immutable) pose or rotations asked last.
+        self._rotation_vectors = _LastArgument(self._rotation_vectors_of)
         self._rotation_terms = _LastArgument(self._rotation_terms_of)
         self._temporal_residual = _LastArgument(self._temporal_residual_of)
 
+    def _rotation_vectors_of(self, R):
+        """The local rotation vectors (..., N, 3) and, with a target, those of each bone's turn
+        from it (else None): one ``vector_from_rotation`` over both, the same numbers as two."""
+        if self.target is None:
+            return vector_from_rotation(R), None
+        rv, rt = vector_from_rotation(np.stack([R, np.swapaxes(self.target.rotations, -1, -2) @ R]))
+        return rv, rt
+
     def _rotation_terms_of(self, R):
         """Rest pull and limits, both functions of the local rotation vectors rv (..., N, 3):
-        returns rv, the precision of each term (..., N, 3) and its residual."""
-        rv = vector_from_rotation(R)
-        terms = [(np.broadcast_to(self.rest_precision, rv.shape), rv)]
+        returns rv, the precision of each term ((N, 3), or (..., N, 3) for the limits: they
+        broadcast against rv) and its residual."""
+        rv, _ = self._rotation_vectors(R)
+        terms = [(self.rest_precision, rv)]
         if self.limits is not None:
             lower, upper = self.limits
-            excess = rv - np.clip(rv, lower, upper)
+            excess = rv - np.minimum(np.maximum(rv, lower), upper)
             terms.append((np.where(excess != 0.0, self.limit_precision, 0.0), excess))
         return rv, terms
 
     def _temporal_residual_of(self, pose: SkeletonPose):
         """(..., P) current minus target, rotations in the tangent at the target, then locations;
         and the rotation vectors (..., N, 3)."""
-        rt = vector_from_rotation(np.swapaxes(self.target.rotations, -1, -2) @ pose.rotations)
+        _, rt = self._rotation_vectors(pose.rotations)
         roots = self.skeleton.roots
         rl = pose.locations[..., roots, :] - self.target.locations[roots]
         lead = rt.shape[:-2]
@@ -514,21 +532,27 @@ class _Priors:
         diag = np.arange(n)
         blocks = A[: 3 * n, : 3 * n].reshape(n, 3, n, 3)
         gb = g[: 3 * n].reshape(n, 3)
+        with_target = self.target is not None
+        if with_target:
+            r, rt = self._temporal_residual(pose)
         if rest:
             rv, terms = self._rotation_terms(pose.rotations)
-            # Both terms have the Jacobian d rv / d step = Jr^-1(rv): one product for the pair.
-            Jp = inverse_right_jacobian(rv)
+            # Both terms have the Jacobian d rv / d step = Jr^-1(rv): one product for the pair; the
+            # temporal rows' Jr^-1(rt) comes from the same call (the same numbers as two).
+            if with_target:
+                Jp, Jr = inverse_right_jacobian(np.stack([rv, rt]))
+            else:
+                Jp = inverse_right_jacobian(rv)
             precision = sum(p for p, _ in terms)
             weighted = sum(p * r for p, r in terms)
             JpT = np.swapaxes(Jp, -1, -2)
             blocks[diag, :, diag, :] += (JpT * precision[:, None, :]) @ Jp
             gb += np.einsum("nij,nj->ni", JpT, weighted)
-        if self.target is not None:
-            r, rt = self._temporal_residual(pose)
+        if with_target:
             P = len(r)
             # d r / d step: J = blockdiag(Jr^-1(rt) per bone, I on the locations). L is symmetric,
             # so J^T L J = J^T (J^T L)^T: twice J^T applied to the rows of a matrix.
-            JrT = np.swapaxes(inverse_right_jacobian(rt), -1, -2)
+            JrT = np.swapaxes(Jr if rest else inverse_right_jacobian(rt), -1, -2)
             JtL = _block_rows_product(JrT, self.information)
             A[:P, :P] += _block_rows_product(JrT, JtL.T)
             g[:P] += JtL @ r
@@ -628,6 +652,8 @@ class _ImageRows:
     def __init__(self, skeleton: Skeleton, view: _View, features: FeatureSet, sigma_px: float):
         self.skeleton = skeleton
         self.view = view
+        self.features = features
+        self.sigma_px = sigma_px
         M = len(features)
         line = features.is_line
         # Each line carries two model points, each point one.
@@ -652,6 +678,7 @@ class _ImageRows:
         self.n_rows = len(owner)
         self.feature_weight = features.weight
         self._camera_points = _LastArgument(self._camera_points_of)
+        self._jacobian_layout = None  # on the first linearise: many rows are only ever evaluated
 
     def _camera_points_of(self, pose):
         return _chain_points(self.skeleton, pose, self.point_bone, self.point_local, self.view.R, self.view.t)
@@ -677,7 +704,9 @@ class _ImageRows:
     def linearise(self, pose: SkeletonPose, focal):
         """Residuals (rows,) and Jacobian (rows, parameters) at one pose."""
         Wc, Hc, X = self._camera_points(pose)
-        Jx = self.skeleton.point_jacobian(Wc, Hc, self.point_bone, X, frame=self.view.R)
+        if self._jacobian_layout is None:
+            self._jacobian_layout = self.skeleton.jacobian_layout(self.point_bone, self.view.R)
+        Jx = self.skeleton.point_jacobian(Wc, Hc, self.point_bone, X, layout=self._jacobian_layout)
         uv, duv, xy = project_points(focal, self.view.camera.principal, X, jacobian=True)
         Juv = duv @ Jx
         if self.view.solve_focal:
@@ -772,7 +801,7 @@ class _Problem:
         valid = True
         for rows in self.rows:
             r, ok = rows.residuals(pose, focal)
-            rho = lsq.robust_cost(r, kind, scale) if rows.robust else 0.5 * r * r
+            rho = lsq.robust_cost(r, kind, scale) if rows.robust and kind is not None else 0.5 * r * r
             total = total + np.sum(rows.weights * rho, axis=-1)
             valid = valid & ok
         return np.where(valid, total, np.inf)
@@ -784,7 +813,8 @@ class _Problem:
         g = np.zeros(P)
         for rows in self.rows:
             r, J = rows.linearise(pose, focal)
-            w = rows.weights * lsq.robust_weights(r, kind, scale) if rows.robust else rows.weights
+            # Without a robust kind every IRLS weight is 1: the product would be the weights.
+            w = rows.weights * lsq.robust_weights(r, kind, scale) if rows.robust and kind is not None else rows.weights
             Ar, gr = lsq.normal_equations(J, r, w)
             A += Ar
             g += gr
@@ -1097,6 +1127,15 @@ def _mirrors(skeleton, view, problem, pose, focal, candidates, settings):
     return poses, np.degrees(angles[np.arange(len(candidates)), candidates]), problem.objective(poses, focal)
 
 
+def _problem_image_rows(skeleton, view, fs, problem, settings):
+    """The image rows of all of ``fs`` as ``problem`` holds them (their points at the solved pose
+    are then computed already), else new ones (the per-bone mode's problem has only some)."""
+    for rows in problem.rows:
+        if isinstance(rows, _ImageRows) and rows.features is fs and rows.sigma_px == settings.feature_sigma_px:
+            return rows
+    return _ImageRows(skeleton, view, fs, settings.feature_sigma_px)
+
+
 def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, method, settings, ambiguous=None, mirrors=None) -> FrameResult:
     """The FrameResult of ``pose`` on ``problem``: residuals, statuses and depth-flip alternatives.
 
@@ -1109,7 +1148,7 @@ def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, me
         mirrors = (candidates, _mirrors(skeleton, view, problem, pose, focal, candidates, settings))
     candidates, (alt_poses, angles, alt_objective) = mirrors
     camera = view.camera.with_focal(focal) if view.solve_focal else view.camera
-    rows = _ImageRows(skeleton, view, fs, settings.feature_sigma_px)
+    rows = _problem_image_rows(skeleton, view, fs, problem, settings)
     r, _ = rows.residuals(pose, focal)
     res = rows.feature_rms(r)
     endpoints = rows.feature_endpoints

@@ -73,6 +73,8 @@ def mirror_poses(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: P
     Tc = Hc + Wc[:, :, 1] * L[:, None]
     rays = Tc / np.linalg.norm(Tc, axis=-1, keepdims=True)
     branch = branch_signs(Hc, Tc)
+    # Per bone: the sign of its own branch, then of the other.
+    signs = np.stack([branch, -branch])
     # A flip changes where a bone points (its swing), not its twist about itself.
     twists = np.swapaxes(rotation_from_y(pose.rotations[:, :, 1]), -1, -2) @ pose.rotations
     offsets = skeleton.offset_translations + np.einsum("nij,nj->ni", skeleton.offset_rotations, pose.locations)
@@ -101,7 +103,7 @@ def mirror_poses(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: P
         along = np.sum(head * ray, axis=-1)
         root = np.sqrt(np.maximum(along**2 - np.sum(head * head, axis=-1) + L[bb] ** 2, 0.0))
         # Both seats at once: axis 0 is (this branch, the other).
-        sign = np.stack([branch[bb], -branch[bb]])
+        sign = signs[:, bb]
         direction = (along + sign * root)[..., None] * ray - head
         direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
         seats = rotation_from_y(np.einsum("kji,skj->ski", parent_frame, direction)) @ twists[bb]

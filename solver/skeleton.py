@@ -71,7 +71,8 @@ def rotation_from_y(v: np.ndarray) -> np.ndarray:
     B[..., 0, 2] = xz
     B[..., 1, 2] = -z
     B[..., 2, 2] = 1.0 - z * z / theta
-    B[~regular] = np.diag([-1.0, -1.0, 1.0])
+    if not regular.all():
+        B[~regular] = np.diag([-1.0, -1.0, 1.0])
     return B
 
 
@@ -302,30 +303,43 @@ class Skeleton:
         """Armature-space positions of bone-local rest points: (K,) bone indices, (K, 3) -> (K, 3)."""
         return H[..., bones, :] + np.einsum("...kij,kj->...ki", W[..., bones, :, :], local_points)
 
-    def point_jacobian(self, W, H, bones, points, frame=None):
+    def point_jacobian(self, W, H, bones, points, frame=None, layout=None):
         """d points / d parameters through the chain.
 
         W, H: bone frames (N, 3, 3), (N, 3) from ``forward``, optionally rotated into another frame
         (the Jacobian is equivariant, so the articulated fit works in camera coordinates); frame:
         (3, 3) the rotation taking armature space into that frame, None for the identity; bones:
-        (K,) the bone carrying each point; points: (K, 3) in the same frame as W and H.
+        (K,) the bone carrying each point; points: (K, 3) in the same frame as W and H; layout:
+        ``jacobian_layout(bones, frame)``, for callers that linearise the same points often.
         Returns (K, 3, parameter_count).
         """
-        n = len(self)
-        moves = self.ancestors[bones]
+        kk, aa, where, J = self.jacobian_layout(bones, frame) if layout is None else layout
+        J = J.copy()
         # omega x (X - head_a) with omega = W_a delta_a, for every (point, ancestor) pair; the
         # other pairs are zero.
+        J.ravel()[where] = -skew(points[kk] - H[aa]) @ W[aa]
+        return J
+
+    def jacobian_layout(self, bones, frame=None):
+        """What ``point_jacobian`` of the points on ``bones`` (K,) shares over poses: the (point,
+        ancestor) pairs (kk, aa), the flat positions (E, 3, 3) of their blocks in the Jacobian, and
+        the Jacobian (K, 3, parameter_count) with only the root locations' columns filled (those
+        are the same for every pose, given the frame)."""
+        n = len(self)
+        P = self.parameter_count
+        moves = self.ancestors[bones]
         K = len(bones)
-        J = np.zeros((K, 3, self.parameter_count))
         kk, aa = np.nonzero(moves)
-        J[:, :, : 3 * n].reshape(K, 3, n, 3)[kk, :, aa, :] = -skew(points[kk] - H[aa]) @ W[aa]
+        i = np.arange(3)
+        where = (3 * P * kk + 3 * aa)[:, None, None] + P * i[None, :, None] + i[None, None, :]
+        J = np.zeros((K, 3, P))
         # A root's location is in its rest frame and moves the root's whole tree rigidly.
         loc_frame = self.offset_rotations[self.roots]
         if frame is not None:
             loc_frame = frame @ loc_frame
         J_loc = np.einsum("rij,kr->kirj", loc_frame, moves[:, self.roots].astype(float))
         J[:, :, 3 * n :] = J_loc.reshape(K, 3, 3 * len(self.roots))
-        return J
+        return kk, aa, where, J
 
     def apply_step(self, pose: SkeletonPose, step: np.ndarray) -> SkeletonPose:
         """The pose after a correction ``step`` (parameter_count,) laid out as ``point_jacobian``."""
