@@ -11,10 +11,11 @@ How a line is tracked: it is sampled at ``points_per_line`` points; every point 
 moved from frame to frame by one ``calcOpticalFlowPyrLK`` call, checked by tracking it back
 (forward-backward error) and by its appearance (its patch, in the line's own frame, against the
 same patch on the drawn frame: a point that slid onto a limb passing in front no longer looks the
-same), and a line is fitted robustly to the points that survive, keeping each point's fraction
-along the line (which an affine motion of the limb preserves). Lines that share a joint (a bone's
-tail and its child's head) can be tied together: a line dragged off the joint is put back on the
-estimate its partners agree on. Each drawn line starts a forward track and a backward track; a
+same), and a line is fitted robustly to the points that survive (starting from the line through
+the pair of points the others agree with best), keeping each point's fraction along the line
+(which an affine motion of the limb preserves). Lines that share a joint (a bone's tail and its
+child's head) can be tied together: a line dragged off the joint is put back on the estimate its
+partners agree on. Each drawn line starts a forward track and a backward track; a
 track that reaches the line's next drawn frame far from the drawn line loses confidence over the
 whole stretch it covered. Between two drawn lines the two tracks are blended, weighted by how near
 each one's start is and by its confidence (and shared joints are set to what their lines' tracks
@@ -43,7 +44,10 @@ class TrackSettings:
     """Tuning of the line tracker; the defaults suit limbs tens of pixels wide in 360p-1080p video."""
 
     points_per_line: int = 9
-    window_px: int = 15
+    # Lucas-Kanade's window should lie mostly on the limb: one that takes in much background, or
+    # a limb passing behind, follows that instead. On the demo's walker (limbs about 10 px wide,
+    # legs and arms crossing) 11 px rather than 15 px took the p95 endpoint error from 5.1 to 3.7 px.
+    window_px: int = 11
     pyramid_levels: int = 3
     # A point whose forward-backward error exceeds this is not trusted on that frame.
     max_fb_error_px: float = 0.5
@@ -226,14 +230,15 @@ def fit_lines(points_px, params, weights, settings, iterations=3):
 
     points_px: (L, K, 2); params: (K,); weights: (L, K) prior weights (0 = unusable point).
     Model: point_k = (1 - t_k) * start + t_k * end, fitted by iteratively reweighted least squares
-    with Tukey's biweight. Returns endpoints (L, 2, 2) (NaN where too few points), the final
+    with Tukey's biweight, starting from the weights about the least-median line
+    (``_least_median_start``). Returns endpoints (L, 2, 2) (NaN where too few points), the final
     weights (L, K) and the residuals (L, K) in pixels.
     """
     basis = np.stack([1.0 - params, params], axis=1)  # (K, 2)
     # Points with no weight may hold anything (a diverged flow search); keep them out of the sums.
     usable = np.isfinite(points_px).all(axis=2) & (weights > 0)
-    w = np.where(usable, weights, 0.0)
     pts = np.where(usable[..., None], points_px, 0.0)
+    w = np.where(usable, weights, 0.0) * _least_median_start(pts, params, usable, settings)
     endpoints = np.full(points_px.shape[:1] + (2, 2), np.nan)
     residuals = np.full(w.shape, np.inf)
     for _ in range(iterations):
@@ -255,6 +260,36 @@ def fit_lines(points_px, params, weights, settings, iterations=3):
         w = np.where(used & (u < 1.0), weights * (1.0 - u**2) ** 2, 0.0)
         w[~solvable] = 0.0
     return endpoints, w, residuals
+
+
+def _least_median_start(points_px, params, usable, settings):
+    """(L, K) Tukey weights of the points about the line through the pair of points whose line
+    has the least median residual (least median of squares over every pair).
+
+    Reweighting from a plain least-squares fit cannot shed a few points that slid far along the
+    line together (onto a limb sweeping along it, or a foot swinging past): they pull the first
+    fit, and with it the scale, enough to stay in and drag the line. The best pair's line lies on
+    the majority whenever more than half of the points are good. Lines with fewer than two
+    usable points get weight 1 everywhere (the fit then finds them unsolvable anyway).
+    """
+    first, second = np.triu_indices(len(params), k=1)
+    if len(first) == 0:
+        return np.ones(usable.shape)
+    t0, t1 = params[first], params[second]
+    direction = (points_px[:, second] - points_px[:, first]) / (t1 - t0)[None, :, None]  # (L, P, 2)
+    start = points_px[:, first] - t0[None, :, None] * direction
+    model = start[:, :, None, :] + params[None, None, :, None] * direction[:, :, None, :]  # (L, P, K, 2)
+    residuals = np.linalg.norm(model - points_px[:, None], axis=3)
+    lines, pairs = residuals.shape[:2]
+    in_sums = np.repeat(usable[:, None], pairs, axis=1).reshape(lines * pairs, -1)
+    median = _masked_median(residuals.reshape(lines * pairs, -1), in_sums).reshape(lines, pairs)
+    median = np.where(usable[:, first] & usable[:, second], median, np.inf)
+    best = median.argmin(axis=1)
+    rows = np.arange(lines)
+    found = np.isfinite(median[rows, best])
+    scale = np.maximum(np.where(found, median[rows, best], 0.0) * 1.4826, settings.min_scale_px)
+    u = residuals[rows, best] / (settings.tukey_c * scale[:, None])
+    return np.where(found[:, None], np.where(u < 1.0, (1.0 - u**2) ** 2, 0.0), 1.0)
 
 
 def _patch_rms(patches, reference, noise=5.0):

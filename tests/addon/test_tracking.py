@@ -259,8 +259,9 @@ def test_a_shared_joint_keeps_a_dragged_line_on_its_partner(tmp_path):
     assert joined.tracked_mask()[1:].all()
     assert (joint_error[:, 1, 0] < 1.0).all(), joint_error[:, 1, 0]
     assert (joint_error[:, 0] < 1.0).all(), "the line in view stays where it is"
-    # Its far end, still under the bar, is not vouched for by the joint: the line stays doubted.
-    far_off = joint_error[:, 1, 1] > 6.0
+    # Its far end, still under the bar, is not vouched for by the joint: wherever it is off (a few
+    # pixels since the line fit sheds the points the bar drags), the line stays doubted.
+    far_off = joint_error[:, 1, 1] > 1.0
     assert far_off.any() and (joined.confidence[far_off, 1] < 0.3).all(), joined.confidence[:, 1]
     np.testing.assert_array_equal(joined.endpoints_px[0], lines)
     with pytest.raises(ValueError, match="joint"):

@@ -23,10 +23,10 @@ def test_demo_fits_the_video(demo):
     assert summary["reprojection_rms_px"] <= 3.0, summary
     assert summary["silhouette_iou"] >= 0.8, summary
     assert summary["mpjpe_mm"] <= 400.0, summary
-    assert summary["tracking_median_px"] <= 2.0, summary
-    assert summary["tracking_p95_px"] <= 9.0, summary
+    assert summary["tracking_median_px"] <= 1.5, summary
+    assert summary["tracking_p95_px"] <= 5.5, summary
     # The confidence is what the panel lists lines by: the bad tracks must be among the doubted.
-    assert summary["tracking_p95_trusted_px"] <= 3.0 and summary["tracking_doubted_share"] <= 0.35, summary
+    assert summary["tracking_p95_trusted_px"] <= 2.5 and summary["tracking_doubted_share"] <= 0.3, summary
 
 
 @pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
@@ -36,11 +36,9 @@ def test_demo_meets_the_issue_accuracy_target(demo):
     assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
 
 
-@pytest.mark.xfail(strict=True, reason="issue 7 target not reached on the rendered walker: a foot swinging past "
-                   "the standing one and limbs passing in front drag some lines (p95 6.4-6.5 px)")
 def test_tracking_on_the_rendered_walker_meets_the_issue_target(demo):
     _, summary = demo
-    assert summary["tracking_p95_px"] <= 6.0, summary
+    assert summary["tracking_median_px"] <= 2.0 and summary["tracking_p95_px"] <= 6.0, summary
 
 
 def test_demo_writes_every_output(demo):
