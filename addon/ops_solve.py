@@ -21,8 +21,6 @@ from .properties import active_armature
 MODES = {'ARTICULATED': "articulated", 'PER_BONE': "per_bone"}
 # Ranges at least this long solve in the background with a progress bar when run interactively.
 MODAL_MIN_FRAMES = 8
-_BASE_ROTATION_SIGMA_RAD = 0.15
-_BASE_LOCATION_SIGMA_M = 0.05
 _KEYED_BONE_STATUSES = ("solved", "ambiguous")
 # Bones named with one of these (any case) stand on the floor when Floor Bones is empty.
 _GROUND_WORDS = ("foot", "toe", "ankle")
@@ -87,9 +85,10 @@ def solve_settings(armature, skel, scale):
     settings = armature.vas
     strength = settings.prior_strength
     robust = None if settings.robust_loss == 'NONE' else (settings.robust_loss.lower(), settings.robust_scale_px)
+    base = SolveSettings()  # Prior Strength 1 is the solver's own default stabilisation
     return SolveSettings(
-        rotation_sigma_rad=_BASE_ROTATION_SIGMA_RAD / strength if strength > 0 else np.inf,
-        location_sigma_m=_BASE_LOCATION_SIGMA_M / strength if strength > 0 else np.inf,
+        rotation_sigma_rad=base.rotation_sigma_rad / strength if strength > 0 else np.inf,
+        location_sigma_m=base.location_sigma_m / strength if strength > 0 else np.inf,
         robust=robust,
         ground=ground_contact(armature, skel, scale) if settings.use_ground else None,
     )

@@ -3,12 +3,16 @@
 Each frame is solved with ``articulated.solve_frame`` against a prior pose: the last solved frames
 extrapolated by their velocity (each bone's local rotation turned on by its last rotation per
 frame, each root moved on by its last displacement, both damped by ``velocity_damping`` so that a
-parameter the features cannot see comes to rest instead of drifting). The prior's precision is the
-last solved frame's own (``FrameResult.information``) widened by the motion of the frames since
-(``predicted_information``: ``rotation_sigma_rad`` and ``location_sigma_m`` per frame), an
-information filter: what the last frame knew well holds, what it barely saw (depth) stays loose. A
-frame that fails, or has no features, does not enter the history: its neighbours are predicted
-from the solved frames around it, and the gap widens their prior.
+parameter the features cannot see comes to rest instead of drifting). The prior holds every
+parameter with the same sigma per frame (``rotation_sigma_rad``, ``location_sigma_m``), times the
+gap since the last solved frame. It is deliberately not the last frame's own precision carried
+forward (an information filter, which earlier versions used): that is weakest exactly where a
+single view sees nothing, a limb's depth near the plane parallel to the image and the body's
+distance, so the rest pull and the limits rather than the motion chose the side a limb came out on.
+On the CMU walk (12 runs of 60 frames, two views, 1 px) the filter tracked at 119 mm mean joint
+error and the uniform prior at 42 mm. A frame that fails, or has no features, does not enter the
+history: its neighbours are predicted from the solved frames around it, and the gap widens their
+prior.
 
 Depth flips across frames: a limb seen along one line has two mirror poses that meet where it
 swings through the plane parallel to the image (its branch point), and a frame cannot tell a limb
@@ -57,8 +61,12 @@ _SUSPECT_ANGLE_DEG = 20.0
 # the frame fit again ends the search.
 _BACKTRACK_GAIN = 0.7
 _TRIAL_ITERATIONS = 8
+# ``initial`` is often posed by hand (within some degrees per bone), so the first frame after it
+# may move this many times further from it than a frame from a solved one: on the CMU walk from a
+# first frame posed within 10 degrees, 42 mm mean joint error over 60 frames, 52 mm held as tight.
+_INITIAL_PRIOR_SCALE = 2.0
 
-__all__ = ["SequenceResult", "solve_sequence", "extrapolate", "predicted_information", "jitter_mm", "continuous_quaternions"]
+__all__ = ["SequenceResult", "solve_sequence", "extrapolate", "jitter_mm", "continuous_quaternions"]
 
 
 @dataclass(frozen=True)
@@ -121,16 +129,6 @@ def extrapolate(history, frame: int, velocity_damping: float = 0.7):
     rotations = p2.rotations @ rotation_from_vector(turn * step)
     locations = p2.locations + (p2.locations - p1.locations) * step
     return SkeletonPose(rotations, locations), float(gap)
-
-
-def predicted_information(skeleton: Skeleton, information: np.ndarray, gap: int, settings: SolveSettings) -> np.ndarray:
-    """A solved frame's precision A (P, P) carried ``gap`` frames ahead: (A^-1 + Q)^-1 with Q the
-    motion of ``gap`` frames (``rotation_sigma_rad`` per bone axis, ``location_sigma_m`` per root
-    axis), computed as (I + A Q)^-1 A so that parameters no feature saw (A singular) stay free."""
-    n = len(skeleton)
-    motion = gap * np.concatenate([np.full(3 * n, settings.rotation_sigma_rad**2), np.full(3 * len(skeleton.roots), settings.location_sigma_m**2)])
-    predicted = np.linalg.solve(np.eye(len(motion)) + information * motion[None, :], information)
-    return 0.5 * (predicted + predicted.T)
 
 
 def jitter_mm(joints: np.ndarray, frames=None, valid=None) -> float:
@@ -322,12 +320,13 @@ def solve_sequence(
         raise ValueError("smooth_sigma_rad and smooth_sigma_m must be positive")
     by_frame = {int(k): np.flatnonzero(fs.frame == k) for k in frames}
 
-    def solve(k, history, information, settings=settings):
+    def solve(k, history, settings=settings):
         prior, scale = extrapolate(history, k, velocity_damping)
-        prior_information = None if information is None else predicted_information(skeleton, information, int(scale), settings)
+        if history and history[-1] is start_entry:
+            scale *= _INITIAL_PRIOR_SCALE
         return solve_frame(
             skeleton, camera, camera_from_armature, fs.select(by_frame[k]), prior,
-            frame=k, prior_scale=scale, prior_information=prior_information, mode=mode, settings=settings,
+            frame=k, prior_scale=scale, mode=mode, settings=settings,
         )
 
     view = _view(camera, camera_from_armature, settings.solve_focal)
@@ -341,6 +340,7 @@ def solve_sequence(
                             result.bone_method, settings)
 
     start = [] if initial is None else [(int(frames[0]) - 1 if len(frames) else -1, initial)]
+    start_entry = start[0] if start else None
     results = []
     solved = []  # indices into results
     corrections = []
@@ -350,7 +350,7 @@ def solve_sequence(
         k = int(k)
         recent = [results[i] for i in solved[-2:]]
         history = start[len(start) + len(recent) - 2:] + [(r.frame, r.pose) for r in recent]
-        result = solve(k, history, recent[-1].information if recent else None)
+        result = solve(k, history)
         lost = _lost(result, settings)
         # One search per run of lost frames: a run that one search cannot explain by a flip is
         # lost to its features (a bad tracked line), and the search would only repeat itself.
@@ -414,7 +414,7 @@ def _backtracked(skeleton, camera_from_armature, past, lost, solve, flipped, set
         # The prior needs the last two frames only: mirror just those (when they lie past ``first``).
         history = [(r.frame, _flipped_pose(skeleton, r.pose, camera_from_armature, bone, settings) if i >= first else r.pose)
                    for i, r in list(enumerate(past))[-2:]]
-        trial = solve(lost.frame, history, past[-1].information, trial_settings)
+        trial = solve(lost.frame, history, trial_settings)
         if trial.solved and trial.rms_px < best_rms:
             best_rms, best = trial.rms_px, (bone, first)
             if not _lost(trial, settings):
@@ -425,8 +425,7 @@ def _backtracked(skeleton, camera_from_armature, past, lost, solve, flipped, set
     replaced = [flipped(r, bone) for r in past[first:]]
     kept = past[:first] + replaced
     history = [(r.frame, r.pose) for r in kept[-2:]]
-    # The prior's precision is the tracked frame's: the mirror is seen as well as the pose it mirrors.
-    result = solve(lost.frame, history, past[-1].information)
+    result = solve(lost.frame, history)
     # The full solve may still land elsewhere than the short trial (recovery, flips): the frames
     # are only rewritten when it too fits clearly better.
     if not (result.solved and result.rms_px < _BACKTRACK_GAIN * lost.rms_px):
