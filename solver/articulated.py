@@ -370,8 +370,9 @@ class FrameResult:
     flip_cost: (N,) how much more the mirror costs (objective units; inf where there is none);
     alternatives: bone name -> SkeletonPose of the mirrored pose, for the ambiguous bones.
     information: (P, P) precision of the solved parameters (image and temporal rows; see
-    ``Skeleton.parameter_count`` for the layout), None when the frame was not solved: the next
-    frame's prior (``sequence``).
+    ``Skeleton.parameter_count`` for the layout), None when the frame was not solved: how well
+    the frame determined each parameter (its inverse is the covariance; ``sequence`` no longer
+    carries it forward as the next frame's prior).
     """
 
     frame: int

@@ -57,10 +57,13 @@ _SMOOTH_ITERATIONS = 4
 _BACKTRACK_FRAMES = 10
 _SUSPECT_ANGLE_DEG = 20.0
 # A suspect's flip is taken when the lost frame then fits this much better (rms ratio). Suspects
-# are tried nearest their branch point first, each with a short solve, and the first that makes
-# the frame fit again ends the search.
+# are tried by how much of the lost frame's misfit they carry (the squared residuals of the
+# features on the bone and below it), each with a short solve; the first that makes the frame fit
+# again ends the search, and so does _MAX_TRIALS without one. On the CMU walk the flip that fitted
+# was the first or second so ordered, where nearest-its-branch-point-first needed 7 to 15 trials.
 _BACKTRACK_GAIN = 0.7
 _TRIAL_ITERATIONS = 8
+_MAX_TRIALS = 4
 # ``initial`` is often posed by hand (within some degrees per bone), so the first frame after it
 # may move this many times further from it than a frame from a solved one: on the CMU walk from a
 # first frame posed within 10 degrees, 42 mm mean joint error over 60 frames, 52 mm held as tight.
@@ -356,7 +359,7 @@ def solve_sequence(
         # lost to its features (a bad tracked line), and the search would only repeat itself.
         if backtrack and lost and not searched and len(solved) >= 2:
             past = solved[-_BACKTRACK_FRAMES:]
-            fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, solve, flipped, settings)
+            fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, fs.select(by_frame[k]).bone, solve, flipped, settings)
             searched = fix is None
             if fix is not None:
                 result, replaced, bone = fix
@@ -392,24 +395,28 @@ def _lost(result: FrameResult, settings: SolveSettings) -> bool:
     return result.solved and result.rms_px > settings.recover_factor * settings.feature_sigma_px
 
 
-def _backtracked(skeleton, camera_from_armature, past, lost, solve, flipped, settings):
+def _backtracked(skeleton, camera_from_armature, past, lost, feature_bones, solve, flipped, settings):
     """A lost frame after a wrong depth branch: a limb that swung through the plane parallel to the
     image (its branch point, where its two mirror poses meet) was carried on the wrong side, and
     frames later its joint limits or its children no longer let the image fit.
 
-    past: the last solved FrameResults before ``lost``. Each bone that came within
-    _SUSPECT_ANGLE_DEG of its branch point there is flipped from that frame on (its mirror pose,
-    which keeps the image of every joint) and the lost frame re-solved from that history; the
-    suspect that fits clearly best (_BACKTRACK_GAIN) is kept. flipped(result, bone): the
-    FrameResult with the bone flipped. Returns (result, the flipped past frames, bone) or None."""
+    past: the last solved FrameResults before ``lost``; feature_bones: (M,) the bone of each of
+    the lost frame's features, in ``lost.residuals_px`` order. Each bone that came within
+    _SUSPECT_ANGLE_DEG of its branch point there, and carries some of the misfit, is flipped from
+    that frame on (its mirror pose, which keeps the image of every joint) and the lost frame
+    re-solved from that history; the suspect that fits clearly best (_BACKTRACK_GAIN) is kept.
+    flipped(result, bone): the FrameResult with the bone flipped. Returns (result, the flipped
+    past frames, bone) or None."""
     angles = np.degrees(np.stack([mirror_angles(skeleton, r.pose, camera_from_armature) for r in past]))
     observed = np.stack([r.bone_status != "prior" for r in past])
     angles = np.where(observed, angles, np.inf)
     trial_settings = dataclasses.replace(settings, recover_factor=np.inf, max_iterations=_TRIAL_ITERATIONS)
     best_rms, best = _BACKTRACK_GAIN * lost.rms_px, None
     nearest = angles.min(axis=0)
-    suspects = [b for b in np.argsort(nearest, kind="stable") if nearest[b] < _SUSPECT_ANGLE_DEG]
-    for bone in suspects:
+    # Misfit a bone carries: a wrong branch shows where the bone's own subtree cannot fit.
+    carried = np.asarray(lost.residuals_px) ** 2 @ skeleton.ancestors[np.asarray(feature_bones)]
+    suspects = [b for b in np.lexsort((nearest, -carried)) if nearest[b] < _SUSPECT_ANGLE_DEG and carried[b] > 0.0]
+    for bone in suspects[:_MAX_TRIALS]:
         first = int(np.argmin(angles[:, bone]))
         # The prior needs the last two frames only: mirror just those (when they lie past ``first``).
         history = [(r.frame, _flipped_pose(skeleton, r.pose, camera_from_armature, bone, settings) if i >= first else r.pose)
