@@ -41,7 +41,7 @@ JOINT_VOTE_MARGIN = 1.25
 
 @dataclasses.dataclass(frozen=True)
 class TrackSettings:
-    """Tuning of the line tracker; the defaults suit limbs tens of pixels wide in 360p-1080p video."""
+    """Tuning of the line tracker; the defaults suit limbs about 10 px wide or more in 360p-1080p video."""
 
     points_per_line: int = 9
     # Lucas-Kanade's window should lie mostly on the limb: one that takes in much background, or

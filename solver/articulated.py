@@ -283,8 +283,9 @@ class SolveSettings:
     rotation_sigma_rad: how far (radians) a bone may depart from the prior pose in one frame;
         ``sequence`` scales it with the gap since the last solved frame. A single view barely sees
         depth, so over a sequence this is what holds each bone on its side of the image plane and
-        the body at its depth: 0.075 rad (about 4 degrees a frame off the predicted motion) tracked
-        the CMU walk at 42 mm mean joint error over 12 runs of 60 frames, 0.15 at 119 mm.
+        the body at its depth: 0.075 rad and 0.025 m (about 4 degrees a frame off the predicted
+        motion) tracked the CMU walk at 42 mm mean joint error over 12 runs of 60 frames, 0.15 rad
+        and 0.05 m at 85 mm (``sequence``).
     location_sigma_m: the same for a root's location (metres).
     rest_sigma_rad: weak pull of every non-root bone towards its rest rotation (what keeps the
         twist about a bone, which no line along the bone can see, from wandering), for skeletons
@@ -461,9 +462,8 @@ class _Priors:
 
     The temporal rows pull towards ``target`` with independent sigmas (``rotation_sigma_rad``,
     ``location_sigma_m`` times ``scale``) or, given ``information`` (P, P) over the skeleton's
-    parameters, with that full precision: the previous frame's precision after the motion of one
-    frame, so the pull is weak exactly where the previous frame was weakly determined (mostly
-    depth) and a bad guess there cannot pin the next frames to it.
+    parameters, with that full precision (a caller's own; ``sequence`` uses the sigmas, see there
+    why).
     """
 
     def __init__(self, skeleton: Skeleton, settings: SolveSettings, target: SkeletonPose | None, scale: float, camera: Camera, view,
@@ -531,7 +531,7 @@ class _Priors:
 
     def add(self, A, g, pose: SkeletonPose, focal, rest: bool = True):
         """Add the stabilisation rows at ``pose`` to the normal equations (in place); ``rest=False``
-        leaves out the rest pull and the limits (what a frame tells the next one)."""
+        leaves out the rest pull and the limits (``_Problem.information``)."""
         n = len(self.skeleton)
         diag = np.arange(n)
         blocks = A[: 3 * n, : 3 * n].reshape(n, 3, n, 3)
@@ -827,7 +827,8 @@ class _Problem:
 
     def information(self, pose, focal) -> np.ndarray:
         """(P, P) precision of the skeleton parameters at ``pose`` from the image rows and the
-        temporal prior (not the rest pull or the limits, which every frame adds itself)."""
+        temporal prior (not the rest pull or the limits, which hold for any frame alone):
+        ``FrameResult.information``."""
         A, _ = self.normal_equations(pose, focal, rest=False)
         P = self.skeleton.parameter_count
         return A[:P, :P]
@@ -1216,8 +1217,9 @@ def solve_frame(
     iteration starts from four headings placed on the features. start: where to start iterating
     (default: the prior), e.g. the frame's last solution while a feature is dragged. prior_scale:
     multiplies the prior's sigmas (frames since the prior was solved). prior_information: (P, P)
-    precision of the prior over the skeleton's parameters instead of those sigmas (``sequence``
-    passes the previous frame's, widened by one frame of motion). mode: "articulated" or
+    precision of the prior over the skeleton's parameters instead of those sigmas (no caller in
+    the package passes one: ``sequence`` explains why it holds every parameter with the sigmas).
+    mode: "articulated" or
     "per_bone". Raises ValueError for invalid input (unknown bones, bad arrays); anything the
     solve finds is the result's status.
     """

@@ -9,17 +9,19 @@ gap since the last solved frame. It is deliberately not the last frame's own pre
 forward (an information filter, which earlier versions used): that is weakest exactly where a
 single view sees nothing, a limb's depth near the plane parallel to the image and the body's
 distance, so the rest pull and the limits rather than the motion chose the side a limb came out on.
-On the CMU walk (12 runs of 60 frames, two views, 1 px) the filter tracked at 119 mm mean joint
-error and the uniform prior at 42 mm. A frame that fails, or has no features, does not enter the
-history: its neighbours are predicted from the solved frames around it, and the gap widens their
-prior.
+On the CMU walk (12 runs of 60 frames, two views, 1 px, the first frame posed by hand) the
+filter tracked at 119 mm mean joint error, the uniform prior at 85 mm with the former sigmas and
+at 42 mm with today's (half those: ``SolveSettings``). A frame that fails, or has no features,
+does not enter the history: its neighbours are predicted from the solved frames around it, and
+the gap widens their prior.
 
 Depth flips across frames: a limb seen along one line has two mirror poses that meet where it
 swings through the plane parallel to the image (its branch point), and a frame cannot tell a limb
 that swings through from one that bounces back. When the wrong one was taken, frames later its
 joint limits or its children may stop the image from fitting: such a lost frame (rms above
-``recover_factor`` sigmas) looks back over the last ``_BACKTRACK_FRAMES`` solved frames, flips each
-bone that came near its branch point there from that frame on, and keeps the flip that lets it fit
+``recover_factor`` sigmas) looks back over the last ``_BACKTRACK_FRAMES`` solved frames, flips a
+bone that came near its branch point there from that frame on (those that carry the most of the
+misfit first, at most ``_MAX_TRIALS``), and keeps the flip that lets it fit
 (``SequenceResult.corrections``). A wrong branch that never conflicts with the image stays: the
 add-on's per-bone flip is for those.
 
@@ -57,17 +59,16 @@ _SMOOTH_ITERATIONS = 4
 _BACKTRACK_FRAMES = 10
 _SUSPECT_ANGLE_DEG = 20.0
 # A suspect's flip is taken when the lost frame then fits this much better (rms ratio). Suspects
-# are tried by how much of the lost frame's misfit they carry (the squared residuals of the
-# features on the bone and below it), each with a short solve; the first that makes the frame fit
-# again ends the search, and so does _MAX_TRIALS without one. On the CMU walk the flip that fitted
-# was the first or second so ordered, where nearest-its-branch-point-first needed 7 to 15 trials.
+# are tried by how much of the lost frame's misfit they carry (the weighted squared residuals of
+# the features on the bone and below it, so a parent ranks at or above its children), each with a
+# short solve; the first that makes the frame fit again ends the search, and so does _MAX_TRIALS
+# without one. On the CMU walk the flip that fitted was the first or second so ordered, where
+# nearest-its-branch-point-first needed 7 to 15 trials; ranking by the subtree's rms instead (which
+# favours the limb over the root) fitted worse (316 against 288 mm summed over the 6 runs that
+# backtracked).
 _BACKTRACK_GAIN = 0.7
 _TRIAL_ITERATIONS = 8
 _MAX_TRIALS = 4
-# ``initial`` is often posed by hand (within some degrees per bone), so the first frame after it
-# may move this many times further from it than a frame from a solved one: on the CMU walk from a
-# first frame posed within 10 degrees, 42 mm mean joint error over 60 frames, 52 mm held as tight.
-_INITIAL_PRIOR_SCALE = 2.0
 
 __all__ = ["SequenceResult", "solve_sequence", "extrapolate", "jitter_mm", "continuous_quaternions"]
 
@@ -299,6 +300,7 @@ def solve_sequence(
     smooth_sigma_rad: float = 0.05,
     smooth_sigma_m: float = 0.01,
     backtrack: bool = True,
+    initial_sigma_scale: float = 1.0,
     progress=None,
 ) -> SequenceResult:
     """Solve frames in order with warm starts and the velocity prior.
@@ -306,11 +308,14 @@ def solve_sequence(
     features: FeatureSet or list of Feature over any frames; frames: the frame numbers to solve
     (default: every frame with features), increasing; initial: a pose taken as solved on the frame
     before the first (the armature's current pose, or a frame the user flipped), else the first
-    frame starts cold; backtrack: when a frame loses track (rms above ``recover_factor`` sigmas),
-    look back for the limb that crossed its depth branch point on the wrong side and flip it there
-    (``SequenceResult.corrections``); progress: called as progress(done, total) after each frame,
-    and may return True to stop (the frames solved so far are returned, without the smoothing
-    pass). Returns a SequenceResult.
+    frame starts cold; initial_sigma_scale: how much looser the first frame is held to
+    ``initial`` than a frame to a solved one (1 for a solved or flipped frame; a pose set by hand
+    to within some degrees per bone wants about 2: on the CMU walk posed within 10 degrees, 42 mm
+    mean joint error over 60 frames against 52 mm at 1); backtrack: when a frame loses track (rms
+    above ``recover_factor`` sigmas), look back for the limb that crossed its depth branch point
+    on the wrong side and flip it there (``SequenceResult.corrections``); progress: called as
+    progress(done, total) after each frame, and may return True to stop (the frames solved so far
+    are returned, without the smoothing pass). Returns a SequenceResult.
     """
     settings = SolveSettings() if settings is None else settings
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
@@ -321,12 +326,14 @@ def solve_sequence(
         raise ValueError(f"velocity_damping must be in [0, 1], got {velocity_damping!r}")
     if not (smooth_sigma_rad > 0.0 and smooth_sigma_m > 0.0):
         raise ValueError("smooth_sigma_rad and smooth_sigma_m must be positive")
+    if not initial_sigma_scale > 0.0:
+        raise ValueError(f"initial_sigma_scale must be positive, got {initial_sigma_scale!r}")
     by_frame = {int(k): np.flatnonzero(fs.frame == k) for k in frames}
 
     def solve(k, history, settings=settings):
         prior, scale = extrapolate(history, k, velocity_damping)
         if history and history[-1] is start_entry:
-            scale *= _INITIAL_PRIOR_SCALE
+            scale *= initial_sigma_scale
         return solve_frame(
             skeleton, camera, camera_from_armature, fs.select(by_frame[k]), prior,
             frame=k, prior_scale=scale, mode=mode, settings=settings,
@@ -359,7 +366,8 @@ def solve_sequence(
         # lost to its features (a bad tracked line), and the search would only repeat itself.
         if backtrack and lost and not searched and len(solved) >= 2:
             past = solved[-_BACKTRACK_FRAMES:]
-            fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, fs.select(by_frame[k]).bone, solve, flipped, settings)
+            features = fs.select(by_frame[k])
+            fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, features, solve, flipped, settings)
             searched = fix is None
             if fix is not None:
                 result, replaced, bone = fix
@@ -395,13 +403,13 @@ def _lost(result: FrameResult, settings: SolveSettings) -> bool:
     return result.solved and result.rms_px > settings.recover_factor * settings.feature_sigma_px
 
 
-def _backtracked(skeleton, camera_from_armature, past, lost, feature_bones, solve, flipped, settings):
+def _backtracked(skeleton, camera_from_armature, past, lost, features, solve, flipped, settings):
     """A lost frame after a wrong depth branch: a limb that swung through the plane parallel to the
     image (its branch point, where its two mirror poses meet) was carried on the wrong side, and
     frames later its joint limits or its children no longer let the image fit.
 
-    past: the last solved FrameResults before ``lost``; feature_bones: (M,) the bone of each of
-    the lost frame's features, in ``lost.residuals_px`` order. Each bone that came within
+    past: the last solved FrameResults before ``lost``; features: the lost frame's FeatureSet
+    (``lost.residuals_px`` is in its order). Each bone that came within
     _SUSPECT_ANGLE_DEG of its branch point there, and carries some of the misfit, is flipped from
     that frame on (its mirror pose, which keeps the image of every joint) and the lost frame
     re-solved from that history; the suspect that fits clearly best (_BACKTRACK_GAIN) is kept.
@@ -413,8 +421,10 @@ def _backtracked(skeleton, camera_from_armature, past, lost, feature_bones, solv
     trial_settings = dataclasses.replace(settings, recover_factor=np.inf, max_iterations=_TRIAL_ITERATIONS)
     best_rms, best = _BACKTRACK_GAIN * lost.rms_px, None
     nearest = angles.min(axis=0)
-    # Misfit a bone carries: a wrong branch shows where the bone's own subtree cannot fit.
-    carried = np.asarray(lost.residuals_px) ** 2 @ skeleton.ancestors[np.asarray(feature_bones)]
+    # Misfit a bone carries (weighted as FrameResult.rms_px): a wrong branch leaves its subtree
+    # unable to fit.
+    weight = features.weight * np.where(features.is_line, 2.0, 1.0)
+    carried = (weight * np.asarray(lost.residuals_px) ** 2) @ skeleton.ancestors[features.bone]
     suspects = [b for b in np.lexsort((nearest, -carried)) if nearest[b] < _SUSPECT_ANGLE_DEG and carried[b] > 0.0]
     for bone in suspects[:_MAX_TRIALS]:
         first = int(np.argmin(angles[:, bone]))

@@ -310,7 +310,8 @@ class Skeleton:
         (the Jacobian is equivariant, so the articulated fit works in camera coordinates); frame:
         (3, 3) the rotation taking armature space into that frame, None for the identity; bones:
         (K,) the bone carrying each point; points: (K, 3) in the same frame as W and H; layout:
-        ``jacobian_layout(bones, frame)``, for callers that linearise the same points often.
+        ``jacobian_layout(bones, frame)``, for callers that linearise the same points often (it
+        already holds ``frame``, which is then not read again).
         Returns (K, 3, parameter_count).
         """
         kk, aa, where, J = self.jacobian_layout(bones, frame) if layout is None else layout

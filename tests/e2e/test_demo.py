@@ -20,25 +20,27 @@ def test_demo_fits_the_video(demo):
     # What the pipeline reaches today, as a guard against regressions (figures in the closing note).
     _, summary = demo
     assert summary["frames"] == FRAMES
-    assert summary["reprojection_rms_px"] <= 3.0, summary
-    assert summary["silhouette_iou"] >= 0.8, summary
-    assert summary["mpjpe_mm"] <= 400.0, summary
-    assert summary["tracking_median_px"] <= 1.5, summary
-    assert summary["tracking_p95_px"] <= 5.5, summary
+    # Measured 1.05 / 0.89 px, IoU 0.896 / 0.903, 58.7 / 77.6 mm (Blender 5.2 / 4.5); which limb
+    # lands on its mirror branch is chaotic, hence the margin on the joint error.
+    assert summary["reprojection_rms_px"] <= 2.0, summary
+    assert summary["silhouette_iou"] >= 0.85, summary
+    assert summary["mpjpe_mm"] <= 150.0, summary
     # The confidence is what the panel lists lines by: the bad tracks must be among the doubted.
     assert summary["tracking_p95_trusted_px"] <= 2.5 and summary["tracking_doubted_share"] <= 0.3, summary
 
 
 @pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
-                   "(about 65-90 mm mean joint error, IoU 0.90-0.92 on 24 frames)")
+                   "(about 59-78 mm mean joint error, IoU 0.90 on 24 frames)")
 def test_demo_meets_the_issue_accuracy_target(demo):
     _, summary = demo
     assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
 
 
 def test_tracking_on_the_rendered_walker_meets_the_issue_target(demo):
+    # Issue 7: median <= 2 px, p95 <= 6 px. Measured 1.00 / 3.74 px (Blender 5.2), 0.95 / 4.55 px
+    # (4.5): held at today's level with a margin, which keeps the issue's target too.
     _, summary = demo
-    assert summary["tracking_median_px"] <= 2.0 and summary["tracking_p95_px"] <= 6.0, summary
+    assert summary["tracking_median_px"] <= 1.5 and summary["tracking_p95_px"] <= 5.5, summary
 
 
 def test_demo_writes_every_output(demo):

@@ -1,6 +1,4 @@
 """Feet on the floor (GroundContact): exact rows and what they buy on the sample walk."""
-import time
-
 import numpy as np
 import pytest
 
@@ -12,9 +10,10 @@ from video_animation_studio.solver.geometry import Camera, Pose
 from video_animation_studio.solver.sequence import solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
 
-# Measured 40 mm smoothed (54 mm without the floor; 6 noise draws: 31-63 mm with it, 49-68 without):
+# Measured 46.6 mm smoothed over FLOOR_SEEDS' draws (61.9 mm without the floor; per draw 39-63 mm with it):
 # the margin covers the platforms (numpy 1.26 / 2.x).
 MPJPE_WITH_GROUND_MM = 70.0
+FLOOR_SEEDS = (131, 1, 2, 3)
 FEET = ("Foot.L", "Foot.R", "Toe.L", "Toe.R")
 
 
@@ -104,22 +103,24 @@ def test_ground_contact_refuses_bad_input(walker):
 def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
     """Lines every frame, 1 px noise, started at the true pose, smoothed (the add-on's default):
     without the floor the body drifts in depth (the image barely sees it); with it the lowest foot
-    pins the depth along its ray. Frame by frame the floor alone no longer gains (60 against 59 mm
-    over 6 noise draws): the prior holds the depth a frame at a time, and the floor's rows pay when
-    the smoothing pass weighs them over the whole walk."""
+    pins the depth along its ray. Frame by frame the floor alone gains little: the prior holds the
+    depth a frame at a time, and the floor's rows pay when the smoothing pass weighs them over the
+    whole walk. Which draw gains how much varies (one of six gained nothing), so four are averaged."""
     sk, truth, camera, cfa = walker
     F = len(truth.rotations)
-    fs = joint_lines(sk, truth, camera, cfa, np.arange(F), 1.0)
     frames = np.arange(1, F + 1)
-    errors = {}
-    for label, ground in (("without ground", None), ("with ground", GroundContact(FEET))):
-        t = time.perf_counter()
-        result = solve_sequence(sk, camera, cfa, fs, frames, settings=SolveSettings(ground=ground), initial=truth[0], smooth=True)
-        errors[label] = mpjpe_mm(sk, result, truth)
-        print(f"{label}: MPJPE {errors[label]:.1f} mm ({time.perf_counter() - t:.1f} s)")
-    assert errors["with ground"] < MPJPE_WITH_GROUND_MM
+    errors = {"without ground": [], "with ground": []}
+    for seed in FLOOR_SEEDS:
+        fs = joint_lines(sk, truth, camera, cfa, np.arange(F), 1.0, seed=seed)
+        for label, ground in (("without ground", None), ("with ground", GroundContact(FEET))):
+            result = solve_sequence(sk, camera, cfa, fs, frames, settings=SolveSettings(ground=ground), initial=truth[0], smooth=True)
+            errors[label].append(mpjpe_mm(sk, result, truth))
+    for label, values in errors.items():
+        print(f"{label}: MPJPE {np.mean(values):.1f} mm over {len(values)} noise draws ({', '.join(f'{v:.0f}' for v in values)})")
+    with_ground, without = np.mean(errors["with ground"]), np.mean(errors["without ground"])
+    assert with_ground < MPJPE_WITH_GROUND_MM
     # The knees' and elbows' hinges already keep much of the depth; the floor still takes a fifth.
-    assert errors["with ground"] < 0.85 * errors["without ground"]
+    assert with_ground < 0.85 * without
 
 
 @pytest.mark.xfail(strict=True, reason="open defect: a bone passing through the plane parallel to the image (its depth "
@@ -127,7 +128,7 @@ def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
 def test_exact_lines_from_the_true_pose_keep_every_bone_on_its_branch(walker):
     """Noise-free joint lines on every frame with the floor, started at the true pose: only the
     discrete depth flips are left open, and continuity should keep every bone on its true branch.
-    Measured 54.0 mm (80.8 mm under the earlier information-filter prior): the image of a 7.5 m
+    Measured 53.7 mm (80.8 mm under the earlier information-filter prior): the image of a 7.5 m
     walk barely sees depth, so even with exact lines the prior's lag holds the body 40-100 mm off
     in depth for frames, and limbs near their branch points come out on the side it leans to;
     strict, so a fix shows up here as XPASS: then tighten to the new figure."""

@@ -218,3 +218,22 @@ def test_smoothing_joins_the_frame_it_continues_from():
     acceleration = np.linalg.norm(joints[2:] - 2 * joints[1:-1] + joints[:-2], axis=-1).mean(axis=1)
     print(f"acceleration at the join {1000 * acceleration[0]:.1f} mm/frame^2, in the run {1000 * acceleration[1:].mean():.1f}")
     assert acceleration[0] <= acceleration[1:].mean()
+
+
+def test_a_hand_posed_initial_is_held_more_loosely_when_asked():
+    """initial_sigma_scale widens the first frame's hold on ``initial`` only: a start posed to
+    within some degrees lets the image pull the first frame further from it, towards the truth."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 6)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 0.5)
+    rng = np.random.default_rng(7)
+    posed = sk.apply_step(motion[0], np.concatenate([rng.normal(0.0, np.radians(10.0), 3 * len(sk)), np.zeros(3)]))
+    frames = np.arange(1, 6)
+    tight = solve_sequence(sk, camera, cfa, fs, frames, initial=posed)
+    loose = solve_sequence(sk, camera, cfa, fs, frames, initial=posed, initial_sigma_scale=2.0)
+    first_tight, first_loose = (errors(sk, r, motion, frames)[0].mean() for r in (tight, loose))
+    print(f"first frame after a hand-posed start: {1000 * first_tight:.1f} mm held as tight as a solved frame, {1000 * first_loose:.1f} mm twice as loose")
+    assert first_loose < first_tight
+    with pytest.raises(ValueError, match="initial_sigma_scale"):
+        solve_sequence(sk, camera, cfa, fs, frames, initial=posed, initial_sigma_scale=0.0)

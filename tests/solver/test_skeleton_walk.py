@@ -67,6 +67,10 @@ def posed_first_frame(rig, seed):
     return sk.apply_step(rig.poses[0], noise)
 
 
+# The posed first frame is held twice as loosely as a solved one (solve_sequence's
+# initial_sigma_scale): 42 mm over 12 draws of 60 frames, 52 mm held as tight.
+HAND_POSED_SIGMA_SCALE = 2.0
+
 # Which limb lands on its mirror branch, and when, changes from one noise draw to the next, so
 # the walk is tracked with several: one seed alone said 55 mm where the mean of six said 119.
 TRACKING_SEEDS = (2, 3, 4)
@@ -82,7 +86,8 @@ def test_tracking_the_walk_from_a_posed_first_frame(rig, view):
         fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=seed)
         # Smoothing is measured on the first draw only (test time).
         for smooth in (False, True) if seed == TRACKING_SEEDS[0] else (False,):
-            result = solve_sequence(sk, camera, cfa, fs, frames, initial=posed_first_frame(rig, seed + 3), smooth=smooth)
+            result = solve_sequence(sk, camera, cfa, fs, frames, initial=posed_first_frame(rig, seed + 3), smooth=smooth,
+                                    initial_sigma_scale=HAND_POSED_SIGMA_SCALE)
             joints = evaluation_joints(sk, SkeletonPose(np.stack([r.pose.rotations for r in result.results]), result.locations))
             errors = np.linalg.norm(joints - rig.joints[frames], axis=-1)
             runs[seed, smooth] = summary(errors) + (jitter_mm(joints), int(np.sum(result.bone_status == "ambiguous")))
@@ -112,7 +117,7 @@ def test_a_frame_that_loses_track_takes_back_the_flip_that_lost_it(rig):
     frames = np.arange(60)
     out = {}
     for backtrack in (False, True):
-        result = solve_sequence(sk, camera, cfa, fs, frames, initial=initial, backtrack=backtrack)
+        result = solve_sequence(sk, camera, cfa, fs, frames, initial=initial, backtrack=backtrack, initial_sigma_scale=HAND_POSED_SIGMA_SCALE)
         joints = evaluation_joints(sk, SkeletonPose(np.stack([r.pose.rotations for r in result.results]), result.locations))
         out[backtrack] = (summary(np.linalg.norm(joints - rig.joints[frames], axis=-1)), result)
     (plain, _), (taken_back, result) = out[False], out[True]
