@@ -246,14 +246,15 @@ class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
         self._thread = threading.Thread(target=self._work, daemon=True)
         self._thread.start()
         wm = context.window_manager
-        wm.progress_begin(0, len(self._job.frames))
+        # Per mille of the solver's steps: the frames, then Smooth Motion's pass when it is on.
+        wm.progress_begin(0, 1000)
         self._timer = wm.event_timer_add(0.1, window=context.window)
         wm.modal_handler_add(self)
         return {'RUNNING_MODAL'}
 
     def _work(self):
-        def progress(done, _total):
-            self._done = done
+        def progress(done, total):
+            self._done = int(1000 * done / max(total, 1))
             return self._cancelled
 
         try:

@@ -230,11 +230,12 @@ class _Acceleration:
             g[p : p + F - 2, 3 * n :] += self.loc_precision * coeff[p] * la.reshape(F - 2, -1)
 
 
-def _smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, tolerance, anchor=None):
+def _smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, tolerance, anchor=None, tick=None):
     """Gauss-Newton / Levenberg-Marquardt over consecutive frames jointly: every frame's objective
     (image rows, rest pull, limits) plus the acceleration prior. anchor: the pose of the frame just
     before the run, held fixed (a solve continued from a solved or flipped frame), so the run joins
-    it smoothly. Returns the smoothed poses."""
+    it smoothly. tick: called after each iteration; True stops the pass. Returns the smoothed
+    poses, or None when stopped."""
     P = skeleton.parameter_count
     F = len(poses)
     fixed = 0 if anchor is None else 1
@@ -279,6 +280,8 @@ def _smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations,
         done = cost - new_cost <= tolerance * F
         R, loc, cost = R_new, loc_new, new_cost
         lam = max(lam * lsq.LAMBDA_DOWN, 1e-12)
+        if tick is not None and tick():
+            return None
         if done:
             break
     return [SkeletonPose(R[fixed + k], loc[fixed + k]) for k in range(F)]
@@ -315,7 +318,9 @@ def solve_sequence(
     above ``recover_factor`` sigmas), look back for the limb that crossed its depth branch point
     on the wrong side and flip it there (``SequenceResult.corrections``); progress: called as
     progress(done, total) after each frame, and may return True to stop (the frames solved so far
-    are returned, without the smoothing pass). Returns a SequenceResult.
+    are returned, without the smoothing pass); with ``smooth`` the smoothing pass counts as many
+    steps again (total is twice the frames, the frames being done at half way), and True there
+    too returns the frames unsmoothed. Returns a SequenceResult.
     """
     settings = SolveSettings() if settings is None else settings
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
@@ -350,6 +355,8 @@ def solve_sequence(
                             result.bone_method, settings)
 
     start = [] if initial is None else [(int(frames[0]) - 1 if len(frames) else -1, initial)]
+    # The smoothing pass is reported as a second stretch as long as the frames (``progress``).
+    total = 2 * len(frames) if smooth else len(frames)
     start_entry = start[0] if start else None
     results = []
     solved = []  # indices into results
@@ -379,15 +386,19 @@ def solve_sequence(
         if result.solved:
             solved.append(len(results))
         results.append(result)
-        if progress is not None and progress(done + 1, len(frames)):
+        if progress is not None and progress(done + 1, total):
             frames = frames[: done + 1]
             stopped = True
             break
 
     # A stopped solve is wanted back at once: its frames come unsmoothed.
     if smooth and results and not stopped:
-        results = _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
-                            _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m), start[0] if start else None)
+        F = len(frames)
+        tick = None if progress is None else (lambda fraction: progress(F + min(int(F * fraction), F), total))
+        smoothed = _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
+                             _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m), start[0] if start else None, tick)
+        if smoothed is not None:
+            results = smoothed
     return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections)
 
 
@@ -465,24 +476,48 @@ def _runs(frames, solved):
     return runs
 
 
-def _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings, acceleration, anchor=None):
+def _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings, acceleration, anchor=None,
+              tick=None):
     """The smoothing pass over each run of three or more consecutive solved frames; FrameResults
     rebuilt at the smoothed poses. anchor: (frame, pose) taken as solved before the first frame
-    (``solve_sequence``'s ``initial``): a run starting right after it joins it smoothly."""
+    (``solve_sequence``'s ``initial``): a run starting right after it joins it smoothly. tick:
+    called as tick(fraction of the pass done) after each iteration and each rebuilt frame; True
+    stops the pass, which then returns None."""
     view = _view(camera, camera_from_armature, False)
     results = list(results)
-    for run in _runs(frames, np.array([r.solved for r in results])):
-        if len(run) < 3:
-            continue
+    runs = [run for run in _runs(frames, np.array([r.solved for r in results])) if len(run) >= 3]
+    # Per run, its iterations count as much as rebuilding its frames.
+    units = max(sum(2 * len(run) for run in runs), 1)
+    done = 0
+
+    def step(amount):
+        nonlocal done
+        done += amount
+        return tick is not None and bool(tick(done / units))
+
+    for run in runs:
+        per_iteration = len(run) / _SMOOTH_ITERATIONS
+        iterated = 0
+
+        def iteration():
+            nonlocal iterated
+            iterated += 1
+            return step(per_iteration)
+
         subsets = [fs.select(by_frame[int(frames[i])]) for i in run]
         problems = [frame_problem(skeleton, view, sub, mode, settings, results[i].pose) for sub, i in zip(subsets, run)]
         focals = [results[i].camera.focal_px for i in run]
         held = anchor[1] if anchor is not None and int(frames[run[0]]) == anchor[0] + 1 else None
         poses = _smooth_run(skeleton, problems, [results[i].pose for i in run], focals, acceleration,
-                            _SMOOTH_ITERATIONS, settings.cost_tolerance, held)
+                            _SMOOTH_ITERATIONS, settings.cost_tolerance, held, iteration)
+        # A run that converged early still counts its iterations in full.
+        if poses is None or step((_SMOOTH_ITERATIONS - iterated) * per_iteration):
+            return None
         for sub, i, pr, pose, f in zip(subsets, run, problems, poses, focals):
             results[i] = report_frame(skeleton, view, sub, int(frames[i]), pr, pose, f, results[i].iterations,
                                       results[i].bone_method, settings, results[i].bone_status == "ambiguous")
+            if step(1):
+                return None
     return results
 
 

@@ -9,10 +9,23 @@ from ._scene import check_output, find_object, open_scene, read_feature_file, sa
 PROGRESS_CHUNK = 10
 
 
-def _progress(done, total):
-    if done % PROGRESS_CHUNK == 0 or done == total:
-        print(f"solve: {done}/{total} frames", file=sys.stderr, flush=True)
-    return False
+def _progress(frames):
+    """A progress callback for ``frames`` frames: lines per PROGRESS_CHUNK solved frames, then the
+    smoothing pass (reported by the solver as a second stretch as long) in quarters."""
+    said = set()
+
+    def progress(done, total):
+        if done <= frames:
+            if done % PROGRESS_CHUNK == 0 or done == frames:
+                print(f"solve: {done}/{frames} frames", file=sys.stderr, flush=True)
+        else:
+            quarter = 4 * (done - frames) // max(total - frames, 1)
+            if quarter >= 1 and quarter not in said:
+                said.add(quarter)
+                print(f"solve: smoothing {25 * quarter}%", file=sys.stderr, flush=True)
+        return False
+
+    return progress
 
 
 def report(summary):
@@ -49,7 +62,7 @@ def run(args):
     if args.smooth != "scene":
         armature.vas.use_smoothing = args.smooth == "on"
     mode = {"articulated": 'ARTICULATED', "per_bone": 'PER_BONE'}[args.mode]
-    summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=_progress)
+    summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=_progress(args.frames[1] - args.frames[0] + 1))
     print(f"solve: {summary.message()}", file=sys.stderr)
     if args.report:
         with open(args.report, "w", encoding="utf-8") as f:

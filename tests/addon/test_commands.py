@@ -43,6 +43,8 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
                   "--frames", "1-6", "--output", str(out), "--report", str(report), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "solve: 6/6 frames" in result.stderr
+    # Smooth Motion (on by default) reports its pass after the frames.
+    assert result.stderr.index("solve: 6/6 frames") < result.stderr.index("solve: smoothing 100%"), result.stderr
     data = json.loads(report.read_text())
     assert data["keyed"] == FILMED and data["no_features"] == [4, 5]
     frames = {f["frame"]: f for f in data["frames"]}

@@ -237,3 +237,24 @@ def test_a_hand_posed_initial_is_held_more_loosely_when_asked():
     assert first_loose < first_tight
     with pytest.raises(ValueError, match="initial_sigma_scale"):
         solve_sequence(sk, camera, cfa, fs, frames, initial=posed, initial_sigma_scale=0.0)
+
+
+def test_progress_covers_the_smoothing_pass_and_can_stop_it():
+    """With smoothing the steps are twice the frames: the frames up to half way, then the pass
+    (iterations and rebuilt frames), ending at the total; True during the pass returns the frames
+    as the frame-by-frame solve left them."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 10)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    seen = []
+    smoothed = solve_sequence(sk, camera, cfa, fs, initial=motion[0], smooth=True, progress=lambda done, total: seen.append((done, total)))
+    done = [d for d, _ in seen]
+    assert {t for _, t in seen} == {20} and done[:10] == list(range(1, 11)) and done[-1] == 20
+    assert np.all(np.diff(done) >= 0) and len(done) > 12, seen
+    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    stopped = solve_sequence(sk, camera, cfa, fs, initial=motion[0], smooth=True, progress=lambda done, total: done > 12)
+    assert len(stopped.frames) == 10
+    for a, b, c in zip(plain.results, stopped.results, smoothed.results):
+        np.testing.assert_array_equal(a.pose.rotations, b.pose.rotations)
+    assert not all(np.array_equal(a.pose.rotations, c.pose.rotations) for a, c in zip(plain.results, smoothed.results))
