@@ -130,6 +130,11 @@ _RANGES = {
     "Toe": ((-60.0, 60.0), (-20.0, 20.0), (-30.0, 30.0)),
     "lowerback": ((-30.0, 45.0), (-30.0, 30.0), (-30.0, 30.0)),
     "Chest": ((-30.0, 30.0), (-30.0, 30.0), (-30.0, 30.0)),
+    # Named on their own: "Chest2" and "lowerneck" do not end in "Chest" or "Neck", and without
+    # limits the upper spine (Chest2 has no line of its own) twisted freely: the shoulders' line
+    # then came out on its mirror, the torso turned up to 155 degrees over the 300-frame bench walk.
+    "Chest2": ((-30.0, 30.0), (-30.0, 30.0), (-30.0, 30.0)),
+    "lowerneck": ((-45.0, 60.0), (-60.0, 60.0), (-45.0, 45.0)),
     "Neck": ((-45.0, 60.0), (-60.0, 60.0), (-45.0, 45.0)),
     "Head": ((-45.0, 45.0), (-60.0, 60.0), (-45.0, 45.0)),
     "Elbow": ((-150.0, 5.0), (-90.0, 90.0), (-80.0, 80.0)),
