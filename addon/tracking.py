@@ -252,12 +252,10 @@ def fit_lines(points_px, params, weights, settings, iterations=3):
         model = np.einsum("ki,lid->lkd", basis, endpoints)
         residuals = np.linalg.norm(pts - model, axis=2)
         used = w > 0
-        scale = _masked_median(residuals, used) * 1.4826
-        scale = np.maximum(np.nan_to_num(scale, nan=settings.min_scale_px), settings.min_scale_px)
+        scale = _robust_scale(_masked_median(residuals, used), settings)
         # Unsolvable lines (NaN residuals) can have an infinite median; their weights are zeroed below anyway.
         scale = np.where(solvable, scale, settings.min_scale_px)
-        u = residuals / (settings.tukey_c * scale[:, None])
-        w = np.where(used & (u < 1.0), weights * (1.0 - u**2) ** 2, 0.0)
+        w = np.where(used, weights * _biweight(residuals, scale, settings), 0.0)
         w[~solvable] = 0.0
     return endpoints, w, residuals
 
@@ -287,9 +285,20 @@ def _least_median_start(points_px, params, usable, settings):
     best = median.argmin(axis=1)
     rows = np.arange(lines)
     found = np.isfinite(median[rows, best])
-    scale = np.maximum(np.where(found, median[rows, best], 0.0) * 1.4826, settings.min_scale_px)
-    u = residuals[rows, best] / (settings.tukey_c * scale[:, None])
-    return np.where(found[:, None], np.where(u < 1.0, (1.0 - u**2) ** 2, 0.0), 1.0)
+    scale = _robust_scale(np.where(found, median[rows, best], 0.0), settings)
+    return np.where(found[:, None], _biweight(residuals[rows, best], scale, settings), 1.0)
+
+
+def _robust_scale(median_px, settings):
+    """(L,) robust scales from median residuals: the normal-consistent MAD, floored at
+    ``min_scale_px`` (NaN medians, of lines without points, at the floor too)."""
+    return np.maximum(np.nan_to_num(median_px * 1.4826, nan=settings.min_scale_px), settings.min_scale_px)
+
+
+def _biweight(residuals_px, scale_px, settings):
+    """(L, K) Tukey's biweight of residuals at each line's scale (L,): 0 beyond tukey_c scales."""
+    u = residuals_px / (settings.tukey_c * scale_px[:, None])
+    return np.where(u < 1.0, (1.0 - u**2) ** 2, 0.0)
 
 
 def _patch_rms(patches, reference, noise=5.0):
