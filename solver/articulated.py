@@ -477,10 +477,11 @@ class _Priors:
         if target is not None and information is None:
             diag = np.concatenate([np.full(3 * n, (settings.rotation_sigma_rad * scale) ** -2),
                                    np.full(3 * len(skeleton.roots), (settings.location_sigma_m * scale) ** -2)])
-            information = np.diag(diag)
-        # Only the symmetric part of a precision counts (exactly the same matrix when symmetric);
-        # ``add`` relies on the symmetry.
-        self.information = None if information is None else 0.5 * (information + information.T)
+            self.information = np.diag(diag)
+        else:
+            # Only the symmetric part of a caller's precision counts (exactly the same matrix when
+            # symmetric); ``add`` relies on the symmetry.
+            self.information = None if information is None else 0.5 * (information + information.T)
         self.limits = skeleton.limits
         self.limit_precision = settings.limit_sigma_rad**-2
         self.focal_target = camera.focal_px

@@ -335,13 +335,11 @@ def solve_sequence(
         raise ValueError(f"initial_sigma_scale must be positive, got {initial_sigma_scale!r}")
     by_frame = {int(k): np.flatnonzero(fs.frame == k) for k in frames}
 
-    def solve(k, history, settings=settings):
+    def solve(k, history, settings=settings, looser=1.0):
         prior, scale = extrapolate(history, k, velocity_damping)
-        if history and history[-1] is start_entry:
-            scale *= initial_sigma_scale
         return solve_frame(
             skeleton, camera, camera_from_armature, fs.select(by_frame[k]), prior,
-            frame=k, prior_scale=scale, mode=mode, settings=settings,
+            frame=k, prior_scale=looser * scale, mode=mode, settings=settings,
         )
 
     view = _view(camera, camera_from_armature, settings.solve_focal)
@@ -357,7 +355,6 @@ def solve_sequence(
     start = [] if initial is None else [(int(frames[0]) - 1 if len(frames) else -1, initial)]
     # The smoothing pass is reported as a second stretch as long as the frames (``progress``).
     total = 2 * len(frames) if smooth else len(frames)
-    start_entry = start[0] if start else None
     results = []
     solved = []  # indices into results
     corrections = []
@@ -367,7 +364,8 @@ def solve_sequence(
         k = int(k)
         recent = [results[i] for i in solved[-2:]]
         history = start[len(start) + len(recent) - 2:] + [(r.frame, r.pose) for r in recent]
-        result = solve(k, history)
+        # Until a frame is solved, the prior is ``initial`` itself.
+        result = solve(k, history, looser=initial_sigma_scale if start and not recent else 1.0)
         lost = _lost(result, settings)
         # One search per run of lost frames: a run that one search cannot explain by a flip is
         # lost to its features (a bad tracked line), and the search would only repeat itself.
