@@ -74,10 +74,15 @@ DEFAULT_ROBUST_SCALE_PX = {"huber": 1.345, "tukey": 4.685}
 # A step below this (radians; translation relative to the part's distance; focal relative) ends
 # the iteration: noise-free fits then land within ~1e-12 of the truth.
 _STEP_TOLERANCE = 1e-10
-# A step that promises less than this relative decrease of the objective is the last one: the
-# pose is then within ~1e-5 standard deviations of the minimum before the step, and the step
-# (Gauss-Newton, lightly damped) moves it closer.
+# A step that promises less than this relative decrease of the objective is taken without
+# comparing objectives (their roundoff, ~1e-13 px on pixel coordinates, cannot resolve it).
 _DECREASE_TOLERANCE = 1e-10
+# A step that promises less than this relative decrease is the last one once it is taken: before
+# it the pose is within sqrt(tolerance * degrees of freedom) standard deviations of the minimum
+# (3e-3 for 8 points), and the step (Gauss-Newton, lightly damped, its convergence about 1e-3 per
+# step on noisy points) ends ~1e-5 of them away: far below the noise, and one solve and one
+# evaluation fewer than iterating on until the decrease is below what the objective resolves.
+_LAST_STEP_TOLERANCE = 1e-6
 # A part whose depth grows past this many times its starting distance has run off to infinity
 # (features that a vanishing part fits best, such as image points that coincide).
 _RUNAWAY = 1e3
@@ -521,21 +526,22 @@ def _retract(R, p, f, h):
 
 
 def _stopping(g, h, inv_scale, cost, lam):
-    """(small, flat) for step h, both only while the damping is light (heavy damping shrinks every
-    step). small: the step is below the tolerance, so the fit is done without taking it. flat:
-    the Gauss-Newton model promises a decrease (-g.h / 2 for a lightly damped step) below what
-    comparing two objectives resolves (their roundoff is ~1e-13 px on pixel coordinates), so the
-    step is taken unverified and the fit is done."""
+    """(small, flat, last) for step h, all only while the damping is light (heavy damping shrinks
+    every step). small: the step is below the tolerance, so the fit is done without taking it.
+    The Gauss-Newton model promises a decrease of -g.h / 2 for a lightly damped step; flat: below
+    what comparing two objectives resolves, so the step is taken unverified and the fit is done;
+    last: below _LAST_STEP_TOLERANCE of the objective, so the fit is done once the step is taken."""
     if h.ndim == 1:
         # One problem: plain floats (the same tests, without array round trips).
         if not lam <= lsq.LAMBDA_INITIAL:
-            return False, False
+            return False, False, False
         small = float(np.abs(h * inv_scale).max()) <= _STEP_TOLERANCE
-        return small, -0.5 * float(g @ h) <= _DECREASE_TOLERANCE * cost
+        decrease = -0.5 * float(g @ h)
+        return small, decrease <= _DECREASE_TOLERANCE * cost, decrease <= _LAST_STEP_TOLERANCE * cost
     light = lam <= lsq.LAMBDA_INITIAL
     small = light & (np.abs(h * inv_scale).max(axis=0) <= _STEP_TOLERANCE)
-    flat = light & (-0.5 * _dot(g, h) <= _DECREASE_TOLERANCE * cost)
-    return small, flat
+    decrease = -0.5 * _dot(g, h)
+    return small, light & (decrease <= _DECREASE_TOLERANCE * cost), light & (decrease <= _LAST_STEP_TOLERANCE * cost)
 
 
 def _dot(a, b):
@@ -592,7 +598,7 @@ def _iterate(setup, data, R, p, f, max_iterations):
         R, p, f, r, lam = work["R"], work["p"], work["f"], work["r"], work["lam"]
         A, g = _normal_equations(setup, work, work["J"], r, work["threshold"], work["rp"], work["Jp"])
         h = lsq._solve_damped_last(A, g, lam)
-        small, flat = _stopping(g, h, work["inv_scale"], work["cost"], lam)
+        small, flat, last = _stopping(g, h, work["inv_scale"], work["cost"], lam)
         converged = small
         diverged = ran_away = None
         if not small.all():
@@ -602,7 +608,7 @@ def _iterate(setup, data, R, p, f, max_iterations):
             cost_t = _objective(setup, work, r_t, work["threshold"], rp_t)
             # Ties count as progress; an unusable trial (behind the camera, NaN) compares False.
             accept = valid_t & (flat | (cost_t <= work["cost"])) & ~small
-            converged = small | (flat & accept)
+            converged = small | (last & accept)
             trial = {"R": R_t, "p": p_t, "f": f_t, "r": r_t, "J": J_t, "rp": rp_t, "Jp": Jp_t, "cost": cost_t}
             if accept.all():
                 work.update((key, new) for key, new in trial.items() if new is not None)
@@ -659,7 +665,7 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
             iteration += 1
             A, g = _normal_equations(setup, data, J, r, threshold, rp, Jp)
             h = lsq._solve_damped_last(A, g, lam)
-            small, flat = _stopping(g, h, inv_scale, cost, lam)
+            small, flat, last = _stopping(g, h, inv_scale, cost, lam)
             if not small:
                 R_t, p_t, f_t = _retract(R, p, f, h)
                 r_t, J_t, valid_t = _evaluate(setup, data, R_t, p_t, f_t)
@@ -668,16 +674,16 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
                 if valid_t and (flat or cost_t <= cost):
                     R, p, f, r, J, rp, Jp, cost = R_t, p_t, f_t, r_t, J_t, rp_t, Jp_t, cost_t
                     lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
-                    if not flat and abs(p[2]) * inv_scale[2] > _RUNAWAY:
+                    if not last and abs(p[2]) * inv_scale[2] > _RUNAWAY:
                         code = _RAN_AWAY
                         break
                 else:
-                    flat = False
+                    last = False
                     lam *= lsq.LAMBDA_UP
                     if lam > lsq.LAMBDA_MAX:
                         code = _DIVERGED
                         break
-            if small or flat:
+            if small or last:
                 if final:
                     code = _CONVERGED
                     break
@@ -1097,11 +1103,12 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
             except ZeroDivisionError:
                 h = lsq.solve_damped(A, g, lam).tolist()
             h0, h1, h2, h3, h4, h5 = h
-            small = flat = False
+            small = flat = last = False
             if lam <= lsq.LAMBDA_INITIAL:
                 small = max(abs(h0) * inv_distance, abs(h1) * inv_distance, abs(h2) * inv_distance, abs(h3), abs(h4), abs(h5)) <= _STEP_TOLERANCE
                 decrease = -0.5 * (gl[0] * h0 + gl[1] * h1 + gl[2] * h2 + gl[3] * h3 + gl[4] * h4 + gl[5] * h5)
                 flat = decrease <= _DECREASE_TOLERANCE * cost
+                last = decrease <= _LAST_STEP_TOLERANCE * cost
             if not small:
                 R_t = _rotation_from_one_vector(h3, h4, h5) @ R
                 t_t = t + np.array((h0, h1, h2))
@@ -1111,16 +1118,16 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
                     R, t, cost = R_t, t_t, cost_t
                     r, J = trial
                     lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
-                    if not flat and abs(float(t[2])) * inv_distance > _RUNAWAY:
+                    if not last and abs(float(t[2])) * inv_distance > _RUNAWAY:
                         code = _RAN_AWAY
                         break
                 else:
-                    flat = False
+                    last = False
                     lam *= lsq.LAMBDA_UP
                     if lam > lsq.LAMBDA_MAX:
                         code = _DIVERGED
                         break
-            if small or flat:
+            if small or last:
                 code = _CONVERGED
                 break
     if code == _BAD_START:
@@ -1241,12 +1248,10 @@ def _plain_batch(points, poses, max_iterations):
 _EINSUM_ROTATES = np.lib.NumpyVersion(np.__version__) >= "2.0.0"
 
 
-def _rotate_many(R, X):
-    """``_rotate`` for many problems: R (3, 3, B), X (3, N, B) -> (3, N, B)."""
+def _rotate_many(R, X, Y, tmp):
+    """``_rotate`` for many problems into Y: R (3, 3, B), X (3, N, B) -> Y (3, N, B); tmp (N, B)."""
     if _EINSUM_ROTATES:
-        return np.einsum("ij...,jn...->in...", R, X)
-    Y = np.empty(X.shape)
-    tmp = np.empty(X.shape[1:])
+        return np.einsum("ij...,jn...->in...", R, X, out=Y)
     for i in range(3):
         np.multiply(R[i, 0], X[0], out=Y[i])
         np.multiply(R[i, 1], X[1], out=tmp)
@@ -1256,9 +1261,10 @@ def _rotate_many(R, X):
     return Y
 
 
-def _retract_many(R, h):
-    """``_retract``'s rotation for many problems: rotation_from_vector(h[3:6]) @ R with R (3, 3, B),
-    Rodrigues' formula entry by entry (the arithmetic of ``rotation_from_vector``)."""
+def _retract_many(R, h, out, K):
+    """``_retract``'s rotation for many problems into out: rotation_from_vector(h[3:6]) @ R with
+    R (3, 3, B), Rodrigues' formula entry by entry (the arithmetic of ``rotation_from_vector``);
+    K (3, 3, B) holds the step's rotation."""
     x, y, z = h[3], h[4], h[5]
     theta2 = x * x + y * y + z * z
     small = theta2 < 1e-16
@@ -1273,11 +1279,9 @@ def _retract_many(R, h):
     bx, by = b * x, b * y
     bxy, bxz, byz = bx * y, bx * z, by * z
     bxx, byy, bzz = bx * x, by * y, b * z * z
-    K = np.empty(R.shape)
     K[0, 0], K[0, 1], K[0, 2] = 1.0 - (byy + bzz), bxy - az, bxz + ay
     K[1, 0], K[1, 1], K[1, 2] = bxy + az, 1.0 - (bxx + bzz), byz - ax
     K[2, 0], K[2, 1], K[2, 2] = bxz - ay, byz + ax, 1.0 - (bxx + byy)
-    out = np.empty(R.shape)
     tmp = np.empty(R.shape[1:])
     for i in range(3):
         np.multiply(K[i, 0], R[0], out=out[i])
@@ -1288,32 +1292,50 @@ def _retract_many(R, h):
     return out
 
 
-def _plain_evaluate(f, X, offset, R, t, scratch):
-    """Residuals r (2, N, B), half their sum of squares (B,), the normal equations A (6, 6, B),
-    g (6, B) of the points' Jacobian, and whether every point is in front (B,).
+def _state_buffers(n, B):
+    """The arrays of one iteration state of ``_fit_plain_batch`` for B problems of n points."""
+    return {"R": np.empty((3, 3, B)), "t": np.empty((3, B)), "r": np.empty((2, n, B)), "cost": np.empty(B),
+            "A": np.empty((6, 6, B)), "g": np.empty((6, B))}
+
+
+def _scratch(scratch, n, B):
+    """``scratch`` holding the temporaries of ``_plain_evaluate`` and ``_retract_many`` for B problems."""
+    if scratch.get("B") != B:
+        scratch.clear()
+        scratch.update(B=B, UV=np.empty((4, 2, n, B)), wUV=np.empty((4, 2, n, B)), xy=np.empty((2, n, B)), w=np.empty((n, B)),
+                       Y=np.empty((3, n, B)), sums=np.empty((4, 2, B)), K=np.empty((3, 3, B)))
+    return scratch
+
+
+def _plain_evaluate(f, X, offset, state, scratch):
+    """Fill ``state`` (``_state_buffers``) at its pose R (3, 3, B), t (3, B): residuals r (2, N, B),
+    half their sum of squares cost (B,), the normal equations A (6, 6, B) and g (6, B) of the
+    points' Jacobian. Returns whether every point is in front (B,).
 
     Row ``(k, c)`` of the Jacobian (parameter k, image axis c) is ``a * UV`` with ``a = f / z``:
     ``u = (1, 0, -x, -x Y1, x Y0 + Y2, -Y1)``, ``v = (0, 1, -y, -y Y1 - Y2, y Y0, Y0)`` (the rows of
     ``_G_FROM_FACTORS``), ``(x, y)`` the normalised image point and ``Y = R p``. The constant
     entries make most of ``A = J J^T`` plain sums; the rest are ten sums of products over the
-    points, one fused multiply-and-sum each. ``scratch`` holds the temporaries between calls
-    (fresh large arrays cost their page faults every time).
+    points, one fused multiply-and-sum each. Every array is written in place: ``scratch`` holds
+    the temporaries between calls and the caller reuses the states, because a fresh array this
+    large comes from the system each time and costs its page faults (on this 2-core machine
+    more than the arithmetic: 1.6 ms against 0.7 ms per call at B = 2000).
     """
     n, B = X.shape[1:]
-    if scratch.get("B") != B:
-        scratch.clear()
-        scratch.update(B=B, UV=np.empty((4, 2, n, B)), wUV=np.empty((4, 2, n, B)), xy=np.empty((2, n, B)), w=np.empty((n, B)))
+    _scratch(scratch, n, B)
     UV, wUV, xy, w = scratch["UV"], scratch["wUV"], scratch["xy"], scratch["w"]
-    Y = _rotate_many(R, X)
+    R, t, r, A, g = state["R"], state["t"], state["r"], state["A"], state["g"]
+    Y = _rotate_many(R, X, scratch["Y"], w)
     depth = np.add(Y[2], t[2], out=w)
     valid = depth.min(axis=0) > 0.0
     a = np.divide(f, depth, out=w)
     np.add(Y[:2], t[:2, None], out=xy)
     xy *= a
-    r = np.add(xy, offset, out=np.empty((2, n, B)))
+    np.add(xy, offset, out=r)
     xy /= f
     rr = r.reshape(2 * n, B)
-    cost = 0.5 * np.einsum("k...,k...->...", rr, rr)
+    cost = np.einsum("k...,k...->...", rr, rr, out=state["cost"])
+    cost *= 0.5
     np.negative(xy, out=UV[0])
     np.multiply(UV[0], Y[1], out=UV[1])
     UV[1, 1] -= Y[2]
@@ -1324,11 +1346,10 @@ def _plain_evaluate(f, X, offset, R, t, scratch):
     ar = np.multiply(r, a, out=xy)
     np.multiply(a, a, out=a)
     np.multiply(UV, a, out=wUV)
-    A = np.empty((6, 6, B))
     np.sum(a, axis=0, out=A[0, 0])
     A[1, 1] = A[0, 0]
     A[0, 1] = A[1, 0] = 0.0
-    sums = wUV.sum(axis=2)
+    sums = np.sum(wUV, axis=2, out=scratch["sums"])
     A[0, 2:] = A[2:, 0] = sums[:, 0]
     A[1, 2:] = A[2:, 1] = sums[:, 1]
     UV = UV.reshape(4, 2 * n, B)
@@ -1338,12 +1359,11 @@ def _plain_evaluate(f, X, offset, R, t, scratch):
             np.einsum("k...,k...->...", wUV[k], UV[l], out=A[2 + k, 2 + l])
             if l > k:
                 A[2 + l, 2 + k] = A[2 + k, 2 + l]
-    g = np.empty((6, B))
     np.sum(ar, axis=1, out=g[:2])
     ar = ar.reshape(2 * n, B)
     for k in range(4):
         np.einsum("k...,k...->...", UV[k], ar, out=g[2 + k])
-    return r, cost, A, g, valid
+    return valid
 
 
 def _fit_plain_batch(camera, poses, X, uv, max_iterations):
@@ -1358,22 +1378,25 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
     distance = np.maximum(np.sqrt((t * t).sum(axis=0)), np.abs(Xm).reshape(3 * n, B).max(axis=0))
     inv_distance = 1.0 / np.maximum(distance, 1e-300)
     scratch = {}
+    state = _state_buffers(n, B)
+    state["R"][...], state["t"][...] = R, t
     with np.errstate(divide="ignore", invalid="ignore"):
-        r, cost, A, g, valid = _plain_evaluate(f, Xm, offset, R, t, scratch)
+        valid = _plain_evaluate(f, Xm, offset, state, scratch)
     codes = np.where(valid, _MAX_ITERATIONS, _BAD_START)
     behind = np.zeros((B, 2), dtype=int)
     # Every problem's final state is stored into these as it finishes (a bad start's is its start).
-    out = {"R": np.empty_like(R), "t": np.empty_like(t), "r": np.empty_like(r), "cost": np.empty_like(cost), "A": np.empty_like(A)}
+    out = {key: np.empty_like(state[key]) for key in ("R", "t", "r", "cost", "A")}
     iterations = np.zeros(B, dtype=int)
     index = np.arange(B)
     lam = np.full(B, lsq.LAMBDA_INITIAL)
-    work = {"X": Xm, "offset": offset, "R": R, "t": t, "r": r, "cost": cost, "A": A, "g": g, "inv_distance": inv_distance}
+    work = dict(state, X=Xm, offset=offset, inv_distance=inv_distance)
+    # The trial state is written into these; a step swaps them with the working state's.
+    spare = _state_buffers(n, B)
     if not valid.all():
         behind[:, 0] = ((R[2, 0] * Xm[0] + R[2, 1] * Xm[1] + R[2, 2] * Xm[2] + t[2]) <= 0.0).sum(axis=0)
         behind[:, 1] = n
-        start = {"R": R, "t": t, "r": r, "cost": cost, "A": A}
         for key in out:
-            out[key][..., ~valid] = start[key][..., ~valid]
+            out[key][..., ~valid] = state[key][..., ~valid]
         work = {key: value[..., valid] for key, value in work.items()}
         index, lam = index[valid], lam[valid]
     solve = lsq._SOLVE_DAMPED_ARRAYS[6]
@@ -1413,30 +1436,35 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
             light = lam <= lsq.LAMBDA_INITIAL
             step = np.abs(h[:3]).max(axis=0) * work["inv_distance"]
             small = light & (np.maximum(step, np.abs(h[3:]).max(axis=0)) <= _STEP_TOLERANCE)
-            flat = light & (-0.5 * np.einsum("k...,k...->...", work["g"], h) <= _DECREASE_TOLERANCE * work["cost"])
+            decrease = -0.5 * np.einsum("k...,k...->...", work["g"], h)
+            flat = light & (decrease <= _DECREASE_TOLERANCE * work["cost"])
+            last = light & (decrease <= _LAST_STEP_TOLERANCE * work["cost"])
             if small.any():
                 # Done without a trial.
                 if (small | ~alive).all():
                     finish(small, _CONVERGED)
                     break
-                h, flat = compacted((h, flat), finish(small, _CONVERGED))
-            R_t = _retract_many(work["R"], h)
-            t_t = work["t"] + h[:3]
-            r_t, cost_t, A_t, g_t, valid_t = _plain_evaluate(f, work["X"], work["offset"], R_t, t_t, scratch)
-            accept = valid_t & (flat | (cost_t <= work["cost"]))
-            converged = flat & accept
+                h, flat, last = compacted((h, flat, last), finish(small, _CONVERGED))
+            if len(spare["cost"]) != len(index):  # the working set was compacted
+                spare = _state_buffers(n, len(index))
+            trial = spare
+            _retract_many(work["R"], h, trial["R"], _scratch(scratch, n, len(index))["K"])
+            np.add(work["t"], h[:3], out=trial["t"])
+            valid_t = _plain_evaluate(f, work["X"], work["offset"], trial, scratch)
+            accept = valid_t & (flat | (trial["cost"] <= work["cost"]))
+            converged = last & accept
             diverged = None
-            trial = {"R": R_t, "t": t_t, "r": r_t, "cost": cost_t, "A": A_t, "g": g_t}
             if accept.all():
-                work.update(trial)
+                for key in trial:
+                    work[key], trial[key] = trial[key], work[key]
                 lam = np.maximum(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
             else:
                 if accept.any():
                     # Keep the trial arrays and put the rejected problems' state back.
                     rejected = np.flatnonzero(~accept)
-                    for key, new in trial.items():
-                        new[..., rejected] = work[key][..., rejected]
-                        work[key] = new
+                    for key in trial:
+                        trial[key][..., rejected] = work[key][..., rejected]
+                        work[key], trial[key] = trial[key], work[key]
                 lam = lsq.next_lambda(lam, accept)
                 diverged = ~converged & (lam > lsq.LAMBDA_MAX)
             ran_away = accept & ~converged & (np.abs(work["t"][2]) * work["inv_distance"] > _RUNAWAY)
