@@ -92,6 +92,15 @@ class Pose:
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "t", t)
 
+    @classmethod
+    def _checked(cls, R: np.ndarray, t: np.ndarray) -> "Pose":
+        """A Pose of float arrays the solver computed (finite, right shapes): without
+        ``__post_init__``'s checks, which cost a single fit more than one of its iterations."""
+        pose = object.__new__(cls)
+        object.__setattr__(pose, "R", R)
+        object.__setattr__(pose, "t", t)
+        return pose
+
     def apply(self, X_model: np.ndarray) -> np.ndarray:
         """(..., N, 3) model points -> (..., N, 3) camera points."""
         return np.einsum("...ij,...nj->...ni", self.R, X_model) + self.t[..., None, :]

@@ -1052,24 +1052,32 @@ def _plain_points(points, pose, max_iterations):
         return None
     if X.ndim != 2 or uv.ndim != 2 or X.shape[1] != 3 or uv.shape[1] != 2 or len(X) != len(uv) or len(X) < 3:
         return None
-    if pose.R.ndim != 2 or not (np.isfinite(X).all() and np.isfinite(uv).all()):
+    if pose.R.ndim != 2:
         return None
     return X, uv
 
 
 def _fit_plain(camera, pose, X, uv, max_iterations):
-    """``fit_pose`` on validated plain points (``_plain_points``)."""
+    """``fit_pose`` on plain points (``_plain_points``), or None when one is not finite (the
+    general path then raises the ValueError)."""
     n = len(X)
     f = camera.focal_px
     Xm = np.ascontiguousarray(X.T)
     # Residual = f * xy + (principal - uv), rows (du of every point, dv of every point).
     offset = (np.array(camera.principal_px).reshape(2, 1) - uv.T).ravel()
+    extent = float(np.abs(X).max())
+    # NaN and infinity carry through both (a sum of huge finite values may overflow: the general path then takes them).
+    if not (math.isfinite(extent) and math.isfinite(float(offset.sum()))):
+        return None
     R, t = pose.R, pose.t
-    distance = max(math.sqrt(float(t @ t)), float(np.abs(X).max()))
+    distance = max(math.sqrt(float(t @ t)), extent)
     inv_distance = 1.0 / max(distance, 1e-300)
     factors = np.empty((12, n))
+    # [J; r] (7, 2N) of the working state and of a trial, swapped when a step is taken: their
+    # one product [J; r] [J; r]^T holds A = J J^T, g = J r and r.r.
+    stacks = [np.empty((7, 2 * n)), np.empty((7, 2 * n))]
 
-    def evaluate(R, t):
+    def evaluate(R, t, E):
         Y = R @ Xm
         depth = Y[2] + t[2]
         if not depth.min() > 0.0:
@@ -1080,28 +1088,28 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
         np.multiply(a, xy, out=factors[:2])
         factors[2] = a
         np.multiply(factors[:3, None], Y[None], out=factors[3:].reshape(3, 3, n))
-        r = (f * xy).ravel()
-        r += offset
-        return r, (_G_FROM_FACTORS @ factors).reshape(6, 2 * n)
+        np.matmul(_G_FROM_FACTORS, factors, out=E[:6].reshape(12, n))
+        np.multiply(xy.reshape(2 * n), f, out=E[6])
+        E[6] += offset
+        return E @ E.T
 
-    state = evaluate(R, t)
+    M = evaluate(R, t, stacks[0])
+    current = 0
     code, iteration = _MAX_ITERATIONS, 0
-    if state is None:
+    if M is None:
         code = _BAD_START
     else:
-        r, J = state
-        cost = 0.5 * float(r @ r)
+        rows = M.tolist()
+        cost = 0.5 * rows[6][6]
         lam = lsq.LAMBDA_INITIAL
         solve = lsq._SOLVE_DAMPED_LISTS[6]
         while iteration < max_iterations:
             iteration += 1
-            A = J @ J.T
-            g = J @ r
-            gl = g.tolist()
+            gl = [row[6] for row in rows[:6]]
             try:
-                h = solve(A.tolist(), gl, lam)
+                h = solve([row[:6] for row in rows[:6]], gl, lam)
             except ZeroDivisionError:
-                h = lsq.solve_damped(A, g, lam).tolist()
+                h = lsq.solve_damped(M[:6, :6], M[:6, 6], lam).tolist()
             h0, h1, h2, h3, h4, h5 = h
             small = flat = last = False
             if lam <= lsq.LAMBDA_INITIAL:
@@ -1112,11 +1120,12 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
             if not small:
                 R_t = _rotation_from_one_vector(h3, h4, h5) @ R
                 t_t = t + np.array((h0, h1, h2))
-                trial = evaluate(R_t, t_t)
-                cost_t = np.inf if trial is None else 0.5 * float(trial[0] @ trial[0])
-                if trial is not None and (flat or cost_t <= cost):
-                    R, t, cost = R_t, t_t, cost_t
-                    r, J = trial
+                M_t = evaluate(R_t, t_t, stacks[1 - current])
+                rows_t = None if M_t is None else M_t.tolist()
+                cost_t = np.inf if M_t is None else 0.5 * rows_t[6][6]
+                if M_t is not None and (flat or cost_t <= cost):
+                    R, t, cost, M, rows = R_t, t_t, cost_t, M_t, rows_t
+                    current = 1 - current
                     lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
                     if not last and abs(float(t[2])) * inv_distance > _RUNAWAY:
                         code = _RAN_AWAY
@@ -1139,10 +1148,13 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
         covariance = np.full((P, P), np.inf)
     else:
         behind = (0, 0)
-        squares = float(r @ r)
+        r = stacks[current][6]
+        squares = 2.0 * cost
         dof = 2 * n - 6
         variance = squares / dof if dof > 0 else 1.0
-        inverse, cond = lsq._scaled_inverse_last(J @ J.T)
+        A = M[:6, :6]
+        diag = A.diagonal()
+        inverse, cond = lsq._scaled_inverse_one(A, diag) if diag.min() > 0.0 else (None, np.inf)
         cond = float(cond)
         if cond <= lsq.ILL_CONDITIONED:
             covariance = variance * inverse
@@ -1154,7 +1166,7 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
         residuals = r.reshape(2, n).T.ravel()
     return FitResult(
         # Never the caller's own arrays (a start behind the camera, or no step taken).
-        pose=Pose(R.copy() if R is pose.R else R, t.copy() if t is pose.t else t),
+        pose=Pose._checked(R.copy() if R is pose.R else R, t.copy() if t is pose.t else t),
         camera=camera,
         status=_STATUS_NAMES[code],
         message=_message(code, iteration, rms, cond, behind),
@@ -1208,8 +1220,9 @@ def fit_pose(
         and projection == "perspective" and type(camera) is Camera and type(initial_pose) is Pose
     ):
         plain = _plain_points(points, initial_pose, max_iterations)
-        if plain is not None:
-            return _fit_plain(camera, initial_pose, *plain, max_iterations)
+        fit = None if plain is None else _fit_plain(camera, initial_pose, *plain, max_iterations)
+        if fit is not None:
+            return fit
     setup, out = _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, ())
     code = int(out["codes"])
     return FitResult(
@@ -1302,8 +1315,8 @@ def _scratch(scratch, n, B):
     """``scratch`` holding the temporaries of ``_plain_evaluate`` and ``_retract_many`` for B problems."""
     if scratch.get("B") != B:
         scratch.clear()
-        scratch.update(B=B, UV=np.empty((4, 2, n, B)), wUV=np.empty((4, 2, n, B)), xy=np.empty((2, n, B)), w=np.empty((n, B)),
-                       Y=np.empty((3, n, B)), sums=np.empty((4, 2, B)), K=np.empty((3, 3, B)))
+        scratch.update(B=B, UV=np.empty((4, 2, n, B)), xy=np.empty((2, n, B)), w=np.empty((n, B)), Y=np.empty((3, n, B)),
+                       K=np.empty((3, 3, B)))
     return scratch
 
 
@@ -1314,16 +1327,17 @@ def _plain_evaluate(f, X, offset, state, scratch):
 
     Row ``(k, c)`` of the Jacobian (parameter k, image axis c) is ``a * UV`` with ``a = f / z``:
     ``u = (1, 0, -x, -x Y1, x Y0 + Y2, -Y1)``, ``v = (0, 1, -y, -y Y1 - Y2, y Y0, Y0)`` (the rows of
-    ``_G_FROM_FACTORS``), ``(x, y)`` the normalised image point and ``Y = R p``. The constant
-    entries make most of ``A = J J^T`` plain sums; the rest are ten sums of products over the
-    points, one fused multiply-and-sum each. Every array is written in place: ``scratch`` holds
+    ``_G_FROM_FACTORS``), ``(x, y)`` the normalised image point and ``Y = R p``. With the rows
+    scaled by ``a`` in place, every entry of ``A = J J^T`` and ``g = J r`` is one fused
+    multiply-and-sum over the points (the constant entries of u and v leave sums of ``a`` times
+    a row). Every array is written in place: ``scratch`` holds
     the temporaries between calls and the caller reuses the states, because a fresh array this
     large comes from the system each time and costs its page faults (on this 2-core machine
     more than the arithmetic: 1.6 ms against 0.7 ms per call at B = 2000).
     """
     n, B = X.shape[1:]
     _scratch(scratch, n, B)
-    UV, wUV, xy, w = scratch["UV"], scratch["wUV"], scratch["xy"], scratch["w"]
+    UV, xy, w = scratch["UV"], scratch["xy"], scratch["w"]
     R, t, r, A, g = state["R"], state["t"], state["r"], state["A"], state["g"]
     Y = _rotate_many(R, X, scratch["Y"], w)
     depth = np.add(Y[2], t[2], out=w)
@@ -1343,26 +1357,24 @@ def _plain_evaluate(f, X, offset, state, scratch):
     UV[2, 0] += Y[2]
     np.negative(Y[1], out=UV[3, 0])
     UV[3, 1] = Y[0]
-    ar = np.multiply(r, a, out=xy)
-    np.multiply(a, a, out=a)
-    np.multiply(UV, a, out=wUV)
-    np.sum(a, axis=0, out=A[0, 0])
+    # From here UV holds the Jacobian's rows a * UV.
+    UV *= a
+    np.einsum("n...,n...->...", a, a, out=A[0, 0])
     A[1, 1] = A[0, 0]
     A[0, 1] = A[1, 0] = 0.0
-    sums = np.sum(wUV, axis=2, out=scratch["sums"])
-    A[0, 2:] = A[2:, 0] = sums[:, 0]
-    A[1, 2:] = A[2:, 1] = sums[:, 1]
+    for c in range(2):
+        np.einsum("n...,n...->...", a, r[c], out=g[c])
+        for k in range(4):
+            np.einsum("n...,n...->...", a, UV[k, c], out=A[c, 2 + k])
+            A[2 + k, c] = A[c, 2 + k]
     UV = UV.reshape(4, 2 * n, B)
-    wUV = wUV.reshape(4, 2 * n, B)
     for k in range(4):
         for l in range(k, 4):
-            np.einsum("k...,k...->...", wUV[k], UV[l], out=A[2 + k, 2 + l])
+            np.einsum("k...,k...->...", UV[k], UV[l], out=A[2 + k, 2 + l])
             if l > k:
                 A[2 + l, 2 + k] = A[2 + k, 2 + l]
-    np.sum(ar, axis=1, out=g[:2])
-    ar = ar.reshape(2 * n, B)
     for k in range(4):
-        np.einsum("k...,k...->...", UV[k], ar, out=g[2 + k])
+        np.einsum("k...,k...->...", UV[k], rr, out=g[2 + k])
     return valid
 
 
@@ -1412,8 +1424,13 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
         nonlocal work, index, lam, alive
         which = which & alive
         done = index[which]
-        for key in out:
-            out[key][..., done] = work[key][..., which]
+        if len(index) == B:
+            # The working set is still every problem in order: a masked copy, no gather.
+            for key in out:
+                np.copyto(out[key], work[key], where=which)
+        else:
+            for key in out:
+                out[key][..., done] = work[key][..., which]
         iterations[done] = iteration
         codes[done] = code if np.ndim(code) == 0 else code[which]
         alive = alive & ~which
