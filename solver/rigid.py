@@ -74,15 +74,12 @@ DEFAULT_ROBUST_SCALE_PX = {"huber": 1.345, "tukey": 4.685}
 # A step below this (radians; translation relative to the part's distance; focal relative) ends
 # the iteration: noise-free fits then land within ~1e-12 of the truth.
 _STEP_TOLERANCE = 1e-10
-# A step that promises less than this relative decrease of the objective is taken without
-# comparing objectives (their roundoff, ~1e-13 px on pixel coordinates, cannot resolve it).
-_DECREASE_TOLERANCE = 1e-10
-# A step that promises less than this relative decrease is the last one once it is taken: before
-# it the pose is within sqrt(tolerance * degrees of freedom) standard deviations of the minimum
-# (3e-3 for 8 points), and the step (Gauss-Newton, lightly damped, its convergence about 1e-3 per
-# step on noisy points) ends ~1e-5 of them away: far below the noise, and one solve and one
-# evaluation fewer than iterating on until the decrease is below what the objective resolves.
-_LAST_STEP_TOLERANCE = 1e-6
+# A lightly damped step that promises less than this relative decrease of the objective ends the
+# fit without being taken: the pose is then within sqrt(tolerance * degrees of freedom) standard
+# deviations of the minimum (3e-3 for 8 points), far below the noise. Noisy points get there in
+# three or four steps from 15 degrees off (the steps' decreases fall about a thousandfold each);
+# noise-free fits, whose every step promises about the whole objective, stop on the step size.
+_DECREASE_TOLERANCE = 1e-6
 # A part whose depth grows past this many times its starting distance has run off to infinity
 # (features that a vanishing part fits best, such as image points that coincide).
 _RUNAWAY = 1e3
@@ -526,22 +523,18 @@ def _retract(R, p, f, h):
 
 
 def _stopping(g, h, inv_scale, cost, lam):
-    """(small, flat, last) for step h, all only while the damping is light (heavy damping shrinks
-    every step). small: the step is below the tolerance, so the fit is done without taking it.
-    The Gauss-Newton model promises a decrease of -g.h / 2 for a lightly damped step; flat: below
-    what comparing two objectives resolves, so the step is taken unverified and the fit is done;
-    last: below _LAST_STEP_TOLERANCE of the objective, so the fit is done once the step is taken."""
+    """Whether the fit is done without taking step h: only while the damping is light (heavy
+    damping shrinks every step), when the step is below _STEP_TOLERANCE or the decrease the
+    Gauss-Newton model promises (-g.h / 2 for a lightly damped step) is below
+    _DECREASE_TOLERANCE of the objective."""
     if h.ndim == 1:
         # One problem: plain floats (the same tests, without array round trips).
         if not lam <= lsq.LAMBDA_INITIAL:
-            return False, False, False
-        small = float(np.abs(h * inv_scale).max()) <= _STEP_TOLERANCE
-        decrease = -0.5 * float(g @ h)
-        return small, decrease <= _DECREASE_TOLERANCE * cost, decrease <= _LAST_STEP_TOLERANCE * cost
+            return False
+        return float(np.abs(h * inv_scale).max()) <= _STEP_TOLERANCE or -0.5 * float(g @ h) <= _DECREASE_TOLERANCE * cost
     light = lam <= lsq.LAMBDA_INITIAL
-    small = light & (np.abs(h * inv_scale).max(axis=0) <= _STEP_TOLERANCE)
-    decrease = -0.5 * _dot(g, h)
-    return small, light & (decrease <= _DECREASE_TOLERANCE * cost), light & (decrease <= _LAST_STEP_TOLERANCE * cost)
+    small = np.abs(h * inv_scale).max(axis=0) <= _STEP_TOLERANCE
+    return light & (small | (-0.5 * _dot(g, h) <= _DECREASE_TOLERANCE * cost))
 
 
 def _dot(a, b):
@@ -598,7 +591,7 @@ def _iterate(setup, data, R, p, f, max_iterations):
         R, p, f, r, lam = work["R"], work["p"], work["f"], work["r"], work["lam"]
         A, g = _normal_equations(setup, work, work["J"], r, work["threshold"], work["rp"], work["Jp"])
         h = lsq._solve_damped_last(A, g, lam)
-        small, flat, last = _stopping(g, h, work["inv_scale"], work["cost"], lam)
+        small = _stopping(g, h, work["inv_scale"], work["cost"], lam)
         converged = small
         diverged = ran_away = None
         if not small.all():
@@ -607,8 +600,7 @@ def _iterate(setup, data, R, p, f, max_iterations):
             rp_t, Jp_t = _prior_terms(setup, work, R_t, p_t, f_t) if setup.has_prior else (None, None)
             cost_t = _objective(setup, work, r_t, work["threshold"], rp_t)
             # Ties count as progress; an unusable trial (behind the camera, NaN) compares False.
-            accept = valid_t & (flat | (cost_t <= work["cost"])) & ~small
-            converged = small | (last & accept)
+            accept = valid_t & (cost_t <= work["cost"]) & ~small
             trial = {"R": R_t, "p": p_t, "f": f_t, "r": r_t, "J": J_t, "rp": rp_t, "Jp": Jp_t, "cost": cost_t}
             if accept.all():
                 work.update((key, new) for key, new in trial.items() if new is not None)
@@ -665,25 +657,24 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
             iteration += 1
             A, g = _normal_equations(setup, data, J, r, threshold, rp, Jp)
             h = lsq._solve_damped_last(A, g, lam)
-            small, flat, last = _stopping(g, h, inv_scale, cost, lam)
+            small = _stopping(g, h, inv_scale, cost, lam)
             if not small:
                 R_t, p_t, f_t = _retract(R, p, f, h)
                 r_t, J_t, valid_t = _evaluate(setup, data, R_t, p_t, f_t)
                 rp_t, Jp_t = _prior_terms(setup, data, R_t, p_t, f_t) if setup.has_prior else (None, None)
                 cost_t = float(_objective(setup, data, r_t, threshold, rp_t)) if valid_t else np.inf
-                if valid_t and (flat or cost_t <= cost):
+                if valid_t and cost_t <= cost:
                     R, p, f, r, J, rp, Jp, cost = R_t, p_t, f_t, r_t, J_t, rp_t, Jp_t, cost_t
                     lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
-                    if not last and abs(p[2]) * inv_scale[2] > _RUNAWAY:
+                    if abs(p[2]) * inv_scale[2] > _RUNAWAY:
                         code = _RAN_AWAY
                         break
                 else:
-                    last = False
                     lam *= lsq.LAMBDA_UP
                     if lam > lsq.LAMBDA_MAX:
                         code = _DIVERGED
                         break
-            if small or last:
+            if small:
                 if final:
                     code = _CONVERGED
                     break
@@ -1111,32 +1102,30 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
             except ZeroDivisionError:
                 h = lsq.solve_damped(M[:6, :6], M[:6, 6], lam).tolist()
             h0, h1, h2, h3, h4, h5 = h
-            small = flat = last = False
-            if lam <= lsq.LAMBDA_INITIAL:
-                small = max(abs(h0) * inv_distance, abs(h1) * inv_distance, abs(h2) * inv_distance, abs(h3), abs(h4), abs(h5)) <= _STEP_TOLERANCE
-                decrease = -0.5 * (gl[0] * h0 + gl[1] * h1 + gl[2] * h2 + gl[3] * h3 + gl[4] * h4 + gl[5] * h5)
-                flat = decrease <= _DECREASE_TOLERANCE * cost
-                last = decrease <= _LAST_STEP_TOLERANCE * cost
+            # _stopping's tests on floats.
+            small = lam <= lsq.LAMBDA_INITIAL and (
+                max(abs(h0) * inv_distance, abs(h1) * inv_distance, abs(h2) * inv_distance, abs(h3), abs(h4), abs(h5)) <= _STEP_TOLERANCE
+                or -0.5 * (gl[0] * h0 + gl[1] * h1 + gl[2] * h2 + gl[3] * h3 + gl[4] * h4 + gl[5] * h5) <= _DECREASE_TOLERANCE * cost
+            )
             if not small:
                 R_t = _rotation_from_one_vector(h3, h4, h5) @ R
                 t_t = t + np.array((h0, h1, h2))
                 M_t = evaluate(R_t, t_t, stacks[1 - current])
                 rows_t = None if M_t is None else M_t.tolist()
                 cost_t = np.inf if M_t is None else 0.5 * rows_t[6][6]
-                if M_t is not None and (flat or cost_t <= cost):
+                if M_t is not None and cost_t <= cost:
                     R, t, cost, M, rows = R_t, t_t, cost_t, M_t, rows_t
                     current = 1 - current
                     lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
-                    if not last and abs(float(t[2])) * inv_distance > _RUNAWAY:
+                    if abs(float(t[2])) * inv_distance > _RUNAWAY:
                         code = _RAN_AWAY
                         break
                 else:
-                    last = False
                     lam *= lsq.LAMBDA_UP
                     if lam > lsq.LAMBDA_MAX:
                         code = _DIVERGED
                         break
-            if small or last:
+            if small:
                 code = _CONVERGED
                 break
     if code == _BAD_START:
@@ -1442,34 +1431,31 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
             return keep
         return None
 
-    def compacted(values, keep):
-        return values if keep is None else [value[..., keep] for value in values]
-
     # Finished problems still in the working set may step on to anything: no warnings from them.
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         while iteration < max_iterations and len(index):
             iteration += 1
             h = solve(work["A"], work["g"], lam)
             light = lam <= lsq.LAMBDA_INITIAL
+            # _stopping's tests.
             step = np.abs(h[:3]).max(axis=0) * work["inv_distance"]
-            small = light & (np.maximum(step, np.abs(h[3:]).max(axis=0)) <= _STEP_TOLERANCE)
             decrease = -0.5 * np.einsum("k...,k...->...", work["g"], h)
-            flat = light & (decrease <= _DECREASE_TOLERANCE * work["cost"])
-            last = light & (decrease <= _LAST_STEP_TOLERANCE * work["cost"])
+            small = light & ((np.maximum(step, np.abs(h[3:]).max(axis=0)) <= _STEP_TOLERANCE) | (decrease <= _DECREASE_TOLERANCE * work["cost"]))
             if small.any():
                 # Done without a trial.
                 if (small | ~alive).all():
                     finish(small, _CONVERGED)
                     break
-                h, flat, last = compacted((h, flat, last), finish(small, _CONVERGED))
+                keep = finish(small, _CONVERGED)
+                if keep is not None:
+                    h = h[:, keep]
             if len(spare["cost"]) != len(index):  # the working set was compacted
                 spare = _state_buffers(n, len(index))
             trial = spare
             _retract_many(work["R"], h, trial["R"], _scratch(scratch, n, len(index))["K"])
             np.add(work["t"], h[:3], out=trial["t"])
             valid_t = _plain_evaluate(f, work["X"], work["offset"], trial, scratch)
-            accept = valid_t & (flat | (trial["cost"] <= work["cost"]))
-            converged = last & accept
+            accept = valid_t & (trial["cost"] <= work["cost"])
             diverged = None
             if accept.all():
                 for key in trial:
@@ -1483,19 +1469,18 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
                         trial[key][..., rejected] = work[key][..., rejected]
                         work[key], trial[key] = trial[key], work[key]
                 lam = lsq.next_lambda(lam, accept)
-                diverged = ~converged & (lam > lsq.LAMBDA_MAX)
-            ran_away = accept & ~converged & (np.abs(work["t"][2]) * work["inv_distance"] > _RUNAWAY)
+                diverged = lam > lsq.LAMBDA_MAX
+            ran_away = accept & (np.abs(work["t"][2]) * work["inv_distance"] > _RUNAWAY)
             if ran_away.any():
                 diverged = ran_away if diverged is None else diverged | ran_away
             else:
                 ran_away = None
-            done = converged if diverged is None else converged | diverged
-            if (done | ~alive).all():
-                code = np.where(converged, _CONVERGED, _DIVERGED if ran_away is None else np.where(ran_away, _RAN_AWAY, _DIVERGED))
-                finish(done, code)
-                break
-            if done.any():
-                finish(done, np.where(converged, _CONVERGED, _DIVERGED if ran_away is None else np.where(ran_away, _RAN_AWAY, _DIVERGED)))
+            if diverged is not None and diverged.any():
+                code = _DIVERGED if ran_away is None else np.where(ran_away, _RAN_AWAY, _DIVERGED)
+                if (diverged | ~alive).all():
+                    finish(diverged, code)
+                    break
+                finish(diverged, code)
     keep = np.flatnonzero(alive)
     if len(keep):
         for key in out:
