@@ -237,34 +237,29 @@ def _eliminate_lines(P, rhs):
     return lines
 
 
-def _damped_solver_source(P, arrays):
-    """Source of ``solve_damped`` for one P x P system given as nested lists (``arrays`` False:
-    Python floats) or for many systems, A (P, P, B) and g (P, B) with lam (B,) (``arrays`` True:
-    every entry a (B,) array, so each operation runs over all systems at once). Straight-line
-    symmetric Gaussian elimination without pivoting: one system costs a few microseconds this way
-    against ~10 for ``np.linalg.solve`` (whose LAPACK call may wake threads on some builds), and
-    many run several times faster than ``_solve_damped_last``. Equal to ``solve_damped`` up to
-    roundoff. A zero pivot raises ZeroDivisionError on floats (the caller falls back) and gives
-    non-finite entries on arrays."""
+def _damped_solver_source(P):
+    """Source of ``solve_damped`` for one P x P system given as nested lists of Python floats:
+    straight-line symmetric Gaussian elimination without pivoting. One system costs a few
+    microseconds this way against ~10 for ``np.linalg.solve`` (whose LAPACK call may wake
+    threads on some builds). Equal to ``solve_damped`` up to roundoff; ``_solve_damped_blocks``
+    does the same arithmetic on many systems. A zero pivot raises ZeroDivisionError (the caller
+    falls back)."""
     m = _entry
-    name = f"_solve_damped_{'arrays' if arrays else 'lists'}_{P}"
+    name = f"_solve_damped_lists_{P}"
     lines = [f"def {name}(A, g, lam):"]
     lines.append("    " + ", ".join(f"r{i}" for i in range(P)) + " = A")
     for i in range(P):
         lines.append("    " + ", ".join("_" if j < i else m(i, j) for j in range(P)) + f" = r{i}")
     lines.append("    " + ", ".join(f"b{i}" for i in range(P)) + " = g")
     diagonal = ", ".join(m(i, i) for i in range(P))
-    top = f"np.maximum.reduce(({diagonal}))" if arrays else f"max({diagonal})"
-    lines.append(f"    floor = {_DIAGONAL_FLOOR!r} * {top} + {_TINY!r}")
+    lines.append(f"    floor = {_DIAGONAL_FLOOR!r} * max({diagonal}) + {_TINY!r}")
     for i in range(P):
-        damping = f"np.maximum({m(i, i)}, floor)" if arrays else f"({m(i, i)} if {m(i, i)} > floor else floor)"
-        lines.append(f"    {m(i, i)} = {m(i, i)} + {damping} * lam")
+        lines.append(f"    {m(i, i)} = {m(i, i)} + ({m(i, i)} if {m(i, i)} > floor else floor) * lam")
     lines += _eliminate_lines(P, rhs=True)
     for k in range(P - 1, -1, -1):
         terms = "".join(f" - {m(k, j)} * x{j}" for j in range(k + 1, P))
         lines.append(f"    x{k} = (-b{k}{terms}) / {m(k, k)}")
-    result = ", ".join(f"x{i}" for i in range(P))
-    lines.append(f"    return np.array(({result},))" if arrays else f"    return [{result}]")
+    lines.append("    return [" + ", ".join(f"x{i}" for i in range(P)) + "]")
     return "\n".join(lines) + "\n"
 
 
@@ -295,9 +290,36 @@ def _compiled(source, name):
 
 
 # solve_damped on one system of lists, by size P: (A as P lists of P floats, g as P floats, lam) -> h as a list.
-_SOLVE_DAMPED_LISTS = {P: _compiled(_damped_solver_source(P, False), f"_solve_damped_lists_{P}") for P in (6, 7)}
-# solve_damped on many systems, A (P, P, B), g (P, B), lam (B,) -> h (P, B).
-_SOLVE_DAMPED_ARRAYS = {6: _compiled(_damped_solver_source(6, True), "_solve_damped_arrays_6")}
+_SOLVE_DAMPED_LISTS = {P: _compiled(_damped_solver_source(P), f"_solve_damped_lists_{P}") for P in (6, 7)}
+
+
+def _solve_damped_blocks(A, g, lam, M, T):
+    """solve_damped on many symmetric systems, A (P, P, B), g (P, B), lam (B,) -> h (P, B), with
+    the arithmetic of ``_damped_solver_source``'s straight-line elimination (the same bits as
+    ``_SOLVE_DAMPED_LISTS`` on each system) in fewer numpy calls: each pivot updates the whole
+    trailing block of [A | -g] at once, the lower triangle too, which is never read (every
+    entry read, (k, j) with j > k, is updated exactly as the upper-triangle code does). M and T,
+    both (P, P + 1, B), are the caller's work arrays. A zero pivot gives non-finite entries."""
+    P = len(A)
+    d = np.arange(P)
+    M[:, :P] = A
+    np.negative(g, out=M[:, P])
+    diag = M[d, d]
+    floor = _DIAGONAL_FLOOR * diag.max(axis=0) + _TINY
+    M[d, d] = diag + np.maximum(diag, floor) * lam
+    for k in range(P - 1):
+        factors = M[k, k + 1 : P] * (1.0 / M[k, k])
+        block = np.multiply(factors[:, None], M[k, None, k + 1 :], out=T[k + 1 :, k + 1 :])
+        M[k + 1 :, k + 1 :] -= block
+    x = [None] * P
+    for k in range(P - 1, -1, -1):
+        total = M[k, P]
+        for j in range(k + 1, P):
+            total = total - M[k, j] * x[j]
+        x[k] = total / M[k, k]
+    return np.array(x)
+
+
 _INVERSE_ARRAYS = {6: _compiled(_inverse_source(6), "_inverse_arrays_6")}
 
 

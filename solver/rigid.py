@@ -1301,11 +1301,12 @@ def _state_buffers(n, B):
 
 
 def _scratch(scratch, n, B):
-    """``scratch`` holding the temporaries of ``_plain_evaluate`` and ``_retract_many`` for B problems."""
+    """``scratch`` holding the temporaries of ``_plain_evaluate``, ``_retract_many`` and the
+    solve for B problems."""
     if scratch.get("B") != B:
         scratch.clear()
         scratch.update(B=B, UV=np.empty((4, 2, n, B)), xy=np.empty((2, n, B)), w=np.empty((n, B)), Y=np.empty((3, n, B)),
-                       K=np.empty((3, 3, B)))
+                       K=np.empty((3, 3, B)), M=np.empty((6, 7, B)), T=np.empty((6, 7, B)))
     return scratch
 
 
@@ -1400,7 +1401,6 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
             out[key][..., ~valid] = state[key][..., ~valid]
         work = {key: value[..., valid] for key, value in work.items()}
         index, lam = index[valid], lam[valid]
-    solve = lsq._SOLVE_DAMPED_ARRAYS[6]
     iteration = 0
 
     # Problems that finish leave the working set only once a quarter of it has finished (a
@@ -1435,7 +1435,8 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         while iteration < max_iterations and len(index):
             iteration += 1
-            h = solve(work["A"], work["g"], lam)
+            buffers = _scratch(scratch, n, len(index))
+            h = lsq._solve_damped_blocks(work["A"], work["g"], lam, buffers["M"], buffers["T"])
             light = lam <= lsq.LAMBDA_INITIAL
             # _stopping's tests.
             step = np.abs(h[:3]).max(axis=0) * work["inv_distance"]
