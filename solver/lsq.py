@@ -323,21 +323,22 @@ def _solve_damped_blocks(A, g, lam, M, T):
 _INVERSE_ARRAYS = {6: _compiled(_inverse_source(6), "_inverse_arrays_6")}
 
 
-def _scaled_inverse_arrays(A):
+def _scaled_inverse_arrays(A, work):
     """``_scaled_inverse_last`` for many 6 x 6 matrices A (6, 6, B) by ``_INVERSE_ARRAYS``;
-    equal up to roundoff."""
+    equal up to roundoff. A is scaled in place (its values are lost); work, an array like A,
+    takes the temporaries, and the inverse is a new array."""
     P = len(A)
     diagonal = np.arange(P), np.arange(P)
     diag = A[diagonal]
     seen = (diag > 0.0).all(axis=0)
     s = 1.0 / np.sqrt(np.where(diag > 0.0, diag, 1.0))
-    ss = s[:, None] * s[None, :]
-    scaled = A * ss
+    ss = np.multiply(s[:, None], s[None, :], out=work)
+    scaled = np.multiply(A, ss, out=A)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        scaled_inv = np.array(_INVERSE_ARRAYS[P](scaled)).reshape(A.shape)
-        cond = np.abs(scaled).sum(axis=0).max(axis=0) * np.abs(scaled_inv).sum(axis=0).max(axis=0)
-    cond = np.where(seen & np.isfinite(cond), cond, np.inf)
+        scaled_inv = np.stack(_INVERSE_ARRAYS[P](scaled)).reshape(A.shape)
+        cond = np.abs(scaled, out=A).sum(axis=0).max(axis=0) * np.abs(scaled_inv, out=A).sum(axis=0).max(axis=0)
     scaled_inv *= ss
+    cond = np.where(seen & np.isfinite(cond), cond, np.inf)
     determined = cond <= ILL_CONDITIONED
     inverse = scaled_inv if determined.all() else np.where(determined, scaled_inv, np.inf)
     return inverse, cond

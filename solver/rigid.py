@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -1301,13 +1302,43 @@ def _state_buffers(n, B):
 
 
 def _scratch(scratch, n, B):
-    """``scratch`` holding the temporaries of ``_plain_evaluate``, ``_retract_many`` and the
-    solve for B problems."""
-    if scratch.get("B") != B:
-        scratch.clear()
-        scratch.update(B=B, UV=np.empty((4, 2, n, B)), xy=np.empty((2, n, B)), w=np.empty((n, B)), Y=np.empty((3, n, B)),
-                       K=np.empty((3, 3, B)), M=np.empty((6, 7, B)), T=np.empty((6, 7, B)))
-    return scratch
+    """The temporaries of ``_plain_evaluate``, ``_retract_many`` and the solve for B problems,
+    kept in ``scratch`` by B (the working set shrinks as problems finish)."""
+    buffers = scratch.get(B)
+    if buffers is None:
+        buffers = scratch[B] = {
+            "UV": np.empty((4, 2, n, B)), "xy": np.empty((2, n, B)), "w": np.empty((n, B)), "Y": np.empty((3, n, B)),
+            "K": np.empty((3, 3, B)), "M": np.empty((6, 7, B)), "T": np.empty((6, 7, B)),
+        }
+    return buffers
+
+
+# The arrays of the last ``_fit_plain_batch`` in each thread, kept for the next call of the same
+# size up to this many bytes (2000 problems of 8 points take 7 MB). A fresh array this large is
+# new memory from the system, and on this machine faulting its pages in cost 40 % of a batch.
+_WORKSPACE_BYTES = 64 << 20
+_WORKSPACE = threading.local()
+
+
+def _workspace(n, B):
+    """Arrays for ``_fit_plain_batch`` on B problems of n points: the inputs in its layout, two
+    iteration states (``_state_buffers``), the final normal equations and residuals, and the
+    scratch of ``_scratch``; the thread's last ones when their size matches."""
+    ws = getattr(_WORKSPACE, "arrays", None)
+    if ws is not None and ws["size"] == (n, B):
+        return ws
+    _WORKSPACE.arrays = None  # let the last ones go before making new ones
+    first, second = _state_buffers(n, B), _state_buffers(n, B)
+    ws = {
+        "size": (n, B), "X": np.empty((3, n, B)), "offset": np.empty((2, n, B)), "pairs": {key: (first[key], second[key]) for key in first},
+        "A": np.empty((6, 6, B)), "r": np.empty((2, n, B)), "A_work": np.empty((6, 6, B)), "scratch": {},
+    }
+    _scratch(ws["scratch"], n, B)
+    arrays = [value for value in ws.values() if isinstance(value, np.ndarray)]
+    arrays += [a for pair in ws["pairs"].values() for a in pair] + list(ws["scratch"][B].values())
+    if sum(a.nbytes for a in arrays) <= _WORKSPACE_BYTES:
+        _WORKSPACE.arrays = ws
+    return ws
 
 
 def _plain_evaluate(f, X, offset, state, scratch):
@@ -1326,10 +1357,10 @@ def _plain_evaluate(f, X, offset, state, scratch):
     more than the arithmetic: 1.6 ms against 0.7 ms per call at B = 2000).
     """
     n, B = X.shape[1:]
-    _scratch(scratch, n, B)
-    UV, xy, w = scratch["UV"], scratch["xy"], scratch["w"]
+    buffers = _scratch(scratch, n, B)
+    UV, xy, w = buffers["UV"], buffers["xy"], buffers["w"]
     R, t, r, A, g = state["R"], state["t"], state["r"], state["A"], state["g"]
-    Y = _rotate_many(R, X, scratch["Y"], w)
+    Y = _rotate_many(R, X, buffers["Y"], w)
     depth = np.add(Y[2], t[2], out=w)
     valid = depth.min(axis=0) > 0.0
     a = np.divide(f, depth, out=w)
@@ -1372,28 +1403,31 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
     """``fit_pose_batch`` on validated plain points (``_plain_batch``): the iteration of ``_iterate``."""
     B, n = X.shape[:2]
     f = camera.focal_px
-    Xm = np.ascontiguousarray(X.transpose(2, 1, 0))
-    offset = np.array(camera.principal_px).reshape(2, 1, 1) - uv.transpose(2, 1, 0)
+    ws = _workspace(n, B)
+    scratch = ws["scratch"]
+    Xm, offset = ws["X"], ws["offset"]
+    np.copyto(Xm, X.transpose(2, 1, 0))
+    np.subtract(np.array(camera.principal_px).reshape(2, 1, 1), uv.transpose(2, 1, 0), out=offset)
     R0, t0 = poses.R, poses.t
-    R = np.ascontiguousarray(R0.transpose(1, 2, 0))
-    t = np.ascontiguousarray(t0.T)
+    # The state iterated on and the trial state; a step swaps their arrays.
+    state = {key: pair[0] for key, pair in ws["pairs"].items()}
+    spare = {key: pair[1] for key, pair in ws["pairs"].items()}
+    R, t = state["R"], state["t"]
+    np.copyto(R, R0.transpose(1, 2, 0))
+    np.copyto(t, t0.T)
     distance = np.maximum(np.sqrt((t * t).sum(axis=0)), np.abs(Xm).reshape(3 * n, B).max(axis=0))
     inv_distance = 1.0 / np.maximum(distance, 1e-300)
-    scratch = {}
-    state = _state_buffers(n, B)
-    state["R"][...], state["t"][...] = R, t
     with np.errstate(divide="ignore", invalid="ignore"):
         valid = _plain_evaluate(f, Xm, offset, state, scratch)
     codes = np.where(valid, _MAX_ITERATIONS, _BAD_START)
     behind = np.zeros((B, 2), dtype=int)
-    # Every problem's final state is stored into these as it finishes (a bad start's is its start).
-    out = {key: np.empty_like(state[key]) for key in ("R", "t", "r", "cost", "A")}
+    # Every problem's final state is stored into these as it finishes (a bad start's is its start);
+    # R and t become the result.
+    out = {"R": np.empty((3, 3, B)), "t": np.empty((3, B)), "r": ws["r"], "cost": np.empty(B), "A": ws["A"]}
     iterations = np.zeros(B, dtype=int)
     index = np.arange(B)
     lam = np.full(B, lsq.LAMBDA_INITIAL)
     work = dict(state, X=Xm, offset=offset, inv_distance=inv_distance)
-    # The trial state is written into these; a step swaps them with the working state's.
-    spare = _state_buffers(n, B)
     if not valid.all():
         behind[:, 0] = ((R[2, 0] * Xm[0] + R[2, 1] * Xm[1] + R[2, 2] * Xm[2] + t[2]) <= 0.0).sum(axis=0)
         behind[:, 1] = n
@@ -1487,6 +1521,8 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
         for key in out:
             out[key][..., index[keep]] = work[key][..., keep]
         iterations[index[keep]] = iteration
+    for size in [size for size in scratch if size != B]:  # the shrunken working sets'
+        del scratch[size]
     # The state's normal equations are the covariance's (no weights): no second pass.
     squares = 2.0 * out["cost"]
     dof = 2 * n - 6
@@ -1495,7 +1531,7 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
     A = out["A"]
     if bad_start.any():
         A[..., bad_start] = 0.0
-    inverse, cond = lsq._scaled_inverse_arrays(A)
+    inverse, cond = lsq._scaled_inverse_arrays(A, ws["A_work"])
     determined = cond <= lsq.ILL_CONDITIONED
     with np.errstate(invalid="ignore"):
         covariance = inverse * variance
