@@ -467,8 +467,13 @@ def _scaled_inverse_one(A, diag):
     ss = s[:, None] * s
     scaled = A * ss
     try:
-        scaled_inv = np.linalg.inv(scaled)
-    except np.linalg.LinAlgError:
+        if len(A) in _INVERSE_ARRAYS:
+            # A rigid fit's 6 x 6: the batch's straight-line elimination on floats, which also
+            # takes less time than LAPACK's call here.
+            scaled_inv = np.array(_INVERSE_ARRAYS[len(A)](scaled.tolist())).reshape(A.shape)
+        else:
+            scaled_inv = np.linalg.inv(scaled)
+    except (np.linalg.LinAlgError, ZeroDivisionError):
         return np.full(A.shape, np.inf), np.inf
     cond = float(np.abs(scaled).sum(axis=0).max() * np.abs(scaled_inv).sum(axis=0).max())
     if not cond <= ILL_CONDITIONED:
