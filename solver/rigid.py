@@ -1065,24 +1065,31 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
     distance = max(math.sqrt(float(t @ t)), extent)
     inv_distance = 1.0 / max(distance, 1e-300)
     factors = np.empty((12, n))
+    camera_points = np.empty((3, n))
     # [J; r] (7, 2N) of the working state and of a trial, swapped when a step is taken: their
     # one product [J; r] [J; r]^T holds A = J J^T, g = J r and r.r.
     stacks = [np.empty((7, 2 * n)), np.empty((7, 2 * n))]
+    # Views made once: on arrays this small each one costs about as much as the arithmetic.
+    a_xy, a_row, a_Y, a_three = factors[:2], factors[2], factors[3:].reshape(3, 3, n), factors[:3, None]
+    depth, image = camera_points[2], camera_points[:2]
+    rows_of = {id(E): (E[:6].reshape(12, n), E[6], E[6].reshape(2, n)) for E in stacks}
+    minimum = np.minimum.reduce
 
     def evaluate(R, t, E):
+        jacobian, r, r_uv = rows_of[id(E)]
         Y = R @ Xm
-        depth = Y[2] + t[2]
-        if not depth.min() > 0.0:
+        np.add(Y, t.reshape(3, 1), out=camera_points)
+        if not minimum(depth) > 0.0:
             return None
         inv_depth = 1.0 / depth
-        xy = (Y[:2] + t[:2, None]) * inv_depth
+        xy = image * inv_depth
+        np.multiply(xy, f, out=r_uv)
+        r += offset
         a = f * inv_depth
-        np.multiply(a, xy, out=factors[:2])
-        factors[2] = a
-        np.multiply(factors[:3, None], Y[None], out=factors[3:].reshape(3, 3, n))
-        np.matmul(_G_FROM_FACTORS, factors, out=E[:6].reshape(12, n))
-        np.multiply(xy.reshape(2 * n), f, out=E[6])
-        E[6] += offset
+        np.multiply(a, xy, out=a_xy)
+        a_row[:] = a
+        np.multiply(a_three, Y[None], out=a_Y)
+        np.matmul(_G_FROM_FACTORS, factors, out=jacobian)
         return E @ E.T
 
     M = evaluate(R, t, stacks[0])
