@@ -105,6 +105,20 @@ def _truth_lines(bpy, scene, truth, camera_obj, frames):
     return lines
 
 
+ERROR_PARTS = ("root_error_mm", "root_relative_mpjpe_mm", "depth_error_mm")
+
+
+def _error_parts(error, view_axis):
+    """Where a frame's joint errors (J, 3) lie, in mm: the root's (the first joint, Hips' head),
+    the mean error of the joints relative to the root (the pose itself), and the mean error along
+    the camera's viewing direction (what a single view barely sees)."""
+    return {
+        "root_error_mm": float(np.linalg.norm(error[0]) * 1000.0),
+        "root_relative_mpjpe_mm": float(np.linalg.norm(error - error[0], axis=1).mean() * 1000.0),
+        "depth_error_mm": float(np.abs(error @ view_axis).mean() * 1000.0),
+    }
+
+
 def _tracking_errors(actor, exact):
     """Pixel distances of every tracked endpoint from Truth's exact projection, and whether its
     line is doubted (below the confidence the Feature Tracking panel lists), per endpoint."""
@@ -257,6 +271,9 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         _log(f"4/6 solved frames 1-{frames} on Actor in {solve_s:.1f} s")
 
         _only_visible(scene, actor)
+        # The camera's viewing direction in world space (Blender cameras look down their -Z).
+        view_axis = -np.array(camera_obj.matrix_world)[:3, 2]
+        view_axis /= np.linalg.norm(view_axis)
         results, per_frame = [], []
         for f, frame in enumerate(frame_numbers):
             rgba = render_frame(bpy, scene, frame, tmp)
@@ -264,11 +281,13 @@ def run_demo(output_dir, frames=72, engine="workbench"):
             result = (rgba[..., :3] * alpha + inputs[f] * (1.0 - alpha)).astype(np.uint8)
             draw_lines(result, overlay_lines(bpy, scene, frame, IMAGE_SIZE))
             results.append(result)
-            joint_error_mm = np.linalg.norm(_joints(actor) - truth_joints[f], axis=1) * 1000.0
+            error = _joints(actor) - truth_joints[f]
+            joint_error_mm = np.linalg.norm(error, axis=1) * 1000.0
             per_frame.append({
                 "frame": frame,
                 "mpjpe_mm": float(joint_error_mm.mean()),
                 "max_joint_error_mm": float(joint_error_mm.max()),
+                **_error_parts(error, view_axis),
                 "reprojection_rms_px": float(actor.get("vas_residual_px", float("nan"))),
                 "silhouette_iou": _iou(truth_masks[f], _mask(rgba)),
             })
@@ -282,6 +301,8 @@ def run_demo(output_dir, frames=72, engine="workbench"):
     bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(os.path.join(output_dir, "walk.blend")))
     summary = {
         "mpjpe_mm": float(np.mean([p["mpjpe_mm"] for p in per_frame])),
+        # Where the joint error lies (see _error_parts): a single view loses depth first.
+        **{key: float(np.mean([p[key] for p in per_frame])) for key in ERROR_PARTS},
         "reprojection_rms_px": float(np.sqrt(np.nanmean([p["reprojection_rms_px"] ** 2 for p in per_frame]))),
         "silhouette_iou": float(np.mean([p["silhouette_iou"] for p in per_frame])),
         "frames": frames,
@@ -298,7 +319,8 @@ def run_demo(output_dir, frames=72, engine="workbench"):
     }
     with open(os.path.join(output_dir, "report.json"), "w") as handle:
         json.dump({"summary": summary, "frames": per_frame}, handle, indent=2)
-    _log(f"6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm, "
+    _log(f"6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm "
+         f"(along the line of sight {summary['depth_error_mm']:.1f} mm, root {summary['root_error_mm']:.1f} mm), "
          f"reprojection {summary['reprojection_rms_px']:.2f} px, silhouette IoU {summary['silhouette_iou']:.3f}, "
          f"{summary['total_s']:.0f} s in all")
     return summary

@@ -285,7 +285,9 @@ def walk_cycle(frames: int, fps: float = 24.0, gait: Gait | None = None) -> Walk
         elbow = np.radians(gait.elbow_deg + gait.elbow_swing_deg * 0.5 * (1.0 - np.cos(swing)))
         chest = A[:, index["Chest"]]
         upper = chest @ _rx(arm)
-        lower = upper @ _rx(-elbow)
+        # The elbow is a hinge about the forearm's own X (its roll-0 axis, which the forearm's
+        # forward tilt turns off the armature's X): bent about that, the walk stays on the rig's hinge.
+        lower = upper @ _about(rest[index[f"LowerArm.{side}"]][:, 0], -elbow)
         set_(f"Shoulder.{side}", chest)
         set_(f"UpperArm.{side}", upper)
         set_(f"LowerArm.{side}", lower)

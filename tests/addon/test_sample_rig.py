@@ -182,10 +182,14 @@ def test_joints_have_a_riggers_limits_that_the_solver_reads_and_the_walk_keeps(w
     np.testing.assert_allclose(skeleton.limits[1], upper[order], atol=1e-6)
     walk = _installed("walk").walk_cycle(72, 24.0)
     rotation_vectors = importlib.import_module(f"{MODULE}.solver.geometry").vector_from_rotation(walk.rotations)
-    # The walk's forearms leave the elbow's hinge by up to 1.3 degrees (its swing is planned in
-    # armature space): inside the solver's soft limits (sigma about 1.1 degrees).
-    slack = np.radians(1.5)
+    # Exactly inside, the hinges' locked axes too: the elbows bend about the forearm's own X (they
+    # used to bend about the armature's X and left the hinge by 1.3 degrees, a pose the solver's
+    # soft limits, sigma about 1.1 degrees, pushed back).
+    slack = 1e-9
     assert np.all(rotation_vectors >= lower - slack) and np.all(rotation_vectors <= upper + slack)
+    elbows = [humanoid.NAMES.index(f"LowerArm.{side}") for side in "LR"]
+    np.testing.assert_allclose(rotation_vectors[:, elbows, 1:], 0.0, atol=1e-9)
+    assert np.all(rotation_vectors[:, elbows, 0] < -np.radians(10.0))
 
 
 def test_feet_alternate_on_the_ground_and_the_body_follows(walking):

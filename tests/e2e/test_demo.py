@@ -20,8 +20,9 @@ def test_demo_fits_the_video(demo):
     # What the pipeline reaches today, as a guard against regressions (figures in the closing note).
     _, summary = demo
     assert summary["frames"] == FRAMES
-    # Measured 1.05 / 0.89 px, IoU 0.896 / 0.903, 58.7 / 77.6 mm (Blender 5.2 / 4.5); which limb
-    # lands on its mirror branch is chaotic, hence the margin on the joint error.
+    # Measured 0.83 / 0.87 px, IoU 0.919 / 0.915, 73.3 / 78.1 mm (Blender 5.2 / 4.5), 97 % of it
+    # along the line of sight; which limb lands on its mirror branch is chaotic (six noise draws
+    # on 5.2: 61-192 mm), hence the margin on the joint error.
     assert summary["reprojection_rms_px"] <= 2.0, summary
     assert summary["silhouette_iou"] >= 0.85, summary
     assert summary["mpjpe_mm"] <= 150.0, summary
@@ -30,7 +31,7 @@ def test_demo_fits_the_video(demo):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
-                   "(about 59-78 mm mean joint error, IoU 0.90 on 24 frames)")
+                   "(about 73-78 mm mean joint error, nearly all of it in depth; IoU 0.92 on 24 frames)")
 def test_demo_meets_the_issue_accuracy_target(demo):
     _, summary = demo
     assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
@@ -48,6 +49,11 @@ def test_demo_writes_every_output(demo):
     report = json.loads((out / "report.json").read_text())
     assert report["summary"] == summary
     assert [f["frame"] for f in report["frames"]] == list(range(1, FRAMES + 1))
+    # The joint error split into the root's, the pose's relative to it and the part along the
+    # camera's line of sight; a component of an error is never longer than the error itself.
+    for figures in report["frames"] + [summary]:
+        assert figures["depth_error_mm"] <= figures["mpjpe_mm"] + 1e-9, figures
+        assert 0.0 <= figures["root_error_mm"] and 0.0 <= figures["root_relative_mpjpe_mm"], figures
     for name in ("input.mp4", "result.mp4"):
         video = cv2.VideoCapture(str(out / name))
         assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES, name

@@ -10,7 +10,7 @@ from video_animation_studio.solver.geometry import Camera, Pose
 from video_animation_studio.solver.sequence import solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
 
-# Measured 46.6 mm smoothed over FLOOR_SEEDS' draws (61.9 mm without the floor; per draw 39-63 mm with it):
+# Measured 48.0 mm smoothed over FLOOR_SEEDS' draws (62.9 mm without the floor; per draw 39-66 mm with it):
 # the margin covers the platforms (numpy 1.26 / 2.x).
 MPJPE_WITH_GROUND_MM = 70.0
 FLOOR_SEEDS = (131, 1, 2, 3)
@@ -128,7 +128,7 @@ def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
 def test_exact_lines_from_the_true_pose_keep_every_bone_on_its_branch(walker):
     """Noise-free joint lines on every frame with the floor, started at the true pose: only the
     discrete depth flips are left open, and continuity should keep every bone on its true branch.
-    Measured 53.7 mm (80.8 mm under the earlier information-filter prior): the image of a 7.5 m
+    Measured 53.6 mm (80.8 mm under the earlier information-filter prior): the image of a 7.5 m
     walk barely sees depth, so even with exact lines the prior's lag holds the body 40-100 mm off
     in depth for frames, and limbs near their branch points come out on the side it leans to;
     strict, so a fix shows up here as XPASS: then tighten to the new figure."""
