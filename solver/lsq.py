@@ -237,20 +237,28 @@ def _eliminate_lines(P, rhs):
     return lines
 
 
-def _damped_solver_source(P):
-    """Source of ``solve_damped`` for one P x P system given as nested lists of Python floats:
-    straight-line symmetric Gaussian elimination without pivoting. One system costs a few
+def _damped_solver_source(P, augmented=False):
+    """Source of ``solve_damped`` for one P x P system given as nested lists of Python floats
+    (``augmented``: one argument, the rows of [A | g] and any rows after them, as a fit's
+    [J; r] [J; r]^T holds them): straight-line symmetric Gaussian elimination without
+    pivoting. One system costs a few
     microseconds this way against ~10 for ``np.linalg.solve`` (whose LAPACK call may wake
     threads on some builds). Equal to ``solve_damped`` up to roundoff; ``_solve_damped_blocks``
     does the same arithmetic on many systems. A zero pivot raises ZeroDivisionError (the caller
     falls back)."""
     m = _entry
-    name = f"_solve_damped_lists_{P}"
-    lines = [f"def {name}(A, g, lam):"]
-    lines.append("    " + ", ".join(f"r{i}" for i in range(P)) + " = A")
-    for i in range(P):
-        lines.append("    " + ", ".join("_" if j < i else m(i, j) for j in range(P)) + f" = r{i}")
-    lines.append("    " + ", ".join(f"b{i}" for i in range(P)) + " = g")
+    name = f"_solve_damped_{'augmented' if augmented else 'lists'}_{P}"
+    if augmented:
+        lines = [f"def {name}(rows, lam):"]
+        lines.append("    " + ", ".join(f"r{i}" for i in range(P)) + " = rows[:" + str(P) + "]")
+        for i in range(P):
+            lines.append("    " + ", ".join("_" if j < i else m(i, j) for j in range(P)) + f", b{i} = r{i}[:{P + 1}]")
+    else:
+        lines = [f"def {name}(A, g, lam):"]
+        lines.append("    " + ", ".join(f"r{i}" for i in range(P)) + " = A")
+        for i in range(P):
+            lines.append("    " + ", ".join("_" if j < i else m(i, j) for j in range(P)) + f" = r{i}")
+        lines.append("    " + ", ".join(f"b{i}" for i in range(P)) + " = g")
     diagonal = ", ".join(m(i, i) for i in range(P))
     lines.append(f"    floor = {_DIAGONAL_FLOOR!r} * max({diagonal}) + {_TINY!r}")
     for i in range(P):
@@ -291,6 +299,8 @@ def _compiled(source, name):
 
 # solve_damped on one system of lists, by size P: (A as P lists of P floats, g as P floats, lam) -> h as a list.
 _SOLVE_DAMPED_LISTS = {P: _compiled(_damped_solver_source(P), f"_solve_damped_lists_{P}") for P in (6, 7)}
+# The same on the rows of [A | g] (P lists of at least P + 1 floats, more rows may follow) -> h as a list.
+_SOLVE_DAMPED_AUGMENTED = {6: _compiled(_damped_solver_source(6, True), "_solve_damped_augmented_6")}
 
 
 def _solve_damped_blocks(A, g, lam, M, T):

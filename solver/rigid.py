@@ -46,7 +46,7 @@ import numpy as np
 from . import lsq
 from .blas import single_threaded
 from .geometry import (
-    Camera, Pose, _line_distances, _rotation_from_one_vector, rotation_from_vector, vector_from_rotation,
+    Camera, Pose, _line_distances, rotation_from_vector, vector_from_rotation,
 )
 from .validation import as_finite_array
 
@@ -1049,6 +1049,28 @@ def _plain_points(points, pose, max_iterations):
     return X, uv
 
 
+def _rotated(x, y, z, R):
+    """rotation_from_vector((x, y, z)) @ R on floats, R and the result row by row (9 floats): a
+    single fit's step, Rodrigues' formula as ``_rotation_from_one_vector``."""
+    theta2 = x * x + y * y + z * z
+    if theta2 < 1e-16:
+        a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+    else:
+        theta = math.sqrt(theta2)
+        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+    ax, ay, az = a * x, a * y, a * z
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    k00, k01, k02 = 1.0 - b * (y * y + z * z), bxy - az, bxz + ay
+    k10, k11, k12 = bxy + az, 1.0 - b * (x * x + z * z), byz - ax
+    k20, k21, k22 = bxz - ay, byz + ax, 1.0 - b * (x * x + y * y)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    return [
+        k00 * r00 + k01 * r10 + k02 * r20, k00 * r01 + k01 * r11 + k02 * r21, k00 * r02 + k01 * r12 + k02 * r22,
+        k10 * r00 + k11 * r10 + k12 * r20, k10 * r01 + k11 * r11 + k12 * r21, k10 * r02 + k11 * r12 + k12 * r22,
+        k20 * r00 + k21 * r10 + k22 * r20, k20 * r01 + k21 * r11 + k22 * r21, k20 * r02 + k21 * r12 + k22 * r22,
+    ]
+
+
 def _fit_plain(camera, pose, X, uv, max_iterations):
     """``fit_pose`` on plain points (``_plain_points``), or None when one is not finite (the
     general path then raises the ValueError)."""
@@ -1101,31 +1123,34 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
         rows = M.tolist()
         cost = 0.5 * rows[6][6]
         lam = lsq.LAMBDA_INITIAL
-        solve = lsq._SOLVE_DAMPED_LISTS[6]
+        solve = lsq._SOLVE_DAMPED_AUGMENTED[6]
+        # The pose as floats too: a step's rotation and translation are a few float products.
+        Rf, tf = R.ravel().tolist(), t.tolist()
         while iteration < max_iterations:
             iteration += 1
-            gl = [row[6] for row in rows[:6]]
             try:
-                h = solve([row[:6] for row in rows[:6]], gl, lam)
+                h = solve(rows, lam)
             except ZeroDivisionError:
                 h = lsq.solve_damped(M[:6, :6], M[:6, 6], lam).tolist()
             h0, h1, h2, h3, h4, h5 = h
             # _stopping's tests on floats.
             small = lam <= lsq.LAMBDA_INITIAL and (
                 max(abs(h0) * inv_distance, abs(h1) * inv_distance, abs(h2) * inv_distance, abs(h3), abs(h4), abs(h5)) <= _STEP_TOLERANCE
-                or -0.5 * (gl[0] * h0 + gl[1] * h1 + gl[2] * h2 + gl[3] * h3 + gl[4] * h4 + gl[5] * h5) <= _DECREASE_TOLERANCE * cost
+                or -0.5 * (rows[0][6] * h0 + rows[1][6] * h1 + rows[2][6] * h2 + rows[3][6] * h3 + rows[4][6] * h4 + rows[5][6] * h5)
+                <= _DECREASE_TOLERANCE * cost
             )
             if not small:
-                R_t = _rotation_from_one_vector(h3, h4, h5) @ R
-                t_t = t + np.array((h0, h1, h2))
+                Rf_t = _rotated(h3, h4, h5, Rf)
+                tf_t = [tf[0] + h0, tf[1] + h1, tf[2] + h2]
+                R_t, t_t = np.array(Rf_t).reshape(3, 3), np.array(tf_t)
                 M_t = evaluate(R_t, t_t, stacks[1 - current])
                 rows_t = None if M_t is None else M_t.tolist()
                 cost_t = np.inf if M_t is None else 0.5 * rows_t[6][6]
                 if M_t is not None and cost_t <= cost:
-                    R, t, cost, M, rows = R_t, t_t, cost_t, M_t, rows_t
+                    R, t, cost, M, rows, Rf, tf = R_t, t_t, cost_t, M_t, rows_t, Rf_t, tf_t
                     current = 1 - current
                     lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
-                    if abs(float(t[2])) * inv_distance > _RUNAWAY:
+                    if abs(tf[2]) * inv_distance > _RUNAWAY:
                         code = _RAN_AWAY
                         break
                 else:
