@@ -2,7 +2,7 @@
 
 Run as a script: ``python tests/bench/solver_bench.py [problems]``. Every method sees the same
 8-point problems (1 px noise); ITERATIVE and fit_pose start from the same perturbed pose (15 deg,
-5 % depth), SQPNP needs no start. Times are process CPU time (all threads), the best of three
+5 % depth), SQPNP needs no start. Times are process CPU time (all threads), the best of seven
 interleaved rounds: the machine is shared, and wall time would count other people's work.
 """
 import sys
@@ -15,7 +15,7 @@ from video_animation_studio.solver import Camera, Pose, fit_pose, fit_pose_batch
 from video_animation_studio.solver.geometry import rotation_from_vector, vector_from_rotation
 
 N_POINTS = 8
-ROUNDS = 3
+ROUNDS = 7
 
 
 def make_problems(count, seed=0):
