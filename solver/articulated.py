@@ -50,13 +50,15 @@ Results never hold NaN: a frame that cannot be solved keeps its prior (or start)
 """
 from __future__ import annotations
 
+import copy
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import lsq
 from .blas import single_threaded
-from .flips import mirror_angles, mirror_poses
+from .flips import mirror_angles, mirror_frames, mirror_poses
 from .geometry import Camera, Pose, line_distances, project_points, rotation_from_vector, skew, vector_from_rotation
 from .rigid import DEFAULT_ROBUST_SCALE_PX, fit_pose_batch
 from .skeleton import Skeleton, SkeletonPose, quaternion_from_matrix
@@ -352,6 +354,27 @@ def _robust_phases(settings: SolveSettings):
     return [("huber", DEFAULT_ROBUST_SCALE_PX["huber"] * settings.feature_sigma_px), ("tukey", scale)]
 
 
+class _OnFirstRead:
+    """A dataclass field whose value may be given as a function of no arguments: it is called the
+    first time the field is read, and its answer kept as the value (a field that costs something
+    to compute and that most callers never read). The default is None."""
+
+    def __set_name__(self, owner, name):
+        self.slot = "_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return None
+        value = obj.__dict__[self.slot]
+        if callable(value):
+            value = value()
+            obj.__dict__[self.slot] = value
+        return value
+
+    def __set__(self, obj, value):
+        obj.__dict__[self.slot] = value
+
+
 @dataclass(frozen=True)
 class FrameResult:
     """The solve of one frame, ready to key.
@@ -373,7 +396,9 @@ class FrameResult:
     information: (P, P) precision of the solved parameters (image and temporal rows; see
     ``Skeleton.parameter_count`` for the layout), None when the frame was not solved: how well
     the frame determined each parameter (its inverse is the covariance; ``sequence`` no longer
-    carries it forward as the next frame's prior).
+    carries it forward as the next frame's prior). Nothing in the solve reads it, so it is
+    computed the first time it is read (the same numbers as at the solve: a result holds what
+    it takes, ``_Problem.detached``).
     """
 
     frame: int
@@ -394,7 +419,7 @@ class FrameResult:
     flip_cost: np.ndarray
     alternatives: dict = field(default_factory=dict)
     root: int = 0
-    information: np.ndarray | None = None
+    information: np.ndarray | None = _OnFirstRead()
 
     @property
     def quaternions(self) -> np.ndarray:
@@ -419,14 +444,17 @@ class FrameResult:
 
 def inverse_right_jacobian(phi):
     """(..., 3) rotation vectors -> (..., 3, 3) d log(exp(phi) exp(d)) / d d at d = 0."""
-    theta2 = np.sum(phi * phi, axis=-1)
+    theta2 = (phi * phi).sum(axis=-1)
     theta = np.sqrt(theta2)
     small = theta < 1e-4
-    safe = np.where(small, 1.0, theta)
+    any_small = small.any()
+    safe = np.where(small, 1.0, theta) if any_small else theta
     # Beyond ~3 rad the coefficient blows up as sin -> 0; the rows only steer, so cap it there.
-    coeff = np.where(small, 1.0 / 12.0 + theta2 / 720.0, 1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.maximum(np.sin(safe), 1e-3)))
+    coeff = 1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.maximum(np.sin(safe), 1e-3))
+    if any_small:
+        coeff = np.where(small, 1.0 / 12.0 + theta2 / 720.0, coeff)
     # I + K / 2 + coeff K^2 with K = skew(phi), K^2 = phi phi^T - theta^2 I.
-    J = coeff[..., None, None] * (phi[..., :, None] * phi[..., None, :]) + 0.5 * skew(phi)
+    J = coeff[..., None, None] * (phi[..., :, None] * phi[..., None, :]) + skew(0.5 * phi)
     J.reshape(J.shape[:-2] + (9,))[..., ::4] += (1.0 - coeff * theta2)[..., None]
     return J
 
@@ -464,6 +492,11 @@ class _Priors:
     ``location_sigma_m`` times ``scale``) or, given ``information`` (P, P) over the skeleton's
     parameters, with that full precision (a caller's own; ``sequence`` uses the sigmas, see there
     why).
+
+    Every row of the sigma kind sits on one bone's rotation vector or one root's location, so its
+    normal-equation terms are 3 x 3 blocks on the diagonal: ``add`` builds those per bone, the
+    rest pull, the limits and the temporal rows in one product, instead of the dense (P, P)
+    products a full precision needs (they were the main cost of the rows in an iteration).
     """
 
     def __init__(self, skeleton: Skeleton, settings: SolveSettings, target: SkeletonPose | None, scale: float, camera: Camera, view,
@@ -474,14 +507,16 @@ class _Priors:
         sigmas = np.full((n, 3), settings.rest_sigma_rad) if skeleton.rest_sigmas is None else skeleton.rest_sigmas
         # The root's orientation is the body's heading: nothing pulls it to rest.
         self.rest_precision = np.where((skeleton.parents >= 0)[:, None], sigmas**-2.0, 0.0)
+        # The temporal rows' precisions as sigmas: (rotations, roots' locations); None when there
+        # is no target or ``information`` is a caller's full matrix.
+        self.sigma_precisions = None
+        self._information = None
         if target is not None and information is None:
-            diag = np.concatenate([np.full(3 * n, (settings.rotation_sigma_rad * scale) ** -2),
-                                   np.full(3 * len(skeleton.roots), (settings.location_sigma_m * scale) ** -2)])
-            self.information = np.diag(diag)
-        else:
+            self.sigma_precisions = ((settings.rotation_sigma_rad * scale) ** -2, (settings.location_sigma_m * scale) ** -2)
+        elif information is not None:
             # Only the symmetric part of a caller's precision counts (exactly the same matrix when
             # symmetric); ``add`` relies on the symmetry.
-            self.information = None if information is None else 0.5 * (information + information.T)
+            self._information = 0.5 * (information + information.T)
         self.limits = skeleton.limits
         self.limit_precision = settings.limit_sigma_rad**-2
         self.focal_target = camera.focal_px
@@ -491,41 +526,75 @@ class _Priors:
         self._rotation_terms = _LastArgument(self._rotation_terms_of)
         self._temporal_residual = _LastArgument(self._temporal_residual_of)
 
+    def detached(self) -> "_Priors":
+        """A copy with empty caches (``_Problem.detached``)."""
+        priors = copy.copy(self)
+        priors._rotation_vectors = _LastArgument(priors._rotation_vectors_of)
+        priors._rotation_terms = _LastArgument(priors._rotation_terms_of)
+        priors._temporal_residual = _LastArgument(priors._temporal_residual_of)
+        return priors
+
+    @property
+    def information(self) -> np.ndarray | None:
+        """(P, P) precision of the temporal rows (the sigmas' diagonal, or the caller's matrix), or
+        None without a target."""
+        if self.sigma_precisions is None:
+            return self._information
+        rot, loc = self.sigma_precisions
+        n, roots = len(self.skeleton), len(self.skeleton.roots)
+        return np.diag(np.concatenate([np.full(3 * n, rot), np.full(3 * roots, loc)]))
+
     def _rotation_vectors_of(self, R):
-        """The local rotation vectors (..., N, 3) and, with a target, those of each bone's turn
-        from it (else None): one ``vector_from_rotation`` over both, the same numbers as two."""
+        """(K, ..., N, 3): the local rotation vectors and, with a target, those of each bone's
+        turn from it (K = 2, else 1), from one ``vector_from_rotation`` over both (the same
+        numbers as two); ``add`` hands the pair to one ``inverse_right_jacobian`` as it is."""
         if self.target is None:
-            return vector_from_rotation(R), None
-        rv, rt = vector_from_rotation(np.stack([R, np.swapaxes(self.target.rotations, -1, -2) @ R]))
-        return rv, rt
+            return vector_from_rotation(R[None])
+        both = np.empty((2,) + R.shape)
+        both[0] = R
+        np.matmul(self.target.rotations.swapaxes(-1, -2), R, out=both[1])
+        return vector_from_rotation(both)
 
     def _rotation_terms_of(self, R):
         """Rest pull and limits, both functions of the local rotation vectors rv (..., N, 3):
-        returns rv, the precision of each term ((N, 3), or (..., N, 3) for the limits: they
-        broadcast against rv) and its residual."""
-        rv, _ = self._rotation_vectors(R)
-        terms = [(self.rest_precision, rv)]
-        if self.limits is not None:
-            lower, upper = self.limits
-            excess = rv - np.minimum(np.maximum(rv, lower), upper)
-            terms.append((np.where(excess != 0.0, self.limit_precision, 0.0), excess))
-        return rv, terms
+        returns rv and how far each component lies outside its limits (..., N, 3; zero inside
+        them, None without limits). The rest rows weigh rv with ``rest_precision``, the limit rows
+        the excess with ``limit_precision`` where it is not zero."""
+        rv = self._rotation_vectors(R)[0]
+        if self.limits is None:
+            return rv, None
+        lower, upper = self.limits
+        return rv, rv - np.minimum(np.maximum(rv, lower), upper)
 
     def _temporal_residual_of(self, pose: SkeletonPose):
         """(..., P) current minus target, rotations in the tangent at the target, then locations;
         and the rotation vectors (..., N, 3)."""
-        _, rt = self._rotation_vectors(pose.rotations)
-        roots = self.skeleton.roots
-        rl = pose.locations[..., roots, :] - self.target.locations[roots]
+        rt = self._rotation_vectors(pose.rotations)[1]
         lead = rt.shape[:-2]
-        return np.concatenate([rt.reshape(lead + (-1,)), rl.reshape(lead + (-1,))], axis=-1), rt
+        return np.concatenate([rt.reshape(lead + (-1,)), self._location_residual(pose).reshape(lead + (-1,))], axis=-1), rt
+
+    def _location_residual(self, pose: SkeletonPose):
+        """(..., roots, 3) the roots' locations minus the target's."""
+        roots = self.skeleton.roots
+        return pose.locations[..., roots, :] - self.target.locations[roots]
 
     def cost(self, pose: SkeletonPose, focal) -> np.ndarray:
-        _, terms = self._rotation_terms(pose.rotations)
-        total = sum(lsq.prior_cost(p, r).sum(axis=-1) for p, r in terms)
-        if self.target is not None:
-            r, _ = self._temporal_residual(pose)
-            total = total + 0.5 * np.sum((r @ self.information) * r, axis=-1)
+        rv, excess = self._rotation_terms(pose.rotations)
+        # 0.5 * precision * residual^2 summed over the rows, those shaped like rv summed together.
+        squares = self.rest_precision * rv * rv
+        if excess is not None:
+            squares = squares + self.limit_precision * excess * excess
+        if self.sigma_precisions is not None:
+            rot, loc = self.sigma_precisions
+            rt = self._rotation_vectors(pose.rotations)[1]
+            rl = self._location_residual(pose)
+            squares = squares + rot * rt * rt
+            total = 0.5 * (squares.sum(axis=(-2, -1)) + loc * (rl * rl).sum(axis=(-2, -1)))
+        else:
+            total = 0.5 * squares.sum(axis=(-2, -1))
+            if self.target is not None:
+                r, _ = self._temporal_residual(pose)
+                total = total + 0.5 * np.sum((r @ self._information) * r, axis=-1)
         if self.focal_precision:
             total = total + 0.5 * self.focal_precision * (np.asarray(focal) - self.focal_target) ** 2
         return total
@@ -534,36 +603,72 @@ class _Priors:
         """Add the stabilisation rows at ``pose`` to the normal equations (in place); ``rest=False``
         leaves out the rest pull and the limits (``_Problem.information``)."""
         n = len(self.skeleton)
-        diag = np.arange(n)
-        blocks = A[: 3 * n, : 3 * n].reshape(n, 3, n, 3)
-        gb = g[: 3 * n].reshape(n, 3)
         with_target = self.target is not None
+        sigmas = self.sigma_precisions is not None
+        # (rv) or (rv, rt); the rest pull and the limits have the Jacobian d rv / d step =
+        # Jr^-1(rv), the temporal rotations Jr^-1(rt): one call for the rows asked (the same
+        # numbers as one each).
+        vectors = self._rotation_vectors(pose.rotations)[0 if rest else 1 :]
+        if len(vectors):
+            J = inverse_right_jacobian(vectors)
+            JT = J.swapaxes(-1, -2)
+        # Per bone, the precision and the precision-weighted residual of the block-diagonal rows
+        # (W, Wr (blocks, n, 3)): the rest pull with the limits on rv, then (sigmas) the temporal
+        # rows on rt; their J^T W J and J^T Wr land on A's 3 x 3 diagonal blocks and g.
+        blocks = int(rest) + int(with_target and sigmas)
+        if blocks:
+            W = np.empty((blocks, n, 3))
+            Wr = np.empty((blocks, n, 3))
+            if rest:
+                rv, excess = self._rotation_terms(pose.rotations)
+                if excess is None:
+                    W[0] = self.rest_precision
+                    np.multiply(self.rest_precision, rv, out=Wr[0])
+                else:
+                    limit = np.where(excess != 0.0, self.limit_precision, 0.0)
+                    np.add(self.rest_precision, limit, out=W[0])
+                    Wr[0] = self.rest_precision * rv + limit * excess
+            if with_target and sigmas:
+                rot, loc = self.sigma_precisions
+                W[-1] = rot
+                np.multiply(rot, vectors[-1], out=Wr[-1])
+            Jb, JbT = J[:blocks], JT[:blocks]
+            _add_to_blocks(A, ((JbT * W[:, :, None, :]) @ Jb).sum(axis=0))
+            g[: 3 * n] += np.einsum("knij,knj->ni", JbT, Wr).reshape(-1)
         if with_target:
-            r, rt = self._temporal_residual(pose)
-        if rest:
-            rv, terms = self._rotation_terms(pose.rotations)
-            # Both terms have the Jacobian d rv / d step = Jr^-1(rv): one product for the pair; the
-            # temporal rows' Jr^-1(rt) comes from the same call (the same numbers as two).
-            if with_target:
-                Jp, Jr = inverse_right_jacobian(np.stack([rv, rt]))
+            if sigmas:
+                m = 3 * n + 3 * len(self.skeleton.roots)
+                locations = np.arange(3 * n, m)
+                A[locations, locations] += loc
+                g[3 * n : m] += loc * self._location_residual(pose).reshape(-1)
             else:
-                Jp = inverse_right_jacobian(rv)
-            precision = sum(p for p, _ in terms)
-            weighted = sum(p * r for p, r in terms)
-            JpT = np.swapaxes(Jp, -1, -2)
-            blocks[diag, :, diag, :] += (JpT * precision[:, None, :]) @ Jp
-            gb += np.einsum("nij,nj->ni", JpT, weighted)
-        if with_target:
-            P = len(r)
-            # d r / d step: J = blockdiag(Jr^-1(rt) per bone, I on the locations). L is symmetric,
-            # so J^T L J = J^T (J^T L)^T: twice J^T applied to the rows of a matrix.
-            JrT = np.swapaxes(Jr if rest else inverse_right_jacobian(rt), -1, -2)
-            JtL = _block_rows_product(JrT, self.information)
-            A[:P, :P] += _block_rows_product(JrT, JtL.T)
-            g[:P] += JtL @ r
+                r, _ = self._temporal_residual(pose)
+                P = len(r)
+                # d r / d step: J = blockdiag(Jr^-1(rt) per bone, I on the locations). L is
+                # symmetric, so J^T L J = J^T (J^T L)^T: twice J^T applied to the rows of a matrix.
+                JtL = _block_rows_product(JT[-1], self._information)
+                A[:P, :P] += _block_rows_product(JT[-1], JtL.T)
+                g[:P] += JtL @ r
         if self.focal_precision:
             A[-1, -1] += self.focal_precision
             g[-1] += self.focal_precision * (focal - self.focal_target)
+
+
+@functools.cache
+def _block_positions(n, P):
+    """Flat positions in a C-ordered (P, P) matrix of its first n diagonal 3 x 3 blocks, (n, 3, 3)."""
+    i = 3 * np.arange(n)[:, None, None] + np.arange(3)[None, :, None]
+    return i * P + np.swapaxes(i, -1, -2)
+
+
+def _add_to_blocks(A, blocks):
+    """A[3b:3b+3, 3b:3b+3] += blocks[b] for every bone b, in place: one indexed update of A's flat
+    view (the normal equations build A C-contiguous), else of its rows and columns."""
+    positions = _block_positions(len(blocks), A.shape[-1])
+    if A.flags.c_contiguous:
+        A.reshape(-1)[positions] += blocks
+    else:
+        A[positions // A.shape[-1], positions % A.shape[-1]] += blocks
 
 
 def _block_rows_product(blocks, X):
@@ -587,10 +692,7 @@ def _chain_points(skeleton: Skeleton, pose: SkeletonPose, bones, local, R=None, 
     """Bone frames and the points ``local`` (K, 3) on ``bones`` (K,) for any pose (batched), in
     armature space or, given the rotation R and translation t, in the frame X' = R X + t (the
     camera's): (W, H, X) ready for ``Skeleton.point_jacobian(W, H, bones, X, frame=R)``."""
-    W, H = skeleton.forward(pose)
-    if R is not None:
-        W = R @ W
-        H = H @ R.T + t
+    W, H = skeleton.forward(pose, None if R is None else (R, t))
     return W, H, skeleton.bone_points(W, H, bones, local)
 
 
@@ -620,12 +722,17 @@ class _GroundRows:
         self.weights = np.append(np.full(K, ground.penetration_sigma_m**-2), ground.sigma_m**-2)
         self.n_rows = K + 1
 
+    def detached(self):
+        """These rows keep no caches (``_Problem.detached``)."""
+        return self
+
     def _heights(self, pose):
         W, H, X = _chain_points(self.skeleton, pose, self.point_bone, self.point_local)
         return W, H, X, X @ self.normal - self.offset
 
-    def residuals(self, pose, focal):
-        """(..., K + 1) metres: each point's depth below the floor, then the lowest point's height."""
+    def residuals(self, pose, focal, frames=None):
+        """(..., K + 1) metres: each point's depth below the floor, then the lowest point's height.
+        frames (camera axes, see ``_ImageRows.residuals``) are not used: the floor is in armature space."""
         _, _, _, h = self._heights(pose)
         r = np.concatenate([np.minimum(h, 0.0), h.min(axis=-1, keepdims=True)], axis=-1)
         return r, np.ones(h.shape[:-1], dtype=bool)
@@ -659,19 +766,22 @@ class _ImageRows:
         self.view = view
         self.features = features
         self.sigma_px = sigma_px
-        M = len(features)
         line = features.is_line
-        # Each line carries two model points, each point one.
-        keep = np.stack([np.ones(M, dtype=bool), line], axis=1).ravel()
-        self.point_bone = np.repeat(features.bone, 2)[keep]
-        self.point_local = features.model.reshape(-1, 3)[keep]
-        first = np.cumsum(np.where(line, 2, 1)) - np.where(line, 2, 1)
         pure = np.flatnonzero(line & ~features.joints)
-        self.line_a = first[pure]
-        self.line_image = features.image[pure]
         joint = np.flatnonzero(line & features.joints)
         single = np.flatnonzero(~line)
-        self.point_index = np.concatenate([first[single], first[joint], first[joint] + 1])
+        # The model points: those matched as points (each point, then the first and the second
+        # endpoints of the joint lines), then the pure lines' first and second endpoints. Each
+        # kind is then a slice of the projected points, in the order of its residual rows.
+        feature = np.concatenate([single, joint, joint, pure, pure])
+        end = np.concatenate([np.zeros(len(single) + len(joint), dtype=np.intp), np.ones(len(joint), dtype=np.intp),
+                              np.zeros(len(pure), dtype=np.intp), np.ones(len(pure), dtype=np.intp)])
+        self.point_bone = features.bone[feature]
+        self.point_local = features.model[feature, end]
+        n_points = len(single) + 2 * len(joint)
+        self.points = slice(0, n_points)
+        self.line_ends = (slice(n_points, n_points + len(pure)), slice(n_points + len(pure), n_points + 2 * len(pure)))
+        self.line_image = features.image[pure]
         self.point_image = np.concatenate([features.image[single, 0], features.image[joint, 0], features.image[joint, 1]])
         # Residual rows, in order: pure lines (2 each), points (2 each, u then v).
         owner = np.concatenate([np.repeat(pure, 2), np.repeat(np.concatenate([single, joint, joint]), 2)])
@@ -685,25 +795,37 @@ class _ImageRows:
         self._camera_points = _LastArgument(self._camera_points_of)
         self._jacobian_layout = None  # on the first linearise: many rows are only ever evaluated
 
+    def detached(self) -> "_ImageRows":
+        """A copy sharing the arrays, with empty caches (``_Problem.detached``)."""
+        rows = copy.copy(self)
+        rows._camera_points = _LastArgument(rows._camera_points_of)
+        rows._jacobian_layout = None
+        return rows
+
     def _camera_points_of(self, pose):
         return _chain_points(self.skeleton, pose, self.point_bone, self.point_local, self.view.R, self.view.t)
 
     def _stack(self, uv):
-        a = uv[..., self.line_a, :]
-        b = uv[..., self.line_a + 1, :]
         parts = []
-        if len(self.line_a):
+        if len(self.line_image):
+            a, b = (uv[..., ends, :] for ends in self.line_ends)
             parts.append(line_distances(a, b, self.line_image).reshape(uv.shape[:-2] + (-1,)))
-        if len(self.point_index):
-            parts.append((uv[..., self.point_index, :] - self.point_image).reshape(uv.shape[:-2] + (-1,)))
-        return np.concatenate(parts, axis=-1)
+        if len(self.point_image):
+            parts.append((uv[..., self.points, :] - self.point_image).reshape(uv.shape[:-2] + (-1,)))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=-1)
 
-    def residuals(self, pose: SkeletonPose, focal):
-        """(..., rows) residuals in pixels and (...,) whether every model point is in front."""
-        _, _, X = self._camera_points(pose)
-        in_front = np.all(X[..., 2] > _MIN_DEPTH, axis=-1)
-        Xs = np.where(in_front[..., None, None], X, 1.0)
-        uv = project_points(np.asarray(focal)[..., None], self.view.camera.principal, Xs)
+    def residuals(self, pose: SkeletonPose, focal, frames=None):
+        """(..., rows) residuals in pixels and (...,) whether every model point is in front.
+        frames: the pose's bone frames in camera axes (W, H) when the caller has them already
+        (``flips.mirror_frames``), else they come from the forward kinematics."""
+        if frames is None:
+            _, _, X = self._camera_points(pose)
+        else:
+            X = self.skeleton.bone_points(*frames, self.point_bone, self.point_local)
+        in_front = (X[..., 2] > _MIN_DEPTH).all(axis=-1)
+        if not in_front.all():
+            X = np.where(in_front[..., None, None], X, 1.0)
+        uv = project_points(np.asarray(focal)[..., None], self.view.camera.principal, X)
         return self._stack(uv), in_front
 
     def linearise(self, pose: SkeletonPose, focal):
@@ -717,15 +839,17 @@ class _ImageRows:
         if self.view.solve_focal:
             Juv = np.concatenate([Juv, xy[..., None]], axis=-1)
         r_parts, J_parts = [], []
-        if len(self.line_a):
-            a, b = self.line_a, self.line_a + 1
+        if len(self.line_image):
+            a, b = self.line_ends
             dist, dda, ddb = line_distances(uv[a], uv[b], self.line_image, jacobian=True)
             r_parts.append(dist.ravel())
             J_parts.append((dda @ Juv[a] + ddb @ Juv[b]).reshape(-1, Juv.shape[-1]))
-        if len(self.point_index):
-            p = self.point_index
+        if len(self.point_image):
+            p = self.points
             r_parts.append((uv[p] - self.point_image).ravel())
             J_parts.append(Juv[p].reshape(-1, Juv.shape[-1]))
+        if len(r_parts) == 1:
+            return r_parts[0], J_parts[0]
         return np.concatenate(r_parts), np.concatenate(J_parts)
 
     def feature_rms(self, r):
@@ -755,6 +879,10 @@ class _PoseRows:
         self.weights = np.ones(6 * len(self.bones))
         self.n_rows = 6 * len(self.bones)
 
+    def detached(self):
+        """These rows keep no caches (``_Problem.detached``)."""
+        return self
+
     def _errors(self, pose):
         W, H = self.skeleton.forward(pose)
         Wc = self.view.R @ W[..., self.bones, :, :]
@@ -762,7 +890,8 @@ class _PoseRows:
         rot = vector_from_rotation(Wc @ np.swapaxes(self.R_fit, -1, -2))
         return np.concatenate([Hc - self.t_fit, rot], axis=-1), W, H
 
-    def residuals(self, pose, focal):
+    def residuals(self, pose, focal, frames=None):
+        """Whitened pose errors; frames (see ``_ImageRows.residuals``) are not used."""
         e, _, _ = self._errors(pose)
         r = np.einsum("bij,...bj->...bi", self.whiten, e)
         return r.reshape(r.shape[:-2] + (-1,)), np.ones(r.shape[:-2], dtype=bool)
@@ -799,32 +928,42 @@ class _Problem:
         self.phases = _robust_phases(settings)
         self.n_params = skeleton.parameter_count + int(view.solve_focal)
 
-    def objective(self, pose: SkeletonPose, focal, phase: int = -1) -> np.ndarray:
-        """(...,) objective of a pose or a batch of poses; inf where a model point is behind the camera."""
+    def objective(self, pose: SkeletonPose, focal, phase: int = -1, frames=None) -> np.ndarray:
+        """(...,) objective of a pose or a batch of poses; inf where a model point is behind the
+        camera. frames: the poses' bone frames in camera axes, when known (``_mirrors``)."""
         kind, scale = self.phases[phase]
         total = self.priors.cost(pose, focal)
         valid = True
         for rows in self.rows:
-            r, ok = rows.residuals(pose, focal)
+            r, ok = rows.residuals(pose, focal, frames)
             rho = lsq.robust_cost(r, kind, scale) if rows.robust and kind is not None else 0.5 * r * r
-            total = total + np.sum(rows.weights * rho, axis=-1)
+            total = total + (rows.weights * rho).sum(axis=-1)
             valid = valid & ok
-        return np.where(valid, total, np.inf)
+        return total if valid is True or valid.all() else np.where(valid, total, np.inf)
 
     def normal_equations(self, pose, focal, phase: int = -1, rest: bool = True):
         kind, scale = self.phases[phase]
         P = self.n_params
-        A = np.zeros((P, P))
-        g = np.zeros(P)
+        A = g = None
         for rows in self.rows:
             r, J = rows.linearise(pose, focal)
             # Without a robust kind every IRLS weight is 1: the product would be the weights.
             w = rows.weights * lsq.robust_weights(r, kind, scale) if rows.robust and kind is not None else rows.weights
             Ar, gr = lsq.normal_equations(J, r, w)
-            A += Ar
-            g += gr
+            if A is None:  # new arrays: the first rows' are the sums so far
+                A, g = Ar, gr
+            else:
+                A += Ar
+                g += gr
+        if A is None:
+            A, g = np.zeros((P, P)), np.zeros(P)
         self.priors.add(A, g, pose, focal, rest)
         return A, g
+
+    def detached(self) -> "_Problem":
+        """The same objective without what its evaluations left in caches (poses, their points,
+        the Jacobian's layout): what a FrameResult keeps to compute its information later."""
+        return _Problem(self.skeleton, self.view, [rows.detached() for rows in self.rows], self.priors.detached(), self.settings)
 
     def information(self, pose, focal) -> np.ndarray:
         """(P, P) precision of the skeleton parameters at ``pose`` from the image rows and the
@@ -864,9 +1003,9 @@ class _Problem:
                     break
                 # Lowe's iteration converges in a few steps where the image determines the pose; in the
                 # curved, nearly flat valleys of what it cannot see (a bone's twist) it would crawl.
-                small = np.max(np.abs(h)) <= self.settings.step_tolerance or cost - new_cost <= self.settings.cost_tolerance
+                small = np.abs(h).max() <= self.settings.step_tolerance or cost - new_cost <= self.settings.cost_tolerance
                 pose, focal, cost = new_pose, new_focal, new_cost
-                lam = float(lsq.next_lambda(lam, True))
+                lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)  # lsq.next_lambda of an accepted step, on a float
                 if small:
                     break
         return pose, focal, cost, iterations
@@ -884,12 +1023,14 @@ def _frame_features(skeleton, features, frame):
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
     if fs.bone.size and fs.bone.max() >= len(skeleton):
         raise ValueError(f"features refer to bone {int(fs.bone.max())}, the skeleton has {len(skeleton)} bones")
-    frames = fs.frames
     if frame is None:
+        frames = fs.frames
         if len(frames) > 1:
             raise ValueError(f"features span frames {frames[0]}..{frames[-1]}: say which frame to solve")
         frame = int(frames[0]) if len(frames) else 0
-    return fs.at_frame(frame), int(frame)
+    # The sequence hands over one frame's features already: then they are the frame's as they are.
+    here = fs.frame == frame
+    return (fs if here.all() else fs.select(here)), int(frame)
 
 
 def _placed(skeleton, view, fs, pose: SkeletonPose) -> SkeletonPose:
@@ -1063,8 +1204,9 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
     if not np.isfinite(objective):
         return _unsolved(skeleton, view, fs, frame, base, "failed", f"frame {frame}: every start puts part of the body behind the camera; give a start pose in front of it", settings)
 
-    candidates = _flip_candidates(skeleton, view, fs, pose, settings)
-    mirrors = _mirrors(skeleton, view, problem, pose, focal, candidates, settings)
+    frames = _camera_frames(skeleton, view, problem, pose)
+    candidates = _flip_candidates(skeleton, view, fs, pose, settings, frames)
+    mirrors = _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames)
     for _ in range(_FLIP_ROUNDS if choose_flips else 0):
         switched = False
         alt_poses, angles, alt_objective = mirrors
@@ -1081,8 +1223,9 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
                 break
         if not switched:
             break
-        mirrors = _mirrors(skeleton, view, problem, pose, focal, candidates, settings)
-    return report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, method, settings, mirrors=(candidates, mirrors))
+        mirrors = _mirrors(skeleton, view, problem, pose, focal, candidates, settings, _camera_frames(skeleton, view, problem, pose))
+    return report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, method, settings, mirrors=(candidates, mirrors),
+                        objective=objective)
 
 
 def _image_rms(rows, pose, focal) -> float:
@@ -1116,21 +1259,33 @@ def _recovered(skeleton, view, fs, problem, best, settings):
     return problem, best, iterations
 
 
-def _flip_candidates(skeleton, view, fs, pose, settings):
+def _camera_frames(skeleton, view, problem, pose):
+    """``pose``'s bone frames in camera axes, (W, H) of ``Skeleton.forward(pose, (R, t))``: those
+    the problem's image rows computed for it (the same numbers), else new ones."""
+    for rows in problem.rows:
+        if isinstance(rows, _ImageRows):
+            return rows._camera_points(pose)[:2]
+    return skeleton.forward(pose, (view.R, view.t))
+
+
+def _flip_candidates(skeleton, view, fs, pose, settings, frames=None):
     """Bones with features whose mirror is at least flip_min_angle_deg away: smaller flips move a
-    bone's tail by less than a quarter of its length and are never reported ambiguous."""
-    angles = np.degrees(mirror_angles(skeleton, pose, Pose(view.R, view.t)))
+    bone's tail by less than a quarter of its length and are never reported ambiguous. frames:
+    ``_camera_frames`` of the pose, when known."""
+    angles = np.degrees(mirror_angles(skeleton, pose, Pose(view.R, view.t), frames))
     return np.flatnonzero((_equations(skeleton, fs) > 0) & (angles >= settings.flip_min_angle_deg))
 
 
-def _mirrors(skeleton, view, problem, pose, focal, candidates, settings):
-    """Each candidate bone's depth flip: (poses (C,), angles_deg (C,), objectives (C,))."""
+def _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames=None):
+    """Each candidate bone's depth flip: (poses (C,), angles_deg (C,), objectives (C,)); frames:
+    ``_camera_frames`` of the pose, when known."""
     if len(candidates) == 0:  # a zero-size batch of poses cannot go through the residual reshapes
         return SkeletonPose(np.zeros((0,) + pose.rotations.shape), np.zeros((0,) + pose.locations.shape)), np.zeros(0), np.zeros(0)
     flip = np.zeros((len(candidates), len(skeleton)), dtype=bool)
     flip[np.arange(len(candidates)), candidates] = True
-    poses, angles = mirror_poses(skeleton, pose, Pose(view.R, view.t), flip, settings.limit_sigma_rad)
-    return poses, np.degrees(angles[np.arange(len(candidates)), candidates]), problem.objective(poses, focal)
+    # The mirrors' own bone frames stand in for the forward kinematics of the whole batch.
+    poses, angles, mirrored = mirror_frames(skeleton, pose, Pose(view.R, view.t), flip, settings.limit_sigma_rad, frames)
+    return poses, np.degrees(angles[np.arange(len(candidates)), candidates]), problem.objective(poses, focal, frames=mirrored)
 
 
 def _problem_image_rows(skeleton, view, fs, problem, settings):
@@ -1142,16 +1297,19 @@ def _problem_image_rows(skeleton, view, fs, problem, settings):
     return _ImageRows(skeleton, view, fs, settings.feature_sigma_px)
 
 
-def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, method, settings, ambiguous=None, mirrors=None) -> FrameResult:
+def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, method, settings, ambiguous=None, mirrors=None,
+                 objective=None) -> FrameResult:
     """The FrameResult of ``pose`` on ``problem``: residuals, statuses and depth-flip alternatives.
 
     ambiguous: (N,) bool decided elsewhere, or None to judge it on this frame; mirrors:
-    (candidates, ``_mirrors`` at this pose) when already computed."""
+    (candidates, ``_mirrors`` at this pose) and objective (``problem.objective`` at this pose)
+    when already computed."""
     n = len(skeleton)
-    objective = float(problem.objective(pose, focal))
+    objective = float(problem.objective(pose, focal)) if objective is None else objective
     if mirrors is None:
-        candidates = _flip_candidates(skeleton, view, fs, pose, settings)
-        mirrors = (candidates, _mirrors(skeleton, view, problem, pose, focal, candidates, settings))
+        frames = _camera_frames(skeleton, view, problem, pose)
+        candidates = _flip_candidates(skeleton, view, fs, pose, settings, frames)
+        mirrors = (candidates, _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames))
     candidates, (alt_poses, angles, alt_objective) = mirrors
     camera = view.camera.with_focal(focal) if view.solve_focal else view.camera
     rows = _problem_image_rows(skeleton, view, fs, problem, settings)
@@ -1191,7 +1349,7 @@ def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, me
         bone_status=status, bone_method=method, residuals_px=res, feature_index=fs.index, rms_px=rms,
         iterations=iterations, objective=float(objective), heads=heads, tails=tails,
         flip_angle_deg=flip_angle, flip_cost=flip_cost, alternatives=alternatives, root=int(skeleton.roots[0]),
-        information=None if failed else problem.information(pose, focal),
+        information=None if failed else functools.partial(problem.detached().information, pose, focal),
     )
 
 

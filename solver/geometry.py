@@ -126,11 +126,12 @@ def rotation_from_vector(w: np.ndarray) -> np.ndarray:
         return _rotation_from_one_vector(*w.tolist())
     theta2 = (w * w).sum(axis=-1)
     small = theta2 < 1e-16
-    safe2 = np.where(small, 1.0, theta2) if small.any() else theta2
+    any_small = small.any()
+    safe2 = np.where(small, 1.0, theta2) if any_small else theta2
     theta = np.sqrt(safe2)
     a = np.sin(theta) / theta
     b = (1.0 - np.cos(theta)) / safe2
-    if small.any():
+    if any_small:
         # Taylor series below the threshold keeps the result exact to double precision near zero.
         a = np.where(small, 1.0 - theta2 / 6.0, a)
         b = np.where(small, 0.5 - theta2 / 24.0, b)
@@ -158,25 +159,31 @@ def _rotation_from_one_vector(x: float, y: float, z: float) -> np.ndarray:
     )
 
 
+# Flat positions (row-major 3 x 3) of R[2, 1], R[0, 2], R[1, 0] and of R[1, 2], R[2, 0], R[0, 1]:
+# their differences are 2 sin(theta) times the axis.
+_ANTISYMMETRIC_PLUS = np.array([7, 2, 3])
+_ANTISYMMETRIC_MINUS = np.array([5, 6, 1])
+
+
 def vector_from_rotation(R: np.ndarray) -> np.ndarray:
     """Inverse of ``rotation_from_vector``: (..., 3, 3) -> (..., 3), angles in [0, pi]."""
     R = np.asarray(R, dtype=float)
-    # The same arithmetic as clip(trace) / stack / where, in fewer and cheaper numpy calls.
-    cos = (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) / 2.0
+    # The same arithmetic as clip(trace) / stack / where, in fewer and cheaper numpy calls: on the
+    # nine entries in a row, the antisymmetric part is two gathers and one subtraction.
+    flat = R.reshape(R.shape[:-2] + (9,))
+    cos = (flat[..., 0] + flat[..., 4] + flat[..., 8] - 1.0) / 2.0
     cos = np.minimum(np.maximum(cos, -1.0), 1.0)
     theta = np.arccos(cos)
-    v = np.empty(R.shape[:-1])
-    np.subtract(R[..., 2, 1], R[..., 1, 2], out=v[..., 0])
-    np.subtract(R[..., 0, 2], R[..., 2, 0], out=v[..., 1])
-    np.subtract(R[..., 1, 0], R[..., 0, 1], out=v[..., 2])
-    small = theta < 1e-6
-    near_pi = theta > np.pi - 1e-4
-    if small.any():
+    v = flat.take(_ANTISYMMETRIC_PLUS, axis=-1) - flat.take(_ANTISYMMETRIC_MINUS, axis=-1)
+    # Most batches have neither tiny nor near-pi angles: two reductions say so.
+    small = theta < 1e-6 if theta.size and theta.min() < 1e-6 else None
+    near_pi = theta > np.pi - 1e-4 if theta.size and theta.max() > np.pi - 1e-4 else None
+    if small is not None:
         scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, np.sin(theta))))
     else:
         scale = theta / (2.0 * np.sin(theta))
     w = v * scale[..., None]
-    if near_pi.any():
+    if near_pi is not None:
         # Near pi the antisymmetric part vanishes: take the axis from the symmetric part instead.
         B = (R[near_pi] + np.eye(3)) / 2.0
         k = np.argmax(np.diagonal(B, axis1=-2, axis2=-1), axis=-1)

@@ -123,6 +123,15 @@ def robust_cost(residuals, kind, scale):
 
 def normal_equations(J, r, weights=None):
     """J: (..., K, P), r: (..., K), weights: (..., K) or None -> A = J^T W J, g = J^T W r."""
+    if J.ndim == 2:
+        # One problem: A = Js^T Js with Js = sqrt(W) J, which numpy computes as a symmetric rank-k
+        # update (a product of a matrix with its own transpose), half the work of J^T (W J); the
+        # same numbers up to roundoff, exactly so for unit weights.
+        if weights is not None:
+            s = np.sqrt(weights)
+            J = J * s[:, None]
+            r = s * r
+        return J.T @ J, J.T @ r
     JwT = (J if weights is None else J * weights[..., :, None]).swapaxes(-1, -2)
     if r.ndim == 1:
         return JwT @ J, JwT @ r

@@ -47,31 +47,43 @@ __all__ = [
 
 # Bones shorter than this (metres, Blender's own minimum) have no direction to take a frame from.
 _MIN_BONE_LENGTH = 1e-6
+_IDENTITY4 = np.eye(4)
+
+
+# The (x, z) corner of rotation_from_y's frame is I - u u^T / theta, u = (x, z).
+_EYE2 = np.eye(2)
 
 
 def rotation_from_y(v: np.ndarray) -> np.ndarray:
     """(..., 3) unit vectors -> (..., 3, 3) the smallest rotation taking +Y onto each.
 
-    This is Blender's zero-roll bone frame (``vec_roll_to_mat3``). Where v is -Y itself the axis is
-    undefined and, as in Blender, the frame turns half about Z instead.
+    This is Blender's zero-roll bone frame (``vec_roll_to_mat3``)::
+
+        [[1 - x^2 / theta, x, -x z / theta],
+         [-x,              y, -z          ],      theta = 1 + y
+         [-x z / theta,    z, 1 - z^2 / theta]]
+
+    Where v is -Y itself the axis is undefined and, as in Blender, the frame turns half about Z
+    instead. The four corner entries are built as one 2 x 2 product (the flips build frames for
+    every level of the skeleton, so the number of array operations is what costs).
     """
     v = np.asarray(v, dtype=float)
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    theta_alt = x * x + z * z
+    y = v[..., 1]
+    u = v[..., ::2]
+    uu = u[..., :, None] * u[..., None, :]
+    theta_alt = uu[..., 0, 0] + uu[..., 1, 1]
+    up = y > 0.0
     # 1 + y, computed without cancellation where v points nearly along -Y (x^2 + z^2 = 1 - y^2).
-    theta = np.where(y > 0.0, 1.0 + y, theta_alt / np.maximum(1.0 - y, 1.0))
-    regular = (theta_alt > 1e-24) | (y > 0.0)
-    theta = np.where(regular, theta, 1.0)
+    theta = np.where(up, 1.0 + y, theta_alt / np.maximum(1.0 - y, 1.0))
+    regular = up | (theta_alt > 1e-24)
+    every = bool(regular.all())
+    if not every:
+        theta = np.where(regular, theta, 1.0)
     B = np.empty(v.shape + (3,))
-    xz = -x * z / theta
-    B[..., 0, 0] = 1.0 - x * x / theta
-    B[..., 1, 0] = -x
-    B[..., 2, 0] = xz
+    B[..., ::2, ::2] = _EYE2 - uu / theta[..., None, None]
     B[..., :, 1] = v
-    B[..., 0, 2] = xz
-    B[..., 1, 2] = -z
-    B[..., 2, 2] = 1.0 - z * z / theta
-    if not regular.all():
+    B[..., 1, ::2] = -u
+    if not every:
         B[~regular] = np.diag([-1.0, -1.0, 1.0])
     return B
 
@@ -144,7 +156,7 @@ class SkeletonPose:
         t = np.asarray(self.locations, dtype=float)
         if R.shape[-2:] != (3, 3) or t.shape != R.shape[:-1]:
             raise ValueError(f"SkeletonPose needs rotations (..., N, 3, 3) and locations (..., N, 3), got {R.shape}, {t.shape}")
-        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+        if not (np.isfinite(R).all() and np.isfinite(t).all()):
             raise ValueError("SkeletonPose rotations and locations must be finite")
         object.__setattr__(self, "rotations", R)
         object.__setattr__(self, "locations", t)
@@ -228,6 +240,11 @@ class Skeleton:
         offset = np.linalg.solve(parent_rest, rest)
         self.offset_rotations = offset[:, :3, :3]
         self.offset_translations = offset[:, :3, 3]
+        # The same offsets as exact 4x4 transforms (``forward`` applies them in one product).
+        self._offsets = np.zeros((n, 4, 4))
+        self._offsets[:, :3, :3] = self.offset_rotations
+        self._offsets[:, :3, 3] = self.offset_translations
+        self._offsets[:, 3, 3] = 1.0
         self.limits = None if limits is None else _check_limits(names, limits)
         if rest_sigmas is None:
             self.rest_sigmas = None
@@ -264,26 +281,39 @@ class Skeleton:
         n = len(self)
         return SkeletonPose(np.broadcast_to(np.eye(3), frames + (n, 3, 3)).copy(), np.zeros(frames + (n, 3)))
 
-    def forward(self, pose: SkeletonPose):
+    def forward(self, pose: SkeletonPose, frame=None):
         """Forward kinematics: local pose -> armature-space bone frames.
 
         Returns W (..., N, 3, 3), the rotation of ``pose_bone.matrix``, and heads (..., N, 3), its
-        translation. Vectorised over bones: the loop runs over log2 of the chain depth only.
+        translation. frame: None, or (R (3, 3), t (3,)) to have them in the frame X' = R X + t
+        instead (the camera's: the fit's rows want them there), composed into the chain rather
+        than applied to its result. Vectorised over bones: the loop runs over log2 of the chain
+        depth only.
         """
         R, loc = pose.rotations, pose.locations
-        if R.shape[-3] != len(self):
-            raise ValueError(f"pose has {R.shape[-3]} bones, the skeleton {len(self)}")
+        n = len(self)
+        if R.shape[-3] != n:
+            raise ValueError(f"pose has {R.shape[-3]} bones, the skeleton {n}")
         # Each bone's transform in its parent's frame, (rest_parent^-1 rest) @ basis, as 4x4s so
-        # that one product composes rotation and translation together.
-        M = np.empty(R.shape[:-2] + (4, 4))
-        M[..., :3, :3] = self.offset_rotations @ R
-        M[..., :3, 3] = self.offset_translations + (self.offset_rotations @ loc[..., None])[..., 0]
-        M[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
-        # Pointer jumping: each round prepends the product held by the bone's current jump target,
-        # so chains of depth D compose in ceil(log2(D + 1)) rounds over all bones at once.
-        for bones, targets in self._jumps:
-            M[..., bones, :, :] = M[..., targets, :, :] @ M[..., bones, :, :]
-        return M[..., :3, :3], M[..., :3, 3]
+        # that one product composes rotation and translation together. Two more slots follow the
+        # bones: n holds ``frame`` (the identity without one), the parent of every root; n + 1 the
+        # identity, where every chain has arrived.
+        M = np.empty(R.shape[:-3] + (n + 2, 4, 4))
+        M[..., :n, :3, :3] = R
+        M[..., :n, :3, 3] = loc
+        M[..., :n, 3, :] = (0.0, 0.0, 0.0, 1.0)
+        M[..., :n, :, :] = self._offsets @ M[..., :n, :, :]
+        M[..., n:, :, :] = _IDENTITY4
+        if frame is not None:
+            M[..., n, :3, :3], M[..., n, :3, 3] = frame
+        # Pointer jumping: each round prepends to every bone the product its jump target holds
+        # (the identity once its chain is complete), so chains of depth D compose in
+        # ceil(log2(D + 2)) rounds of one product over all bones at once.
+        for targets in self._jumps:
+            M[..., :n, :, :] = M[..., targets, :, :] @ M[..., :n, :, :]
+        # Contiguous copies: the callers gather bones from them, which is several times slower on
+        # the strided views.
+        return np.ascontiguousarray(M[..., :n, :3, :3]), np.ascontiguousarray(M[..., :n, :3, 3])
 
     def matrices(self, pose: SkeletonPose) -> np.ndarray:
         """(..., N, 4, 4) ``pose_bone.matrix`` for every bone."""
@@ -352,15 +382,16 @@ class Skeleton:
 
 
 def _pointer_jumps(parents) -> tuple:
-    """Rounds of ``forward``'s pointer jumping: ((bones, targets), ...), each bone's product
-    prefixed with its target's in one round; a bone's target starts as its parent and jumps to the
-    target's target after each round, until it passes the root."""
-    jump = np.asarray(parents).copy()
+    """Rounds of ``forward``'s pointer jumping: per round, every bone's jump target (an index into
+    ``forward``'s slots). A bone's target starts as its parent (slot n, the frame, for a root) and
+    jumps to the target's target after each round; slot n's target is n + 1, the identity, which
+    is its own. The rounds end when every target is n + 1."""
+    n = len(parents)
+    jump = np.append(np.where(np.asarray(parents) >= 0, parents, n), [n + 1, n + 1])
     rounds = []
-    while np.any(jump >= 0):
-        bones = np.flatnonzero(jump >= 0)
-        rounds.append((bones, jump[bones]))
-        jump[bones] = jump[jump[bones]]
+    while np.any(jump[:n] <= n):
+        rounds.append(jump[:n].copy())
+        jump = jump[jump]
     return tuple(rounds)
 
 

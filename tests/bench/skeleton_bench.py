@@ -47,8 +47,8 @@ def scipy_peer(sk, camera, cfa, fs, prior, start):
         pose = sk.apply_step(start, h)
         r, _ = rows.residuals(pose, camera.focal_px)
         rt, _ = priors._temporal_residual(pose)
-        rv, terms = priors._rotation_terms(pose.rotations)
-        limit = np.sqrt(terms[1][0]) * terms[1][1] if len(terms) > 1 else np.zeros_like(rv)
+        rv, excess = priors._rotation_terms(pose.rotations)
+        limit = np.sqrt(priors.limit_precision) * excess if excess is not None else np.zeros_like(rv)
         return np.concatenate([r * np.sqrt(rows.weights), sqrt_info @ rt, (sqrt_rest * rv).ravel(), limit.ravel()])
 
     return least_squares(residuals, np.zeros(sk.parameter_count), method="trf", x_scale="jac")

@@ -6,6 +6,7 @@ from video_animation_studio.solver import articulated as art
 from video_animation_studio.solver.articulated import Feature, FeatureSet, SolveSettings, flip_bone, solve_frame
 from video_animation_studio.solver.flips import branch_signs, mirror_poses
 from video_animation_studio.solver.geometry import Camera, Pose
+from video_animation_studio.solver.skeleton import SkeletonPose
 from skeleton_scenes import look_at_camera, pose_features, project, stick_camera, stick_figure, stick_pose
 
 # Priors too weak to move anything, and an iteration run to the end: for exact recovery.
@@ -52,12 +53,14 @@ def test_image_rows_jacobian_matches_finite_differences(scene, style, solve_foca
     assert err < 1e-5 * np.abs(J).max()
 
 
-def test_objective_gradient_matches_finite_differences_with_every_prior(scene):
+@pytest.mark.parametrize("full_precision", [True, False])
+def test_objective_gradient_matches_finite_differences_with_every_prior(scene, full_precision):
+    """With a caller's full precision of the prior, and with the sigmas (block-diagonal rows)."""
     sk, pose, camera, cfa, rng = scene
     view = art._view(camera, cfa, False)
     fs = pose_features(sk, pose, camera, cfa, "joints", noise_px=1.0)
     target = sk.apply_step(pose, rng.normal(0, 0.2, sk.parameter_count))
-    information = np.cov(rng.normal(size=(sk.parameter_count, 200))) * 50.0
+    information = np.cov(rng.normal(size=(sk.parameter_count, 200))) * 50.0 if full_precision else None
     settings = SolveSettings(robust="huber")
     priors = art._Priors(sk, settings, target, 1.0, camera, view, information)
     problem = art._Problem(sk, view, [art._ImageRows(sk, view, fs, 1.0)], priors, settings)
@@ -66,6 +69,46 @@ def test_objective_gradient_matches_finite_differences_with_every_prior(scene):
     _, g = problem.normal_equations(at, camera.focal_px)
     gn = finite_difference(lambda p, f: problem.objective(p, f), problem, at, camera.focal_px)
     assert np.abs(g - gn).max() < 1e-6 * np.abs(g).max()
+
+
+def test_sigma_priors_build_the_same_rows_as_their_diagonal_precision(scene):
+    """The temporal sigmas' block-diagonal rows against the same prior as a full (diagonal)
+    precision matrix, which goes through the dense products: objective, A and g agree."""
+    sk, pose, camera, cfa, rng = scene
+    view = art._view(camera, cfa, False)
+    settings = SolveSettings()
+    target = sk.apply_step(pose, rng.normal(0, 0.2, sk.parameter_count))
+    sigmas = art._Priors(sk, settings, target, 1.7, camera, view)
+    full = art._Priors(sk, settings, target, 1.7, camera, view, sigmas.information)
+    at = sk.apply_step(pose, rng.normal(0, 0.3, sk.parameter_count))
+    batch = sk.apply_step(pose, rng.normal(0, 0.3, sk.parameter_count))
+    for rest in (True, False):
+        out = []
+        for priors in (sigmas, full):
+            A, g = np.zeros((sk.parameter_count,) * 2), np.zeros(sk.parameter_count)
+            priors.add(A, g, at, camera.focal_px, rest)
+            out.append((A, g))
+        (A1, g1), (A2, g2) = out
+        np.testing.assert_allclose(A1, A2, rtol=0, atol=1e-9 * np.abs(A2).max())
+        np.testing.assert_allclose(g1, g2, rtol=0, atol=1e-9 * np.abs(g2).max())
+    poses = SkeletonPose(np.stack([at.rotations, batch.rotations]), np.stack([at.locations, batch.locations]))
+    np.testing.assert_allclose(sigmas.cost(poses, camera.focal_px), full.cost(poses, camera.focal_px), rtol=1e-12)
+
+
+def test_frame_information_is_computed_when_read_and_kept(scene):
+    """FrameResult.information: the normal matrix of the image and temporal rows at the solved
+    pose, the same numbers as the problem's own, computed on the first read and then kept."""
+    sk, pose, camera, cfa, rng = scene
+    fs = pose_features(sk, pose, camera, cfa, "joints", noise_px=1.0)
+    prior = sk.apply_step(pose, rng.normal(0, 0.05, sk.parameter_count))
+    r = solve_frame(sk, camera, cfa, fs, prior)
+    assert callable(vars(r)["_information"])  # not computed yet
+    view = art._view(camera, cfa, False)
+    settings = SolveSettings()
+    problem = art._Problem(sk, view, [art._ImageRows(sk, view, fs, 1.0)], art._Priors(sk, settings, prior, 1.0, camera, view), settings)
+    expected = problem.information(r.pose, camera.focal_px)
+    assert r.information.shape == (sk.parameter_count,) * 2 and np.array_equal(r.information, expected)
+    assert r.information is r.information
 
 
 def test_per_bone_pose_rows_jacobian_matches_finite_differences(scene):
