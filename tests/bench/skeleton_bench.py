@@ -62,7 +62,7 @@ def main():
     frames = fs.frames[:FRAMES]
     initial = rig.poses[0]
 
-    t_seq, seq = best_cpu(lambda: solve_sequence(sk, camera, cfa, fs, frames, initial=initial), rounds=1)
+    t_seq, seq = best_cpu(lambda: solve_sequence(sk, camera, cfa, fs, frames, initial=initial), rounds=3)
     t_smooth, _ = best_cpu(lambda: solve_sequence(sk, camera, cfa, fs, frames, initial=initial, smooth=True), rounds=1)
     iterations = np.mean([r.iterations for r in seq.results])
 
