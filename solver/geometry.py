@@ -139,9 +139,10 @@ def rotation_from_vector(w: np.ndarray) -> np.ndarray:
     return _IDENTITY + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
-def _rotation_from_one_vector(x: float, y: float, z: float) -> np.ndarray:
-    """``rotation_from_vector`` for a single vector in scalar arithmetic: a rigid fit updates its
-    rotation every iteration, and on one vector this is several times faster than array code."""
+def _rotation_entries(x: float, y: float, z: float) -> tuple:
+    """The nine entries, row by row, of ``rotation_from_vector((x, y, z))`` in scalar arithmetic
+    (Rodrigues' formula, the Taylor series near zero): a rigid fit updates its rotation every
+    iteration, and on one vector this is several times faster than array code."""
     theta2 = x * x + y * y + z * z
     if theta2 < 1e-16:
         a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
@@ -150,13 +151,16 @@ def _rotation_from_one_vector(x: float, y: float, z: float) -> np.ndarray:
         a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
     ax, ay, az = a * x, a * y, a * z
     bxy, bxz, byz = b * x * y, b * x * z, b * y * z
-    return np.array(
-        [
-            [1.0 - b * (y * y + z * z), bxy - az, bxz + ay],
-            [bxy + az, 1.0 - b * (x * x + z * z), byz - ax],
-            [bxz - ay, byz + ax, 1.0 - b * (x * x + y * y)],
-        ]
+    return (
+        1.0 - b * (y * y + z * z), bxy - az, bxz + ay,
+        bxy + az, 1.0 - b * (x * x + z * z), byz - ax,
+        bxz - ay, byz + ax, 1.0 - b * (x * x + y * y),
     )
+
+
+def _rotation_from_one_vector(x: float, y: float, z: float) -> np.ndarray:
+    """``rotation_from_vector`` for a single vector (``_rotation_entries`` as a 3 x 3 array)."""
+    return np.array(_rotation_entries(x, y, z)).reshape(3, 3)
 
 
 # Flat positions (row-major 3 x 3) of R[2, 1], R[0, 2], R[1, 0] and of R[1, 2], R[2, 0], R[0, 1]:

@@ -46,7 +46,7 @@ import numpy as np
 from . import lsq
 from .blas import single_threaded
 from .geometry import (
-    Camera, Pose, _line_distances, rotation_from_vector, vector_from_rotation,
+    Camera, Pose, _line_distances, _rotation_entries, rotation_from_vector, vector_from_rotation,
 )
 from .validation import as_finite_array
 
@@ -1051,18 +1051,8 @@ def _plain_points(points, pose, max_iterations):
 
 def _rotated(x, y, z, R):
     """rotation_from_vector((x, y, z)) @ R on floats, R and the result row by row (9 floats): a
-    single fit's step, Rodrigues' formula as ``_rotation_from_one_vector``."""
-    theta2 = x * x + y * y + z * z
-    if theta2 < 1e-16:
-        a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
-    else:
-        theta = math.sqrt(theta2)
-        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
-    ax, ay, az = a * x, a * y, a * z
-    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
-    k00, k01, k02 = 1.0 - b * (y * y + z * z), bxy - az, bxz + ay
-    k10, k11, k12 = bxy + az, 1.0 - b * (x * x + z * z), byz - ax
-    k20, k21, k22 = bxz - ay, byz + ax, 1.0 - b * (x * x + y * y)
+    single fit's step."""
+    k00, k01, k02, k10, k11, k12, k20, k21, k22 = _rotation_entries(x, y, z)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     return [
         k00 * r00 + k01 * r10 + k02 * r20, k00 * r01 + k01 * r11 + k02 * r21, k00 * r02 + k01 * r12 + k02 * r22,
