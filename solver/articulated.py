@@ -34,8 +34,9 @@ velocity, see ``sequence``; the rest pose when there is none), every non-root bo
 its rest pose (so a bone's twist, which a line along it cannot see, stays put), and soft joint
 limits. A bone with a single line is solvable. When the image stops fitting (rms above
 ``recover_factor`` sigmas: the prior has dragged the body off, mostly in depth) the frame is
-re-solved without the temporal rows. Each bone's depth flip (``flips``) is built, the most
-promising one re-fitted, and taken when it costs less: continuity and limits decide.
+re-solved without the temporal rows. Each bone's depth flip (``flips``) is built (for a hinge
+and a hinge's parent, also with the parent turned about itself so that the hinge bends in its
+plane), the most promising one re-fitted, and taken when it costs less: continuity and limits decide.
 
 ``"per_bone"`` (the paper, 2.2): every bone with at least 6 equations (three lines, or three
 points, or a line through its joints and one more line) is fitted rigidly with ``rigid.fit_pose``.
@@ -58,7 +59,7 @@ import numpy as np
 
 from . import lsq
 from .blas import single_threaded
-from .flips import mirror_angles, mirror_frames, mirror_poses
+from .flips import hinge_axes, mirror_angles, mirror_frames, mirror_poses
 from .geometry import Camera, Pose, line_distances, project_points, rotation_from_vector, skew, vector_from_rotation
 from .rigid import DEFAULT_ROBUST_SCALE_PX, fit_pose_batch
 from .skeleton import Skeleton, SkeletonPose, quaternion_from_matrix
@@ -1241,17 +1242,24 @@ def _image_rms(rows, pose, focal) -> float:
 def _recovered(skeleton, view, fs, problem, best, settings):
     """Lost track: when the image no longer fits (rms above recover_factor noise sigmas) the prior
     has pulled the pose off (typically the whole body drifting in depth, which the image barely
-    sees). Re-solve without the temporal rows from the pose re-placed on the features and from the
-    cold starts, and keep the best of those if it fits clearly better. Returns (problem, best,
-    iterations)."""
+    sees). Re-solve without the temporal rows from the pose re-placed on the features, and keep it
+    if it fits again (rms within recover_factor sigmas) and clearly better; else also from the cold
+    starts, and keep the best of all if it fits clearly better. (The cold starts are not screened
+    after a few iterations: on the CMU walk their order after 5 or 8 is not the order at
+    convergence.) Returns (problem, best, iterations)."""
     rows = problem.rows[0]
     rms = _image_rms(rows, best[0], best[1])
-    if not rms > settings.recover_factor * settings.feature_sigma_px:
+    limit = settings.recover_factor * settings.feature_sigma_px
+    if not rms > limit:
         return problem, best, 0
     free = _Problem(skeleton, view, problem.rows, _Priors(skeleton, settings, None, 1.0, view.camera, view), settings)
-    trials = [free.minimise(start, best[1]) for start in
-              [_placed(skeleton, view, fs, best[0])] + _heading_starts(skeleton, view, fs, skeleton.rest_pose())]
-    iterations = sum(t[3] for t in trials)
+    trials = [free.minimise(_placed(skeleton, view, fs, best[0]), best[1])]
+    iterations = trials[0][3]
+    placed_rms = _image_rms(rows, trials[0][0], trials[0][1])
+    if not (placed_rms <= limit and placed_rms < _RECOVERY_GAIN * rms):
+        cold = [free.minimise(start, best[1]) for start in _heading_starts(skeleton, view, fs, skeleton.rest_pose())]
+        trials += cold
+        iterations += sum(t[3] for t in cold)
     trial_rms = [_image_rms(rows, t[0], t[1]) for t in trials]
     k = int(np.argmin(trial_rms))
     if trial_rms[k] < _RECOVERY_GAIN * rms:
@@ -1276,16 +1284,68 @@ def _flip_candidates(skeleton, view, fs, pose, settings, frames=None):
     return np.flatnonzero((_equations(skeleton, fs) > 0) & (angles >= settings.flip_min_angle_deg))
 
 
-def _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames=None):
+def _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames=None, reach=None, only=None):
     """Each candidate bone's depth flip: (poses (C,), angles_deg (C,), objectives (C,)); frames:
-    ``_camera_frames`` of the pose, when known."""
+    ``_camera_frames`` of the pose, when known.
+
+    A hinge (``flips.hinge_axes``: a knee, an elbow) and a hinge's parent have two mirrors
+    (``flips.mirror_poses``): every bone keeping its twist, or each hinge's parent turned about
+    itself so that the hinge still bends in its plane; the one that costs less is the bone's flip.
+    A wrong branch reached by twisting an upper arm so that its elbow bends out of the image plane
+    is undone by the second (the first keeps the twist, so its elbow bends sideways, and it would
+    never be taken). The second can save about what the first pays for the rest pull and limits of
+    the bones it seats otherwise (the turned parent and all below it), so it is built only where
+    that could bring the flip below ``reach`` (objective units; None: the pose's own objective
+    plus the refine and ambiguity margins, which leaves it out of most tracked frames), and only
+    for the bones ``only`` ((N,) bool; None: all). Flips further up re-seat hinges too, but their
+    second mirror came within the refine margin on 3 of 1639 CMU walk candidates."""
     if len(candidates) == 0:  # a zero-size batch of poses cannot go through the residual reshapes
         return SkeletonPose(np.zeros((0,) + pose.rotations.shape), np.zeros((0,) + pose.locations.shape)), np.zeros(0), np.zeros(0)
-    flip = np.zeros((len(candidates), len(skeleton)), dtype=bool)
-    flip[np.arange(len(candidates)), candidates] = True
+    C = len(candidates)
+    flip = np.zeros((C, len(skeleton)), dtype=bool)
+    flip[np.arange(C), candidates] = True
+    camera_from_armature = Pose(view.R, view.t)
     # The mirrors' own bone frames stand in for the forward kinematics of the whole batch.
-    poses, angles, mirrored = mirror_frames(skeleton, pose, Pose(view.R, view.t), flip, settings.limit_sigma_rad, frames)
-    return poses, np.degrees(angles[np.arange(len(candidates)), candidates]), problem.objective(poses, focal, frames=mirrored)
+    poses, angles, mirrored = mirror_frames(skeleton, pose, camera_from_armature, flip, settings.limit_sigma_rad, frames)
+    angles = np.degrees(angles[np.arange(C), candidates])
+    objective = problem.objective(poses, focal, frames=mirrored)
+    hinge = hinge_axes(skeleton) >= 0
+    involved = hinge.copy()
+    involved[skeleton.parents[hinge]] = True
+    if only is not None:
+        involved &= only
+    hinged = np.flatnonzero(involved[candidates])
+    if len(hinged):
+        if reach is None:
+            reach = float(problem.objective(pose, focal)) + max(_FLIP_REFINE_MARGIN, settings.ambiguity_margin)
+        # The bones the second mirror may seat otherwise: the turned parent (of a flipped hinge,
+        # or the flipped parent of hinges) and everything below it.
+        b = candidates[hinged]
+        reseated = skeleton.ancestors[:, np.where(hinge[b], skeleton.parents[b], b)].T
+        saving = np.sum(_rotation_cost(problem.priors, poses.rotations[hinged]) * reseated, axis=-1)
+        hinged = hinged[objective[hinged] - saving < reach]
+    if not len(hinged):
+        return poses, angles, objective
+    turned, _, turned_frames = mirror_frames(skeleton, pose, camera_from_armature, flip[hinged], settings.limit_sigma_rad, frames,
+                                             hinges=True)
+    turned_objective = problem.objective(turned, focal, frames=turned_frames)
+    better = turned_objective < objective[hinged]
+    rotations = poses.rotations.copy()
+    rotations[hinged[better]] = turned.rotations[better]
+    objective[hinged[better]] = turned_objective[better]
+    return SkeletonPose(rotations, poses.locations), angles, objective
+
+
+def _rotation_cost(priors, rotations):
+    """(C, N) each bone's rest pull and joint-limit cost (objective units) at local rotations
+    (C, N, 3, 3)."""
+    rv = vector_from_rotation(rotations)
+    cost = lsq.prior_cost(priors.rest_precision, rv)
+    if priors.limits is not None:
+        lower, upper = priors.limits
+        excess = rv - np.clip(rv, lower, upper)
+        cost = cost + 0.5 * priors.limit_precision * np.sum(excess * excess, axis=-1)
+    return cost
 
 
 def _problem_image_rows(skeleton, view, fs, problem, settings):
@@ -1309,7 +1369,9 @@ def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, me
     if mirrors is None:
         frames = _camera_frames(skeleton, view, problem, pose)
         candidates = _flip_candidates(skeleton, view, fs, pose, settings, frames)
-        mirrors = (candidates, _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames))
+        # With the ambiguity decided elsewhere only the ambiguous bones' alternatives are wanted:
+        # the other bones' flip costs are their plain mirrors'.
+        mirrors = (candidates, _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames, only=ambiguous))
     candidates, (alt_poses, angles, alt_objective) = mirrors
     camera = view.camera.with_focal(focal) if view.solve_focal else view.camera
     rows = _problem_image_rows(skeleton, view, fs, problem, settings)
@@ -1413,7 +1475,8 @@ def flip_bone(
 ) -> FrameResult:
     """The add-on's per-bone flip: ``result`` re-solved with ``bone`` on its other depth branch.
 
-    The mirror pose (``flips.mirror_poses``) is the start and the prior, so the other bones stay
+    The mirror pose (``flips.mirror_poses``; of a hinge or a hinge's parent, the cheaper of its two
+    mirrors on this frame, see ``_mirrors``) is the start and the prior, so the other bones stay
     where they were and the iteration keeps the flipped bone on its new branch. Solve the frames
     after it with this result as their prior (``sequence.solve_sequence(initial=...)``) to carry
     the flip through a range.
@@ -1424,8 +1487,13 @@ def flip_bone(
     i = skeleton.bone_index(bone)
     view = _view(camera, camera_from_armature, settings.solve_focal)
     fs, frame = _frame_features(skeleton, features, result.frame)
-    flip = np.zeros((1, len(skeleton)), dtype=bool)
-    flip[0, i] = True
-    mirrored = mirror_poses(skeleton, result.pose, camera_from_armature, flip)[0][0]
+    if np.any(fs.weight > 0.0):
+        # Of the bone's mirrors (``_mirrors``), the one the frame alone (image, rest pull, limits) prefers.
+        problem = frame_problem(skeleton, view, fs, mode, settings, result.pose)
+        mirrored = _mirrors(skeleton, view, problem, result.pose, result.camera.focal_px, np.array([i]), settings, reach=np.inf)[0][0]
+    else:
+        flip = np.zeros((1, len(skeleton)), dtype=bool)
+        flip[0, i] = True
+        mirrored = mirror_poses(skeleton, result.pose, camera_from_armature, flip)[0][0]
     priors = _Priors(skeleton, settings, mirrored, 1.0, camera, view)
     return _solve(skeleton, view, fs, frame, priors, mirrored, mode, settings, choose_flips=False)

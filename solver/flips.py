@@ -8,6 +8,11 @@ own branch with its tail on the same viewing ray, so the image of every joint is
 chooses between the branches by temporal continuity and joint limits (the residual alone cannot)
 and reports bones whose choice is close as ambiguous, with the alternative pose for the add-on's
 per-bone flip toggle.
+
+A hinge (a knee or an elbow: its limits leave it one axis to bend about, ``hinge_axes``) bends in a
+plane that its parent's twist about itself turns, and that twist is invisible in the image: a bent
+elbow's mirror with the upper arm's twist kept bends sideways, out of its limits. ``mirror_poses``
+with ``hinges`` also turns the parent so that the mirrored hinge bends in its plane.
 """
 from __future__ import annotations
 
@@ -16,7 +21,7 @@ import numpy as np
 from .geometry import Pose, vector_from_rotation
 from .skeleton import Skeleton, SkeletonPose, rotation_from_y
 
-__all__ = ["mirror_poses", "mirror_frames", "mirror_angles", "branch_signs", "plausibility"]
+__all__ = ["mirror_poses", "mirror_frames", "mirror_angles", "branch_signs", "plausibility", "hinge_axes"]
 
 
 def branch_signs(heads_cam, tails_cam) -> np.ndarray:
@@ -31,6 +36,20 @@ def plausibility(skeleton: Skeleton, rotation_vectors, bones, limit_sigma_rad: f
     sigma = np.ones((len(bones), 3)) if skeleton.rest_sigmas is None else skeleton.rest_sigmas[bones]
     limits = None if skeleton.limits is None else (skeleton.limits[0][bones], skeleton.limits[1][bones])
     return _plausibility(rotation_vectors, sigma, limits, limit_sigma_rad)
+
+
+def hinge_axes(skeleton: Skeleton) -> np.ndarray:
+    """(N,) the axis (0: X, 2: Z) each hinge bends about, -1 for every other bone. A hinge is a
+    non-root bone whose limits lock two of its axes at zero (a knee's or an elbow's Y and Z, as
+    Blender's IK locks do) and leave free one other than its own Y (about which it only twists)."""
+    n = len(skeleton)
+    if skeleton.limits is None:
+        return np.full(n, -1)
+    lower, upper = skeleton.limits
+    free = (lower != 0.0) | (upper != 0.0)
+    axis = np.argmax(free, axis=-1)
+    hinge = (free.sum(axis=-1) == 1) & (axis != 1) & (skeleton.parents >= 0)
+    return np.where(hinge, axis, -1)
 
 
 def mirror_angles(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: Pose, frames=None) -> np.ndarray:
@@ -49,7 +68,8 @@ def mirror_angles(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
     return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
-def mirror_poses(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: Pose, flips, limit_sigma_rad: float = 0.02):
+def mirror_poses(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: Pose, flips, limit_sigma_rad: float = 0.02,
+                 hinges: bool = False):
     """Put bones on their other depth branch, keeping the image of every joint.
 
     pose: one pose (N bones); flips: (C, N) bool, the bones each candidate flips.
@@ -59,12 +79,22 @@ def mirror_poses(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: P
     more plausible (``plausibility``: a thigh flipped forward carries the shin to a knee that still
     bends the right way); a re-seated bone keeps its twist about itself. angles_rad (C, N) is the
     angle each bone turned (0 where its ray grazes the sphere around its head: the branches meet).
+
+    hinges: a hinge (``hinge_axes``) bends in one plane, which turns with its parent's twist: kept,
+    that twist leaves a hinge's mirror out of its plane (a bent elbow, flipped, would bend
+    sideways). With ``hinges`` the parent of every flipped or re-seated hinge also turns about its
+    own axis (which moves nothing in the image) to a twist that puts the hinge's seat in its plane,
+    the hinge taking a pure bend: of the two twists that do, the one whose parent and hinge
+    rotations are the more plausible together (for a re-seated hinge, of the four on its two
+    branches; where no twist reaches the plane, the nearest). Bones that only hang from such a
+    turned parent keep their branch.
     """
-    poses, angles, _ = mirror_frames(skeleton, pose, camera_from_armature, flips, limit_sigma_rad)
+    poses, angles, _ = mirror_frames(skeleton, pose, camera_from_armature, flips, limit_sigma_rad, hinges=hinges)
     return poses, angles
 
 
-def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: Pose, flips, limit_sigma_rad: float = 0.02, frames=None):
+def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: Pose, flips, limit_sigma_rad: float = 0.02, frames=None,
+                  hinges: bool = False):
     """``mirror_poses``, and the bone frames of the mirrored poses it builds on the way, in camera
     axes: (poses, angles_rad, (W (C, N, 3, 3), H (C, N, 3))), the ``forward`` of each pose turned
     by ``camera_from_armature`` (equal to it up to roundoff), so a caller that evaluates the
@@ -74,11 +104,15 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
     The bones to re-seat are (candidate, bone) pairs, every bone at or below a flipped one. They
     are taken a skeleton level at a time (a bone's seat needs its parent's new frame), but all
     per-pair constants are gathered once, in level order, so that each level reads contiguous
-    slices; the new frames are written to the candidates' poses once at the end.
+    slices; the new frames are written to the candidates' poses once at the end. With ``hinges``
+    (see ``mirror_poses``) a hinge's parent turns after its level, which changes the pairs below
+    it, so that case goes a level at a time (``_hinged_mirror_frames``).
     """
     flips = np.asarray(flips, dtype=bool)
     Rc, tc = camera_from_armature.R, camera_from_armature.t
     Wc, Hc = skeleton.forward(pose, (Rc, tc)) if frames is None else frames
+    if hinges:
+        return _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad)
     L = skeleton.lengths
     Tc = Hc + Wc[:, :, 1] * L[:, None]
     rays = Tc / np.linalg.norm(Tc, axis=-1, keepdims=True)
@@ -158,3 +192,151 @@ def _plausibility(rotation_vectors, sigma, limits, limit_sigma_rad):
         excess = (rotation_vectors - np.minimum(np.maximum(rotation_vectors, limits[0]), limits[1])) / limit_sigma_rad
         cost = cost + np.einsum("...i,...i->...", excess, excess)
     return 0.5 * cost
+
+
+def _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad):
+    """``mirror_frames`` with ``hinges``, from the pose's frames (Wc, Hc) in camera axes: a level
+    at a time, each level's hinge parents turned before the next level is seated."""
+    L = skeleton.lengths
+    Tc = Hc + Wc[:, :, 1] * L[:, None]
+    rays = Tc / np.linalg.norm(Tc, axis=-1, keepdims=True)
+    branch = branch_signs(Hc, Tc)
+    # Per bone: the sign of its own branch, then of the other.
+    signs = np.stack([branch, -branch])
+    # A flip changes where a bone points (its swing), not its twist about itself.
+    twists = np.swapaxes(rotation_from_y(pose.rotations[:, :, 1]), -1, -2) @ pose.rotations
+    offsets = skeleton.offset_translations + np.einsum("nij,nj->ni", skeleton.offset_rotations, pose.locations)
+    rest_frames = np.where((skeleton.parents >= 0)[:, None, None], skeleton.offset_rotations, Rc @ skeleton.offset_rotations)
+
+    C, n = flips.shape
+    W_new = np.broadcast_to(Wc, (C, n, 3, 3)).copy()
+    H_new = np.broadcast_to(Hc, (C, n, 3)).copy()
+    R_new = np.broadcast_to(pose.rotations, (C, n, 3, 3)).copy()
+    # below[c, b]: bone b is flipped or below a flipped bone; moved: also below a hinge's turned
+    # parent. Every moved bone's frame is rebuilt.
+    below = (flips.astype(np.int8) @ skeleton.ancestors.T.astype(np.int8)) > 0
+    axes = hinge_axes(skeleton)
+    children = _hinge_children(skeleton, axes)
+    cc, hh = np.nonzero(flips & (axes >= 0))
+    turned = np.zeros_like(flips)
+    turned[cc, skeleton.parents[hh]] = True
+    moved = ((flips | turned).astype(np.int8) @ skeleton.ancestors.T.astype(np.int8)) > 0
+    # seated[c, b]: the seat of hinge b its parent's turn chose (0 its own branch, 1 the other).
+    seated = np.full((C, n), -1, dtype=np.int8)
+    for level in skeleton.levels:
+        cc, k = np.nonzero(moved[:, level])
+        if not len(cc):
+            continue
+        bb = level[k]
+        p = skeleton.parents[bb]
+        if p[0] >= 0:
+            Wp = W_new[cc, p]
+            head = H_new[cc, p] + np.einsum("kij,kj->ki", Wp, offsets[bb])
+            parent_frame = Wp @ rest_frames[bb]
+        else:
+            head = H_new[cc, bb]
+            parent_frame = rest_frames[bb]
+        # Both seats at once: axis 0 is (this branch, the other).
+        direction = _seat_directions(head, rays[bb], L[bb], signs[:, bb])
+        seats = rotation_from_y(np.einsum("kji,skj->ski", parent_frame, direction))
+        chosen = seated[cc, bb] if np.any(axes[bb] >= 0) else None
+        # A hinge seated by its parent's turn bends purely: it has no twist of its own to keep.
+        seats = seats @ (twists[bb] if chosen is None else np.where((chosen >= 0)[:, None, None], np.eye(3), twists[bb]))
+        same, other = seats
+        costs = plausibility(skeleton, vector_from_rotation(seats), bb, limit_sigma_rad)
+        pick_other = flips[cc, bb] | (below[cc, bb] & ~flips[cc, bb] & (costs[1] < costs[0]))
+        if chosen is not None:
+            pick_other = np.where(chosen >= 0, chosen == 1, pick_other)
+        local = np.where(pick_other[:, None, None], other, same)
+        H_new[cc, bb] = head
+        W_new[cc, bb] = parent_frame @ local
+        R_new[cc, bb] = local
+        if np.any(children[bb] >= 0):
+            at = children[bb] >= 0
+            cc, bb = cc[at], bb[at]
+            h = children[bb]
+            turn, seated[cc, h] = _hinge_turns(skeleton, axes[h], h, R_new[cc, bb], W_new[cc, bb],
+                                               H_new[cc, bb] + np.einsum("kij,kj->ki", W_new[cc, bb], offsets[h]),
+                                               rays[h], signs[:, h], flips[cc, h], limit_sigma_rad)
+            R_new[cc, bb] = R_new[cc, bb] @ turn
+            W_new[cc, bb] = W_new[cc, bb] @ turn
+
+    angles = np.arccos(np.clip(np.sum(Wc[None, :, :, 1] * W_new[..., 1], axis=-1), -1.0, 1.0))
+    locations = np.broadcast_to(pose.locations, (C, n, 3)).copy()
+    return SkeletonPose(R_new, locations), angles, (W_new, H_new)
+
+
+def _seat_directions(head, ray, length, sign):
+    """(..., K, 3) unit directions from each head (K, 3) to where its tail's viewing ray (K, 3)
+    meets the sphere of radius length (K,) around it, on the branch of each sign (..., K)."""
+    along = np.sum(head * ray, axis=-1)
+    root = np.sqrt(np.maximum(along**2 - np.sum(head * head, axis=-1) + length**2, 0.0))
+    direction = (along + sign * root)[..., None] * ray - head
+    return direction / np.linalg.norm(direction, axis=-1, keepdims=True)
+
+
+def _hinge_children(skeleton: Skeleton, axes) -> np.ndarray:
+    """(N,) each bone's first hinge child (``hinge_axes`` >= 0), -1 where it has none."""
+    children = np.full(len(skeleton), -1)
+    for hinge in np.flatnonzero(axes >= 0)[::-1]:
+        children[skeleton.parents[hinge]] = hinge
+    return children
+
+
+def _twist(angle) -> np.ndarray:
+    """(...,) radians -> (..., 3, 3) rotations about +Y."""
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.zeros(np.shape(angle) + (3, 3))
+    R[..., 0, 0] = R[..., 2, 2] = c
+    R[..., 0, 2] = s
+    R[..., 2, 0] = -s
+    R[..., 1, 1] = 1.0
+    return R
+
+
+def _vector_from_y(v) -> np.ndarray:
+    """(..., 3) unit vectors -> (..., 3) rotation vectors of ``rotation_from_y`` (its axis is
+    +Y x v, its angle the one between them)."""
+    axis = np.stack([v[..., 2], np.zeros(v.shape[:-1]), -v[..., 0]], axis=-1)
+    sin = np.linalg.norm(axis, axis=-1, keepdims=True)
+    angle = np.arccos(np.clip(v[..., 1:2], -1.0, 1.0))
+    return np.where(sin > 1e-12, axis * (angle / np.maximum(sin, 1e-12)), 0.0)
+
+
+def _hinge_turns(skeleton, axis, hinge, parent_local, parent_frame, head, ray, sign, flipped, limit_sigma_rad):
+    """How K seated parents turn about their own Y so that their hinge child reaches its seat
+    with a pure bend.
+
+    axis, hinge: (K,) each hinge's bend axis and bone; parent_local, parent_frame: (K, 3, 3) each
+    parent's local rotation and its frame (camera axes); head, ray: (K, 3) the hinge's head and its
+    tail's viewing ray; sign: (2, K) the signs of the hinge's own branch and the other; flipped: (K,)
+    the hinge is flipped (only its other branch will do). Returns (turn (K, 3, 3), which the
+    parent's local rotation is multiplied by on the right; branch (K,) 0: the hinge's own branch,
+    1: the other).
+    """
+    K = len(hinge)
+    directions = _seat_directions(head, ray, skeleton.lengths[hinge], sign)
+    # Each seat t in the parent's axes and the hinge's bend axis a there: the parent's twist phi
+    # turns a about Y, and t lies in the bend plane where t . R_y(phi) a = 0, that is
+    # A cos(phi) + B sin(phi) = -t_y a_y: two twists per seat (one where no twist reaches the plane).
+    t = np.einsum("kji,skj->ski", parent_frame, directions)
+    rest = skeleton.offset_rotations[hinge]
+    a = rest[np.arange(K), :, axis]
+    A = t[..., 0] * a[:, 0] + t[..., 2] * a[:, 2]
+    B = t[..., 0] * a[:, 2] - t[..., 2] * a[:, 0]
+    centre = np.arctan2(B, A)
+    spread = np.arccos(np.clip(-t[..., 1] * a[:, 1] / np.maximum(np.hypot(A, B), 1e-12), -1.0, 1.0))
+    # Options (seat, twist), flattened: the seat as the turned parent holds it, R_y(phi)^T t, and in
+    # the hinge's rest frame, where the hinge's rotation is the one from +Y onto it.
+    phi = np.stack([centre + spread, centre - spread], axis=1).reshape(4, K)
+    c, s = np.cos(phi), np.sin(phi)
+    t = np.repeat(t, 2, axis=0)
+    turned = np.stack([c * t[..., 0] - s * t[..., 2], t[..., 1], s * t[..., 0] + c * t[..., 2]], axis=-1)
+    v = np.einsum("kji,okj->oki", rest, turned)
+    turns = _twist(phi)
+    rotation_vectors = np.concatenate([vector_from_rotation(parent_local @ turns), _vector_from_y(v)], axis=-2)
+    cost = plausibility(skeleton, rotation_vectors, np.concatenate([skeleton.parents[hinge], hinge]), limit_sigma_rad)
+    cost = cost[:, :K] + cost[:, K:]
+    cost[:2] = np.where(flipped, np.inf, cost[:2])
+    best = np.argmin(cost, axis=0)
+    return turns[best, np.arange(K)], (best // 2).astype(np.int8)

@@ -31,7 +31,7 @@ def test_demo_fits_the_video(demo):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
-                   "(about 73-78 mm mean joint error, nearly all of it in depth; IoU 0.92 on 24 frames)")
+                   "(about 59 mm mean joint error, nearly all of it in depth; IoU 0.92 on 24 frames)")
 def test_demo_meets_the_issue_accuracy_target(demo):
     _, summary = demo
     assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
