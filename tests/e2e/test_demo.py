@@ -20,9 +20,9 @@ def test_demo_fits_the_video(demo):
     # What the pipeline reaches today, as a guard against regressions (figures in the closing note).
     _, summary = demo
     assert summary["frames"] == FRAMES
-    # Measured 0.83 / 0.87 px, IoU 0.919 / 0.915, 73.3 / 78.1 mm (Blender 5.2 / 4.5), 97 % of it
-    # along the line of sight; which limb lands on its mirror branch is chaotic (six noise draws
-    # on 5.2: 61-192 mm), hence the margin on the joint error.
+    # Measured 0.85 / 0.85 px, IoU 0.919 / 0.917, 58.7 / 59.2 mm (Blender 5.2 / 4.5; 73.3 / 78.1 mm
+    # before the hinge-aware mirrors), 95 % of it along the line of sight; which limb lands on its
+    # mirror branch is chaotic (six noise draws on 5.2 before them: 61-192 mm), hence the margin.
     assert summary["reprojection_rms_px"] <= 2.0, summary
     assert summary["silhouette_iou"] >= 0.85, summary
     assert summary["mpjpe_mm"] <= 150.0, summary

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from video_animation_studio.solver.articulated import SolveSettings, flip_bone, solve_frame
-from video_animation_studio.solver.flips import branch_signs, hinge_axes, mirror_poses
+from video_animation_studio.solver.flips import branch_signs, hinge_axes, mirror_frames, mirror_poses
 from video_animation_studio.solver.geometry import rotation_from_vector
 from video_animation_studio.solver.skeleton import Skeleton, SkeletonPose
 from skeleton_scenes import load_walk, pose_features, project, stick_camera, stick_figure, stick_pose
@@ -73,6 +73,23 @@ def test_a_hinge_mirror_turns_the_parent_and_bends_the_hinge_in_its_plane(knee):
     # The hinge mirror of the hinge mirror is where it started.
     back = mirror_poses(sk, twisted, cfa, _flip(sk, "shin.R"), hinges=True)[0][0]
     np.testing.assert_allclose(back.rotations, truth.rotations, atol=1e-9)
+
+
+@pytest.mark.parametrize("hinges", [False, True])
+def test_the_mirror_batch_hands_over_the_forward_kinematics_of_its_poses(knee, hinges):
+    """The articulated fit evaluates the mirrors on the bone frames ``mirror_frames`` built them
+    with instead of running the forward kinematics again: those must be the poses' own, every
+    bone, for plain and hinge mirrors (a hinge's parent turns after its level is seated)."""
+    sk, camera, cfa, truth, _ = knee
+    flips = np.eye(len(sk), dtype=bool)[1:]  # every non-root bone flipped alone, and two at once
+    flips = np.concatenate([flips, flips[:1] | flips[-1:]])
+    poses, angles, (W, H) = mirror_frames(sk, truth, cfa, flips, hinges=hinges)
+    W_fk, H_fk = sk.forward(poses, (cfa.R, cfa.t))
+    np.testing.assert_allclose(W, W_fk, atol=1e-12)
+    np.testing.assert_allclose(H, H_fk, atol=1e-12)
+    same, _ = mirror_poses(sk, truth, cfa, flips, hinges=hinges)
+    np.testing.assert_array_equal(same.rotations, poses.rotations)
+    assert np.all(angles[flips] > 0.0)
 
 
 def test_a_knee_hidden_behind_its_thighs_twist_is_flipped_back(knee):
