@@ -3,8 +3,9 @@ a feature moved (the add-on's live drag), against scipy.optimize.least_squares o
 
 Run as a script: ``python tests/bench/skeleton_bench.py``. Uses the CMU walk (31 bones, 120 fps
 taken every third frame, one line per bone through its joints, 1 px noise, the three-quarter view
-of the tests) when ``../shared/data`` has it. Times are process CPU time, best of three rounds
-(the machine is shared). scipy is only the peer here: the solver never imports it.
+of the tests) when ``../shared/data`` has it; the sequence also under four other noise draws, once
+each, since its time depends on how often the track is lost. Times are process CPU time, best of
+three rounds (the machine is shared). scipy is only the peer here: the solver never imports it.
 """
 import sys
 import time
@@ -20,6 +21,7 @@ from skeleton_scenes import load_walk, walk_camera, walk_features  # noqa: E402
 
 FRAMES = 300
 ROUNDS = 3
+OTHER_SEEDS = (2, 3, 5, 6)
 
 
 def best_cpu(fn, rounds=ROUNDS):
@@ -65,6 +67,13 @@ def main():
     t_seq, seq = best_cpu(lambda: solve_sequence(sk, camera, cfa, fs, frames, initial=initial), rounds=3)
     t_smooth, _ = best_cpu(lambda: solve_sequence(sk, camera, cfa, fs, frames, initial=initial, smooth=True), rounds=1)
     iterations = np.mean([r.iterations for r in seq.results])
+    # The time depends on how often the track is lost (a lost frame re-solves from cold starts,
+    # 10-20 times a tracked frame's work): the same sequence under other noise draws, once each.
+    draws = []
+    for seed in OTHER_SEEDS:
+        other = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=seed)
+        t_draw, result = best_cpu(lambda: solve_sequence(sk, camera, cfa, other, frames, initial=initial), rounds=1)
+        draws.append((t_draw, np.mean([r.iterations for r in result.results])))
 
     # Live drag: frame k re-solved from its own last solution after one endpoint moved 3 px.
     k = 150
@@ -88,6 +97,9 @@ def main():
     print(f"{'case':52s} {'CPU s':>8s} {'per frame ms':>13s}  notes")
     print(f"{'solve_sequence (articulated, velocity prior)':52s} {t_seq:8.2f} {1000 * t_seq / len(frames):13.1f}  "
           f"{iterations:.1f} iterations/frame, target <= 3 s")
+    times = np.array([d[0] for d in draws])
+    print(f"{f'same, {len(draws)} other noise draws: mean':52s} {times.mean():8.2f} {1000 * times.mean() / len(frames):13.1f}  "
+          f"worst {times.max():.2f} s; {np.mean([d[1] for d in draws]):.1f} iterations/frame")
     print(f"{'solve_sequence + smoothing pass':52s} {t_smooth:8.2f} {1000 * t_smooth / len(frames):13.1f}")
     print(f"{'one frame after a 3 px drag, warm (start = last)':52s} {t_drag / 20:8.4f} {1000 * t_drag / 20:13.1f}  "
           f"{drag[0].iterations} iterations, objective {drag[0].objective:.2f}, target <= 16 ms")
