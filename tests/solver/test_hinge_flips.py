@@ -155,7 +155,7 @@ def test_cold_frames_of_the_walk_offer_the_hinge_flips_they_did_not_take():
     """The CMU walk, every 8th frame solved without a prior (three-quarter view, 1 px): where a
     knee, elbow or toe comes out on its wrong branch, its true branch is now among the reported
     alternatives most of the time. Measured: 45 wrong hinge bone-frames, 28 offered, the
-    alternative on the true branch in all of them, mean joint error 191 mm (before the hinge
+    alternative on the true branch in all of them, mean joint error 194 mm (before the hinge
     mirrors: 55 wrong, 1 offered, 237 mm; cold frames fit poorly, whole limbs on the wrong branch)."""
     from skeleton_scenes import evaluation_joints, walk_camera, walk_features
 
