@@ -131,7 +131,10 @@ def test_exact_lines_from_the_true_pose_keep_every_bone_on_its_branch(walker):
     Measured 53.6 mm (80.8 mm under the earlier information-filter prior): the image of a 7.5 m
     walk barely sees depth, so even with exact lines the prior's lag holds the body 40-100 mm off
     in depth for frames, and limbs near their branch points come out on the side it leans to;
-    strict, so a fix shows up here as XPASS: then tighten to the new figure."""
+    strict, so a fix shows up here as XPASS: then tighten to the new figure. The lag is the
+    online tracker's: the smoothing pass (``smooth=True``) over the same run gives 32.1 mm, 23.7 mm
+    without the floor, whose contact points (the feet's joints) sit 6-15 mm above it in this walk;
+    with 1 px noise 38.7 mm, 57.0 mm without the floor (48.1 / 49.1 mm unsmoothed)."""
     sk, truth, camera, cfa = walker
     F = len(truth.rotations)
     fs = joint_lines(sk, truth, camera, cfa, np.arange(F), 0.0)
