@@ -1207,7 +1207,7 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
 
     frames = _camera_frames(skeleton, view, problem, pose)
     candidates = _flip_candidates(skeleton, view, fs, pose, settings, frames)
-    mirrors = _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames)
+    mirrors = _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames, objective=objective)
     for _ in range(_FLIP_ROUNDS if choose_flips else 0):
         switched = False
         alt_poses, angles, alt_objective = mirrors
@@ -1224,7 +1224,8 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
                 break
         if not switched:
             break
-        mirrors = _mirrors(skeleton, view, problem, pose, focal, candidates, settings, _camera_frames(skeleton, view, problem, pose))
+        mirrors = _mirrors(skeleton, view, problem, pose, focal, candidates, settings, _camera_frames(skeleton, view, problem, pose),
+                           objective=objective)
     return report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, method, settings, mirrors=(candidates, mirrors),
                         objective=objective)
 
@@ -1284,9 +1285,9 @@ def _flip_candidates(skeleton, view, fs, pose, settings, frames=None):
     return np.flatnonzero((_equations(skeleton, fs) > 0) & (angles >= settings.flip_min_angle_deg))
 
 
-def _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames=None, reach=None, only=None):
+def _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames=None, reach=None, only=None, objective=None):
     """Each candidate bone's depth flip: (poses (C,), angles_deg (C,), objectives (C,)); frames:
-    ``_camera_frames`` of the pose, when known.
+    ``_camera_frames`` of the pose and objective its ``problem.objective``, when known.
 
     A hinge (``flips.hinge_axes``: a knee, an elbow) and a hinge's parent have two mirrors
     (``flips.mirror_poses``): every bone keeping its twist, or each hinge's parent turned about
@@ -1308,7 +1309,7 @@ def _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames=
     # The mirrors' own bone frames stand in for the forward kinematics of the whole batch.
     poses, angles, mirrored = mirror_frames(skeleton, pose, camera_from_armature, flip, settings.limit_sigma_rad, frames)
     angles = np.degrees(angles[np.arange(C), candidates])
-    objective = problem.objective(poses, focal, frames=mirrored)
+    costs = problem.objective(poses, focal, frames=mirrored)
     hinge = hinge_axes(skeleton) >= 0
     involved = hinge.copy()
     involved[skeleton.parents[hinge]] = True
@@ -1317,23 +1318,24 @@ def _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames=
     hinged = np.flatnonzero(involved[candidates])
     if len(hinged):
         if reach is None:
-            reach = float(problem.objective(pose, focal)) + max(_FLIP_REFINE_MARGIN, settings.ambiguity_margin)
+            own = float(problem.objective(pose, focal)) if objective is None else objective
+            reach = own + max(_FLIP_REFINE_MARGIN, settings.ambiguity_margin)
         # The bones the second mirror may seat otherwise: the turned parent (of a flipped hinge,
         # or the flipped parent of hinges) and everything below it.
         b = candidates[hinged]
         reseated = skeleton.ancestors[:, np.where(hinge[b], skeleton.parents[b], b)].T
         saving = np.sum(_rotation_cost(problem.priors, poses.rotations[hinged]) * reseated, axis=-1)
-        hinged = hinged[objective[hinged] - saving < reach]
+        hinged = hinged[costs[hinged] - saving < reach]
     if not len(hinged):
-        return poses, angles, objective
+        return poses, angles, costs
     turned, _, turned_frames = mirror_frames(skeleton, pose, camera_from_armature, flip[hinged], settings.limit_sigma_rad, frames,
                                              hinges=True)
     turned_objective = problem.objective(turned, focal, frames=turned_frames)
-    better = turned_objective < objective[hinged]
+    better = turned_objective < costs[hinged]
     rotations = poses.rotations.copy()
     rotations[hinged[better]] = turned.rotations[better]
-    objective[hinged[better]] = turned_objective[better]
-    return SkeletonPose(rotations, poses.locations), angles, objective
+    costs[hinged[better]] = turned_objective[better]
+    return SkeletonPose(rotations, poses.locations), angles, costs
 
 
 def _rotation_cost(priors, rotations):
@@ -1371,7 +1373,8 @@ def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, me
         candidates = _flip_candidates(skeleton, view, fs, pose, settings, frames)
         # With the ambiguity decided elsewhere only the ambiguous bones' alternatives are wanted:
         # the other bones' flip costs are their plain mirrors'.
-        mirrors = (candidates, _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames, only=ambiguous))
+        mirrors = (candidates, _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames, only=ambiguous,
+                                        objective=objective))
     candidates, (alt_poses, angles, alt_objective) = mirrors
     camera = view.camera.with_focal(focal) if view.solve_focal else view.camera
     rows = _problem_image_rows(skeleton, view, fs, problem, settings)
