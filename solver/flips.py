@@ -113,10 +113,7 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
     Wc, Hc = skeleton.forward(pose, (Rc, tc)) if frames is None else frames
     if hinges:
         return _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad)
-    L = skeleton.lengths
-    Tc = Hc + Wc[:, :, 1] * L[:, None]
-    rays = Tc / np.linalg.norm(Tc, axis=-1, keepdims=True)
-    branch = branch_signs(Hc, Tc)
+    rays, signs, twists, offsets, rest_frames = _seat_constants(skeleton, pose, Rc, Wc, Hc)
     C, n = flips.shape
 
     # moved[c, b]: bone b is flipped or below a flipped bone, so its frame is rebuilt. The pairs
@@ -134,16 +131,10 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
     H_all = np.concatenate([Hc, np.empty((len(bb), 3))])
     R_pairs = np.empty((len(bb), 3, 3))
 
-    # Per pair: where its head sits on its parent, its rest frame there (the camera's for a root),
-    # its tail's ray, the sign of (its own branch, the other), whether it is flipped, and its twist:
-    # a flip changes where a bone points (its swing), not its twist about itself.
-    offsets = (skeleton.offset_translations + np.einsum("nij,nj->ni", skeleton.offset_rotations, pose.locations))[bb]
-    rest_frames = np.where((skeleton.parents >= 0)[:, None, None], skeleton.offset_rotations, Rc @ skeleton.offset_rotations)[bb]
-    ray = rays[bb]
-    length2 = L[bb] ** 2
-    signs = np.stack([branch, -branch])[:, bb]
+    # Per pair: the constants of its bone (``_seat_constants``) and whether it is flipped.
+    offsets, rest_frames, ray, signs, twists = offsets[bb], rest_frames[bb], rays[bb], signs[:, bb], twists[bb]
+    length = skeleton.lengths[bb]
     flipped = flips[cc, bb]
-    twists = (np.swapaxes(rotation_from_y(pose.rotations[:, :, 1]), -1, -2) @ pose.rotations)[bb]
     sigma = np.ones((len(bb), 3)) if skeleton.rest_sigmas is None else skeleton.rest_sigmas[bb]
     limits = None if skeleton.limits is None else (skeleton.limits[0][bb], skeleton.limits[1][bb])
 
@@ -158,11 +149,8 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
         else:  # the roots' level: a root's head does not move
             head = Hc[bb[at]]
             parent_frame = rest_frames[at]
-        along = np.einsum("ki,ki->k", head, ray[at])
-        root = np.sqrt(np.maximum(along * along - np.einsum("ki,ki->k", head, head) + length2[at], 0.0))
         # Both seats at once: axis 0 is (this branch, the other).
-        direction = (along + signs[:, at] * root)[..., None] * ray[at] - head
-        direction /= np.sqrt(np.einsum("ski,ski->sk", direction, direction))[..., None]
+        direction = _seat_directions(head, ray[at], length[at], signs[:, at])
         seats = rotation_from_y(np.einsum("kji,skj->ski", parent_frame, direction)) @ twists[at]
         costs = _plausibility(vector_from_rotation(seats), sigma[at], None if limits is None else (limits[0][at], limits[1][at]),
                               limit_sigma_rad)
@@ -198,15 +186,7 @@ def _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad):
     """``mirror_frames`` with ``hinges``, from the pose's frames (Wc, Hc) in camera axes: a level
     at a time, each level's hinge parents turned before the next level is seated."""
     L = skeleton.lengths
-    Tc = Hc + Wc[:, :, 1] * L[:, None]
-    rays = Tc / np.linalg.norm(Tc, axis=-1, keepdims=True)
-    branch = branch_signs(Hc, Tc)
-    # Per bone: the sign of its own branch, then of the other.
-    signs = np.stack([branch, -branch])
-    # A flip changes where a bone points (its swing), not its twist about itself.
-    twists = np.swapaxes(rotation_from_y(pose.rotations[:, :, 1]), -1, -2) @ pose.rotations
-    offsets = skeleton.offset_translations + np.einsum("nij,nj->ni", skeleton.offset_rotations, pose.locations)
-    rest_frames = np.where((skeleton.parents >= 0)[:, None, None], skeleton.offset_rotations, Rc @ skeleton.offset_rotations)
+    rays, signs, twists, offsets, rest_frames = _seat_constants(skeleton, pose, Rc, Wc, Hc)
 
     C, n = flips.shape
     W_new = np.broadcast_to(Wc, (C, n, 3, 3)).copy()
@@ -266,13 +246,28 @@ def _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad):
     return SkeletonPose(R_new, locations), angles, (W_new, H_new)
 
 
+def _seat_constants(skeleton, pose, Rc, Wc, Hc):
+    """Per bone, what re-seating it takes from ``pose`` (its frames Wc, Hc in camera axes; Rc the
+    camera's rotation): its tail's viewing ray (N, 3), the signs of (its own branch, the other)
+    (2, N), its twist about itself (N, 3, 3: a flip changes where a bone points, its swing, not
+    its twist), where its head sits on its parent (N, 3) and its rest frame there (N, 3, 3; the
+    camera's for a root)."""
+    Tc = Hc + Wc[:, :, 1] * skeleton.lengths[:, None]
+    rays = Tc / np.linalg.norm(Tc, axis=-1, keepdims=True)
+    branch = branch_signs(Hc, Tc)
+    twists = np.swapaxes(rotation_from_y(pose.rotations[:, :, 1]), -1, -2) @ pose.rotations
+    offsets = skeleton.offset_translations + np.einsum("nij,nj->ni", skeleton.offset_rotations, pose.locations)
+    rest_frames = np.where((skeleton.parents >= 0)[:, None, None], skeleton.offset_rotations, Rc @ skeleton.offset_rotations)
+    return rays, np.stack([branch, -branch]), twists, offsets, rest_frames
+
+
 def _seat_directions(head, ray, length, sign):
     """(..., K, 3) unit directions from each head (K, 3) to where its tail's viewing ray (K, 3)
     meets the sphere of radius length (K,) around it, on the branch of each sign (..., K)."""
-    along = np.sum(head * ray, axis=-1)
-    root = np.sqrt(np.maximum(along**2 - np.sum(head * head, axis=-1) + length**2, 0.0))
+    along = np.einsum("...i,...i->...", head, ray)
+    root = np.sqrt(np.maximum(along * along - np.einsum("...i,...i->...", head, head) + length * length, 0.0))
     direction = (along + sign * root)[..., None] * ray - head
-    return direction / np.linalg.norm(direction, axis=-1, keepdims=True)
+    return direction / np.sqrt(np.einsum("...i,...i->...", direction, direction))[..., None]
 
 
 def _hinge_children(skeleton: Skeleton, axes) -> np.ndarray:
