@@ -562,10 +562,28 @@ class _Priors:
         them, None without limits). The rest rows weigh rv with ``rest_precision``, the limit rows
         the excess with ``limit_precision`` where it is not zero."""
         rv = self._rotation_vectors(R)[0]
+        return rv, self._excess(rv)
+
+    def _excess(self, rv):
+        """How far each component of rotation vectors rv (..., N, 3) lies outside the limits (zero
+        inside them), or None without limits."""
         if self.limits is None:
-            return rv, None
+            return None
         lower, upper = self.limits
-        return rv, rv - np.minimum(np.maximum(rv, lower), upper)
+        return rv - np.minimum(np.maximum(rv, lower), upper)
+
+    def _rotation_squares(self, rv, excess):
+        """(..., N, 3) precision times residual squared of the rest pull and the limit rows."""
+        squares = self.rest_precision * rv * rv
+        if excess is not None:
+            squares = squares + self.limit_precision * excess * excess
+        return squares
+
+    def bone_costs(self, R) -> np.ndarray:
+        """(..., N) each bone's rest pull and joint-limit cost (objective units) at local rotations
+        R (..., N, 3, 3): a batch the fit does not evaluate, so nothing is cached."""
+        rv = vector_from_rotation(R)
+        return 0.5 * self._rotation_squares(rv, self._excess(rv)).sum(axis=-1)
 
     def _temporal_residual_of(self, pose: SkeletonPose):
         """(..., P) current minus target, rotations in the tangent at the target, then locations;
@@ -580,11 +598,8 @@ class _Priors:
         return pose.locations[..., roots, :] - self.target.locations[roots]
 
     def cost(self, pose: SkeletonPose, focal) -> np.ndarray:
-        rv, excess = self._rotation_terms(pose.rotations)
         # 0.5 * precision * residual^2 summed over the rows, those shaped like rv summed together.
-        squares = self.rest_precision * rv * rv
-        if excess is not None:
-            squares = squares + self.limit_precision * excess * excess
+        squares = self._rotation_squares(*self._rotation_terms(pose.rotations))
         if self.sigma_precisions is not None:
             rot, loc = self.sigma_precisions
             rt = self._rotation_vectors(pose.rotations)[1]
@@ -1324,7 +1339,7 @@ def _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames=
         # or the flipped parent of hinges) and everything below it.
         b = candidates[hinged]
         reseated = skeleton.ancestors[:, np.where(hinge[b], skeleton.parents[b], b)].T
-        saving = np.sum(_rotation_cost(problem.priors, poses.rotations[hinged]) * reseated, axis=-1)
+        saving = np.sum(problem.priors.bone_costs(poses.rotations[hinged]) * reseated, axis=-1)
         hinged = hinged[costs[hinged] - saving < reach]
     if not len(hinged):
         return poses, angles, costs
@@ -1336,18 +1351,6 @@ def _mirrors(skeleton, view, problem, pose, focal, candidates, settings, frames=
     rotations[hinged[better]] = turned.rotations[better]
     costs[hinged[better]] = turned_objective[better]
     return SkeletonPose(rotations, poses.locations), angles, costs
-
-
-def _rotation_cost(priors, rotations):
-    """(C, N) each bone's rest pull and joint-limit cost (objective units) at local rotations
-    (C, N, 3, 3)."""
-    rv = vector_from_rotation(rotations)
-    cost = lsq.prior_cost(priors.rest_precision, rv)
-    if priors.limits is not None:
-        lower, upper = priors.limits
-        excess = rv - np.clip(rv, lower, upper)
-        cost = cost + 0.5 * priors.limit_precision * np.sum(excess * excess, axis=-1)
-    return cost
 
 
 def _problem_image_rows(skeleton, view, fs, problem, settings):
