@@ -12,11 +12,16 @@ Two questions, measured separately because they fail for different reasons:
   through the plane square to the camera the solver can take the wrong one with nothing in the image,
   the limits or the rest pose to tell, and the error then persists. The figures are printed and
   guarded against regression, not held to the issue's targets, which the tracker does not reach.
+- Whether that shortfall is the objective's or the search's: the smoothing pass's objective
+  minimised from the true poses meets the targets, so a search that found its lowest minimum would.
 """
+import inspect
+
 import numpy as np
 import pytest
 
-from video_animation_studio.solver.articulated import solve_frame
+from video_animation_studio.solver import sequence
+from video_animation_studio.solver.articulated import SolveSettings, _view, frame_problem, solve_frame
 from video_animation_studio.solver.sequence import extrapolate, jitter_mm, solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
 from skeleton_scenes import evaluation_joints, load_walk, walk_camera, walk_features
@@ -127,3 +132,50 @@ def test_a_frame_that_loses_track_takes_back_the_flip_that_lost_it(rig):
         assert bone in sk.names and first <= last < frame
         assert result.rms_px[list(result.frames).index(frame)] <= 2.0
     assert taken_back[0] < 0.75 * plain[0]
+
+
+def smoothing_minimum(rig, camera, cfa, fs, frames, start):
+    """The smoothing pass's objective (every frame's image rows, rest pull and limits, plus the
+    acceleration prior at solve_sequence's default sigmas) minimised to convergence from the poses
+    ``start``: (poses, objective)."""
+    sk, settings = rig.skeleton, SolveSettings()
+    view = _view(camera, cfa, False)
+    problems = [frame_problem(sk, view, fs.select(np.flatnonzero(fs.frame == k)), "articulated", settings, None) for k in frames]
+    defaults = inspect.signature(solve_sequence).parameters
+    acceleration = sequence._Acceleration(sk, defaults["smooth_sigma_rad"].default, defaults["smooth_sigma_m"].default)
+    focals = [camera.focal_px] * len(frames)
+    poses = sequence._smooth_run(sk, problems, start, focals, acceleration, 50, settings.cost_tolerance)
+    R, loc = np.stack([p.rotations for p in poses]), np.stack([p.locations for p in poses])
+    return poses, sum(float(pr.objective(p, f)) for pr, p, f in zip(problems, poses, focals)) + acceleration.cost(R, loc)
+
+
+@pytest.mark.parametrize("view", VIEWS)
+def test_the_objectives_minimum_by_the_truth_meets_the_mean_target(rig, view):
+    """The tracked figures above miss the issue's targets; this says whose fault that is.
+
+    Started from the true poses, the smoothing pass's objective settles 14-22 mm from them (60
+    frames, seeds 2-4, both views), inside the 25 mm target. The tracked run's own minimum is
+    35-83 mm off, and in 5 of those 6 draws (minimised from the poses before the pass) its
+    objective is the higher one: there a better search, not a better objective, is what is
+    missing. Over 300 frames (``tests/bench/accuracy_survey.py --oracle``) the truth's minimum is
+    15-19 mm and the lower in 10 of 10 draws; the tracked run's is 51-122 mm.
+
+    A joint over 100 mm: 1 % of frames over 300 (the right thumb's tail). Over these 60 the
+    three-quarter view has 3 such frames (5 %, against the target's 2 %): the last three, where
+    only frames before hold the smoothed trajectory, on the thumb's, fingers' or head's tail.
+    A prior that pulls real motion away (a tighter acceleration or rest sigma, a floor that sits
+    too high) moves this minimum off the truth and fails here: acceleration sigma 0.01 gives
+    30.9 / 22.7 mm with 23 / 10 % of frames over."""
+    camera, cfa = walk_camera(rig, view)
+    sk = rig.skeleton
+    frames = np.arange(60)
+    fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=TRACKING_SEEDS[0])
+    truth_min, truth_objective = smoothing_minimum(rig, camera, cfa, fs, frames, [rig.poses[k] for k in frames])
+    errors = np.linalg.norm(np.stack([evaluation_joints(sk, p) for p in truth_min]) - rig.joints[frames], axis=-1)
+    mean, over = summary(errors)
+    tracked = solve_sequence(sk, camera, cfa, fs, frames, initial=rig.poses[0], smooth=True)
+    own_min, own_objective = smoothing_minimum(rig, camera, cfa, fs, frames, [r.pose for r in tracked.results])
+    own = summary(np.linalg.norm(np.stack([evaluation_joints(sk, p) for p in own_min]) - rig.joints[frames], axis=-1))
+    print(f"{view:13s} smoothing objective minimised from the truth: mean {mean:5.1f} mm, joint > 100 mm in {over:4.1f}% "
+          f"of frames, objective {truth_objective:.1f}; from the tracked run: {own[0]:5.1f} mm, objective {own_objective:.1f}")
+    assert mean <= 25.0 and over <= 5.0
