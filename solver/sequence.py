@@ -33,12 +33,25 @@ two neighbours on either side), so it is solved in time linear in the number of 
 still decides where it is clear and the trajectory where the image is weak (mostly depth), with
 information from the frames after as well as before.
 
+Restarts (``restarts=K``): which limb lands on its mirror branch, and when, is chaotic over a long
+run (the smallest change to a frame moves it), and a run that took a wrong branch pays for it
+later, in frames its image no longer fits. So the forward pass is run K times at different
+velocity damping (``velocity_damping`` and then 0.1 below and above it, 0.2 ...) and the run whose
+poses score lowest under the smoothing pass's objective (every solved frame's image rows, rest
+pull and limits, plus the acceleration prior over runs of consecutive solved frames) is kept. On
+the CMU walk (300 frames at 40 fps, noise seeds 2-11, two views) three restarts took the mean
+joint error from 91.9 to 78.7 mm (seeds 2-6: 90.3 to 69.6; 7-11: 93.5 to 87.8) for 3.0-3.1
+times the time. 13 of the 20 draws kept a pass other than the first, 3 of them for the worse
+(by 1-8 mm): the objective ranks whole passes well, not perfectly; the kept pass was on average
+3 mm (seeds 2-6) and 8 mm (7-11) worse than the best of its three.
+
 Jitter (``jitter_mm``) is the mean norm of the frame-to-frame joint acceleration
 ``x[k+1] - 2 x[k] + x[k-1]`` over consecutive solved frames, in millimetres per frame squared.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -69,6 +82,8 @@ _SUSPECT_ANGLE_DEG = 20.0
 _BACKTRACK_GAIN = 0.7
 _TRIAL_ITERATIONS = 8
 _MAX_TRIALS = 4
+# Restart k runs at velocity_damping + _RESTART_DAMPING_STEP * (0, -1, +1, -2, +2, ...)[k], within [0, 1].
+_RESTART_DAMPING_STEP = 0.1
 
 __all__ = ["SequenceResult", "solve_sequence", "extrapolate", "jitter_mm", "continuous_quaternions"]
 
@@ -83,6 +98,8 @@ class SequenceResult:
     armature space. Frames that are not "solved" hold their prior pose: key only ``solved``.
     corrections: [(frame, bone, first, last)]: frame lost track until ``bone`` was flipped onto
     its other depth branch on frames first..last (where it had crossed its branch point).
+    restarts: [(velocity_damping, objective)] of each forward pass run (``solve_sequence``'s
+    ``restarts``; one entry without restarts, objective None); the kept run is the lowest.
     """
 
     frames: np.ndarray
@@ -95,6 +112,7 @@ class SequenceResult:
     heads: np.ndarray
     tails: np.ndarray
     corrections: list = field(default_factory=list)
+    restarts: list = field(default_factory=list)
 
     @property
     def solved(self) -> np.ndarray:
@@ -304,6 +322,7 @@ def solve_sequence(
     smooth_sigma_m: float = 0.01,
     backtrack: bool = True,
     initial_sigma_scale: float = 1.0,
+    restarts: int = 1,
     progress=None,
 ) -> SequenceResult:
     """Solve frames in order with warm starts and the velocity prior.
@@ -316,11 +335,14 @@ def solve_sequence(
     to within some degrees per bone wants about 2: on the CMU walk posed within 10 degrees, 42 mm
     mean joint error over 60 frames against 52 mm at 1); backtrack: when a frame loses track (rms
     above ``recover_factor`` sigmas), look back for the limb that crossed its depth branch point
-    on the wrong side and flip it there (``SequenceResult.corrections``); progress: called as
-    progress(done, total) after each frame, and may return True to stop (the frames solved so far
-    are returned, without the smoothing pass); with ``smooth`` the smoothing pass counts as many
-    steps again (total is twice the frames, the frames being done at half way), and True there
-    too returns the frames unsmoothed. Returns a SequenceResult.
+    on the wrong side and flip it there (``SequenceResult.corrections``); restarts: run the
+    forward pass this many times at different velocity damping and keep the run the smoothing
+    objective scores lowest (module docstring; ``SequenceResult.restarts``), for K times the
+    time; progress: called as progress(done, total) after each frame, and may return True to stop
+    (the frames solved so far are returned, without the smoothing pass; during a restart after
+    the first, the best complete run so far); each restart counts as many steps as the frames,
+    and with ``smooth`` the smoothing pass counts as many again (total is (restarts + 1) times
+    the frames), and True there too returns the frames unsmoothed. Returns a SequenceResult.
     """
     settings = SolveSettings() if settings is None else settings
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
@@ -333,10 +355,12 @@ def solve_sequence(
         raise ValueError("smooth_sigma_rad and smooth_sigma_m must be positive")
     if not initial_sigma_scale > 0.0:
         raise ValueError(f"initial_sigma_scale must be positive, got {initial_sigma_scale!r}")
+    if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 1:
+        raise ValueError(f"restarts must be a whole number of at least 1, got {restarts!r}")
     by_frame = {int(k): np.flatnonzero(fs.frame == k) for k in frames}
 
-    def solve(k, history, settings=settings, looser=1.0):
-        prior, scale = extrapolate(history, k, velocity_damping)
+    def solve(k, history, settings=settings, looser=1.0, damping=velocity_damping):
+        prior, scale = extrapolate(history, k, damping)
         return solve_frame(
             skeleton, camera, camera_from_armature, fs.select(by_frame[k]), prior,
             frame=k, prior_scale=looser * scale, mode=mode, settings=settings,
@@ -353,51 +377,95 @@ def solve_sequence(
                             result.bone_method, settings)
 
     start = [] if initial is None else [(int(frames[0]) - 1 if len(frames) else -1, initial)]
-    # The smoothing pass is reported as a second stretch as long as the frames (``progress``).
-    total = 2 * len(frames) if smooth else len(frames)
-    results = []
-    solved = []  # indices into results
-    corrections = []
-    searched = False  # a search found nothing on the lost frame before this one
-    stopped = False
-    for done, k in enumerate(frames):
-        k = int(k)
-        recent = [results[i] for i in solved[-2:]]
-        history = start[len(start) + len(recent) - 2:] + [(r.frame, r.pose) for r in recent]
-        # Until a frame is solved, the prior is ``initial`` itself.
-        result = solve(k, history, looser=initial_sigma_scale if start and not recent else 1.0)
-        lost = _lost(result, settings)
-        # One search per run of lost frames: a run that one search cannot explain by a flip is
-        # lost to its features (a bad tracked line), and the search would only repeat itself.
-        if backtrack and lost and not searched and len(solved) >= 2:
-            past = solved[-_BACKTRACK_FRAMES:]
-            features = fs.select(by_frame[k])
-            fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, features, solve, flipped, settings)
-            searched = fix is None
-            if fix is not None:
-                result, replaced, bone = fix
-                for i, r in zip(past[len(past) - len(replaced):], replaced):
-                    results[i] = r
-                corrections.append((k, skeleton.names[bone], replaced[0].frame, replaced[-1].frame))
-        if not lost:
-            searched = False
-        if result.solved:
-            solved.append(len(results))
-        results.append(result)
-        if progress is not None and progress(done + 1, total):
-            frames = frames[: done + 1]
-            stopped = True
+    # Each restart, and the smoothing pass, is reported as a stretch as long as the frames (``progress``).
+    total = (restarts + (1 if smooth else 0)) * len(frames)
+
+    def track(damping, offset):
+        """One forward pass: (results, corrections, stopped); progress counts from ``offset``."""
+        solve_damped = functools.partial(solve, damping=damping)
+        results = []
+        solved = []  # indices into results
+        corrections = []
+        searched = False  # a search found nothing on the lost frame before this one
+        for done, k in enumerate(frames):
+            k = int(k)
+            recent = [results[i] for i in solved[-2:]]
+            history = start[len(start) + len(recent) - 2:] + [(r.frame, r.pose) for r in recent]
+            # Until a frame is solved, the prior is ``initial`` itself.
+            result = solve_damped(k, history, looser=initial_sigma_scale if start and not recent else 1.0)
+            lost = _lost(result, settings)
+            # One search per run of lost frames: a run that one search cannot explain by a flip is
+            # lost to its features (a bad tracked line), and the search would only repeat itself.
+            if backtrack and lost and not searched and len(solved) >= 2:
+                past = solved[-_BACKTRACK_FRAMES:]
+                features = fs.select(by_frame[k])
+                fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, features, solve_damped,
+                                   flipped, settings)
+                searched = fix is None
+                if fix is not None:
+                    result, replaced, bone = fix
+                    for i, r in zip(past[len(past) - len(replaced):], replaced):
+                        results[i] = r
+                    corrections.append((k, skeleton.names[bone], replaced[0].frame, replaced[-1].frame))
+            if not lost:
+                searched = False
+            if result.solved:
+                solved.append(len(results))
+            results.append(result)
+            if progress is not None and progress(offset + done + 1, total):
+                return results, corrections, True
+        return results, corrections, False
+
+    acceleration = _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m)
+    kept, best, scored, stopped = None, np.inf, [], False
+    for r in range(restarts):
+        step = (r + 1) // 2 * (1 if r % 2 == 0 else -1)
+        # Rounded so that a restart's damping, passed back as velocity_damping, repeats its run.
+        damping = round(float(np.clip(velocity_damping + _RESTART_DAMPING_STEP * step, 0.0, 1.0)), 12)
+        results, corrections, stopped = track(damping, r * len(frames))
+        if stopped:
+            if kept is None:
+                # Stopped in the first pass: the frames solved so far.
+                frames, kept = frames[: len(results)], (results, corrections)
             break
+        objective = (_run_objective(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
+                                    acceleration) if restarts > 1 else None)
+        scored.append((damping, objective))
+        if kept is None or objective < best:
+            kept, best = (results, corrections), objective
+    results, corrections = kept
 
     # A stopped solve is wanted back at once: its frames come unsmoothed.
     if smooth and results and not stopped:
         F = len(frames)
-        tick = None if progress is None else (lambda fraction: progress(F + min(int(F * fraction), F), total))
+        offset = restarts * F
+        tick = None if progress is None else (lambda fraction: progress(offset + min(int(F * fraction), F), total))
         smoothed = _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
-                             _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m), start[0] if start else None, tick)
+                             acceleration, start[0] if start else None, tick)
         if smoothed is not None:
             results = smoothed
-    return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections)
+    return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections, restarts=scored)
+
+
+def _run_objective(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings, acceleration):
+    """The smoothing pass's objective of a forward pass's poses: every solved frame's image rows,
+    rest pull and limits, plus the acceleration prior over each run of consecutive solved frames
+    (``_smoothed``'s runs). A frame left unsolved adds its lost-track level (``recover_factor``
+    sigmas over every feature), so a run cannot score lower by solving fewer frames."""
+    view = _view(camera, camera_from_armature, False)
+    solved = np.array([r.solved for r in results])
+    total = 0.0
+    for i, r in enumerate(results):
+        sub = fs.select(by_frame[int(frames[i])])
+        if solved[i]:
+            total += float(frame_problem(skeleton, view, sub, mode, settings, r.pose).objective(r.pose, r.camera.focal_px))
+        else:
+            total += 0.5 * len(sub) * settings.recover_factor**2
+    for run in _runs(frames, solved):
+        if len(run) >= 3:
+            total += acceleration.cost(np.stack([results[i].pose.rotations for i in run]),
+                                       np.stack([results[i].pose.locations for i in run]))
+    return float(total)
 
 
 def _flipped_pose(skeleton, pose, camera_from_armature, bone, settings):

@@ -258,3 +258,65 @@ def test_progress_covers_the_smoothing_pass_and_can_stop_it():
     for a, b, c in zip(plain.results, stopped.results, smoothed.results):
         np.testing.assert_array_equal(a.pose.rotations, b.pose.rotations)
     assert not all(np.array_equal(a.pose.rotations, c.pose.rotations) for a, c in zip(plain.results, smoothed.results))
+
+
+def test_restarts_keep_the_run_the_objective_scores_lowest():
+    """Three forward passes at damping 0.7, 0.6 and 0.8; the one kept is, bit for bit, the single
+    solve at the damping whose objective is the lowest, and each pass's objective is reported."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 16)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=3)
+    dampings = [d for d, _ in result.restarts]
+    objectives = np.array([o for _, o in result.restarts])
+    np.testing.assert_allclose(dampings, [0.7, 0.6, 0.8])
+    assert np.all(np.isfinite(objectives)) and len(set(objectives)) == 3
+    single = {d: solve_sequence(sk, camera, cfa, fs, initial=motion[0], velocity_damping=d) for d in dampings}
+    kept = single[dampings[int(np.argmin(objectives))]]
+    np.testing.assert_array_equal(result.quaternions, kept.quaternions)
+    np.testing.assert_array_equal(result.locations, kept.locations)
+    # The passes differ, so the choice is a real one.
+    assert not np.array_equal(single[0.6].quaternions, single[0.8].quaternions)
+    # Without restarts: the one pass, unscored, as before.
+    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    assert plain.restarts == [(0.7, None)]
+    np.testing.assert_array_equal(plain.quaternions, single[0.7].quaternions)
+
+
+def test_restart_dampings_stay_inside_zero_to_one():
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 6)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 0.5)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], velocity_damping=0.95, restarts=4)
+    np.testing.assert_allclose([d for d, _ in result.restarts], [0.95, 0.85, 1.0, 0.75])
+
+
+def test_progress_covers_every_restart_and_a_stop_keeps_the_complete_runs():
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 8)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    seen = []
+    solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=2, smooth=True, progress=lambda done, total: seen.append((done, total)))
+    done = [d for d, _ in seen]
+    assert {t for _, t in seen} == {24} and done[:16] == list(range(1, 17)) and done[-1] == 24
+    # Stopped in the second pass: the first comes back whole, unsmoothed and unscored against it.
+    first = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    stopped = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=2, smooth=True, progress=lambda done, total: done == 11)
+    assert len(stopped.frames) == 8 and len(stopped.restarts) == 1
+    np.testing.assert_array_equal(stopped.quaternions, first.quaternions)
+    # Stopped in the first pass: the frames solved so far, as without restarts.
+    early = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=2, progress=lambda done, total: done == 3)
+    assert len(early.frames) == 3
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "3"])
+def test_restarts_must_be_a_whole_number_of_at_least_one(bad):
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 3)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 0.0)
+    with pytest.raises(ValueError, match="restarts must be a whole number of at least 1"):
+        solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=bad)
