@@ -33,6 +33,17 @@ def frame_range(text):
     return first, last
 
 
+def restart_count(text):
+    """'3' -> 3, a whole number from 1 to 9 (the Restarts setting's range)."""
+    try:
+        count = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"restarts must be a whole number from 1 to 9, got '{text}'") from None
+    if not 1 <= count <= 9:
+        raise argparse.ArgumentTypeError(f"restarts must be a whole number from 1 to 9, got {count}")
+    return count
+
+
 def _add_commands(subparsers):
     parsers = {name: subparsers.add_parser(name, help=help_text, description=help_text) for name, help_text in COMMANDS.items()}
 
@@ -50,6 +61,9 @@ def _add_commands(subparsers):
     solve.add_argument("--smooth", choices=("scene", "on", "off"), default="scene",
                        help="Smooth Motion after the frame-by-frame solve: the armature's setting in the scene (default), "
                        "on or off; the choice is saved with --output")
+    solve.add_argument("--restarts", type=restart_count,
+                       help="solve the range this many times at different motion damping and keep the solve that fits "
+                       "and moves best (default: the armature's Restarts setting; the choice is saved with --output)")
     solve.add_argument("--output", required=True, help="the .blend file to save the keyed result to")
     solve.add_argument("--report", help="write per-frame residuals and statuses to this JSON file")
 

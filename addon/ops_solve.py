@@ -41,6 +41,7 @@ class SolveJob:
     settings: object
     initial: object
     smooth: bool = False
+    restarts: int = 1
 
 
 @dataclass
@@ -152,7 +153,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     return SolveJob(
         armature.name, skel, camera, cam_pose, scale, features,
         np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale), initial,
-        smooth=settings.use_smoothing,
+        smooth=settings.use_smoothing, restarts=settings.solve_restarts,
     )
 
 
@@ -162,7 +163,7 @@ def run(job, progress=None):
 
     return solve_sequence(
         job.skeleton, job.camera, job.camera_from_armature, job.features, job.frames,
-        mode=job.mode, settings=job.settings, initial=job.initial, smooth=job.smooth, progress=progress,
+        mode=job.mode, settings=job.settings, initial=job.initial, smooth=job.smooth, restarts=job.restarts, progress=progress,
     )
 
 

@@ -110,6 +110,14 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         "image fit and some more time",
         default=True,
     )
+    solve_restarts: IntProperty(
+        name="Restarts",
+        description="Solve the range this many times, the motion prior damped a little differently "
+        "each time, and keep the solve that fits the video and moves most smoothly: over a long "
+        "range which limb lands on its mirror pose changes from one solve to the next. Takes as "
+        "many times as long",
+        default=1, min=1, soft_max=5, max=9,
+    )
     use_ground: BoolProperty(
         name="Feet on Floor",
         description="Walking shots: no foot bone goes below the floor and the lowest one touches it, "

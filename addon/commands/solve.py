@@ -9,17 +9,26 @@ from ._scene import check_output, find_object, open_scene, read_feature_file, sa
 PROGRESS_CHUNK = 10
 
 
-def _progress(frames):
-    """A progress callback for ``frames`` frames: lines per PROGRESS_CHUNK solved frames, then the
-    smoothing pass (reported by the solver as a second stretch as long) in quarters."""
+def _progress(frames, restarts=1):
+    """A progress callback for ``frames`` frames: lines per PROGRESS_CHUNK solved frames of each
+    pass (``restarts`` of them, each reported by the solver as a stretch as long as the frames),
+    then the smoothing pass in quarters."""
     said = set()
+    passes = frames * restarts
+    last = [0]
 
     def progress(done, total):
-        if done <= frames:
-            if done % PROGRESS_CHUNK == 0 or done == frames:
-                print(f"solve: {done}/{frames} frames", file=sys.stderr, flush=True)
+        # The smoothing pass ticks per iteration; a tick that has not moved on says nothing new.
+        if done <= last[0]:
+            return False
+        last[0] = done
+        if done <= passes:
+            step = (done - 1) % frames + 1
+            if step % PROGRESS_CHUNK == 0 or step == frames:
+                which = f" (pass {(done - 1) // frames + 1} of {restarts})" if restarts > 1 else ""
+                print(f"solve: {step}/{frames} frames{which}", file=sys.stderr, flush=True)
         else:
-            quarter = 4 * (done - frames) // max(total - frames, 1)
+            quarter = 4 * (done - passes) // max(total - passes, 1)
             if quarter >= 1 and quarter not in said:
                 said.add(quarter)
                 print(f"solve: smoothing {25 * quarter}%", file=sys.stderr, flush=True)
@@ -61,8 +70,11 @@ def run(args):
         print(f"solve: imported {count} features from {args.features}", file=sys.stderr)
     if args.smooth != "scene":
         armature.vas.use_smoothing = args.smooth == "on"
+    if args.restarts is not None:
+        armature.vas.solve_restarts = args.restarts
     mode = {"articulated": 'ARTICULATED', "per_bone": 'PER_BONE'}[args.mode]
-    summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=_progress(args.frames[1] - args.frames[0] + 1))
+    progress = _progress(args.frames[1] - args.frames[0] + 1, armature.vas.solve_restarts)
+    summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
     print(f"solve: {summary.message()}", file=sys.stderr)
     if args.report:
         with open(args.report, "w", encoding="utf-8") as f:

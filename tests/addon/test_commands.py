@@ -87,6 +87,31 @@ def test_solve_command_turns_smoothing_off_and_saves_the_choice(scene, tmp_path)
     assert not bpy.data.objects["Rig"].vas.use_smoothing
 
 
+def test_solve_command_sets_restarts_and_saves_the_choice(scene, tmp_path):
+    path, features = scene
+    out = tmp_path / "solved.blend"
+    result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
+                  "--frames", "1-3", "--restarts", "2", "--output", str(out), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    # Two passes over the frames, then the smoothing pass.
+    lines = [line for line in result.stderr.splitlines() if line.startswith("solve: 3/3 frames") or line.startswith("solve: smoothing 100%")]
+    assert lines == ["solve: 3/3 frames (pass 1 of 2)", "solve: 3/3 frames (pass 2 of 2)", "solve: smoothing 100%"], result.stderr
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    assert bpy.data.objects["Rig"].vas.solve_restarts == 2
+
+
+@pytest.mark.parametrize("value", ["0", "10", "two"])
+def test_solve_command_refuses_a_restart_count_outside_one_to_nine(scene, tmp_path, value):
+    path, _ = scene
+    result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--frames", "1-3", "--restarts", value,
+                  "--output", str(tmp_path / "solved.blend"), cwd=tmp_path)
+    assert result.returncode == 2
+    assert "restarts must be a whole number from 1 to 9" in result.stderr
+    assert not (tmp_path / "solved.blend").exists()
+
+
 @pytest.mark.parametrize("args, message", [
     (("--armature", "Nobody", "--camera", "Camera"), "no armature object 'Nobody'"),
     (("--armature", "Rig", "--camera", "Rig"), "no camera object 'Rig'"),

@@ -1,8 +1,10 @@
 """vas.solve, vas.flip_bone, vas.clear_solve on a rig filmed through the scene camera."""
+import importlib
+
 import numpy as np
 import pytest
 
-from scene_helpers import add_video_rig, filmed_features, installed
+from scene_helpers import MODULE, add_video_rig, filmed_features, installed
 
 FILMED = [1, 2, 3, 6, 7, 8]  # frames 4 and 5 have no features
 
@@ -136,6 +138,31 @@ def _solve_error(bpy):
     with pytest.raises(errors.UserError) as info:
         ops_solve.prepare(bpy.context, bpy.context.active_object, 1, 2)
     return str(info.value)
+
+
+def test_restarts_run_the_range_that_many_times_and_key_the_kept_solve(filmed):
+    """Restarts (default 1) reaches the solver: with 3 the range is solved three times at
+    damping 0.7, 0.6 and 0.8, and what vas.solve keys is the solve the objective scored lowest."""
+    bpy, rig, _ = filmed
+    ops_solve = installed("ops_solve")
+    assert rig.vas.solve_restarts == 1
+    assert ops_solve.run(ops_solve.prepare(bpy.context, rig, 1, 8)).restarts == [(0.7, None)]
+    rig.vas.solve_restarts = 3
+    job = ops_solve.prepare(bpy.context, rig, 1, 8)
+    assert job.restarts == 3
+    result = ops_solve.run(job)
+    assert [d for d, _ in result.restarts] == [0.7, 0.6, 0.8]
+    kept = min(result.restarts, key=lambda r: r[1])[0]
+    sequence = importlib.import_module(f"{MODULE}.solver.sequence")
+    alone = sequence.solve_sequence(job.skeleton, job.camera, job.camera_from_armature, job.features, job.frames, mode=job.mode,
+                               settings=job.settings, initial=job.initial, smooth=job.smooth, velocity_damping=kept)
+    np.testing.assert_array_equal(result.quaternions, alone.quaternions)
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    keyed = _residual_keys(rig)
+    assert sorted(keyed) == FILMED
+    solved = {int(f): r for f, r in zip(result.frames, result.rms_px) if f in FILMED}
+    for frame in FILMED:
+        assert keyed[frame] == pytest.approx(solved[frame], rel=1e-6)
 
 
 def test_smooth_motion_takes_the_jitter_out_of_noisy_lines(blender, movie_file):
