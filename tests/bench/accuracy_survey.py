@@ -20,7 +20,6 @@ truth. It adds two long smoothing passes per run (about 10 s for 60 frames).
 Needs the CMU walk in ``../shared/data`` (exits with a message when it is absent).
 """
 import argparse
-import inspect
 import os
 import sys
 import time
@@ -29,36 +28,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "solver"))
 
-from video_animation_studio.solver import sequence  # noqa: E402
-from video_animation_studio.solver.articulated import SolveSettings, _view, frame_problem  # noqa: E402
 from video_animation_studio.solver.sequence import solve_sequence  # noqa: E402
-from skeleton_scenes import WALK_BVH, evaluation_joints, load_walk, walk_camera, walk_features  # noqa: E402
+from skeleton_scenes import WALK_BVH, evaluation_joints, load_walk, smoothing_objective, walk_camera, walk_features  # noqa: E402
 
 VIEWS = ("three_quarter", "side")
-# The smoothing pass's prior, as solve_sequence sets it: the oracle minimises the pass's own objective.
-SMOOTH_SIGMAS = tuple(inspect.signature(solve_sequence).parameters[name].default for name in ("smooth_sigma_rad", "smooth_sigma_m"))
-# The pass itself stops after sequence._SMOOTH_ITERATIONS; the oracle's minima are run to convergence.
-ORACLE_ITERATIONS = 50
-
-
-def smoothing_objective(sk, camera, cfa, fs, frames, poses):
-    """(total, minimise) for the run of ``frames``: the smoothing pass's objective of a list of poses,
-    and its minimisation from them (the poses it converges to)."""
-    settings = SolveSettings()
-    view = _view(camera, cfa, False)
-    problems = [frame_problem(sk, view, fs.select(np.flatnonzero(fs.frame == k)), "articulated", settings, p)
-                for k, p in zip(frames, poses)]
-    focals = [camera.focal_px] * len(frames)
-    acceleration = sequence._Acceleration(sk, *SMOOTH_SIGMAS)
-
-    def total(ps):
-        R, loc = np.stack([p.rotations for p in ps]), np.stack([p.locations for p in ps])
-        return sum(float(pr.objective(p, f)) for pr, p, f in zip(problems, ps, focals)) + acceleration.cost(R, loc)
-
-    def minimise(ps):
-        return sequence._smooth_run(sk, problems, ps, focals, acceleration, ORACLE_ITERATIONS, settings.cost_tolerance)
-
-    return total, minimise
 
 
 def seeds(text):
@@ -106,7 +79,7 @@ def main(argv=None):
             times.append(seconds)
             extra = ""
             if args.oracle:
-                total, minimise = smoothing_objective(sk, camera, cfa, fs, frames, [r.pose for r in result.results])
+                total, minimise = smoothing_objective(sk, camera, cfa, fs, frames)
                 mine = minimise([r.pose for r in result.results])
                 best = minimise([rig.poses[int(k)] for k in frames])
                 ours, theirs = total(mine), total(best)

@@ -2,6 +2,7 @@
 cameras around it and synthetic feature lines. Test helpers only (the product never reads BVH)."""
 from __future__ import annotations
 
+import inspect
 import os
 from dataclasses import dataclass
 
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 
 from video_animation_studio.solver import Camera, Pose
-from video_animation_studio.solver.articulated import FeatureSet
+from video_animation_studio.solver import sequence
+from video_animation_studio.solver.articulated import FeatureSet, SolveSettings, _view, frame_problem
 from video_animation_studio.solver.geometry import project_points, rotation_from_vector, vector_from_rotation
 from video_animation_studio.solver.skeleton import Skeleton, SkeletonPose, rest_matrices_from_bones
 
@@ -423,3 +425,31 @@ def pose_features(skeleton: Skeleton, pose: SkeletonPose, camera: Camera, camera
     image = np.concatenate(image)
     return FeatureSet.from_arrays(skeleton, np.full(len(image), frame), np.concatenate(owner), np.full(len(image), "line"),
                                   image, np.concatenate(model), endpoints_are_joints=np.concatenate(joint))
+
+
+# The oracle's minima are run to convergence (the smoothing pass itself stops after
+# sequence._SMOOTH_ITERATIONS).
+ORACLE_ITERATIONS = 50
+
+
+def smoothing_objective(sk, camera, cfa, fs, frames):
+    """(total, minimise) over ``frames``: the smoothing pass's objective (every frame's image rows,
+    rest pull and limits, plus the acceleration prior at solve_sequence's default sigmas) of a list
+    of poses, one per frame, and its minimisation to convergence from such a list (the poses it
+    settles at). The oracle of ``accuracy_survey --oracle`` and the walk tests: started from the
+    true poses, it says what the objective itself would make of the truth."""
+    settings = SolveSettings()
+    view = _view(camera, cfa, False)
+    problems = [frame_problem(sk, view, fs.select(np.flatnonzero(fs.frame == k)), "articulated", settings, None) for k in frames]
+    defaults = inspect.signature(sequence.solve_sequence).parameters
+    acceleration = sequence._Acceleration(sk, defaults["smooth_sigma_rad"].default, defaults["smooth_sigma_m"].default)
+    focals = [camera.focal_px] * len(frames)
+
+    def total(poses):
+        R, loc = np.stack([p.rotations for p in poses]), np.stack([p.locations for p in poses])
+        return sum(float(pr.objective(p, f)) for pr, p, f in zip(problems, poses, focals)) + float(acceleration.cost(R, loc))
+
+    def minimise(poses):
+        return sequence._smooth_run(sk, problems, poses, focals, acceleration, ORACLE_ITERATIONS, settings.cost_tolerance)
+
+    return total, minimise

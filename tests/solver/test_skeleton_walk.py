@@ -15,16 +15,13 @@ Two questions, measured separately because they fail for different reasons:
 - Whether that shortfall is the objective's or the search's: the smoothing pass's objective
   minimised from the true poses meets the targets, so a search that found its lowest minimum would.
 """
-import inspect
-
 import numpy as np
 import pytest
 
-from video_animation_studio.solver import sequence
-from video_animation_studio.solver.articulated import SolveSettings, _view, frame_problem, solve_frame
+from video_animation_studio.solver.articulated import solve_frame
 from video_animation_studio.solver.sequence import extrapolate, jitter_mm, solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
-from skeleton_scenes import evaluation_joints, load_walk, walk_camera, walk_features
+from skeleton_scenes import evaluation_joints, load_walk, smoothing_objective, walk_camera, walk_features
 
 VIEWS = ("three_quarter", "side")
 COMBOS = (("joints", "articulated"), ("lines", "articulated"), ("rich", "per_bone"))
@@ -134,21 +131,6 @@ def test_a_frame_that_loses_track_takes_back_the_flip_that_lost_it(rig):
     assert taken_back[0] < 0.75 * plain[0]
 
 
-def smoothing_minimum(rig, camera, cfa, fs, frames, start):
-    """The smoothing pass's objective (every frame's image rows, rest pull and limits, plus the
-    acceleration prior at solve_sequence's default sigmas) minimised to convergence from the poses
-    ``start``: (poses, objective)."""
-    sk, settings = rig.skeleton, SolveSettings()
-    view = _view(camera, cfa, False)
-    problems = [frame_problem(sk, view, fs.select(np.flatnonzero(fs.frame == k)), "articulated", settings, None) for k in frames]
-    defaults = inspect.signature(solve_sequence).parameters
-    acceleration = sequence._Acceleration(sk, defaults["smooth_sigma_rad"].default, defaults["smooth_sigma_m"].default)
-    focals = [camera.focal_px] * len(frames)
-    poses = sequence._smooth_run(sk, problems, start, focals, acceleration, 50, settings.cost_tolerance)
-    R, loc = np.stack([p.rotations for p in poses]), np.stack([p.locations for p in poses])
-    return poses, sum(float(pr.objective(p, f)) for pr, p, f in zip(problems, poses, focals)) + acceleration.cost(R, loc)
-
-
 @pytest.mark.parametrize("view", VIEWS)
 def test_the_objectives_minimum_by_the_truth_meets_the_mean_target(rig, view):
     """The tracked figures above miss the issue's targets; this says whose fault that is.
@@ -170,11 +152,14 @@ def test_the_objectives_minimum_by_the_truth_meets_the_mean_target(rig, view):
     sk = rig.skeleton
     frames = np.arange(60)
     fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=TRACKING_SEEDS[0])
-    truth_min, truth_objective = smoothing_minimum(rig, camera, cfa, fs, frames, [rig.poses[k] for k in frames])
+    total, minimise = smoothing_objective(sk, camera, cfa, fs, frames)
+    truth_min = minimise([rig.poses[k] for k in frames])
+    truth_objective = total(truth_min)
     errors = np.linalg.norm(np.stack([evaluation_joints(sk, p) for p in truth_min]) - rig.joints[frames], axis=-1)
     mean, over = summary(errors)
     tracked = solve_sequence(sk, camera, cfa, fs, frames, initial=rig.poses[0], smooth=True)
-    own_min, own_objective = smoothing_minimum(rig, camera, cfa, fs, frames, [r.pose for r in tracked.results])
+    own_min = minimise([r.pose for r in tracked.results])
+    own_objective = total(own_min)
     own = summary(np.linalg.norm(np.stack([evaluation_joints(sk, p) for p in own_min]) - rig.joints[frames], axis=-1))
     print(f"{view:13s} smoothing objective minimised from the truth: mean {mean:5.1f} mm, joint > 100 mm in {over:4.1f}% "
           f"of frames, objective {truth_objective:.1f}; from the tracked run: {own[0]:5.1f} mm, objective {own_objective:.1f}")
