@@ -36,9 +36,10 @@ information from the frames after as well as before.
 Restarts (``restarts=K``): which limb lands on its mirror branch, and when, is chaotic over a long
 run (the smallest change to a frame moves it), and a run that took a wrong branch pays for it
 later, in frames its image no longer fits. So the forward pass is run K times at different
-velocity damping (``velocity_damping`` and then 0.1 below and above it, 0.2 ...) and the run whose
-poses score lowest under the smoothing pass's objective (every solved frame's image rows, rest
-pull and limits, plus the acceleration prior over runs of consecutive solved frames) is kept. On
+velocity damping (``velocity_damping`` and then 0.1 below and above it, 0.2 ..., within [0, 1] and
+none twice) and the run whose poses score lowest under the smoothing pass's objective (every
+solved frame's image rows, rest pull and limits, plus the acceleration prior over runs of
+consecutive solved frames) is kept, among those that leave the fewest frames unsolved. On
 the CMU walk (300 frames at 40 fps, noise seeds 2-11, two views) three restarts took the mean
 joint error from 91.9 to 78.7 mm (seeds 2-6: 90.3 to 69.6; 7-11: 93.5 to 87.8) for 3.0-3.1
 times the time. 13 of the 20 draws kept a pass other than the first, 3 of them for the worse
@@ -82,7 +83,7 @@ _SUSPECT_ANGLE_DEG = 20.0
 _BACKTRACK_GAIN = 0.7
 _TRIAL_ITERATIONS = 8
 _MAX_TRIALS = 4
-# Restart k runs at velocity_damping + _RESTART_DAMPING_STEP * (0, -1, +1, -2, +2, ...)[k], within [0, 1].
+# Restarts run at velocity_damping + _RESTART_DAMPING_STEP * (0, -1, +1, -2, +2, ...) (_restart_dampings).
 _RESTART_DAMPING_STEP = 0.1
 
 __all__ = ["SequenceResult", "solve_sequence", "extrapolate", "jitter_mm", "continuous_quaternions"]
@@ -99,7 +100,8 @@ class SequenceResult:
     corrections: [(frame, bone, first, last)]: frame lost track until ``bone`` was flipped onto
     its other depth branch on frames first..last (where it had crossed its branch point).
     restarts: [(velocity_damping, objective)] of each forward pass run (``solve_sequence``'s
-    ``restarts``; one entry without restarts, objective None); the kept run is the lowest.
+    ``restarts``; without restarts one entry, objective None; empty when stopped in the first
+    pass); the pass kept is the one with the fewest unsolved frames and then the lowest objective.
     """
 
     frames: np.ndarray
@@ -417,22 +419,26 @@ def solve_sequence(
         return results, corrections, False
 
     acceleration = _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m)
-    kept, best, scored, stopped = None, np.inf, [], False
-    for r in range(restarts):
-        step = (r + 1) // 2 * (1 if r % 2 == 0 else -1)
-        # Rounded so that a restart's damping, passed back as velocity_damping, repeats its run.
-        damping = round(float(np.clip(velocity_damping + _RESTART_DAMPING_STEP * step, 0.0, 1.0)), 12)
+    kept, best, scored, stopped = None, None, [], False
+    for r, damping in enumerate(_restart_dampings(velocity_damping, restarts)):
         results, corrections, stopped = track(damping, r * len(frames))
         if stopped:
             if kept is None:
                 # Stopped in the first pass: the frames solved so far.
                 frames, kept = frames[: len(results)], (results, corrections)
             break
-        objective = (_run_objective(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
-                                    acceleration) if restarts > 1 else None)
+        if restarts == 1:
+            scored.append((damping, None))
+            kept = (results, corrections)
+            continue
+        anchor = start[0] if start else None
+        objective = _run_objective(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
+                                   acceleration, anchor)
         scored.append((damping, objective))
-        if kept is None or objective < best:
-            kept, best = (results, corrections), objective
+        # Fewer unsolved frames first: a pass cannot rank higher by leaving a frame out.
+        rank = (sum(not x.solved for x in results), objective)
+        if best is None or rank < best:
+            kept, best = (results, corrections), rank
     results, corrections = kept
 
     # A stopped solve is wanted back at once: its frames come unsmoothed.
@@ -447,24 +453,43 @@ def solve_sequence(
     return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections, restarts=scored)
 
 
-def _run_objective(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings, acceleration):
-    """The smoothing pass's objective of a forward pass's poses: every solved frame's image rows,
-    rest pull and limits, plus the acceleration prior over each run of consecutive solved frames
-    (``_smoothed``'s runs). A frame left unsolved adds its lost-track level (``recover_factor``
-    sigmas over every feature), so a run cannot score lower by solving fewer frames."""
+def _restart_dampings(velocity_damping, restarts):
+    """The velocity damping of each pass: velocity_damping, then _RESTART_DAMPING_STEP below and
+    above it, twice that ..., each within [0, 1] and none twice (clipping would repeat 0 or 1), so
+    fewer than ``restarts`` when the range runs out (at most 11 at the 0.1 step)."""
+    out = [velocity_damping]
+    step = 1
+    while len(out) < restarts and step * _RESTART_DAMPING_STEP <= 1.0:
+        for sign in (-1, 1):
+            # Rounded so that a pass's damping, passed back as velocity_damping, repeats the pass.
+            value = round(velocity_damping + sign * step * _RESTART_DAMPING_STEP, 12)
+            if 0.0 <= value <= 1.0 and value not in out and len(out) < restarts:
+                out.append(value)
+        step += 1
+    return out
+
+
+def _run_objective(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings, acceleration,
+                   anchor=None):
+    """The smoothing pass's objective (``_smooth_run``'s) of a forward pass's poses: every solved
+    frame's image rows, rest pull and limits, plus the acceleration prior over each run of three or
+    more consecutive solved frames (``_smoothed``'s runs), a run that starts right after ``anchor``
+    ((frame, pose), ``initial``) joined to it as the pass holds it. Unsolved frames add nothing:
+    passes are ranked by how many frames they leave unsolved first (``solve_sequence``)."""
     view = _view(camera, camera_from_armature, False)
-    solved = np.array([r.solved for r in results])
+    solved = np.array([r.solved for r in results], dtype=bool)
     total = 0.0
     for i, r in enumerate(results):
-        sub = fs.select(by_frame[int(frames[i])])
         if solved[i]:
+            sub = fs.select(by_frame[int(frames[i])])
             total += float(frame_problem(skeleton, view, sub, mode, settings, r.pose).objective(r.pose, r.camera.focal_px))
-        else:
-            total += 0.5 * len(sub) * settings.recover_factor**2
     for run in _runs(frames, solved):
-        if len(run) >= 3:
-            total += acceleration.cost(np.stack([results[i].pose.rotations for i in run]),
-                                       np.stack([results[i].pose.locations for i in run]))
+        if len(run) < 3:
+            continue
+        poses = [results[i].pose for i in run]
+        if anchor is not None and int(frames[run[0]]) == anchor[0] + 1:
+            poses = [anchor[1]] + poses
+        total += float(acceleration.cost(np.stack([p.rotations for p in poses]), np.stack([p.locations for p in poses])))
     return float(total)
 
 

@@ -4,6 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from video_animation_studio.solver import articulated as art
 from video_animation_studio.solver import sequence as seq_mod
 from video_animation_studio.solver.articulated import FeatureSet, SolveSettings
 from video_animation_studio.solver.geometry import rotation_from_vector
@@ -276,6 +277,19 @@ def test_restarts_keep_the_run_the_objective_scores_lowest():
     kept = single[dampings[int(np.argmin(objectives))]]
     np.testing.assert_array_equal(result.quaternions, kept.quaternions)
     np.testing.assert_array_equal(result.locations, kept.locations)
+    assert result.corrections == kept.corrections
+    # Each objective is the smoothing pass's own (frames' image rows, rest pull and limits plus the
+    # acceleration prior, joined to the initial pose the pass holds), summed here independently.
+    settings = SolveSettings()
+    view = art._view(camera, cfa, False)
+    acceleration = seq_mod._Acceleration(sk, 0.05, 0.01)
+    for d, objective in result.restarts:
+        poses = [r.pose for r in single[d].results]
+        frames_cost = sum(float(art.frame_problem(sk, view, fs.select(np.flatnonzero(fs.frame == r.frame)), "articulated", settings,
+                                                  None).objective(r.pose, camera.focal_px)) for r in single[d].results)
+        joined = [motion[0]] + poses
+        expected = frames_cost + acceleration.cost(np.stack([p.rotations for p in joined]), np.stack([p.locations for p in joined]))
+        assert objective == pytest.approx(expected, rel=1e-12)
     # The passes differ, so the choice is a real one.
     assert not np.array_equal(single[0.6].quaternions, single[0.8].quaternions)
     # Without restarts: the one pass, unscored, as before.
@@ -284,13 +298,19 @@ def test_restarts_keep_the_run_the_objective_scores_lowest():
     np.testing.assert_array_equal(plain.quaternions, single[0.7].quaternions)
 
 
-def test_restart_dampings_stay_inside_zero_to_one():
+def test_restart_dampings_stay_inside_zero_to_one_and_never_repeat():
     sk = stick_figure()
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 6)
     fs = motion_features(sk, motion, camera, cfa, "joints", 0.5)
     result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], velocity_damping=0.95, restarts=4)
-    np.testing.assert_allclose([d for d, _ in result.restarts], [0.95, 0.85, 1.0, 0.75])
+    assert [d for d, _ in result.restarts] == [0.95, 0.85, 0.75, 0.65]
+    assert seq_mod._restart_dampings(1.0, 3) == [1.0, 0.9, 0.8]
+    # The 0.1 steps inside [0, 1] run out at 11 passes.
+    every = seq_mod._restart_dampings(0.7, 20)
+    assert len(every) == 11 and len(set(every)) == 11 and min(every) == 0.0 and max(every) == 1.0
+    # The first pass keeps the damping exactly as given (no rounding), so restarts=1 is the plain solve.
+    assert seq_mod._restart_dampings(1 / 3, 2)[0] == 1 / 3
 
 
 def test_progress_covers_every_restart_and_a_stop_keeps_the_complete_runs():
@@ -320,3 +340,32 @@ def test_restarts_must_be_a_whole_number_of_at_least_one(bad):
     fs = motion_features(sk, motion, camera, cfa, "joints", 0.0)
     with pytest.raises(ValueError, match="restarts must be a whole number of at least 1"):
         solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=bad)
+
+
+def test_a_pass_that_leaves_a_frame_unsolved_ranks_after_one_that_solves_them_all(monkeypatch):
+    """The objective sums solved frames only, so a pass that failed a frame could look cheapest:
+    passes rank by their unsolved frames first. Here the pass at damping 0.8, the one kept when
+    all solve, fails frame 8: it still scores lowest, and the all-solved pass at 0.7 is kept."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 16)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    damping = []
+    real_extrapolate, real_solve_frame = seq_mod.extrapolate, seq_mod.solve_frame
+
+    def extrapolate(history, frame, velocity_damping=0.7):
+        damping.append(velocity_damping)
+        return real_extrapolate(history, frame, velocity_damping)
+
+    def solve_frame(*args, frame, **kwargs):
+        result = real_solve_frame(*args, frame=frame, **kwargs)
+        return dataclasses.replace(result, status="failed") if frame == 8 and damping[-1] == 0.8 else result
+
+    monkeypatch.setattr(seq_mod, "extrapolate", extrapolate)
+    monkeypatch.setattr(seq_mod, "solve_frame", solve_frame)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=3)
+    objective = dict(result.restarts)
+    assert min(objective, key=objective.get) == 0.8, result.restarts
+    assert result.status[8] == "solved"
+    np.testing.assert_array_equal(result.quaternions, plain.quaternions)
