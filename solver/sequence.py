@@ -342,9 +342,10 @@ def solve_sequence(
     objective scores lowest (module docstring; ``SequenceResult.restarts``), for K times the
     time; progress: called as progress(done, total) after each frame, and may return True to stop
     (the frames solved so far are returned, without the smoothing pass; during a restart after
-    the first, the best complete run so far); each restart counts as many steps as the frames,
-    and with ``smooth`` the smoothing pass counts as many again (total is (restarts + 1) times
-    the frames), and True there too returns the frames unsmoothed. Returns a SequenceResult.
+    the first, the best complete run so far); each pass counts as many steps as the frames, and
+    with ``smooth`` the smoothing pass counts as many again (total is (passes + 1) times the
+    frames; passes is ``restarts``, or fewer when the dampings inside [0, 1] run out), and True
+    there too returns the frames unsmoothed. Returns a SequenceResult.
     """
     settings = SolveSettings() if settings is None else settings
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
@@ -379,8 +380,9 @@ def solve_sequence(
                             result.bone_method, settings)
 
     start = [] if initial is None else [(int(frames[0]) - 1 if len(frames) else -1, initial)]
-    # Each restart, and the smoothing pass, is reported as a stretch as long as the frames (``progress``).
-    total = (restarts + (1 if smooth else 0)) * len(frames)
+    dampings = _restart_dampings(velocity_damping, restarts)
+    # Each pass, and the smoothing pass, is reported as a stretch as long as the frames (``progress``).
+    total = (len(dampings) + (1 if smooth else 0)) * len(frames)
 
     def track(damping, offset):
         """One forward pass: (results, corrections, stopped); progress counts from ``offset``."""
@@ -420,14 +422,14 @@ def solve_sequence(
 
     acceleration = _Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m)
     kept, best, scored, stopped = None, None, [], False
-    for r, damping in enumerate(_restart_dampings(velocity_damping, restarts)):
+    for r, damping in enumerate(dampings):
         results, corrections, stopped = track(damping, r * len(frames))
         if stopped:
             if kept is None:
                 # Stopped in the first pass: the frames solved so far.
                 frames, kept = frames[: len(results)], (results, corrections)
             break
-        if restarts == 1:
+        if len(dampings) == 1:
             scored.append((damping, None))
             kept = (results, corrections)
             continue
@@ -444,7 +446,7 @@ def solve_sequence(
     # A stopped solve is wanted back at once: its frames come unsmoothed.
     if smooth and results and not stopped:
         F = len(frames)
-        offset = restarts * F
+        offset = len(dampings) * F
         tick = None if progress is None else (lambda fraction: progress(offset + min(int(F * fraction), F), total))
         smoothed = _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
                              acceleration, start[0] if start else None, tick)

@@ -309,6 +309,11 @@ def test_restart_dampings_stay_inside_zero_to_one_and_never_repeat():
     # The 0.1 steps inside [0, 1] run out at 11 passes.
     every = seq_mod._restart_dampings(0.7, 20)
     assert len(every) == 11 and len(set(every)) == 11 and min(every) == 0.0 and max(every) == 1.0
+    # When the dampings run out, the passes and the progress total are the ones there are.
+    seen = []
+    solve_sequence(sk, camera, cfa, fs, initial=motion[0], velocity_damping=1.0, restarts=12,
+                   progress=lambda done, total: seen.append((done, total)))
+    assert seen[-1] == (66, 66)
     # The first pass keeps the damping exactly as given (no rounding), so restarts=1 is the plain solve.
     assert seq_mod._restart_dampings(1 / 3, 2)[0] == 1 / 3
 
