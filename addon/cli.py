@@ -62,8 +62,9 @@ def _add_commands(subparsers):
                        help="Smooth Motion after the frame-by-frame solve: the armature's setting in the scene (default), "
                        "on or off; the choice is saved with --output")
     solve.add_argument("--restarts", type=restart_count,
-                       help="solve the range this many times at different motion damping and keep the solve that fits "
-                       "and moves best (default: the armature's Restarts setting; the choice is saved with --output)")
+                       help="when the solve loses track, solve the range again at other motion damping, up to this many "
+                       "times in all, and keep the solve that fits and moves best (default: the armature's Restarts "
+                       "setting; the choice is saved with --output)")
     solve.add_argument("--output", required=True, help="the .blend file to save the keyed result to")
     solve.add_argument("--report", help="write per-frame residuals and statuses to this JSON file")
 

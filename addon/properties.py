@@ -112,10 +112,10 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     )
     solve_restarts: IntProperty(
         name="Restarts",
-        description="Solve the range this many times, the motion prior damped a little differently "
-        "each time, and keep the solve that fits the video and moves most smoothly: over a long "
-        "range which limb lands on its mirror pose changes from one solve to the next. Takes as "
-        "many times as long",
+        description="When the solve loses track somewhere, solve the range again, up to this many "
+        "times in all, the motion prior damped a little differently each time, and keep the solve "
+        "that fits the video and moves most smoothly: over a long range which limb lands on its "
+        "mirror pose changes from one solve to the next. Takes up to as many times as long",
         default=1, min=1, soft_max=5, max=9,
     )
     use_ground: BoolProperty(

@@ -35,16 +35,19 @@ information from the frames after as well as before.
 
 Restarts (``restarts=K``): which limb lands on its mirror branch, and when, is chaotic over a long
 run (the smallest change to a frame moves it), and a run that took a wrong branch pays for it
-later, in frames its image no longer fits. So the forward pass is run K times at different
-velocity damping (``velocity_damping`` and then 0.1 below and above it, 0.2 ..., within [0, 1] and
-none twice) and the run whose poses score lowest under the smoothing pass's objective (every
-solved frame's image rows, rest pull and limits, plus the acceleration prior over runs of
-consecutive solved frames) is kept, among those that leave the fewest frames unsolved. On
-the CMU walk (300 frames at 40 fps, noise seeds 2-11, two views) three restarts took the mean
-joint error from 91.9 to 78.7 mm (seeds 2-6: 90.3 to 69.6; 7-11: 93.5 to 87.8) for 3.0-3.1
-times the time. 13 of the 20 draws kept a pass other than the first, 3 of them for the worse
-(by 1-8 mm): the objective ranks whole passes well, not perfectly; the kept pass was on average
-3 mm (seeds 2-6) and 8 mm (7-11) worse than the best of its three.
+later, in frames its image no longer fits (lost track: rms above ``recover_factor`` sigmas). So
+when the forward pass loses track (or fails a frame), it is run again, up to K passes in all, at
+other velocity damping (``velocity_damping`` and then 0.1 below and above it, 0.2 ..., within
+[0, 1] and none twice), and the pass whose poses score lowest under the smoothing pass's
+objective (every solved frame's image rows, rest pull and limits, plus the acceleration prior
+over runs of consecutive solved frames) is kept, among those that leave the fewest frames
+unsolved. A first pass that never lost track is kept as it is: passes that fit every frame differ
+by mirror choices the image does not show, and there the objective picks at random (the CMU
+walk's 60-frame tests, posed first frame, 6 draws: 45.7 mm for the first pass, 57.2 mm for the
+lowest objective of three). On the CMU walk over 300 frames (40 fps, noise seeds 2-11, two
+views), where 15 of the 20 first passes lose track, three restarts take the mean joint error
+from 91.9 to 80.5 mm (the best of the three passes: 73.2) for 2.7 times the CPU time on average
+(none more for the 5 that keep track, up to 3.2 times for the rest).
 
 Jitter (``jitter_mm``) is the mean norm of the frame-to-frame joint acceleration
 ``x[k+1] - 2 x[k] + x[k-1]`` over consecutive solved frames, in millimetres per frame squared.
@@ -100,8 +103,9 @@ class SequenceResult:
     corrections: [(frame, bone, first, last)]: frame lost track until ``bone`` was flipped onto
     its other depth branch on frames first..last (where it had crossed its branch point).
     restarts: [(velocity_damping, objective)] of each forward pass run (``solve_sequence``'s
-    ``restarts``; without restarts one entry, objective None; empty when stopped in the first
-    pass); the pass kept is the one with the fewest unsolved frames and then the lowest objective.
+    ``restarts``; one entry, objective None, without restarts or when the first pass never lost
+    track; empty when stopped in the first pass); the pass kept is the one with the fewest
+    unsolved frames and then the lowest objective.
     """
 
     frames: np.ndarray
@@ -337,15 +341,17 @@ def solve_sequence(
     to within some degrees per bone wants about 2: on the CMU walk posed within 10 degrees, 42 mm
     mean joint error over 60 frames against 52 mm at 1); backtrack: when a frame loses track (rms
     above ``recover_factor`` sigmas), look back for the limb that crossed its depth branch point
-    on the wrong side and flip it there (``SequenceResult.corrections``); restarts: run the
-    forward pass this many times at different velocity damping and keep the run the smoothing
-    objective scores lowest (module docstring; ``SequenceResult.restarts``), for K times the
-    time; progress: called as progress(done, total) after each frame, and may return True to stop
-    (the frames solved so far are returned, without the smoothing pass; during a restart after
-    the first, the best complete run so far); each pass counts as many steps as the frames, and
-    with ``smooth`` the smoothing pass counts as many again (total is (passes + 1) times the
-    frames; passes is ``restarts``, or fewer when the dampings inside [0, 1] run out), and True
-    there too returns the frames unsmoothed. Returns a SequenceResult.
+    on the wrong side and flip it there (``SequenceResult.corrections``); restarts: when the
+    forward pass loses track, run it again at other velocity damping, up to this many passes,
+    and keep the pass the smoothing objective scores lowest (module docstring;
+    ``SequenceResult.restarts``), for up to K times the time; progress: called as
+    progress(done, total) after each frame, and may return True to stop (the frames solved so
+    far are returned, without the smoothing pass; during a restart, the best complete pass so
+    far); each pass counts as many steps as the frames, and with ``smooth`` the smoothing pass
+    counts as many again (total is (passes + 1) times the frames; passes is ``restarts``, or
+    fewer when the dampings inside [0, 1] run out, and 1 from the end of a first pass that never
+    lost track: the total then shrinks), and True there too returns the frames unsmoothed.
+    Returns a SequenceResult.
     """
     settings = SolveSettings() if settings is None else settings
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
@@ -429,10 +435,15 @@ def solve_sequence(
                 # Stopped in the first pass: the frames solved so far.
                 frames, kept = frames[: len(results)], (results, corrections)
             break
-        if len(dampings) == 1:
+        if len(dampings) == 1 or (r == 0 and not any(_lost(x, settings) or x.status == "failed" for x in results)):
+            # Without restarts, or a first pass that never lost track: kept as it is, unscored. Passes
+            # that fit every frame differ only by mirror choices the objective cannot judge
+            # (module docstring), so no restart runs and the progress total shrinks to match.
             scored.append((damping, None))
             kept = (results, corrections)
-            continue
+            dampings = dampings[:1]
+            total = (1 + (1 if smooth else 0)) * len(frames)
+            break
         anchor = start[0] if start else None
         objective = _run_objective(skeleton, camera, camera_from_armature, fs, frames, by_frame, results, mode, settings,
                                    acceleration, anchor)

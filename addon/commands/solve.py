@@ -9,12 +9,12 @@ from ._scene import check_output, find_object, open_scene, read_feature_file, sa
 PROGRESS_CHUNK = 10
 
 
-def _progress(frames, restarts=1):
+def _progress(frames, restarts=1, smooth=False):
     """A progress callback for ``frames`` frames: lines per PROGRESS_CHUNK solved frames of each
-    pass (``restarts`` of them, each reported by the solver as a stretch as long as the frames),
-    then the smoothing pass in quarters."""
+    pass (up to ``restarts`` of them, each reported by the solver as a stretch as long as the
+    frames; the solver's total shrinks when no restart is needed), then the smoothing pass in
+    quarters."""
     said = set()
-    passes = frames * restarts
     last = [0]
 
     def progress(done, total):
@@ -22,10 +22,11 @@ def _progress(frames, restarts=1):
         if done <= last[0]:
             return False
         last[0] = done
+        passes = frames * (total // max(frames, 1) - (1 if smooth else 0))
         if done <= passes:
             step = (done - 1) % frames + 1
             if step % PROGRESS_CHUNK == 0 or step == frames:
-                which = f" (pass {(done - 1) // frames + 1} of {restarts})" if restarts > 1 else ""
+                which = f" (pass {(done - 1) // frames + 1} of up to {restarts})" if restarts > 1 else ""
                 print(f"solve: {step}/{frames} frames{which}", file=sys.stderr, flush=True)
         else:
             quarter = 4 * (done - passes) // max(total - passes, 1)
@@ -73,7 +74,7 @@ def run(args):
     if args.restarts is not None:
         armature.vas.solve_restarts = args.restarts
     mode = {"articulated": 'ARTICULATED', "per_bone": 'PER_BONE'}[args.mode]
-    progress = _progress(args.frames[1] - args.frames[0] + 1, armature.vas.solve_restarts)
+    progress = _progress(args.frames[1] - args.frames[0] + 1, armature.vas.solve_restarts, armature.vas.use_smoothing)
     summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
     print(f"solve: {summary.message()}", file=sys.stderr)
     if args.report:

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from scene_helpers import add_video_rig, filmed_features
+from scene_helpers import add_video_rig, filmed_features, installed
 
 FILMED = [1, 2, 3, 6]
 
@@ -93,13 +93,31 @@ def test_solve_command_sets_restarts_and_saves_the_choice(scene, tmp_path):
     result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
                   "--frames", "1-3", "--restarts", "2", "--output", str(out), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    # Two passes over the frames, then the smoothing pass.
-    lines = [line for line in result.stderr.splitlines() if line.startswith("solve: 3/3 frames") or line.startswith("solve: smoothing 100%")]
-    assert lines == ["solve: 3/3 frames (pass 1 of 2)", "solve: 3/3 frames (pass 2 of 2)", "solve: smoothing 100%"], result.stderr
+    # These lines fit on every frame, so the first pass never loses track and no restart runs:
+    # one pass over the frames, then the smoothing pass.
+    lines = [line for line in result.stderr.splitlines() if line.startswith(("solve: 3/3 frames", "solve: smoothing 100%"))]
+    assert lines == ["solve: 3/3 frames (pass 1 of up to 2)", "solve: smoothing 100%"], result.stderr
     import bpy
 
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert bpy.data.objects["Rig"].vas.solve_restarts == 2
+
+
+def test_solve_progress_names_each_pass_and_follows_a_shrinking_total(capsys):
+    """The command's progress lines, driven as the solver calls them: 4 frames, up to 2 passes and
+    the smoothing pass. When the first pass lost track both passes run (total 12); when it did not,
+    the total shrinks to 8 after it and the smoothing follows."""
+    progress_for = installed("commands.solve")._progress
+    both = progress_for(4, 2, True)
+    for done in list(range(1, 9)) + [8, 9, 10, 12]:
+        both(done, 12)
+    one = progress_for(4, 2, True)
+    for done, total in [(1, 12), (2, 12), (3, 12), (4, 12), (4, 8), (6, 8), (8, 8)]:
+        one(done, total)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == ["solve: 4/4 frames (pass 1 of up to 2)", "solve: 4/4 frames (pass 2 of up to 2)", "solve: smoothing 25%",
+                     "solve: smoothing 50%", "solve: smoothing 100%",
+                     "solve: 4/4 frames (pass 1 of up to 2)", "solve: smoothing 50%", "solve: smoothing 100%"], lines
 
 
 @pytest.mark.parametrize("value", ["0", "10", "two"])

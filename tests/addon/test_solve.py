@@ -1,4 +1,5 @@
 """vas.solve, vas.flip_bone, vas.clear_solve on a rig filmed through the scene camera."""
+import dataclasses
 import importlib
 
 import numpy as np
@@ -140,9 +141,11 @@ def _solve_error(bpy):
     return str(info.value)
 
 
-def test_restarts_run_the_range_that_many_times_and_key_the_kept_solve(filmed):
-    """Restarts (default 1) reaches the solver: with 3 the range is solved three times at
-    damping 0.7, 0.6 and 0.8, and what vas.solve keys is the solve the objective scored lowest."""
+def test_restarts_reach_the_solver_and_vas_solve_keys_the_kept_pass(filmed):
+    """Restarts (default 1) reaches the solver. These lines fit on every frame, so the first pass
+    never loses track and is kept as it is; held to a tracker that calls 0.01 px lost track, the
+    same job runs three passes (damping 0.7, 0.6, 0.8) and keeps the one the objective scores
+    lowest. vas.solve keys the kept pass."""
     bpy, rig, _ = filmed
     ops_solve = installed("ops_solve")
     assert rig.vas.solve_restarts == 1
@@ -151,12 +154,15 @@ def test_restarts_run_the_range_that_many_times_and_key_the_kept_solve(filmed):
     job = ops_solve.prepare(bpy.context, rig, 1, 8)
     assert job.restarts == 3
     result = ops_solve.run(job)
-    assert [d for d, _ in result.restarts] == [0.7, 0.6, 0.8]
-    kept = min(result.restarts, key=lambda r: r[1])[0]
+    assert result.restarts == [(0.7, None)]
+    losing = dataclasses.replace(job, settings=dataclasses.replace(job.settings, recover_factor=0.01))
+    passes = ops_solve.run(losing)
+    assert [d for d, _ in passes.restarts] == [0.7, 0.6, 0.8]
+    kept = min(passes.restarts, key=lambda r: r[1])[0]
     sequence = importlib.import_module(f"{MODULE}.solver.sequence")
     alone = sequence.solve_sequence(job.skeleton, job.camera, job.camera_from_armature, job.features, job.frames, mode=job.mode,
-                               settings=job.settings, initial=job.initial, smooth=job.smooth, velocity_damping=kept)
-    np.testing.assert_array_equal(result.quaternions, alone.quaternions)
+                                    settings=losing.settings, initial=job.initial, smooth=job.smooth, velocity_damping=kept)
+    np.testing.assert_array_equal(passes.quaternions, alone.quaternions)
     assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
     keyed = _residual_keys(rig)
     assert sorted(keyed) == FILMED

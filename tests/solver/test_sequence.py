@@ -13,6 +13,11 @@ from video_animation_studio.solver.skeleton import SkeletonPose
 from skeleton_scenes import pose_features, stick_camera, stick_figure
 
 
+# A tracker that calls anything above 1 px rms lost track: the stick walk with 1 px noise then loses
+# it on most frames, so restarts run (with the default 2 sigmas it never does, and none would).
+LOSING = SolveSettings(recover_factor=1.0)
+
+
 def stick_motion(sk, frames=40):
     """A smooth swing of every limb (about 0.3 rad at 1.5 Hz over 30 fps) while the body walks."""
     t = np.arange(frames) / 30.0
@@ -262,25 +267,26 @@ def test_progress_covers_the_smoothing_pass_and_can_stop_it():
 
 
 def test_restarts_keep_the_run_the_objective_scores_lowest():
-    """Three forward passes at damping 0.7, 0.6 and 0.8; the one kept is, bit for bit, the single
-    solve at the damping whose objective is the lowest, and each pass's objective is reported."""
+    """A first pass that loses track is run again: three forward passes at damping 0.7, 0.6 and
+    0.8; the one kept is, bit for bit, the single solve at the damping whose objective is the
+    lowest, and each pass's objective is reported."""
     sk = stick_figure()
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 16)
     fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
-    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=3)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, restarts=3)
     dampings = [d for d, _ in result.restarts]
     objectives = np.array([o for _, o in result.restarts])
     np.testing.assert_allclose(dampings, [0.7, 0.6, 0.8])
     assert np.all(np.isfinite(objectives)) and len(set(objectives)) == 3
-    single = {d: solve_sequence(sk, camera, cfa, fs, initial=motion[0], velocity_damping=d) for d in dampings}
+    single = {d: solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, velocity_damping=d) for d in dampings}
     kept = single[dampings[int(np.argmin(objectives))]]
     np.testing.assert_array_equal(result.quaternions, kept.quaternions)
     np.testing.assert_array_equal(result.locations, kept.locations)
     assert result.corrections == kept.corrections
     # Each objective is the smoothing pass's own (frames' image rows, rest pull and limits plus the
     # acceleration prior, joined to the initial pose the pass holds), summed here independently.
-    settings = SolveSettings()
+    settings = LOSING
     view = art._view(camera, cfa, False)
     acceleration = seq_mod._Acceleration(sk, 0.05, 0.01)
     for d, objective in result.restarts:
@@ -293,7 +299,7 @@ def test_restarts_keep_the_run_the_objective_scores_lowest():
     # The passes differ, so the choice is a real one.
     assert not np.array_equal(single[0.6].quaternions, single[0.8].quaternions)
     # Without restarts: the one pass, unscored, as before.
-    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING)
     assert plain.restarts == [(0.7, None)]
     np.testing.assert_array_equal(plain.quaternions, single[0.7].quaternions)
 
@@ -302,8 +308,8 @@ def test_restart_dampings_stay_inside_zero_to_one_and_never_repeat():
     sk = stick_figure()
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 6)
-    fs = motion_features(sk, motion, camera, cfa, "joints", 0.5)
-    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], velocity_damping=0.95, restarts=4)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, velocity_damping=0.95, restarts=4)
     assert [d for d, _ in result.restarts] == [0.95, 0.85, 0.75, 0.65]
     assert seq_mod._restart_dampings(1.0, 3) == [1.0, 0.9, 0.8]
     # The 0.1 steps inside [0, 1] run out at 11 passes.
@@ -311,7 +317,7 @@ def test_restart_dampings_stay_inside_zero_to_one_and_never_repeat():
     assert len(every) == 11 and len(set(every)) == 11 and min(every) == 0.0 and max(every) == 1.0
     # When the dampings run out, the passes and the progress total are the ones there are.
     seen = []
-    solve_sequence(sk, camera, cfa, fs, initial=motion[0], velocity_damping=1.0, restarts=12,
+    solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, velocity_damping=1.0, restarts=12,
                    progress=lambda done, total: seen.append((done, total)))
     assert seen[-1] == (66, 66)
     # The first pass keeps the damping exactly as given (no rounding), so restarts=1 is the plain solve.
@@ -324,17 +330,54 @@ def test_progress_covers_every_restart_and_a_stop_keeps_the_complete_runs():
     motion = stick_motion(sk, 8)
     fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
     seen = []
-    solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=2, smooth=True, progress=lambda done, total: seen.append((done, total)))
+    solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, restarts=2, smooth=True, progress=lambda done, total: seen.append((done, total)))
     done = [d for d, _ in seen]
     assert {t for _, t in seen} == {24} and done[:16] == list(range(1, 17)) and done[-1] == 24
     # Stopped in the second pass: the first comes back whole, unsmoothed and unscored against it.
     first = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
-    stopped = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=2, smooth=True, progress=lambda done, total: done == 11)
+    stopped = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, restarts=2, smooth=True, progress=lambda done, total: done == 11)
     assert len(stopped.frames) == 8 and len(stopped.restarts) == 1
     np.testing.assert_array_equal(stopped.quaternions, first.quaternions)
     # Stopped in the first pass: the frames solved so far, as without restarts.
-    early = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=2, progress=lambda done, total: done == 3)
+    early = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, restarts=2, progress=lambda done, total: done == 3)
     assert len(early.frames) == 3
+
+
+def test_a_first_pass_that_never_loses_track_is_kept_without_restarts():
+    """Restarts only run after a pass that lost track: this walk fits on every frame, so restarts=3
+    is the plain solve, unscored, and the progress total shrinks to one pass and the smoothing."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 8)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0], smooth=True)
+    assert not any(seq_mod._lost(r, SolveSettings()) for r in plain.results)
+    seen = []
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], smooth=True, restarts=3,
+                            progress=lambda done, total: seen.append((done, total)))
+    assert result.restarts == [(0.7, None)]
+    np.testing.assert_array_equal(result.quaternions, plain.quaternions)
+    assert [t for _, t in seen[:8]] == [32] * 8 and {t for _, t in seen[8:]} == {16} and seen[-1] == (16, 16)
+
+
+def test_a_later_pass_that_keeps_track_does_not_end_the_restarts(monkeypatch):
+    """Only the first pass decides whether restarts run: here only the first loses track (as
+    _lost is told), and all three passes still run and are scored."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 8)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    damping = []
+    real_extrapolate, real_lost = seq_mod.extrapolate, seq_mod._lost
+
+    def extrapolate(history, frame, velocity_damping=0.7):
+        damping.append(velocity_damping)
+        return real_extrapolate(history, frame, velocity_damping)
+
+    monkeypatch.setattr(seq_mod, "extrapolate", extrapolate)
+    monkeypatch.setattr(seq_mod, "_lost", lambda result, settings: damping[-1] == 0.7 and result.frame == 5)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=3)
+    assert [d for d, _ in result.restarts] == [0.7, 0.6, 0.8] and all(o is not None for _, o in result.restarts)
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "3"])
@@ -369,7 +412,7 @@ def test_a_pass_that_leaves_a_frame_unsolved_ranks_after_one_that_solves_them_al
 
     monkeypatch.setattr(seq_mod, "extrapolate", extrapolate)
     monkeypatch.setattr(seq_mod, "solve_frame", solve_frame)
-    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=3)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, restarts=3)
     objective = dict(result.restarts)
     assert min(objective, key=objective.get) == 0.8, result.restarts
     assert result.status[8] == "solved"
