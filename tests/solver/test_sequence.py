@@ -360,6 +360,20 @@ def test_a_first_pass_that_never_loses_track_is_kept_without_restarts():
     assert [t for _, t in seen[:8]] == [32] * 8 and {t for _, t in seen[8:]} == {16} and seen[-1] == (16, 16)
 
 
+def record_pass_dampings(monkeypatch):
+    """Patch sequence.extrapolate to note the velocity damping of every prior it makes: the list's
+    last entry is the damping of the pass being solved (restarts differ by nothing else)."""
+    damping = []
+    real_extrapolate = seq_mod.extrapolate
+
+    def extrapolate(history, frame, velocity_damping=0.7):
+        damping.append(velocity_damping)
+        return real_extrapolate(history, frame, velocity_damping)
+
+    monkeypatch.setattr(seq_mod, "extrapolate", extrapolate)
+    return damping
+
+
 def test_a_later_pass_that_keeps_track_does_not_end_the_restarts(monkeypatch):
     """Only the first pass decides whether restarts run: here only the first loses track (as
     _lost is told), and all three passes still run and are scored."""
@@ -367,14 +381,7 @@ def test_a_later_pass_that_keeps_track_does_not_end_the_restarts(monkeypatch):
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 8)
     fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
-    damping = []
-    real_extrapolate, real_lost = seq_mod.extrapolate, seq_mod._lost
-
-    def extrapolate(history, frame, velocity_damping=0.7):
-        damping.append(velocity_damping)
-        return real_extrapolate(history, frame, velocity_damping)
-
-    monkeypatch.setattr(seq_mod, "extrapolate", extrapolate)
+    damping = record_pass_dampings(monkeypatch)
     monkeypatch.setattr(seq_mod, "_lost", lambda result, settings: damping[-1] == 0.7 and result.frame == 5)
     result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], restarts=3)
     assert [d for d, _ in result.restarts] == [0.7, 0.6, 0.8] and all(o is not None for _, o in result.restarts)
@@ -398,19 +405,14 @@ def test_a_pass_that_leaves_a_frame_unsolved_ranks_after_one_that_solves_them_al
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 16)
     fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
-    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
-    damping = []
-    real_extrapolate, real_solve_frame = seq_mod.extrapolate, seq_mod.solve_frame
-
-    def extrapolate(history, frame, velocity_damping=0.7):
-        damping.append(velocity_damping)
-        return real_extrapolate(history, frame, velocity_damping)
+    plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING)
+    damping = record_pass_dampings(monkeypatch)
+    real_solve_frame = seq_mod.solve_frame
 
     def solve_frame(*args, frame, **kwargs):
         result = real_solve_frame(*args, frame=frame, **kwargs)
         return dataclasses.replace(result, status="failed") if frame == 8 and damping[-1] == 0.8 else result
 
-    monkeypatch.setattr(seq_mod, "extrapolate", extrapolate)
     monkeypatch.setattr(seq_mod, "solve_frame", solve_frame)
     result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, restarts=3)
     objective = dict(result.restarts)
