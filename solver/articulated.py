@@ -1207,7 +1207,11 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
             iterations += trial[3]
             if trial[2] < best[2]:
                 best = trial
-        if priors.target is not None and np.isfinite(best[2]):
+        if priors.target is not None:
+            # A prior that puts part of the body behind the camera (a pose or extrapolation far
+            # off, a camera moved) cannot even be scored: recovered like a lost frame, from the
+            # features, rather than failed (in a sequence every later frame would be predicted
+            # from the same prior and fail too).
             problem, best, extra = _recovered(skeleton, view, fs, problem, best, settings)
             iterations += extra
     if mode == "per_bone":
@@ -1260,11 +1264,12 @@ def _recovered(skeleton, view, fs, problem, best, settings):
     has pulled the pose off (typically the whole body drifting in depth, which the image barely
     sees). Re-solve without the temporal rows from the pose re-placed on the features, and keep it
     if it fits again (rms within recover_factor sigmas) and clearly better; else also from the cold
-    starts, and keep the best of all if it fits clearly better. (The cold starts are not screened
-    after a few iterations: on the CMU walk their order after 5 or 8 is not the order at
-    convergence.) Returns (problem, best, iterations)."""
+    starts, and keep the best of all if it fits clearly better. A ``best`` behind the camera (its
+    objective inf: the prior put the body there) counts as lost, with an rms of inf. (The cold
+    starts are not screened after a few iterations: on the CMU walk their order after 5 or 8 is
+    not the order at convergence.) Returns (problem, best, iterations)."""
     rows = problem.rows[0]
-    rms = _image_rms(rows, best[0], best[1])
+    rms = _image_rms(rows, best[0], best[1])  # inf when best is behind the camera
     limit = settings.recover_factor * settings.feature_sigma_px
     if not rms > limit:
         return problem, best, 0

@@ -1,4 +1,6 @@
 """One frame of the whole-body solve: Jacobians, recovery, per-bone mode, statuses and bad input."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -216,13 +218,36 @@ def test_a_frame_without_features_holds_its_prior(scene):
     assert np.all(np.isfinite(r.quaternions)) and np.allclose(r.pose.rotations, pose.rotations)
 
 
-def test_a_body_behind_the_camera_fails_without_nan(scene):
+def test_a_prior_behind_the_camera_is_solved_from_the_features(scene):
+    """The prior (here the whole body: the camera moved 10 m past it) puts every point behind the
+    camera, so the warm start cannot even be scored; the frame is solved from the features as a
+    lost frame is (the body re-placed on them, then the cold starts), not failed. Before, it
+    failed, and a sequence whose initial pose or extrapolated prior lay behind the camera failed
+    every frame after it (``test_sequence``)."""
     sk, pose, camera, cfa, _ = scene
     fs = pose_features(sk, pose, camera, cfa, "joints")
-    behind = Pose(cfa.R, cfa.t - cfa.R @ np.array([0.0, 0.0, 0.0]) - np.array([0.0, 0.0, 10.0]))
+    behind = Pose(cfa.R, cfa.t - np.array([0.0, 0.0, 10.0]))
+    problem = art.frame_problem(sk, art._view(camera, behind, False), fs, "articulated", SolveSettings(), None)
+    assert problem.objective(pose, camera.focal_px) == np.inf
     r = solve_frame(sk, camera, behind, fs, pose)
-    assert r.status == "failed" and "behind the camera" in r.message
-    assert set(r.bone_status) == {"failed"} and np.all(np.isfinite(r.quaternions)) and np.all(np.isfinite(r.heads))
+    assert r.status == "solved" and r.rms_px < 0.5, (r.status, r.message, r.rms_px)
+    # The same body in front of the camera: its joints in camera axes are the truth's.
+    h, t = sk.joints(r.pose)
+    h0, t0 = sk.joints(pose)
+    in_camera = lambda X, view: X @ view.R.T + view.t
+    assert np.abs(in_camera(h, behind) - in_camera(h0, cfa)).max() < 0.05
+    assert np.all(np.isfinite(r.quaternions)) and np.all(np.isfinite(r.heads))
+
+
+def test_a_frame_whose_features_do_not_fit_fails_without_nan(scene):
+    """Features no pose of this skeleton makes (scattered at random over the image) fail the frame
+    by its rms, with finite numbers and the reason."""
+    sk, pose, camera, cfa, rng = scene
+    fs = pose_features(sk, pose, camera, cfa, "joints")
+    fs = dataclasses.replace(fs, image=rng.uniform(0.0, 700.0, fs.image.shape))
+    r = solve_frame(sk, camera, cfa, fs, pose)
+    assert r.status == "failed" and "above max_rms_px" in r.message and set(r.bone_status) == {"failed"}
+    assert np.all(np.isfinite(r.quaternions)) and np.all(np.isfinite(r.heads))
 
 
 def test_bones_no_feature_sees_are_held_by_the_prior(scene):

@@ -132,6 +132,24 @@ def test_a_frame_without_features_does_not_disturb_its_neighbours():
         np.testing.assert_allclose(with_gap.results[k].pose.rotations, skipped.results[j].pose.rotations, atol=1e-12)
 
 
+def test_an_initial_pose_behind_the_camera_does_not_fail_every_frame():
+    """``initial`` placed behind the camera (the armature 12 m from where the video shows it): the
+    first frame is solved from its features, and the frames after it track from there. Before,
+    the warm start could not be scored, the frame failed without trying the cold starts, and
+    since a failed frame does not enter the history every later frame was predicted from the
+    same pose behind the camera and failed too."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 6)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 0.5)
+    loc = motion[0].locations.copy()
+    loc[0] -= 12.0 * cfa.R[2]  # 12 m along the camera's view axis, towards and past it
+    behind = SkeletonPose(motion[0].rotations, loc)
+    result = solve_sequence(sk, camera, cfa, fs, initial=behind)
+    assert list(result.status) == ["solved"] * 6, [r.message for r in result.results]
+    assert errors(sk, result, motion, result.frames).max() < 0.05
+
+
 def test_progress_can_stop_a_long_solve():
     sk = stick_figure()
     camera, cfa = stick_camera()
