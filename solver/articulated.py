@@ -400,6 +400,10 @@ class FrameResult:
     carries it forward as the next frame's prior). Nothing in the solve reads it, so it is
     computed the first time it is read (the same numbers as at the solve: a result holds what
     it takes, ``_Problem.detached``).
+    recovered: the frame lost track (its prior no longer let the image fit, or put the body
+    behind the camera) and was solved without the prior instead (the message says so):
+    ``sequence`` then predicts the next frame from this pose alone, with no velocity across the
+    jump.
     """
 
     frame: int
@@ -421,6 +425,7 @@ class FrameResult:
     alternatives: dict = field(default_factory=dict)
     root: int = 0
     information: np.ndarray | None = _OnFirstRead()
+    recovered: bool = False
 
     @property
     def quaternions(self) -> np.ndarray:
@@ -1200,6 +1205,7 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
     method = np.where(_with_data(skeleton, fs), "articulated", "prior").astype(object)
     best = (base, focal, np.inf, 0)
     iterations = 0
+    recovered = False
     if mode == "articulated" or cold:
         # A cold per-bone solve takes its rigid fits' initial poses from an articulated solve.
         for s in _heading_starts(skeleton, view, fs, base) if cold else [base]:
@@ -1212,8 +1218,10 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
             # off, a camera moved) cannot even be scored: recovered like a lost frame, from the
             # features, rather than failed (in a sequence every later frame would be predicted
             # from the same prior and fail too).
+            warm = problem
             problem, best, extra = _recovered(skeleton, view, fs, problem, best, settings)
             iterations += extra
+            recovered = problem is not warm
     if mode == "per_bone":
         seed = best[0] if np.isfinite(best[2]) else base
         problem, rigid = _per_bone_problem(skeleton, view, fs, priors, settings, seed)
@@ -1246,7 +1254,7 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
         mirrors = _mirrors(skeleton, view, problem, pose, focal, candidates, settings, _camera_frames(skeleton, view, problem, pose),
                            objective=objective)
     return report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, method, settings, mirrors=(candidates, mirrors),
-                        objective=objective)
+                        objective=objective, recovered=recovered)
 
 
 def _image_rms(rows, pose, focal) -> float:
@@ -1368,12 +1376,12 @@ def _problem_image_rows(skeleton, view, fs, problem, settings):
 
 
 def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, method, settings, ambiguous=None, mirrors=None,
-                 objective=None) -> FrameResult:
+                 objective=None, recovered=False) -> FrameResult:
     """The FrameResult of ``pose`` on ``problem``: residuals, statuses and depth-flip alternatives.
 
     ambiguous: (N,) bool decided elsewhere, or None to judge it on this frame; mirrors:
     (candidates, ``_mirrors`` at this pose) and objective (``problem.objective`` at this pose)
-    when already computed."""
+    when already computed; recovered: the pose was solved without the prior (``FrameResult``)."""
     n = len(skeleton)
     objective = float(problem.objective(pose, focal)) if objective is None else objective
     if mirrors is None:
@@ -1414,6 +1422,7 @@ def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, me
         f"frame {frame}: rms {rms:.3g} px is above max_rms_px {settings.max_rms_px:g}: the features do not fit the skeleton"
         if failed
         else f"frame {frame}: solved, rms {rms:.3g} px, {iterations} iterations, {int(ambiguous.sum())} ambiguous bones"
+        + (", recovered without the prior (it no longer fitted)" if recovered else "")
     )
     if failed:
         status[:] = "failed"
@@ -1422,7 +1431,7 @@ def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, me
         bone_status=status, bone_method=method, residuals_px=res, feature_index=fs.index, rms_px=rms,
         iterations=iterations, objective=float(objective), heads=heads, tails=tails,
         flip_angle_deg=flip_angle, flip_cost=flip_cost, alternatives=alternatives, root=int(skeleton.roots[0]),
-        information=None if failed else functools.partial(problem.detached().information, pose, focal),
+        information=None if failed else functools.partial(problem.detached().information, pose, focal), recovered=recovered,
     )
 
 

@@ -401,6 +401,9 @@ def solve_sequence(
             k = int(k)
             recent = [results[i] for i in solved[-2:]]
             history = start[len(start) + len(recent) - 2:] + [(r.frame, r.pose) for r in recent]
+            if recent and recent[-1].recovered:
+                # A recovered frame jumped off the motion before it: no velocity across the jump.
+                history = history[-1:]
             # Until a frame is solved, the prior is ``initial`` itself.
             result = solve_damped(k, history, looser=initial_sigma_scale if start and not recent else 1.0)
             lost = _lost(result, settings)

@@ -150,6 +150,26 @@ def test_an_initial_pose_behind_the_camera_does_not_fail_every_frame():
     assert errors(sk, result, motion, result.frames).max() < 0.05
 
 
+def test_the_frame_after_a_recovered_one_is_predicted_without_the_jump():
+    """The body jumps 0.6 m sideways at frame 8 (a cut in the video): the prior no longer fits,
+    frame 8 is recovered without it, and frame 9 is predicted from frame 8 at rest. Carrying the
+    velocity across the jump sent frame 9 on by another 0.4 m and it landed 131 mm off (1.9 px);
+    on the CMU walk a recovered frame's jump, carried on, took the body 1.9 m off over the next
+    10 frames while the image still fitted (``accuracy_survey``)."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 14)
+    loc = motion.locations.copy()
+    loc[8:, 0] += np.array([0.6, 0.0, 0.0])
+    motion = SkeletonPose(motion.rotations, loc)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    assert [r.frame for r in result.results if r.recovered] == [8]
+    assert "recovered without the prior" in result.results[8].message and "recovered" not in result.results[9].message
+    worst = errors(sk, result, motion, result.frames).max(axis=1)
+    assert worst[9] < 0.06 and worst[10:].max() < 0.06, worst
+
+
 def test_progress_can_stop_a_long_solve():
     sk = stick_figure()
     camera, cfa = stick_camera()
