@@ -54,6 +54,12 @@ class SolveSummary:
     failed: list
     bone_names: tuple
 
+    @property
+    def recovered(self):
+        """Keyed frames where the solve lost track (the motion so far no longer fitted the video: a
+        cut, a bad line, a limb on its mirror) and found the body again from the lines alone."""
+        return [r.frame for r in self.results if r.solved and r.recovered]
+
     def message(self):
         parts = [f"Solved and keyed {len(self.keyed)} of {len(self.results)} frames"]
         if self.keyed:
@@ -63,6 +69,8 @@ class SolveSummary:
             parts.append(f"no features on frames {frame_ranges(self.no_features)} (left untouched)")
         if self.failed:
             parts.append(f"failed on frames {frame_ranges(self.failed)} (left untouched)")
+        if self.recovered:
+            parts.append(f"lost track and found it again on frames {frame_ranges(self.recovered)} (check the pose there)")
         return "; ".join(parts)
 
 

@@ -13,7 +13,12 @@ On the CMU walk (12 runs of 60 frames, two views, 1 px, the first frame posed by
 filter tracked at 119 mm mean joint error, the uniform prior at 85 mm with the former sigmas and
 at 42 mm with today's (half those: ``SolveSettings``). A frame that fails, or has no features,
 does not enter the history: its neighbours are predicted from the solved frames around it, and
-the gap widens their prior.
+the gap widens their prior. A frame recovered without its prior (``FrameResult.recovered``: the
+prior no longer let the image fit, or put the body behind the camera) jumped off the motion
+before it, so the frame after it is predicted from it at rest, with no velocity across the jump:
+carried on, a recovery's jump took the CMU walk's body 1.9 m off over the next 10 frames while the
+image still fitted (300 frames at 40 fps, seeds 2-11, two views: 91.9 mm mean joint error with
+the jump carried on, 84.0 mm without, at the same time).
 
 Depth flips across frames: a limb seen along one line has two mirror poses that meet where it
 swings through the plane parallel to the image (its branch point), and a frame cannot tell a limb
@@ -45,9 +50,10 @@ unsolved. A first pass that never lost track is kept as it is: passes that fit e
 by mirror choices the image does not show, and there the objective picks at random (the CMU
 walk's 60-frame tests, posed first frame, 6 draws: 45.7 mm for the first pass, 57.2 mm for the
 lowest objective of three). On the CMU walk over 300 frames (40 fps, noise seeds 2-11, two
-views), where 15 of the 20 first passes lose track, three restarts take the mean joint error
-from 91.9 to 80.5 mm (the best of the three passes: 73.2) for 2.7 times the CPU time on average
-(none more for the 5 that keep track, up to 3.2 times for the rest).
+views), where 17 of the 20 first passes lose track, three restarts take the mean joint error
+from 84.0 to 81.6 mm for about 2.8 times the CPU time on average (none more for the 3 that keep
+track). They gained more (91.9 to 80.5 mm) while a recovered frame's jump was still carried on
+as velocity (above): most of what they bought was a run that happened not to do that.
 
 Jitter (``jitter_mm``) is the mean norm of the frame-to-frame joint acceleration
 ``x[k+1] - 2 x[k] + x[k-1]`` over consecutive solved frames, in millimetres per frame squared.
@@ -622,7 +628,8 @@ def _smoothed(skeleton, camera, camera_from_armature, fs, frames, by_frame, resu
             return None
         for sub, i, pr, pose, f in zip(subsets, run, problems, poses, focals):
             results[i] = report_frame(skeleton, view, sub, int(frames[i]), pr, pose, f, results[i].iterations,
-                                      results[i].bone_method, settings, results[i].bone_status == "ambiguous")
+                                      results[i].bone_method, settings, results[i].bone_status == "ambiguous",
+                                      recovered=results[i].recovered)
             if step(1):
                 return None
     return results

@@ -39,16 +39,19 @@ def _progress(frames, restarts=1, smooth=False):
 
 
 def report(summary):
-    """The --report file: per-frame status, RMS in pixels and per-bone statuses."""
+    """The --report file: per-frame status, RMS in pixels, whether the frame was recovered after
+    losing track, and per-bone statuses."""
     return {
         "keyed": summary.keyed,
         "no_features": summary.no_features,
         "failed": summary.failed,
+        "recovered": summary.recovered,
         "frames": [
             {
                 "frame": r.frame,
                 "status": r.status,
                 "rms_px": float(r.rms_px) if r.status == "solved" else None,
+                "recovered": bool(r.solved and r.recovered),
                 "message": r.message,
                 "bones": dict(zip(summary.bone_names, r.bone_status.tolist())),
             }

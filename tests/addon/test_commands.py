@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from scene_helpers import add_video_rig, filmed_features, installed
@@ -47,6 +48,8 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
     assert result.stderr.index("solve: 6/6 frames") < result.stderr.index("solve: smoothing 100%"), result.stderr
     data = json.loads(report.read_text())
     assert data["keyed"] == FILMED and data["no_features"] == [4, 5]
+    # No frame lost track here (``test_the_report_lists_the_frames_where_the_solve_lost_track``).
+    assert data["recovered"] == [] and not any(f["recovered"] for f in data["frames"])
     frames = {f["frame"]: f for f in data["frames"]}
     assert frames[4]["status"] == "no_features" and frames[4]["rms_px"] is None
     assert frames[2]["rms_px"] < 0.5 and frames[2]["bones"]["Shin.L"] in ("solved", "ambiguous")
@@ -58,6 +61,29 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
     assert len(rig.vas.features) == 5 * len(FILMED)
     assert rig.animation_data is not None and rig.animation_data.action is not None
     assert rig.vas.use_smoothing, "without --smooth the scene's own setting is kept"
+
+
+def test_the_report_lists_the_frames_where_the_solve_lost_track(blender, movie_file, tmp_path):
+    """A cut before frame 5 (the body turned 1.2 rad further): the solve loses track there and finds
+    the body again from the lines; stderr and the report say which frame, for a pipeline to check."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+
+    def turned_at_5(frame):  # test_solve's walk and cut
+        s = 0.15 * frame
+        return {"Hips": (0.0, 0.0, 0.2 + s + (1.2 if frame >= 5 else 0.0)), "Thigh.L": (0.3 * np.sin(s), 0.0, 0.0),
+                "Shin.L": (-0.4 - 0.1 * s, 0.0, 0.0), "Spine": (0.05, 0.0, 0.0)}
+
+    filmed_features(bpy, rig, range(1, 9), turned_at_5)
+    path, out, report = tmp_path / "cut.blend", tmp_path / "solved.blend", tmp_path / "report.json"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--frames", "1-8", "--smooth", "off",
+                  "--output", str(out), "--report", str(report), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "lost track and found it again on frames 5 (check the pose there)" in result.stderr, result.stderr
+    data = json.loads(report.read_text())
+    assert data["recovered"] == [5] and [f["frame"] for f in data["frames"] if f["recovered"]] == [5]
+    assert "recovered without the prior" in data["frames"][4]["message"]
 
 
 def test_solve_command_keeps_the_scenes_smoothing_setting(scene, tmp_path):

@@ -61,6 +61,29 @@ def test_solve_reports_the_frames_without_features(filmed):
     assert "no features on frames 4-5 (left untouched)" in summary.message()
 
 
+def _turned_at_5(frame):
+    """``_walk`` with a cut before frame 5: the body turned 1.2 rad further about the vertical."""
+    pose = _walk(frame)
+    if frame >= 5:
+        pose["Hips"] = (0.0, 0.0, pose["Hips"][2] + 1.2)
+    return pose
+
+
+def test_a_frame_where_the_solve_lost_track_and_found_it_again_is_reported(blender, movie_file):
+    """The motion so far no longer fits frame 5 (a cut): the solve finds the body again from the
+    lines alone, keys it, and says so, for the animator to check that frame."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    truth = filmed_features(bpy, rig, range(1, 9), _turned_at_5)
+    # Smooth Motion would smooth across the cut (README: solve either side of a cut on its own).
+    rig.vas.use_smoothing = False
+    summary = installed("ops_solve").solve(bpy.context, rig, 1, 8)
+    assert summary.keyed == list(range(1, 9)) and summary.recovered == [5], [r.message for r in summary.results]
+    assert "lost track and found it again on frames 5 (check the pose there)" in summary.message()
+    projected = _projected(bpy, rig, 5)
+    assert max(np.abs(projected[b] - truth[5][b]).max() for b in truth[5]) < 2.0
+
+
 def test_undo_restores_the_previous_animation(filmed):
     bpy, rig, _ = filmed
     # In background mode Blender pushes no undo step after an operator called from Python; the UI

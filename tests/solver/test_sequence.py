@@ -168,6 +168,12 @@ def test_the_frame_after_a_recovered_one_is_predicted_without_the_jump():
     assert "recovered without the prior" in result.results[8].message and "recovered" not in result.results[9].message
     worst = errors(sk, result, motion, result.frames).max(axis=1)
     assert worst[9] < 0.06 and worst[10:].max() < 0.06, worst
+    # The smoothing pass rebuilds every frame's result: the frame still says it was recovered. (It
+    # smooths across the jump, which pulls frame 8 off, 296 mm and 3.8 px here: splitting the runs
+    # at recovered frames cost the CMU walk accuracy, whose recoveries are mostly lost tracks
+    # found again, not cuts; README: solve the ranges on either side of a cut separately.)
+    smoothed = solve_sequence(sk, camera, cfa, fs, initial=motion[0], smooth=True)
+    assert [r.frame for r in smoothed.results if r.recovered] == [8] and "recovered" in smoothed.results[8].message
 
 
 def test_progress_can_stop_a_long_solve():
