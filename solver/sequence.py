@@ -389,7 +389,7 @@ def solve_sequence(
         sub = fs.select(by_frame[result.frame])
         problem = frame_problem(skeleton, view, sub, mode, settings, pose)
         return report_frame(skeleton, view, sub, result.frame, problem, pose, result.camera.focal_px, result.iterations,
-                            result.bone_method, settings)
+                            result.bone_method, settings, recovered=result.recovered)
 
     start = [] if initial is None else [(int(frames[0]) - 1 if len(frames) else -1, initial)]
     dampings = _restart_dampings(velocity_damping, restarts)
