@@ -104,7 +104,8 @@ def test_tracking_the_walk_from_a_posed_first_frame(rig, view):
           f"joint > 100 mm in {np.mean([r[1] for r in plain]):.1f}% of frames")
     first = TRACKING_SEEDS[0]
     assert runs[first, True][2] < runs[first, False][2]
-    # Measured 33-70 mm per draw (both views, both numpy lines); the 25 mm is not reached.
+    # Measured 33-56 mm per draw (both views, both numpy lines: three-quarter 39.1 mm, side 44.3-44.4
+    # mm as the mean of the three draws); the 25 mm is not reached.
     assert mean < 65.0 and max(r[0] for r in plain) < 100.0
 
 
