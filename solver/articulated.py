@@ -1206,7 +1206,10 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
     best = (base, focal, np.inf, 0)
     iterations = 0
     recovered = False
-    if mode == "articulated" or cold:
+    # A per-bone solve from a prior that puts the body behind the camera starts from an
+    # articulated recovery, as a cold one starts from an articulated solve.
+    behind = mode == "per_bone" and not cold and not np.isfinite(problem.objective(base, focal))
+    if mode == "articulated" or cold or behind:
         # A cold per-bone solve takes its rigid fits' initial poses from an articulated solve.
         for s in _heading_starts(skeleton, view, fs, base) if cold else [base]:
             trial = problem.minimise(s, focal)
@@ -1224,7 +1227,9 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
             recovered = problem is not warm
     if mode == "per_bone":
         seed = best[0] if np.isfinite(best[2]) else base
-        problem, rigid = _per_bone_problem(skeleton, view, fs, priors, settings, seed)
+        # Recovered: the prior it could not use is left out of the per-bone fit too.
+        held = _Priors(skeleton, settings, None, 1.0, view.camera, view) if recovered else priors
+        problem, rigid = _per_bone_problem(skeleton, view, fs, held, settings, seed)
         best = problem.minimise(seed, focal)
         iterations += best[3]
         method[rigid] = "rigid"
@@ -1431,7 +1436,8 @@ def report_frame(skeleton, view, fs, frame, problem, pose, focal, iterations, me
         bone_status=status, bone_method=method, residuals_px=res, feature_index=fs.index, rms_px=rms,
         iterations=iterations, objective=float(objective), heads=heads, tails=tails,
         flip_angle_deg=flip_angle, flip_cost=flip_cost, alternatives=alternatives, root=int(skeleton.roots[0]),
-        information=None if failed else functools.partial(problem.detached().information, pose, focal), recovered=recovered,
+        information=None if failed else functools.partial(problem.detached().information, pose, focal),
+        recovered=recovered and not failed,
     )
 
 

@@ -43,17 +43,19 @@ run (the smallest change to a frame moves it), and a run that took a wrong branc
 later, in frames its image no longer fits (lost track: rms above ``recover_factor`` sigmas). So
 when the forward pass loses track (or fails a frame), it is run again, up to K passes in all, at
 other velocity damping (``velocity_damping`` and then 0.1 below and above it, 0.2 ..., within
-[0, 1] and none twice), and the pass whose poses score lowest under the smoothing pass's
-objective (every solved frame's image rows, rest pull and limits, plus the acceleration prior
-over runs of consecutive solved frames) is kept, among those that leave the fewest frames
-unsolved. A first pass that never lost track is kept as it is: passes that fit every frame differ
-by mirror choices the image does not show, and there the objective picks at random (the CMU
-walk's 60-frame tests, posed first frame, 6 draws: 45.7 mm for the first pass, 57.2 mm for the
-lowest objective of three). On the CMU walk over 300 frames (40 fps, noise seeds 2-11, two
-views), where 17 of the 20 first passes lose track, three restarts take the mean joint error
-from 84.0 to 81.6 mm for about 2.8 times the CPU time on average (none more for the 3 that keep
-track). They gained more (91.9 to 80.5 mm) while a recovered frame's jump was still carried on
-as velocity (above): most of what they bought was a run that happened not to do that.
+[0, 1] and none twice), and the pass whose poses score lowest under the smoothing pass's objective
+(every solved frame's image rows, rest pull and limits, plus the acceleration prior over runs of
+consecutive solved frames) is kept, among those that leave the fewest frames unsolved. A first pass
+that never lost track is kept as it is (a frame recovered without its prior, which then fits, does
+not count as lost: counting those turned the three 300-frame CMU draws below that keep track from
+72.4, 63.4, 52.2 mm into 93.1, 82.5, 77.8): passes that fit every frame differ by mirror choices
+the image does not show, and there the objective picks at random (the CMU walk's 60-frame tests,
+posed first frame, 6 draws: 45.7 mm for the first pass, 57.2 mm for the lowest objective of three).
+On the CMU walk over 300 frames (40 fps, noise seeds 2-11, two views), where 17 of the 20 first
+passes lose track, three restarts take the mean joint error from 84.0 to 81.6 mm for about 2.8
+times the CPU time on average (none more for the 3 that keep track). They gained more (91.9 to 80.5
+mm) while a recovered frame's jump was still carried on as velocity (above): most of what they
+bought was a run that happened not to do that.
 
 Jitter (``jitter_mm``) is the mean norm of the frame-to-frame joint acceleration
 ``x[k+1] - 2 x[k] + x[k-1]`` over consecutive solved frames, in millimetres per frame squared.
@@ -417,6 +419,10 @@ def solve_sequence(
             # lost to its features (a bad tracked line), and the search would only repeat itself.
             if backtrack and lost and not searched and len(solved) >= 2:
                 past = solved[-_BACKTRACK_FRAMES:]
+                # Not back across a recovered frame: the frames before its jump are another motion
+                # (and their velocity would come back into the trials' priors).
+                jumps = [j for j, i in enumerate(past) if results[i].recovered]
+                past = past[jumps[-1]:] if jumps else past
                 features = fs.select(by_frame[k])
                 fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, features, solve_damped,
                                    flipped, settings)

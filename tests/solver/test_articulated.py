@@ -218,19 +218,21 @@ def test_a_frame_without_features_holds_its_prior(scene):
     assert np.all(np.isfinite(r.quaternions)) and np.allclose(r.pose.rotations, pose.rotations)
 
 
-def test_a_prior_behind_the_camera_is_solved_from_the_features(scene):
+@pytest.mark.parametrize("mode", ["articulated", "per_bone"])
+def test_a_prior_behind_the_camera_is_solved_from_the_features(scene, mode):
     """The prior (here the whole body: the camera moved 10 m past it) puts every point behind the
     camera, so the warm start cannot even be scored; the frame is solved from the features as a
     lost frame is (the body re-placed on them, then the cold starts), not failed. Before, it
     failed, and a sequence whose initial pose or extrapolated prior lay behind the camera failed
-    every frame after it (``test_sequence``)."""
+    every frame after it (``test_sequence``). The per-bone mode starts its rigid fits from that
+    recovery, as a cold per-bone solve starts from an articulated one."""
     sk, pose, camera, cfa, _ = scene
     fs = pose_features(sk, pose, camera, cfa, "joints")
     behind = Pose(cfa.R, cfa.t - np.array([0.0, 0.0, 10.0]))
     problem = art.frame_problem(sk, art._view(camera, behind, False), fs, "articulated", SolveSettings(), None)
     assert problem.objective(pose, camera.focal_px) == np.inf
-    r = solve_frame(sk, camera, behind, fs, pose)
-    assert r.status == "solved" and r.rms_px < 0.5, (r.status, r.message, r.rms_px)
+    r = solve_frame(sk, camera, behind, fs, pose, mode=mode)
+    assert r.status == "solved" and r.rms_px < 0.5 and r.recovered, (r.status, r.message, r.rms_px)
     # The same body in front of the camera: its joints in camera axes are the truth's.
     h, t = sk.joints(r.pose)
     h0, t0 = sk.joints(pose)
@@ -248,6 +250,10 @@ def test_a_frame_whose_features_do_not_fit_fails_without_nan(scene):
     r = solve_frame(sk, camera, cfa, fs, pose)
     assert r.status == "failed" and "above max_rms_px" in r.message and set(r.bone_status) == {"failed"}
     assert np.all(np.isfinite(r.quaternions)) and np.all(np.isfinite(r.heads))
+    # Nor does a prior behind the camera make them fit: the recovery is tried, and a failed frame
+    # is never reported as recovered.
+    r = solve_frame(sk, camera, Pose(cfa.R, cfa.t - np.array([0.0, 0.0, 10.0])), fs, pose)
+    assert r.status == "failed" and not r.recovered and np.all(np.isfinite(r.quaternions))
 
 
 def test_bones_no_feature_sees_are_held_by_the_prior(scene):

@@ -132,8 +132,9 @@ def test_a_frame_without_features_does_not_disturb_its_neighbours():
         np.testing.assert_allclose(with_gap.results[k].pose.rotations, skipped.results[j].pose.rotations, atol=1e-12)
 
 
-def test_an_initial_pose_behind_the_camera_does_not_fail_every_frame():
-    """``initial`` placed behind the camera (the armature 12 m from where the video shows it): the
+@pytest.mark.parametrize("mode", ["articulated", "per_bone"])
+def test_an_initial_pose_behind_the_camera_does_not_fail_every_frame(mode):
+    """``initial`` placed behind the camera (the armature 14 m from where the video shows it): the
     first frame is solved from its features, and the frames after it track from there. Before,
     the warm start could not be scored, the frame failed without trying the cold starts, and
     since a failed frame does not enter the history every later frame was predicted from the
@@ -143,10 +144,13 @@ def test_an_initial_pose_behind_the_camera_does_not_fail_every_frame():
     motion = stick_motion(sk, 6)
     fs = motion_features(sk, motion, camera, cfa, "joints", 0.5)
     loc = motion[0].locations.copy()
-    loc[0] -= 12.0 * cfa.R[2]  # 12 m along the camera's view axis, towards and past it
+    loc[0] -= 14.0 * cfa.R[2]  # 14 m along the camera's view axis (the root bone's axes here), towards and past it
     behind = SkeletonPose(motion[0].rotations, loc)
-    result = solve_sequence(sk, camera, cfa, fs, initial=behind)
+    heads, _ = sk.joints(behind)
+    assert np.all((heads @ cfa.R.T + cfa.t)[:, 2] < 0.0), "the initial pose is behind the camera"
+    result = solve_sequence(sk, camera, cfa, fs, initial=behind, mode=mode)
     assert list(result.status) == ["solved"] * 6, [r.message for r in result.results]
+    assert result.results[0].recovered
     assert errors(sk, result, motion, result.frames).max() < 0.05
 
 
@@ -174,6 +178,33 @@ def test_the_frame_after_a_recovered_one_is_predicted_without_the_jump():
     # found again, not cuts; README: solve the ranges on either side of a cut separately.)
     smoothed = solve_sequence(sk, camera, cfa, fs, initial=motion[0], smooth=True)
     assert [r.frame for r in smoothed.results if r.recovered] == [8] and "recovered" in smoothed.results[8].message
+
+
+def test_backtracking_does_not_reach_back_across_a_recovered_frame(monkeypatch):
+    """A frame lost after a recovered one looks back for a flip no further than the recovered frame:
+    the frames before the jump are another motion, and flipping them would also bring the velocity
+    across the jump back into the trials' priors. (Held to 1 px so that frame 13 loses track; it
+    looked back over frames 3-12.)"""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 14)
+    loc = motion.locations.copy()
+    loc[8:, 0] += np.array([0.6, 0.0, 0.0])
+    motion = SkeletonPose(motion.rotations, loc)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    searched = {}
+    real = seq_mod._backtracked
+
+    def spy(skeleton, camera_from_armature, past, lost, *args):
+        searched[lost.frame] = [r.frame for r in past]
+        return real(skeleton, camera_from_armature, past, lost, *args)
+
+    monkeypatch.setattr(seq_mod, "_backtracked", spy)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING)
+    assert [r.frame for r in result.results if r.recovered] == [8]
+    after = {frame: past for frame, past in searched.items() if frame > 8}
+    assert after and all(min(past) >= 8 for past in after.values()), searched
+    assert any(min(past) < 8 for frame, past in searched.items() if frame <= 8), searched
 
 
 def test_progress_can_stop_a_long_solve():
