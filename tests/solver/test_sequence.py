@@ -154,19 +154,25 @@ def test_an_initial_pose_behind_the_camera_does_not_fail_every_frame(mode):
     assert errors(sk, result, motion, result.frames).max() < 0.05
 
 
-def test_the_frame_after_a_recovered_one_is_predicted_without_the_jump():
-    """The body jumps 0.6 m sideways at frame 8 (a cut in the video): the prior no longer fits,
-    frame 8 is recovered without it, and frame 9 is predicted from frame 8 at rest. Carrying the
-    velocity across the jump sent frame 9 on by another 0.4 m and it landed 131 mm off (1.9 px);
-    on the CMU walk a recovered frame's jump, carried on, took the body 1.9 m off over the next
-    10 frames while the image still fitted (``accuracy_survey``)."""
+def cut_walk():
+    """The stick walk over 14 frames with a cut before frame 8: the body 0.6 m further sideways from
+    there on. (sk, camera, cfa, motion, features with 1 px noise)."""
     sk = stick_figure()
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 14)
     loc = motion.locations.copy()
     loc[8:, 0] += np.array([0.6, 0.0, 0.0])
     motion = SkeletonPose(motion.rotations, loc)
-    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    return sk, camera, cfa, motion, motion_features(sk, motion, camera, cfa, "joints", 1.0)
+
+
+def test_the_frame_after_a_recovered_one_is_predicted_without_the_jump():
+    """The body jumps 0.6 m sideways at frame 8 (a cut in the video): the prior no longer fits,
+    frame 8 is recovered without it, and frame 9 is predicted from frame 8 at rest. Carrying the
+    velocity across the jump sent frame 9 on by another 0.4 m and it landed 131 mm off (1.9 px);
+    on the CMU walk a recovered frame's jump, carried on, took the body 1.9 m off over the next
+    10 frames while the image still fitted (``accuracy_survey``)."""
+    sk, camera, cfa, motion, fs = cut_walk()
     result = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
     assert [r.frame for r in result.results if r.recovered] == [8]
     assert "recovered without the prior" in result.results[8].message and "recovered" not in result.results[9].message
@@ -185,13 +191,7 @@ def test_backtracking_does_not_reach_back_across_a_recovered_frame(monkeypatch):
     the frames before the jump are another motion, and flipping them would also bring the velocity
     across the jump back into the trials' priors. (Held to 1 px so that frame 13 loses track; it
     looked back over frames 3-12.)"""
-    sk = stick_figure()
-    camera, cfa = stick_camera()
-    motion = stick_motion(sk, 14)
-    loc = motion.locations.copy()
-    loc[8:, 0] += np.array([0.6, 0.0, 0.0])
-    motion = SkeletonPose(motion.rotations, loc)
-    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    sk, camera, cfa, motion, fs = cut_walk()
     searched = {}
     real = seq_mod._backtracked
 
