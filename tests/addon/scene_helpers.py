@@ -13,6 +13,25 @@ CHAIN = (
 )
 
 
+def swinging_walk(frame):
+    """The CHAIN rig's walk: rotation vectors per bone at ``frame``, for ``filmed_features``. The
+    hips turn on about their vertical, the thigh swings and the knee bends further."""
+    import numpy as np
+
+    s = 0.15 * frame
+    return {"Hips": (0.0, 0.0, 0.2 + s), "Thigh.L": (0.3 * np.sin(s), 0.0, 0.0), "Shin.L": (-0.4 - 0.1 * s, 0.0, 0.0),
+            "Spine": (0.05, 0.0, 0.0)}
+
+
+def walk_with_a_cut(frame):
+    """``swinging_walk`` with a cut before frame 5: from there the body turned 1.2 rad further about
+    the vertical, which the motion so far cannot reach."""
+    pose = swinging_walk(frame)
+    if frame >= 5:
+        pose["Hips"] = (0.0, 0.0, pose["Hips"][2] + 1.2)
+    return pose
+
+
 def installed(name):
     """A module of the installed extension, e.g. ``installed("coords")``."""
     return importlib.import_module(f"{MODULE}.addon.{name}")

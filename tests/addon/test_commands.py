@@ -7,10 +7,9 @@ import json
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
-from scene_helpers import add_video_rig, filmed_features, installed
+from scene_helpers import add_video_rig, filmed_features, installed, walk_with_a_cut
 
 FILMED = [1, 2, 3, 6]
 
@@ -69,12 +68,7 @@ def test_the_report_lists_the_frames_where_the_solve_lost_track(blender, movie_f
     bpy = blender
     rig = add_video_rig(bpy, movie_file)
 
-    def turned_at_5(frame):  # test_solve's walk and cut
-        s = 0.15 * frame
-        return {"Hips": (0.0, 0.0, 0.2 + s + (1.2 if frame >= 5 else 0.0)), "Thigh.L": (0.3 * np.sin(s), 0.0, 0.0),
-                "Shin.L": (-0.4 - 0.1 * s, 0.0, 0.0), "Spine": (0.05, 0.0, 0.0)}
-
-    filmed_features(bpy, rig, range(1, 9), turned_at_5)
+    filmed_features(bpy, rig, range(1, 9), walk_with_a_cut)
     path, out, report = tmp_path / "cut.blend", tmp_path / "solved.blend", tmp_path / "report.json"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--frames", "1-8", "--smooth", "off",

@@ -5,14 +5,10 @@ import importlib
 import numpy as np
 import pytest
 
-from scene_helpers import MODULE, add_video_rig, filmed_features, installed
+from scene_helpers import MODULE, add_video_rig, filmed_features, installed, walk_with_a_cut
+from scene_helpers import swinging_walk as _walk
 
 FILMED = [1, 2, 3, 6, 7, 8]  # frames 4 and 5 have no features
-
-
-def _walk(frame):
-    s = 0.15 * frame
-    return {"Hips": (0.0, 0.0, 0.2 + s), "Thigh.L": (0.3 * np.sin(s), 0.0, 0.0), "Shin.L": (-0.4 - 0.1 * s, 0.0, 0.0), "Spine": (0.05, 0.0, 0.0)}
 
 
 @pytest.fixture
@@ -61,20 +57,12 @@ def test_solve_reports_the_frames_without_features(filmed):
     assert "no features on frames 4-5 (left untouched)" in summary.message()
 
 
-def _turned_at_5(frame):
-    """``_walk`` with a cut before frame 5: the body turned 1.2 rad further about the vertical."""
-    pose = _walk(frame)
-    if frame >= 5:
-        pose["Hips"] = (0.0, 0.0, pose["Hips"][2] + 1.2)
-    return pose
-
-
 def test_a_frame_where_the_solve_lost_track_and_found_it_again_is_reported(blender, movie_file):
     """The motion so far no longer fits frame 5 (a cut): the solve finds the body again from the
     lines alone, keys it, and says so, for the animator to check that frame."""
     bpy = blender
     rig = add_video_rig(bpy, movie_file)
-    truth = filmed_features(bpy, rig, range(1, 9), _turned_at_5)
+    truth = filmed_features(bpy, rig, range(1, 9), walk_with_a_cut)
     # Smooth Motion would smooth across the cut (README: solve either side of a cut on its own).
     rig.vas.use_smoothing = False
     summary = installed("ops_solve").solve(bpy.context, rig, 1, 8)
