@@ -30,6 +30,21 @@ misfit first, at most ``_MAX_TRIALS``), and keeps the flip that lets it fit
 (``SequenceResult.corrections``). A wrong branch that never conflicts with the image stays: the
 add-on's per-bone flip is for those.
 
+Drift: a tracked frame's prior is extrapolated from solved frames, not true ones, and drifts off
+(mostly in depth, and in the limbs whose twist no line shows) well before the image stops fitting.
+So in a sequence a frame is recovered from _TRACK_RECOVER_FACTOR = 1.6 sigmas of image rms (a
+frame at its true pose fits at about 1.2 with 1 px noise), below ``recover_factor`` (2, which
+still marks a frame lost for backtracking and restarts). On the CMU walk over 300 frames (40 fps,
+true first pose, two views, noise seeds 2-11 and 12-21): 82.9 and 78.4 mm mean joint error
+recovering from 2 sigmas, 72.8 and 73.5 mm from 1.6, for about 1.1 times the CPU time. Shorter
+runs, which drift less, neither gain nor lose (60 frames, seeds 2-21: 30.7 mm either way). A lone
+frame (``solve_frame``, the add-on's live drag) keeps 2 sigmas: given the true history (the
+skeleton tests' per-frame target), recovering from 1.6 jumped 11 of 247 side-view frames onto
+poses that fit the image at 1.0 px but lie up to 434 mm off (a joint over 100 mm in 4.5% of
+frames, against 1.6%), where the true history's prior had only pulled the pose off by damping a
+fast swing. Weighing each such recovery by how well the next 5 frames tracked on from it fit did
+not tell those apart (it kept 10 of the 11) and cost half as much time again.
+
 Smoothing (``smooth=True``) is a second pass over each run of consecutive solved frames: one
 least-squares problem over all their poses at once, every frame's image rows plus a prior on the
 frame-to-frame acceleration of each local rotation (``smooth_sigma_rad`` per frame squared) and of
@@ -52,8 +67,9 @@ not count as lost: counting those turned the three 300-frame CMU draws below tha
 the image does not show, and there the objective picks at random (the CMU walk's 60-frame tests,
 posed first frame, 6 draws: 45.7 mm for the first pass, 57.2 mm for the lowest objective of three).
 On the CMU walk over 300 frames (40 fps, noise seeds 2-11, two views), where 17 of the 20 first
-passes lose track, three restarts take the mean joint error from 84.0 to 81.6 mm for about 2.8
-times the CPU time on average (none more for the 3 that keep track). They gained more (91.9 to 80.5
+passes lost track, three restarts took the mean joint error from 84.0 to 81.6 mm (before frames
+were recovered from 1.6 sigmas: Drift, above) for about 2.8
+times the CPU time on average (none more for the 3 that kept track). They gained more (91.9 to 80.5
 mm) while a recovered frame's jump was still carried on as velocity (above): most of what they
 bought was a run that happened not to do that.
 
@@ -94,6 +110,9 @@ _SUSPECT_ANGLE_DEG = 20.0
 _BACKTRACK_GAIN = 0.7
 _TRIAL_ITERATIONS = 8
 _MAX_TRIALS = 4
+# In a sequence a frame is recovered (re-solved without its prior, articulated._recovered) from
+# this many sigmas of image rms, below a lone frame's recover_factor: module docstring.
+_TRACK_RECOVER_FACTOR = 1.6
 # Restarts run at velocity_damping + _RESTART_DAMPING_STEP * (0, -1, +1, -2, +2, ...) (_restart_dampings).
 _RESTART_DAMPING_STEP = 0.1
 
@@ -401,6 +420,8 @@ def solve_sequence(
     def track(damping, offset):
         """One forward pass: (results, corrections, stopped); progress counts from ``offset``."""
         solve_damped = functools.partial(solve, damping=damping)
+        # Recovered from _TRACK_RECOVER_FACTOR; lost (backtracking, restarts) from recover_factor.
+        tracking = dataclasses.replace(settings, recover_factor=min(settings.recover_factor, _TRACK_RECOVER_FACTOR))
         results = []
         solved = []  # indices into results
         corrections = []
@@ -413,7 +434,7 @@ def solve_sequence(
                 # A recovered frame jumped off the motion before it: no velocity across the jump.
                 history = history[-1:]
             # Until a frame is solved, the prior is ``initial`` itself.
-            result = solve_damped(k, history, looser=initial_sigma_scale if start and not recent else 1.0)
+            result = solve_damped(k, history, settings=tracking, looser=initial_sigma_scale if start and not recent else 1.0)
             lost = _lost(result, settings)
             # One search per run of lost frames: a run that one search cannot explain by a flip is
             # lost to its features (a bad tracked line), and the search would only repeat itself.

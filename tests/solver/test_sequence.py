@@ -154,14 +154,14 @@ def test_an_initial_pose_behind_the_camera_does_not_fail_every_frame(mode):
     assert errors(sk, result, motion, result.frames).max() < 0.05
 
 
-def cut_walk():
-    """The stick walk over 14 frames with a cut before frame 8: the body 0.6 m further sideways from
-    there on. (sk, camera, cfa, motion, features with 1 px noise)."""
+def cut_walk(jump=0.6):
+    """The stick walk over 14 frames with a cut before frame 8: the body ``jump`` metres further
+    sideways from there on. (sk, camera, cfa, motion, features with 1 px noise)."""
     sk = stick_figure()
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 14)
     loc = motion.locations.copy()
-    loc[8:, 0] += np.array([0.6, 0.0, 0.0])
+    loc[8:, 0] += np.array([jump, 0.0, 0.0])
     motion = SkeletonPose(motion.rotations, loc)
     return sk, camera, cfa, motion, motion_features(sk, motion, camera, cfa, "joints", 1.0)
 
@@ -184,6 +184,26 @@ def test_the_frame_after_a_recovered_one_is_predicted_without_the_jump():
     # found again, not cuts; README: solve the ranges on either side of a cut separately.)
     smoothed = solve_sequence(sk, camera, cfa, fs, initial=motion[0], smooth=True)
     assert [r.frame for r in smoothed.results if r.recovered] == [8] and "recovered" in smoothed.results[8].message
+
+
+def test_a_tracked_frame_is_recovered_from_a_smaller_misfit_than_a_lone_frame(monkeypatch):
+    """A 0.4 m cut before frame 8: held by its prior the frame fits at 1.75 px, past the tracker's
+    1.6 sigmas but not a lone frame's 2 (``sequence``: drift). The tracker re-solves it without
+    the prior and frames 9-10 land within 32 mm; recovering from 2 sigmas (as before) it stayed
+    held, and frames 8-10 came out 143, 86 and 50 mm off. The same frame solved alone, from the
+    same prior, is not recovered."""
+    sk, camera, cfa, motion, fs = cut_walk(0.4)
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    assert [r.frame for r in result.results if r.recovered] == [8]
+    assert result.rms_px[8] < seq_mod._TRACK_RECOVER_FACTOR
+    new = errors(sk, result, motion, result.frames).max(axis=1)
+    lone = art.solve_frame(sk, camera, cfa, fs, extrapolate([(6, result.results[6].pose), (7, result.results[7].pose)], 8)[0], frame=8)
+    assert not lone.recovered and seq_mod._TRACK_RECOVER_FACTOR < lone.rms_px <= SolveSettings().recover_factor
+    monkeypatch.setattr(seq_mod, "_TRACK_RECOVER_FACTOR", SolveSettings().recover_factor)
+    held = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    assert not any(r.recovered for r in held.results) and 1.6 < held.rms_px[8] <= 2.0
+    old = errors(sk, held, motion, held.frames).max(axis=1)
+    assert new[9:11].max() < 0.05 and old[9] > 0.07, (new[8:11], old[8:11])
 
 
 def test_backtracking_does_not_reach_back_across_a_recovered_frame(monkeypatch):
