@@ -303,8 +303,8 @@ class SolveSettings:
     max_rms_px: a frame (or a bone's own features) fitting worse than this has failed.
     recover_factor: a tracked frame whose image rms exceeds this many feature sigmas is re-solved
         without the temporal prior (lost track), and keeps that solution if it fits clearly better.
-        ``sequence`` re-solves its frames so from 1.6 sigmas already (drift; it still counts a
-        frame lost, for backtracking and restarts, from this factor).
+        ``sequence.solve_sequence``'s ``track_recover_factor`` can re-solve tracked frames so
+        from fewer sigmas (it still counts a frame lost, for backtracking and restarts, from this).
     flip_min_angle_deg, ambiguity_margin: a bone whose mirror (depth flip) is at least this far
         from the chosen pose and costs less than ``ambiguity_margin`` more (objective units, where
         one sigma of any row costs 0.5) is reported ambiguous, with its alternative.

@@ -30,20 +30,24 @@ misfit first, at most ``_MAX_TRIALS``), and keeps the flip that lets it fit
 (``SequenceResult.corrections``). A wrong branch that never conflicts with the image stays: the
 add-on's per-bone flip is for those.
 
-Drift: a tracked frame's prior is extrapolated from solved frames, not true ones, and drifts off
-(mostly in depth, and in the limbs whose twist no line shows) well before the image stops fitting.
-So in a sequence a frame is recovered from _TRACK_RECOVER_FACTOR = 1.6 sigmas of image rms (a
-frame at its true pose fits at about 1.2 with 1 px noise), below ``recover_factor`` (2, which
-still marks a frame lost for backtracking and restarts). On the CMU walk over 300 frames (40 fps,
-true first pose, two views, noise seeds 2-11 and 12-21): 82.9 and 78.4 mm mean joint error
-recovering from 2 sigmas, 72.8 and 73.5 mm from 1.6, for about 1.1 times the CPU time. Shorter
-runs, which drift less, neither gain nor lose (60 frames, seeds 2-21: 30.7 mm either way). A lone
-frame (``solve_frame``, the add-on's live drag) keeps 2 sigmas: given the true history (the
-skeleton tests' per-frame target), recovering from 1.6 jumped 11 of 247 side-view frames onto
-poses that fit the image at 1.0 px but lie up to 434 mm off (a joint over 100 mm in 4.5% of
-frames, against 1.6%), where the true history's prior had only pulled the pose off by damping a
-fast swing. Weighing each such recovery by how well the next 5 frames tracked on from it fit did
-not tell those apart (it kept 10 of the 11) and cost half as much time again.
+Drift (``track_recover_factor``, off by default): a tracked frame's prior is extrapolated from
+solved frames, not true ones, and drifts off (mostly in depth, and in the limbs whose twist no line
+shows) before the image stops fitting. Given ``track_recover_factor=1.6``, a frame is recovered
+(re-solved without its prior) from 1.6 sigmas of image rms (a frame at its true pose fits at about
+1.2 with 1 px noise) instead of ``recover_factor`` (2, which still marks a frame lost for
+backtracking and restarts). On the CMU walk's exact joint lines with 1 px Gaussian noise over 300
+frames (40 fps, true first pose, two views, noise seeds 2-11 and 12-21) it took the mean joint
+error from 82.9 and 78.4 mm to 72.8 and 73.5 mm, for about 1.1 times the CPU time; over 60 frames
+it changed nothing (30.7 mm, seeds 2-21). It is not the default because on lines tracked through a
+video, whose misfit has a long tail (the demo's: median 1.0 px, 95th percentile 5.3 px), it
+recovers frames that only carry a bad line: the 72-frame demo walk came out at 107.0 mm against
+92.6 mm over four noise draws (worse in all four). A lone frame (``solve_frame``) should never
+take it: given the true history, recovering from 1.6 jumped 11 of 247 side-view frames of the
+skeleton tests' per-frame target onto poses that fit the image at 1.0 px but lie up to 434 mm off
+(a joint over 100 mm in 4.5% of frames, against 1.6%), where the true history's prior had only
+pulled the pose off by damping a fast swing. Weighing each such recovery by how well the next 5
+frames tracked on from it fit did not tell those apart (it kept 10 of the 11) and cost half as
+much time again.
 
 Smoothing (``smooth=True``) is a second pass over each run of consecutive solved frames: one
 least-squares problem over all their poses at once, every frame's image rows plus a prior on the
@@ -67,9 +71,8 @@ not count as lost: counting those turned the three 300-frame CMU draws below tha
 the image does not show, and there the objective picks at random (the CMU walk's 60-frame tests,
 posed first frame, 6 draws: 45.7 mm for the first pass, 57.2 mm for the lowest objective of three).
 On the CMU walk over 300 frames (40 fps, noise seeds 2-11, two views), where 17 of the 20 first
-passes lost track, three restarts took the mean joint error from 84.0 to 81.6 mm (before frames
-were recovered from 1.6 sigmas: Drift, above) for about 2.8
-times the CPU time on average (none more for the 3 that kept track). They gained more (91.9 to 80.5
+passes lose track, three restarts take the mean joint error from 84.0 to 81.6 mm for about 2.8
+times the CPU time on average (none more for the 3 that keep track). They gained more (91.9 to 80.5
 mm) while a recovered frame's jump was still carried on as velocity (above): most of what they
 bought was a run that happened not to do that.
 
@@ -110,9 +113,6 @@ _SUSPECT_ANGLE_DEG = 20.0
 _BACKTRACK_GAIN = 0.7
 _TRIAL_ITERATIONS = 8
 _MAX_TRIALS = 4
-# In a sequence a frame is recovered (re-solved without its prior, articulated._recovered) from
-# this many sigmas of image rms, below a lone frame's recover_factor: module docstring.
-_TRACK_RECOVER_FACTOR = 1.6
 # Restarts run at velocity_damping + _RESTART_DAMPING_STEP * (0, -1, +1, -2, +2, ...) (_restart_dampings).
 _RESTART_DAMPING_STEP = 0.1
 
@@ -356,6 +356,7 @@ def solve_sequence(
     backtrack: bool = True,
     initial_sigma_scale: float = 1.0,
     restarts: int = 1,
+    track_recover_factor: float | None = None,
     progress=None,
 ) -> SequenceResult:
     """Solve frames in order with warm starts and the velocity prior.
@@ -371,7 +372,10 @@ def solve_sequence(
     on the wrong side and flip it there (``SequenceResult.corrections``); restarts: when the
     forward pass loses track, run it again at other velocity damping, up to this many passes,
     and keep the pass the smoothing objective scores lowest (module docstring;
-    ``SequenceResult.restarts``), for up to K times the time; progress: called as
+    ``SequenceResult.restarts``), for up to K times the time; track_recover_factor: recover a
+    frame (re-solve it without its prior) from this many sigmas of image rms when below
+    ``settings.recover_factor``, which still marks it lost (None: from recover_factor; 1.6 suits
+    long runs of clean lines, not tracked ones: module docstring, Drift); progress: called as
     progress(done, total) after each frame, and may return True to stop (the frames solved so
     far are returned, without the smoothing pass; during a restart, the best complete pass so
     far); each pass counts as many steps as the frames, and with ``smooth`` the smoothing pass
@@ -393,6 +397,12 @@ def solve_sequence(
         raise ValueError(f"initial_sigma_scale must be positive, got {initial_sigma_scale!r}")
     if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 1:
         raise ValueError(f"restarts must be a whole number of at least 1, got {restarts!r}")
+    if track_recover_factor is not None and not (isinstance(track_recover_factor, (int, float, np.number))
+                                                 and not isinstance(track_recover_factor, bool) and track_recover_factor > 0.0):
+        raise ValueError(f"track_recover_factor must be a positive number of sigmas or None, got {track_recover_factor!r}")
+    # Frames are recovered from track_recover_factor; lost (backtracking, restarts) from recover_factor.
+    tracking = settings if track_recover_factor is None else dataclasses.replace(
+        settings, recover_factor=min(settings.recover_factor, float(track_recover_factor)))
     by_frame = {int(k): np.flatnonzero(fs.frame == k) for k in frames}
 
     def solve(k, history, settings=settings, looser=1.0, damping=velocity_damping):
@@ -420,8 +430,6 @@ def solve_sequence(
     def track(damping, offset):
         """One forward pass: (results, corrections, stopped); progress counts from ``offset``."""
         solve_damped = functools.partial(solve, damping=damping)
-        # Recovered from _TRACK_RECOVER_FACTOR; lost (backtracking, restarts) from recover_factor.
-        tracking = dataclasses.replace(settings, recover_factor=min(settings.recover_factor, _TRACK_RECOVER_FACTOR))
         results = []
         solved = []  # indices into results
         corrections = []

@@ -8,7 +8,8 @@ frames). Run it before and after a change to the tracker: over a long run which 
 mirror branch is chaotic, so one draw moves by +-20 mm between neighbouring settings and only an
 average over many draws says whether a change helps.
 
-    .venv/bin/python tests/bench/accuracy_survey.py [--frames 300] [--seeds 2-6] [--smooth] [--restarts K] [--oracle]
+    .venv/bin/python tests/bench/accuracy_survey.py [--frames 300] [--seeds 2-6] [--smooth] [--restarts K]
+        [--track-recover-factor S] [--oracle]
 
 --oracle asks of each run whether the search or the objective falls short: it minimises the
 smoothing pass's objective (every frame's image rows, rest pull and limits, plus the acceleration
@@ -48,6 +49,8 @@ def main(argv=None):
     parser.add_argument("--seeds", type=seeds, default=seeds("2-6"), help="noise seeds, e.g. 2-6 or 2,4,7 (default 2-6)")
     parser.add_argument("--smooth", action="store_true", help="also run the smoothing pass")
     parser.add_argument("--restarts", type=int, default=1, help="solve_sequence's restarts (default 1)")
+    parser.add_argument("--track-recover-factor", type=float, default=None,
+                        help="solve_sequence's track_recover_factor (sigmas; default: none, recover from recover_factor)")
     parser.add_argument("--oracle", action="store_true",
                         help="also minimise the smoothing objective from the true poses: did the search or the objective fall short?")
     args = parser.parse_args(argv)
@@ -57,7 +60,8 @@ def main(argv=None):
     rig = load_walk(step=3)
     sk = rig.skeleton
     print(f"{len(sk)} bones, {args.frames} frames, one line per bone through its joints, 1 px noise"
-          + (", with the smoothing pass" if args.smooth else "") + (f", {args.restarts} restarts" if args.restarts > 1 else ""))
+          + (", with the smoothing pass" if args.smooth else "") + (f", {args.restarts} restarts" if args.restarts > 1 else "")
+          + (f", tracked frames recovered from {args.track_recover_factor} sigmas" if args.track_recover_factor else ""))
     print(f"{'view':14s} {'seed':>4s} {'mean mm':>8s} {'> 100 mm':>9s} {'iterations':>11s} {'CPU s':>6s}"
           + (f" {'its min mm':>10s} {'objective':>10s} {'truth min mm':>12s} {'> 100 mm':>9s} {'objective':>10s}" if args.oracle else ""))
     errors, times, oracle = [], [], []
@@ -67,7 +71,8 @@ def main(argv=None):
             fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=seed)
             frames = fs.frames[: args.frames]
             started = time.process_time()
-            result = solve_sequence(sk, camera, cfa, fs, frames, initial=rig.poses[0], smooth=args.smooth, restarts=args.restarts)
+            result = solve_sequence(sk, camera, cfa, fs, frames, initial=rig.poses[0], smooth=args.smooth, restarts=args.restarts,
+                                    track_recover_factor=args.track_recover_factor)
             seconds = time.process_time() - started
 
             def joint_errors(poses):

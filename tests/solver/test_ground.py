@@ -119,10 +119,8 @@ def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
         print(f"{label}: MPJPE {np.mean(values):.1f} mm over {len(values)} noise draws ({', '.join(f'{v:.0f}' for v in values)})")
     with_ground, without = np.mean(errors["with ground"]), np.mean(errors["without ground"])
     assert with_ground < MPJPE_WITH_GROUND_MM
-    # The knees' and elbows' hinges already keep much of the depth; the floor still takes an eighth
-    # (48.0 against 54.5 mm). It took a fifth (62.9 mm without) before a tracked frame was
-    # recovered from 1.6 sigmas (``sequence``: drift): both undo the same drift in depth.
-    assert with_ground < 0.92 * without
+    # The knees' and elbows' hinges already keep much of the depth; the floor still takes a fifth.
+    assert with_ground < 0.85 * without
 
 
 @pytest.mark.xfail(strict=True, reason="open defect: a bone passing through the plane parallel to the image (its depth "

@@ -186,24 +186,30 @@ def test_the_frame_after_a_recovered_one_is_predicted_without_the_jump():
     assert [r.frame for r in smoothed.results if r.recovered] == [8] and "recovered" in smoothed.results[8].message
 
 
-def test_a_tracked_frame_is_recovered_from_a_smaller_misfit_than_a_lone_frame(monkeypatch):
-    """A 0.4 m cut before frame 8: held by its prior the frame fits at 1.75 px, past the tracker's
-    1.6 sigmas but not a lone frame's 2 (``sequence``: drift). The tracker re-solves it without
-    the prior and frames 9-10 land within 32 mm; recovering from 2 sigmas (as before) it stayed
-    held, and frames 8-10 came out 143, 86 and 50 mm off. The same frame solved alone, from the
-    same prior, is not recovered."""
+def test_a_tracked_frame_can_be_recovered_from_a_smaller_misfit_than_a_lone_frame():
+    """A 0.4 m cut before frame 8: held by its prior the frame fits at 1.75 px, inside a lone
+    frame's 2 sigmas. With ``track_recover_factor=1.6`` (``sequence``: Drift) the tracker re-solves
+    it without the prior and frames 9-10 land within 32 mm; by default it stays held, and frames
+    8-10 come out 143, 86 and 50 mm off. The same frame solved alone, from the same prior, is not
+    recovered."""
     sk, camera, cfa, motion, fs = cut_walk(0.4)
-    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
+    result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], track_recover_factor=1.6)
     assert [r.frame for r in result.results if r.recovered] == [8]
-    assert result.rms_px[8] < seq_mod._TRACK_RECOVER_FACTOR
+    assert result.rms_px[8] < 1.6
     new = errors(sk, result, motion, result.frames).max(axis=1)
     lone = art.solve_frame(sk, camera, cfa, fs, extrapolate([(6, result.results[6].pose), (7, result.results[7].pose)], 8)[0], frame=8)
-    assert not lone.recovered and seq_mod._TRACK_RECOVER_FACTOR < lone.rms_px <= SolveSettings().recover_factor
-    monkeypatch.setattr(seq_mod, "_TRACK_RECOVER_FACTOR", SolveSettings().recover_factor)
+    assert not lone.recovered and 1.6 < lone.rms_px <= SolveSettings().recover_factor
     held = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
     assert not any(r.recovered for r in held.results) and 1.6 < held.rms_px[8] <= 2.0
     old = errors(sk, held, motion, held.frames).max(axis=1)
     assert new[9:11].max() < 0.05 and old[9] > 0.07, (new[8:11], old[8:11])
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, "1.6", True, float("nan")])
+def test_track_recover_factor_must_be_a_positive_number(bad):
+    sk, camera, cfa, motion, fs = cut_walk(0.4)
+    with pytest.raises(ValueError, match="track_recover_factor must be a positive number"):
+        solve_sequence(sk, camera, cfa, fs, initial=motion[0], track_recover_factor=bad)
 
 
 def test_backtracking_does_not_reach_back_across_a_recovered_frame(monkeypatch):
