@@ -39,9 +39,12 @@ backtracking and restarts). On the CMU walk's exact joint lines with 1 px Gaussi
 frames (40 fps, true first pose, two views, noise seeds 2-11 and 12-21) it took the mean joint
 error from 82.9 and 78.4 mm to 72.8 and 73.5 mm, for about 1.1 times the CPU time; over 60 frames
 it changed nothing (30.7 mm, seeds 2-21). It is not the default because on lines tracked through a
-video, whose misfit has a long tail (the demo's: median 1.0 px, 95th percentile 5.3 px), it
-recovers frames that only carry a bad line: the 72-frame demo walk came out at 107.0 mm against
-92.6 mm over four noise draws (worse in all four). A lone frame (``solve_frame``) should never
+video (the demo's misfit: median 1.0 px, 95th percentile 5.3 px) frames pass 1.6 sigmas because
+the lines are off, not because the prior drifted, and their free re-solves jump: the 72-frame demo
+walk came out at 107.0 mm against 92.6 mm over four noise draws (worse in all four). Re-solving
+only frames whose best 90% of lines still fit worse than 1.4 sigmas kept the gain on the CMU walk
+(71.4 mm, seeds 2-11) and not on the demo (125.5, 102.0, 123.2 mm on three draws): its lines are
+off broadly, not one at a time. A lone frame (``solve_frame``) should never
 take it: given the true history, recovering from 1.6 jumped 11 of 247 side-view frames of the
 skeleton tests' per-frame target onto poses that fit the image at 1.0 px but lie up to 434 mm off
 (a joint over 100 mm in 4.5% of frames, against 1.6%), where the true history's prior had only
