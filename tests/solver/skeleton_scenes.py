@@ -436,8 +436,9 @@ def smoothing_objective(sk, camera, cfa, fs, frames):
     """(total, minimise) over ``frames``: the smoothing pass's objective (every frame's image rows,
     rest pull and limits, plus the acceleration prior at solve_sequence's default sigmas) of a list
     of poses, one per frame, and its minimisation to convergence from such a list (the poses it
-    settles at). The oracle of ``accuracy_survey --oracle`` and the walk tests: started from the
-    true poses, it says what the objective itself would make of the truth."""
+    settles at; ``minimise(poses, iterations)`` stops after that many). The oracle of
+    ``accuracy_survey --oracle`` and the walk tests: started from the true poses, it says what the
+    objective itself would make of the truth."""
     settings = SolveSettings()
     view = _view(camera, cfa, False)
     problems = [frame_problem(sk, view, fs.select(np.flatnonzero(fs.frame == k)), "articulated", settings, None) for k in frames]
@@ -449,7 +450,7 @@ def smoothing_objective(sk, camera, cfa, fs, frames):
         R, loc = np.stack([p.rotations for p in poses]), np.stack([p.locations for p in poses])
         return sum(float(pr.objective(p, f)) for pr, p, f in zip(problems, poses, focals)) + float(acceleration.cost(R, loc))
 
-    def minimise(poses):
-        return sequence._smooth_run(sk, problems, poses, focals, acceleration, ORACLE_ITERATIONS, settings.cost_tolerance)
+    def minimise(poses, iterations=ORACLE_ITERATIONS):
+        return sequence._smooth_run(sk, problems, poses, focals, acceleration, iterations, settings.cost_tolerance)
 
     return total, minimise
