@@ -73,6 +73,9 @@ def _add_commands(subparsers):
     track.add_argument("--armature", required=True, help="name of the armature object whose lines to track")
     track.add_argument("--frames", type=frame_range, required=True, help="scene frames to track, e.g. 1-72")
     track.add_argument("--output", required=True, help="the .blend file to save the tracked lines to")
+    track.add_argument("--leave-doubted-out", action="store_true",
+                       help="write the lines the tracker doubts (confidence below 0.5) disabled, so the solve leaves them "
+                       "out (the armature's Leave Doubted Lines Out; default: its setting in the scene; saved with --output)")
 
     render = parsers["render"]
     render.add_argument("scene", help="the .blend file to render")

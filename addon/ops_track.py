@@ -10,7 +10,9 @@ that bone on the next frame it was drawn on. Lines whose endpoints are joints ar
 where the armature joins their bones (a bone's tail is its connected child's head), so a line
 dragged off a joint is put back by its partners. Tracked lines are written with source 'TRACKED'
 and a ``confidence`` custom property (0..1); their weight is the drawn line's weight times that
-confidence, so the solve trusts an uncertain line less. Lines the user made (drawn, from markers,
+confidence, so the solve trusts an uncertain line less, and with the armature's Leave Doubted
+Lines Out those below LOW_CONFIDENCE (the ones the panel lists for redrawing) are written
+disabled, so the solve leaves them out. Lines the user made (drawn, from markers,
 annotations or a file) are never changed.
 """
 import collections
@@ -221,6 +223,7 @@ class TrackingJob:
         self.close()
         armature = bpy.data.objects[self.armature_name]
         features = armature.vas.features
+        leave_out = armature.vas.track_leave_doubted_out
         templates = [features[index] for _key, index in self.tracks]
         new = []
         size = self.source.size
@@ -237,6 +240,7 @@ class TrackingJob:
             item.frame, item.bone, item.kind, item.image = frame, bone, 'LINE', image
             item.use_bone_axis, item.model, item.endpoints_are_joints = use_bone_axis, model, endpoints_are_joints
             item.weight, item.source = weight, 'TRACKED'
+            item.enabled = not (leave_out and confidence < LOW_CONFIDENCE)
             item[CONFIDENCE_KEY] = confidence
         armature.vas.active_feature_index = min(armature.vas.active_feature_index, len(features) - 1)
         return len(new)
@@ -392,13 +396,16 @@ class CLIP_PT_vas_tracking(bpy.types.Panel):
         armature = active_armature(context)
         if armature is None:
             return
+        layout.prop(armature.vas, "track_leave_doubted_out")
         marks = low_confidence_marks(armature)
         if not marks:
             return
         col = layout.column(align=True)
         col.label(text=f"Low confidence ({len(marks)} lines):", icon='ERROR')
+        features = armature.vas.features
         for mark in marks[: self._MAX_LISTED]:
-            col.label(text=f"Frame {mark.frame}: {mark.bone} ({mark.confidence:.2f})")
+            left_out = "" if features[mark.index].enabled else ", left out"
+            col.label(text=f"Frame {mark.frame}: {mark.bone} ({mark.confidence:.2f}{left_out})")
         if len(marks) > self._MAX_LISTED:
             col.label(text=f"... and {len(marks) - self._MAX_LISTED} more")
 

@@ -13,6 +13,8 @@ def run(args):
     reason = ops_track.tracking_unavailable_reason()
     if reason is not None:
         raise UserError(reason)
+    if args.leave_doubted_out:
+        armature.vas.track_leave_doubted_out = True
     first, last = args.frames
     print(ops_track.track_armature(bpy.context.scene, armature, first, last))
     _scene.save_scene(bpy, args.output)

@@ -110,6 +110,25 @@ def test_low_confidence_marks_list_the_uncertain_tracked_lines(blender, figure):
     assert panel.bl_category == "Video & Animation" and panel.bl_space_type == 'CLIP_EDITOR'
 
 
+def test_doubted_lines_can_be_left_out_of_the_solve(blender, figure):
+    bpy = blender
+    ops_track = _installed("ops_track")
+    rig = _scene_with_lines(bpy, figure, drawn_frames=(1, 25))
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    assert all(item.enabled for item in rig.vas.features), "by default every tracked line is used"
+
+    rig.vas.track_leave_doubted_out = True
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    tracked = [item for item in rig.vas.features if item.source == 'TRACKED']
+    doubted = {(item.frame, item.bone) for item in tracked if item["confidence"] < ops_track.LOW_CONFIDENCE}
+    print(f"{len(doubted)} of {len(tracked)} tracked lines doubted")
+    assert doubted and len(doubted) < len(tracked)
+    assert {(item.frame, item.bone) for item in tracked if not item.enabled} == doubted
+    assert all(item.enabled for item in rig.vas.features if item.source == 'DRAWN')
+    # Still listed for redrawing (the solve reads enabled features only: rig.solver_features).
+    assert {(m.frame, m.bone) for m in ops_track.low_confidence_marks(rig)} == doubted
+
+
 def test_solved_pose_predicts_where_a_keyed_bone_goes(blender):
     bpy = blender
     from bpy_extras.object_utils import world_to_camera_view
@@ -160,6 +179,15 @@ def test_track_command_writes_the_tracked_scene(blender, figure, tmp_path):
     bpy.ops.wm.open_mainfile(filepath=str(output))
     rig = bpy.data.objects["Rig"]
     assert len(_lines(rig, 'TRACKED')) == 10 * 11 and len(_lines(rig, 'DRAWN')) == 20
+    assert not rig.vas.track_leave_doubted_out and all(item.enabled for item in rig.vas.features)
+
+    left_out = track("--armature", "Rig", "--frames", "1-13", "--leave-doubted-out", "--output", str(output))
+    assert left_out.returncode == 0, left_out.stderr
+    bpy.ops.wm.open_mainfile(filepath=str(output))
+    rig = bpy.data.objects["Rig"]
+    assert rig.vas.track_leave_doubted_out
+    assert {(f.frame, f.bone) for f in rig.vas.features if not f.enabled} == {
+        (f.frame, f.bone) for f in rig.vas.features if f.source == 'TRACKED' and f["confidence"] < 0.5}
 
     missing = track("--armature", "Nobody", "--frames", "1-13", "--output", str(output))
     assert missing.returncode == 1
