@@ -125,8 +125,17 @@ def test_doubted_lines_can_be_left_out_of_the_solve(blender, figure):
     assert doubted and len(doubted) < len(tracked)
     assert {(item.frame, item.bone) for item in tracked if not item.enabled} == doubted
     assert all(item.enabled for item in rig.vas.features if item.source == 'DRAWN')
-    # Still listed for redrawing (the solve reads enabled features only: rig.solver_features).
+    # Still listed for redrawing, and left out of what the solve reads.
     assert {(m.frame, m.bone) for m in ops_track.low_confidence_marks(rig)} == doubted
+    bpy.ops.object.mode_set(mode='EDIT')
+    for n, name in enumerate(tracking_video.NAMES):
+        bone = rig.data.edit_bones.new(name)
+        bone.head, bone.tail = (0.1 * n, 0.0, 0.0), (0.1 * n, 0.0, 0.3)
+    bpy.ops.object.mode_set(mode='OBJECT')
+    rig_module = _installed("rig")
+    _, used = rig_module.solver_features(rig, rig_module.skeleton(rig), SIZE)
+    features = rig.vas.features
+    assert {(features[i].frame, features[i].bone) for i in used} == {(f.frame, f.bone) for f in features} - doubted
 
 
 def test_solved_pose_predicts_where_a_keyed_bone_goes(blender):
