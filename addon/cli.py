@@ -50,6 +50,8 @@ def _add_commands(subparsers):
     demo = parsers["demo"]
     demo.add_argument("--output", default="output/demo", help="folder for the demo's files (default: output/demo)")
     demo.add_argument("--frames", type=int, default=72, help="number of frames to film (default: 72)")
+    demo.add_argument("--leave-doubted-out", action="store_true",
+                      help="track with Leave Doubted Lines Out: the solve leaves out the tracked lines the tracker doubts")
 
     solve = parsers["solve"]
     solve.add_argument("scene", help="the .blend file holding the armature, camera and clip")

@@ -200,8 +200,10 @@ def _write_video(path, images):
         writer.release()
 
 
-def run_demo(output_dir, frames=72, engine="workbench"):
-    """Run the whole demo into ``output_dir``; return the report's summary dict."""
+def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False):
+    """Run the whole demo into ``output_dir``; return the report's summary dict. leave_doubted_out:
+    track with the Actor's Leave Doubted Lines Out (``ops_track``), so the solve leaves out the
+    tracked lines the tracker doubts."""
     import bpy
 
     from ..sample_rigs import build
@@ -251,6 +253,7 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         actor.vas.camera = camera_obj
         # A walking shot: a foot is always on the floor, which pins the depth a single view leaves loose.
         actor.vas.use_ground = True
+        actor.vas.track_leave_doubted_out = leave_doubted_out
         scene.camera = camera_obj
         _add_lines(actor, drawn)
         tracked_started = time.perf_counter()
@@ -312,6 +315,9 @@ def run_demo(output_dir, frames=72, engine="workbench"):
         # The lines the panel lists for redrawing, and how good the others are.
         "tracking_doubted_share": float(doubted.mean()) if doubted.size else None,
         "tracking_p95_trusted_px": trusted_p95,
+        "leave_doubted_out": bool(leave_doubted_out),
+        # The tracked lines the solve used (all of them unless leave_doubted_out).
+        "tracked_lines_used": sum(1 for f in actor.vas.features if f.source == 'TRACKED' and f.enabled),
         "engine": used_engine,
         "track_s": round(track_s, 3),
         "solve_s": round(solve_s, 3),

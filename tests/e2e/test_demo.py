@@ -37,6 +37,21 @@ def test_demo_meets_the_issue_accuracy_target(demo):
     assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
 
 
+def test_the_demo_can_leave_the_doubted_lines_out(demo, installed_extension, tmp_path):
+    _, default = demo
+    assert not default["leave_doubted_out"] and default["tracked_lines_used"] == default["tracked_lines"]
+    summary = importlib.import_module(installed_extension + ".addon.demo").run_demo(str(tmp_path), frames=FRAMES,
+                                                                                  leave_doubted_out=True)
+    print(f"\ndemo on {FRAMES} frames, doubted lines left out: {summary}")
+    # The same lines are tracked (the same draw); the doubted ones, and only they, are not used.
+    assert summary["tracked_lines"] == default["tracked_lines"] and summary["leave_doubted_out"]
+    doubted = round(summary["tracked_lines"] * summary["tracking_doubted_share"])
+    assert doubted > 0 and summary["tracked_lines_used"] == summary["tracked_lines"] - doubted
+    # Measured 58.3 mm / IoU 0.905 (Blender 5.2) and 61.5 / 0.903 (4.5), against 58.7 / 0.919 and
+    # 59.2 / 0.917 with them: guards, as above.
+    assert summary["silhouette_iou"] >= 0.85 and summary["mpjpe_mm"] <= 150.0, summary
+
+
 def test_tracking_on_the_rendered_walker_meets_the_issue_target(demo):
     # Issue 7: median <= 2 px, p95 <= 6 px. Measured 1.00 / 3.74 px (Blender 5.2), 0.95 / 4.55 px
     # (4.5): held at today's level with a margin, which keeps the issue's target too.
