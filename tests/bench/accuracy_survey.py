@@ -139,9 +139,13 @@ def main(argv=None):
             errors.append(1000.0 * error.mean())
             times.append(seconds)
             extra = ""
-            if args.oracle:
+            if args.oracle or args.flip_search:
+                # Both start from the solve's converged minimum: built once.
                 total, minimise = smoothing_objective(sk, camera, cfa, fs, frames)
+                started = time.process_time()
                 mine = minimise([r.pose for r in result.results])
+                converge_s = time.process_time() - started
+            if args.oracle:
                 best = minimise([rig.poses[int(k)] for k in frames])
                 ours, theirs = total(mine), total(best)
                 truth_error = joint_errors(best)
@@ -151,17 +155,15 @@ def main(argv=None):
             print(f"{view:14s} {seed:4d} {errors[-1]:8.1f} {100.0 * np.mean(error.max(axis=1) > 0.1):8.1f}% "
                   f"{np.mean([r.iterations for r in result.results]):11.2f} {seconds:6.2f}{extra}", flush=True)
             if args.flip_search:
-                total, minimise = smoothing_objective(sk, camera, cfa, fs, frames)
                 started = time.process_time()
-                start = minimise([r.pose for r in result.results])
-                before, before_objective = 1000.0 * joint_errors(start).mean(), total(start)
-                found, objective, kept = flip_search(sk, cfa, total, minimise, start, SolveSettings().limit_sigma_rad)
+                before, before_objective = 1000.0 * joint_errors(mine).mean(), total(mine)
+                found, objective, kept = flip_search(sk, cfa, total, minimise, mine, SolveSettings().limit_sigma_rad)
                 after = joint_errors(found)
                 searched.append((before, 1000.0 * after.mean()))
                 print(f"{'':14s} flip search: converged {before:.1f} mm (objective {before_objective:.0f}) -> {searched[-1][1]:.1f} mm, "
                       f"joint > 100 mm in {100.0 * np.mean(after.max(axis=1) > 0.1):.1f}% (objective {objective:.0f}); kept "
                       + (", ".join(f"{name} from frame {k} ({change:+.0f})" for name, k, change in kept) or "none")
-                      + f"; {time.process_time() - started:.0f} s CPU", flush=True)
+                      + f"; {converge_s + time.process_time() - started:.0f} s CPU with the convergence", flush=True)
     print(f"{len(errors)} runs: mean {np.mean(errors):.1f} mm, median {np.median(errors):.1f} mm, worst {np.max(errors):.1f} mm; "
           f"CPU mean {np.mean(times):.2f} s, worst {np.max(times):.2f} s")
     if oracle:
