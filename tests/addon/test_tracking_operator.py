@@ -196,7 +196,7 @@ def test_track_command_writes_the_tracked_scene(blender, figure, tmp_path):
     rig = bpy.data.objects["Rig"]
     assert rig.vas.track_leave_doubted_out
     assert {(f.frame, f.bone) for f in rig.vas.features if not f.enabled} == {
-        (f.frame, f.bone) for f in rig.vas.features if f.source == 'TRACKED' and f["confidence"] < 0.5}
+        (f.frame, f.bone) for f in rig.vas.features if f.source == 'TRACKED' and f["confidence"] < _installed("ops_track").LOW_CONFIDENCE}
 
     missing = track("--armature", "Nobody", "--frames", "1-13", "--output", str(output))
     assert missing.returncode == 1
