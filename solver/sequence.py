@@ -457,7 +457,7 @@ def solve_sequence(
                 past = past[jumps[-1]:] if jumps else past
                 features = fs.select(by_frame[k])
                 fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, features, solve_damped,
-                                   flipped, settings)
+                                   flipped, settings, tracking)
                 searched = fix is None
                 if fix is not None:
                     result, replaced, bone = fix
@@ -565,7 +565,7 @@ def _lost(result: FrameResult, settings: SolveSettings) -> bool:
     return result.solved and result.rms_px > settings.recover_factor * settings.feature_sigma_px
 
 
-def _backtracked(skeleton, camera_from_armature, past, lost, features, solve, flipped, settings):
+def _backtracked(skeleton, camera_from_armature, past, lost, features, solve, flipped, settings, tracking=None):
     """A lost frame after a wrong depth branch: a limb that swung through the plane parallel to the
     image (its branch point, where its two mirror poses meet) was carried on the wrong side, and
     frames later its joint limits or its children no longer let the image fit.
@@ -575,8 +575,10 @@ def _backtracked(skeleton, camera_from_armature, past, lost, features, solve, fl
     _SUSPECT_ANGLE_DEG of its branch point there, and carries some of the misfit, is flipped from
     that frame on (its mirror pose, which keeps the image of every joint) and the lost frame
     re-solved from that history; the suspect that fits clearly best (_BACKTRACK_GAIN) is kept.
-    flipped(result, bone): the FrameResult with the bone flipped. Returns (result, the flipped
-    past frames, bone) or None."""
+    flipped(result, bone): the FrameResult with the bone flipped; tracking: the settings the
+    lost frame is re-solved with once a flip is chosen, as the pass solves its frames
+    (``solve_sequence``'s, with track_recover_factor; None: ``settings``). Returns (result, the
+    flipped past frames, bone) or None."""
     angles = np.degrees(np.stack([mirror_angles(skeleton, r.pose, camera_from_armature) for r in past]))
     observed = np.stack([r.bone_status != "prior" for r in past])
     angles = np.where(observed, angles, np.inf)
@@ -604,7 +606,7 @@ def _backtracked(skeleton, camera_from_armature, past, lost, features, solve, fl
     replaced = [flipped(r, bone) for r in past[first:]]
     kept = past[:first] + replaced
     history = [(r.frame, r.pose) for r in kept[-2:]]
-    result = solve(lost.frame, history)
+    result = solve(lost.frame, history, settings if tracking is None else tracking)
     # The full solve may still land elsewhere than the short trial (recovery, flips): the frames
     # are only rewritten when it too fits clearly better.
     if not (result.solved and result.rms_px < _BACKTRACK_GAIN * lost.rms_px):

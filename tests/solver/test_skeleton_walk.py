@@ -132,6 +132,33 @@ def test_a_frame_that_loses_track_takes_back_the_flip_that_lost_it(rig):
     assert taken_back[0] < 0.75 * plain[0]
 
 
+def test_a_frame_taken_back_is_re_solved_as_the_pass_solves_its_frames(rig, monkeypatch):
+    """With ``track_recover_factor`` the pass recovers its frames from that many sigmas; once
+    backtracking has chosen a flip, the lost frame is re-solved the same way, not from the lone
+    frame's ``recover_factor`` (the trials alone run without recovery). The scenario of the test
+    above, which takes a flip back."""
+    from video_animation_studio.solver import sequence as seq_mod
+
+    camera, cfa = walk_camera(rig, "three_quarter")
+    fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=5)
+    calls = []
+    real = seq_mod._backtracked
+
+    def spy(skeleton, camera_from_armature, past, lost, features, solve, *rest):
+        def recorded(frame, history, *settings):
+            calls.append(settings[0].recover_factor if settings else "the solve's default")
+            return solve(frame, history, *settings)
+        return real(skeleton, camera_from_armature, past, lost, features, recorded, *rest)
+
+    monkeypatch.setattr(seq_mod, "_backtracked", spy)
+    result = solve_sequence(rig.skeleton, camera, cfa, fs, np.arange(60), initial=posed_first_frame(rig, 8),
+                            initial_sigma_scale=HAND_POSED_SIGMA_SCALE, track_recover_factor=1.6)
+    # Trials run without recovery (inf); every other solve is a re-solve of a lost frame.
+    resolved = [c for c in calls if c != np.inf]
+    assert result.corrections and len(resolved) >= len(result.corrections), (result.corrections, calls)
+    assert set(resolved) == {1.6}, calls
+
+
 @pytest.mark.parametrize("view", VIEWS)
 def test_the_objectives_minimum_by_the_truth_meets_the_mean_target(rig, view):
     """The tracked figures above miss the issue's targets; this says whose fault that is.
