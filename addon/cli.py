@@ -33,14 +33,20 @@ def frame_range(text):
     return first, last
 
 
+# The Restarts setting's range (``properties``' solve_restarts reads it from here: this module
+# imports without bpy).
+RESTARTS = (1, 9)
+
+
 def restart_count(text):
-    """'3' -> 3, a whole number from 1 to 9 (the Restarts setting's range)."""
+    """'3' -> 3, a whole number in the Restarts setting's range (RESTARTS)."""
+    low, high = RESTARTS
     try:
         count = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"restarts must be a whole number from 1 to 9, got '{text}'") from None
-    if not 1 <= count <= 9:
-        raise argparse.ArgumentTypeError(f"restarts must be a whole number from 1 to 9, got {count}")
+        raise argparse.ArgumentTypeError(f"restarts must be a whole number from {low} to {high}, got '{text}'") from None
+    if not low <= count <= high:
+        raise argparse.ArgumentTypeError(f"restarts must be a whole number from {low} to {high}, got {count}")
     return count
 
 

@@ -17,6 +17,8 @@ from bpy.props import (
     StringProperty,
 )
 
+from .cli import RESTARTS
+
 FEATURE_SOURCES = (
     ('DRAWN', "Drawn", "Drawn in the Clip Editor"),
     ('TRACKS', "Tracking Markers", "Made from two tracking markers"),
@@ -116,7 +118,7 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         "times in all, the motion prior damped a little differently each time, and keep the solve "
         "that fits the video and moves most smoothly: over a long range which limb lands on its "
         "mirror pose changes from one solve to the next. Takes up to as many times as long",
-        default=1, min=1, soft_max=5, max=9,
+        default=1, min=RESTARTS[0], soft_max=5, max=RESTARTS[1],
     )
     use_ground: BoolProperty(
         name="Feet on Floor",

@@ -150,6 +150,14 @@ def test_solve_command_refuses_a_restart_count_outside_one_to_nine(scene, tmp_pa
     assert not (tmp_path / "solved.blend").exists()
 
 
+def test_the_command_line_accepts_the_restarts_settings_range(blender):
+    """--restarts takes what the panel's Restarts field takes, no more and no less."""
+    cli = installed("cli")
+    restarts = type(blender.data.objects.new("Rig", blender.data.armatures.new("Rig")).vas).bl_rna.properties["solve_restarts"]
+    assert (restarts.hard_min, restarts.hard_max) == cli.RESTARTS == (1, 9)
+    assert [cli.restart_count(str(n)) for n in cli.RESTARTS] == list(cli.RESTARTS)
+
+
 @pytest.mark.parametrize("args, message", [
     (("--armature", "Nobody", "--camera", "Camera"), "no armature object 'Nobody'"),
     (("--armature", "Rig", "--camera", "Rig"), "no camera object 'Rig'"),
