@@ -12,6 +12,7 @@ import pytest
 from video_animation_studio.solver import Camera, Pose
 from video_animation_studio.solver import sequence
 from video_animation_studio.solver.articulated import FeatureSet, SolveSettings, _view, frame_problem
+from video_animation_studio.solver.blas import single_threaded
 from video_animation_studio.solver.geometry import project_points, rotation_from_vector, vector_from_rotation
 from video_animation_studio.solver.skeleton import Skeleton, SkeletonPose, rest_matrices_from_bones
 
@@ -446,10 +447,14 @@ def smoothing_objective(sk, camera, cfa, fs, frames):
     acceleration = sequence._Acceleration(sk, defaults["smooth_sigma_rad"].default, defaults["smooth_sigma_m"].default)
     focals = [camera.focal_px] * len(frames)
 
+    # One BLAS thread, as the solver's public calls run: numpy's OpenBLAS threads spin on these
+    # small systems (a flip search's CPU time was 2-20 times its one-thread time).
+    @single_threaded
     def total(poses):
         R, loc = np.stack([p.rotations for p in poses]), np.stack([p.locations for p in poses])
         return sum(float(pr.objective(p, f)) for pr, p, f in zip(problems, poses, focals)) + float(acceleration.cost(R, loc))
 
+    @single_threaded
     def minimise(poses, iterations=ORACLE_ITERATIONS):
         return sequence._smooth_run(sk, problems, poses, focals, acceleration, iterations, settings.cost_tolerance)
 
