@@ -897,8 +897,13 @@ class _PoseRows:
         self.bones = np.asarray(bones, dtype=np.intp)
         self.R_fit = R_fit
         self.t_fit = t_fit
-        # information = L L^T, so e^T information e = |L^T e|^2.
-        self.whiten = np.swapaxes(np.linalg.cholesky(information), -1, -2)
+        # information = V diag(w) V^T, so e^T information e = |diag(sqrt(w)) V^T e|^2. Not a
+        # Cholesky factor: a fit that barely sees one direction (a bone's twist about itself, its
+        # surface lines close to its axis) has information with a condition number near 1e11, and
+        # rounding left it not positive definite (the CMU walk with three lines per bone failed
+        # there, on a finger); a direction rounding puts below zero gets no weight.
+        w, V = np.linalg.eigh(0.5 * (information + np.swapaxes(information, -1, -2)))
+        self.whiten = np.sqrt(np.clip(w, 0.0, None))[..., :, None] * np.swapaxes(V, -1, -2)
         self.weights = np.ones(6 * len(self.bones))
         self.n_rows = 6 * len(self.bones)
 

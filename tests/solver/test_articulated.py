@@ -128,6 +128,40 @@ def test_per_bone_pose_rows_jacobian_matches_finite_differences(scene):
     assert np.abs(J - Jn).max() < 1e-5 * np.abs(J).max()
 
 
+def test_per_bone_mode_takes_a_rigid_fit_that_barely_sees_the_bones_twist():
+    """Three lines on a forearm, the two along its surface within 1 mm of its axis: its rigid fit
+    hardly sees the twist about itself (information with a condition number near 1e11, like a
+    finger's on the CMU walk with three lines per bone), and factoring that information by
+    Cholesky failed on rounding in 11 of these 50 frames (LinAlgError out of solve_frame). Every
+    frame is now solved, and the lines that add next to nothing leave the pose where the
+    forearm's axis line alone puts it (10 poses, 1 px noise: 59 mm either way, the per-bone
+    mode's own spread on this figure)."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    b = sk.bone_index("fore.L")
+    near_axis, axis_only = [], []
+    for seed in range(10):
+        pose = stick_pose(sk, np.random.default_rng(seed))
+        fs = pose_features(sk, pose, camera, cfa, "rich", noise_px=1.0, seed=seed)
+        side = (fs.bone == b) & ~fs.joints
+        axis_only.append(joint_error(sk, solve_frame(sk, camera, cfa, fs.select(~side), pose, mode="per_bone").pose, pose))
+        W, H = sk.forward(pose)
+        rng = np.random.default_rng(100 + seed)
+        for radius in (1e-3, 3e-4, 1e-4, 3e-5, 1e-5):
+            model = fs.model.copy()
+            model[side, :, 0] = np.sign(fs.model[side, :, 0]) * radius
+            model[side, :, 2] = np.sign(fs.model[side, :, 2]) * radius
+            image = fs.image.copy()
+            image[side] = project(camera, cfa, (H[b] + model[side] @ W[b].T).reshape(-1, 3)).reshape(-1, 2, 2) \
+                + rng.normal(0.0, 1.0, (int(side.sum()), 2, 2))
+            r = solve_frame(sk, camera, cfa, dataclasses.replace(fs, model=model, image=image), pose, mode="per_bone")
+            assert r.status == "solved" and r.bone_method[b] == "rigid", r.message
+            near_axis.append(joint_error(sk, r.pose, pose))
+    print(f"per-bone mode, a forearm's surface lines 1e-3 to 1e-5 m off its axis: joints off by {1000 * np.mean(near_axis):.1f} mm "
+          f"on average, {1000 * np.mean(axis_only):.1f} mm with its axis line alone")
+    assert np.all(np.isfinite(near_axis)) and np.mean(near_axis) < np.mean(axis_only) + 0.005
+
+
 @pytest.mark.parametrize("mode", ["articulated", "per_bone"])
 def test_three_lines_per_bone_recover_the_pose_exactly(scene, mode):
     sk, pose, camera, cfa, rng = scene
