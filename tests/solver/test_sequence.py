@@ -1,5 +1,6 @@
 """Frames in time: the velocity prior, gaps, the smoothing pass and jitter."""
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -130,6 +131,36 @@ def test_a_frame_without_features_does_not_disturb_its_neighbours():
     for k in (4, 6, 7):
         j = k if k < 5 else k - 1
         np.testing.assert_allclose(with_gap.results[k].pose.rotations, skipped.results[j].pose.rotations, atol=1e-12)
+
+
+def test_a_pose_behind_the_camera_is_scored_without_warnings():
+    """Lines matched line to line, scored at a pose partly behind the camera (a prior 14 m off, a
+    mirror candidate that swings a limb past the camera): the objective is inf there, and the
+    points behind, set aside, no longer trip numpy's "invalid value encountered in divide" on
+    stderr (it printed during the CMU walk's line-to-line survey)."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 6)
+    fs = motion_features(sk, motion, camera, cfa, "lines", 0.5)
+    def depths(pose):
+        return (np.concatenate(sk.joints(pose)) @ cfa.R.T + cfa.t)[:, 2]
+
+    view = art._view(camera, cfa, False)
+    one = fs.select(np.flatnonzero(fs.frame == 0))
+    problem = art.frame_problem(sk, view, one, "articulated", SolveSettings(), motion[0])
+    # Moved along the camera's view axis (the root bone's axes) until a line is partly behind it.
+    for metres in np.arange(0.0, 20.0, 0.05):
+        loc = motion[0].locations.copy()
+        loc[0] -= metres * cfa.R[2]
+        partly = SkeletonPose(motion[0].rotations, loc)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if problem.objective(partly, camera.focal_px) == np.inf:
+                break
+    assert depths(partly).max() > 0.0, "part of the body should still be in front of the camera"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        assert problem.objective(partly, camera.focal_px) == np.inf
+        assert np.isfinite(problem.objective(motion[0], camera.focal_px))
 
 
 @pytest.mark.parametrize("mode", ["articulated", "per_bone"])
