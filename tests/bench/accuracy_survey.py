@@ -8,8 +8,12 @@ frames). Run it before and after a change to the tracker: over a long run which 
 mirror branch is chaotic, so one draw moves by +-20 mm between neighbouring settings and only an
 average over many draws says whether a change helps.
 
-    .venv/bin/python tests/bench/accuracy_survey.py [--frames 300] [--seeds 2-6] [--smooth] [--restarts K]
-        [--track-recover-factor S] [--oracle] [--flip-search]
+    .venv/bin/python tests/bench/accuracy_survey.py [--frames 300] [--seeds 2-6] [--style joints|lines|rich]
+        [--mode articulated|per_bone] [--smooth] [--restarts K] [--track-recover-factor S] [--oracle] [--flip-search]
+
+--style two or rich (the joint line and one or two lines along the limb's surface) leaves no bone
+a mirror pose: against the default it says how much of the error is the depth flips of a limb
+seen along one line.
 
 --oracle asks of each run whether the search or the objective falls short: it minimises the
 smoothing pass's objective (every frame's image rows, rest pull and limits, plus the acceleration
@@ -101,6 +105,11 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=300, help="frames per run (the walk at 40 fps; default 300)")
     parser.add_argument("--seeds", type=seeds, default=seeds("2-6"), help="noise seeds, e.g. 2-6 or 2,4,7 (default 2-6)")
+    parser.add_argument("--style", choices=("joints", "lines", "two", "rich"), default="joints",
+                        help="the features (skeleton_scenes.walk_features): one line per bone through its joints (the "
+                        "issue's case, default), one line per bone on a stretch of it matched line to line, or the joint "
+                        "line plus one (two) or two (rich) lines along the limb's surface")
+    parser.add_argument("--mode", choices=("articulated", "per_bone"), default="articulated", help="solve_sequence's mode")
     parser.add_argument("--smooth", action="store_true", help="also run the smoothing pass")
     parser.add_argument("--restarts", type=int, default=1, help="solve_sequence's restarts (default 1)")
     parser.add_argument("--track-recover-factor", type=float, default=None,
@@ -110,12 +119,16 @@ def main(argv=None):
     parser.add_argument("--flip-search", action="store_true",
                         help="also try greedy suffix flips of limbs on the converged minimum (slow; see flip_search)")
     args = parser.parse_args(argv)
+    if args.mode == "per_bone" and (args.oracle or args.flip_search):
+        parser.error("--oracle and --flip-search minimise the articulated mode's objective: use them without --mode per_bone")
     if not os.path.exists(WALK_BVH):
         print(f"accuracy_survey: the CMU walk is not at {os.path.normpath(WALK_BVH)}; put the shared data there", file=sys.stderr)
         return 1
     rig = load_walk(step=3)
     sk = rig.skeleton
-    print(f"{len(sk)} bones, {args.frames} frames, one line per bone through its joints, 1 px noise"
+    features = {"joints": "one line per bone through its joints", "lines": "one line per bone matched line to line",
+                "two": "two lines per bone", "rich": "three lines per bone"}[args.style]
+    print(f"{len(sk)} bones, {args.frames} frames, {features}, 1 px noise" + (", per-bone mode" if args.mode == "per_bone" else "")
           + (", with the smoothing pass" if args.smooth else "") + (f", {args.restarts} restarts" if args.restarts > 1 else "")
           + (f", tracked frames recovered from {args.track_recover_factor} sigmas" if args.track_recover_factor else ""))
     print(f"{'view':14s} {'seed':>4s} {'mean mm':>8s} {'> 100 mm':>9s} {'iterations':>11s} {'CPU s':>6s}"
@@ -124,11 +137,11 @@ def main(argv=None):
     for view in VIEWS:
         camera, cfa = walk_camera(rig, view)
         for seed in args.seeds:
-            fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=seed)
+            fs = walk_features(rig, camera, cfa, args.style, noise_px=1.0, seed=seed)
             frames = fs.frames[: args.frames]
             started = time.process_time()
-            result = solve_sequence(sk, camera, cfa, fs, frames, initial=rig.poses[0], smooth=args.smooth, restarts=args.restarts,
-                                    track_recover_factor=args.track_recover_factor)
+            result = solve_sequence(sk, camera, cfa, fs, frames, initial=rig.poses[0], mode=args.mode, smooth=args.smooth,
+                                    restarts=args.restarts, track_recover_factor=args.track_recover_factor)
             seconds = time.process_time() - started
 
             def joint_errors(poses):

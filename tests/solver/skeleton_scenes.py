@@ -304,7 +304,7 @@ def walk_features(rig: WalkRig, camera: Camera, camera_from_armature: Pose, styl
     style "joints": one line per bone, endpoints at its joints (marked as such); "lines": one line
     per bone on a random visible stretch of it, matched line to line; "rich": the joint line plus
     two lines along the limb's surface (offset along the bone's X and Z), enough for a rigid fit
-    of each bone (the paper's per-bone mode).
+    of each bone (the paper's per-bone mode); "two": the joint line and the first of those.
     """
     rng = np.random.default_rng(seed)
     sk = rig.skeleton
@@ -323,9 +323,9 @@ def walk_features(rig: WalkRig, camera: Camera, camera_from_armature: Pose, styl
     else:
         models.append(np.broadcast_to(axis, (len(rig.poses.rotations),) + axis.shape))
         joints.append(True)
-    if style == "rich":
+    if style in ("rich", "two"):
         radius = np.minimum(0.25 * L, 0.05)
-        for offset_axis in (0, 2):
+        for offset_axis in (0, 2) if style == "rich" else (0,):
             side = axis.copy()
             side[:, :, offset_axis] = radius[:, None]
             side[:, 0, 1], side[:, 1, 1] = 0.2 * L, 0.8 * L
