@@ -25,9 +25,11 @@ truth. It adds two long smoothing passes per run (about 10 s for 60 frames).
 --flip-search tries the move the oracle says the solver's search lacks (``flip_search``): from the
 converged minimum of the solve, one limb put on its other depth branch from one of its branch
 points to the end of the run, re-minimised, and kept when the objective drops; greedily, one flip
-a round. Slow (each candidate is two iterations of the whole-run minimisation: 1-10 minutes per
-60-frame run against 1.5 s for the solve, and one round over 300 frames did not finish in 35
-minutes), so it is a measurement, not a solver option.
+a round. Slow, and no help over a long run, so it is a measurement, not a solver option: each
+candidate is two iterations of the whole-run minimisation, 10-40 s of CPU per 60-frame run (one
+BLAS thread) against 1.5 s for the solve; over 300 frames about 5 minutes a round, and on the
+three-quarter view, seed 2, three rounds (22 minutes) lowered the objective from 34.8 k to 32.6 k
+(the truth's minimum: 17.4 k) while the joints moved further off, 73.9 to 77.1 mm.
 
 Needs the CMU walk in ``../shared/data`` (exits with a message when it is absent).
 """
