@@ -100,6 +100,8 @@ _RECOVERY_GAIN = 0.7
 _FLIP_REFINE_MARGIN = 2.0
 # Fewer equations than this and a bone's rigid fit is underdetermined (6 pose parameters).
 _RIGID_EQUATIONS = 6
+# The smallest variance (m^2, rad^2) a rigid fit's covariance is taken to have (``_rigid_fits``).
+_TINY_VARIANCE = 1e-24
 
 
 @dataclass(frozen=True)
@@ -965,13 +967,15 @@ class _Problem:
         camera. frames: the poses' bone frames in camera axes, when known (``_mirrors``)."""
         kind, scale = self.phases[phase]
         total = self.priors.cost(pose, focal)
-        valid = True
+        # A solved focal length stays positive: an image mirrored about its centre fits exactly
+        # with -f (a camera rolled half a turn), and a Camera cannot hold that.
+        valid = np.asarray(focal) > 0.0 if self.view.solve_focal else True
         for rows in self.rows:
             r, ok = rows.residuals(pose, focal, frames)
             rho = lsq.robust_cost(r, kind, scale) if rows.robust and kind is not None else 0.5 * r * r
             total = total + (rows.weights * rho).sum(axis=-1)
             valid = valid & ok
-        return total if valid is True or valid.all() else np.where(valid, total, np.inf)
+        return total if valid is True or np.all(valid) else np.where(valid, total, np.inf)
 
     def normal_equations(self, pose, focal, phase: int = -1, rest: bool = True):
         kind, scale = self.phases[phase]
@@ -1146,7 +1150,13 @@ def _rigid_fits(skeleton, view, fs, base: SkeletonPose, settings):
     )
     good = np.isin(fit.status, ("converged", "max_iterations")) & np.all(np.isfinite(fit.covariance), axis=(1, 2))
     cov = fit.covariance[good][:, :6, :6]
-    return bones[good], fit.pose.R[good], fit.pose.t[good], np.linalg.inv(cov)
+    # information = inv(covariance), through its eigen-decomposition with the variances floored: a
+    # fit with no residual at all (exact features, variance 0: covariance 0) is held as tightly as
+    # floats allow instead of failing to invert. The floor is far below any conditioned fit's.
+    c, V = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+    c = np.maximum(c, np.maximum(c[..., -1:] * 1e-15, _TINY_VARIANCE))
+    information = (V / c[..., None, :]) @ np.swapaxes(V, -1, -2)
+    return bones[good], fit.pose.R[good], fit.pose.t[good], information
 
 
 def _padded(bones, owner, model, image, weight):

@@ -162,6 +162,25 @@ def test_per_bone_mode_takes_a_rigid_fit_that_barely_sees_the_bones_twist():
     assert np.all(np.isfinite(near_axis)) and np.mean(near_axis) < np.mean(axis_only) + 0.005
 
 
+def test_per_bone_mode_takes_a_rigid_fit_with_no_residual_at_all():
+    """Points on the pelvis seen exactly, with exact 0 / 1 entries in the camera so that the rigid
+    fit's residual is exactly zero: its variance, and so its covariance, is zero, and inverting that
+    raised LinAlgError (a pipeline that films its own rig feeds exact features). The fit is now
+    taken as it is, and the pelvis lands where the points say."""
+    sk = stick_figure()
+    pose = sk.rest_pose()
+    camera = Camera(focal_px=1024.0, principal_px=(640.0, 360.0))
+    cfa = Pose(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]), np.array([0.0, 1.0, 4.0]))
+    local = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.25, 0.25, 2.0]])
+    cam = np.stack([local[:, 0], -local[:, 1], 4.0 - local[:, 2]], axis=1)
+    uv = 1024.0 * cam[:, :2] / cam[:, 2:] + [640.0, 360.0]
+    fs = FeatureSet.from_arrays(sk, np.zeros(len(local), int), ["pelvis"] * len(local), ["point"] * len(local),
+                                np.repeat(uv[:, None], 2, axis=1), np.repeat(local[:, None], 2, axis=1))
+    r = solve_frame(sk, camera, cfa, fs, pose, mode="per_bone")
+    assert r.status == "solved" and r.bone_method[0] == "rigid", r.message
+    assert np.abs(r.residuals_px).max() < 1e-6 and joint_error(sk, r.pose, pose) < 1e-9
+
+
 @pytest.mark.parametrize("mode", ["articulated", "per_bone"])
 def test_three_lines_per_bone_recover_the_pose_exactly(scene, mode):
     sk, pose, camera, cfa, rng = scene
@@ -193,6 +212,23 @@ def test_focal_length_is_refined_when_asked(scene):
     r = solve_frame(sk, wrong, cfa, fs, pose, settings=SolveSettings(solve_focal=True, step_tolerance=1e-10, cost_tolerance=0.0))
     print(f"focal {wrong.focal_px:.0f} -> {r.camera.focal_px:.1f} px (truth {camera.focal_px:.0f})")
     assert abs(r.camera.focal_px - camera.focal_px) < 1e-3 * camera.focal_px
+
+
+def test_a_solved_focal_length_stays_positive():
+    """The camera rolled half a turn about its axis: the image is mirrored about its centre, which
+    a focal length of -f fits exactly, and the solve ran there and then raised ValueError building
+    the result's Camera. The focal length now stays positive and the frame is a status (solved,
+    here at a focal length of about 15 k px: the prior is half a turn off the image, and the
+    video alone barely sees the focal length of a body far away)."""
+    sk = stick_figure()
+    pose = stick_pose(sk, np.random.default_rng(0))
+    camera, cfa = stick_camera()
+    fs = pose_features(sk, pose, camera, cfa, "joints", noise_px=1.0)
+    roll = np.diag([-1.0, -1.0, 1.0])
+    rolled = Pose(roll @ cfa.R, roll @ cfa.t)
+    r = solve_frame(sk, camera, rolled, fs, pose, settings=SolveSettings(solve_focal=True))
+    print(f"camera rolled half a turn, focal solved: {r.message}; focal {r.camera.focal_px:.0f} px")
+    assert r.status == "solved" and r.rms_px < 2.0 and r.camera.focal_px > 0.0
 
 
 def test_robust_loss_shrugs_off_a_wrong_line(scene):
