@@ -975,7 +975,9 @@ class _Problem:
             rho = lsq.robust_cost(r, kind, scale) if rows.robust and kind is not None else 0.5 * r * r
             total = total + (rows.weights * rho).sum(axis=-1)
             valid = valid & ok
-        return total if valid is True or np.all(valid) else np.where(valid, total, np.inf)
+        # NaN (a line projected to a point) is as unusable as a point behind the camera.
+        valid = valid & ~np.isnan(total)
+        return total if np.all(valid) else np.where(valid, total, np.inf)
 
     def normal_equations(self, pose, focal, phase: int = -1, rest: bool = True):
         kind, scale = self.phases[phase]
@@ -1052,6 +1054,11 @@ def _view(camera, camera_from_armature, solve_focal) -> _View:
         raise ValueError(f"camera must be a Camera, got {type(camera).__name__}")
     if not isinstance(camera_from_armature, Pose) or camera_from_armature.R.shape != (3, 3):
         raise ValueError("camera_from_armature must be one Pose (R (3, 3), t (3,)) mapping armature space to the camera")
+    R = camera_from_armature.R
+    # Blender's matrices are single precision: a rotation read from one is orthonormal to about 1e-7.
+    if not (np.abs(R.T @ R - np.eye(3)).max() < 1e-4 and np.linalg.det(R) > 0.0):
+        raise ValueError("camera_from_armature.R must be a rotation (orthonormal, determinant +1); take a scale or a "
+                         f"mirror out of it first, got {np.round(R, 4).tolist()}")
     return _View(camera, camera_from_armature.R, camera_from_armature.t, bool(solve_focal))
 
 
@@ -1180,6 +1187,7 @@ def _unsolved(skeleton, view, fs, frame, pose, status, message, settings):
     rows = _ImageRows(skeleton, view, fs, settings.feature_sigma_px)
     r, ok = rows.residuals(pose, view.camera.focal_px) if rows.n_rows else (np.zeros(0), True)
     res = rows.feature_rms(r) if ok else np.full(len(fs), np.inf)
+    res = np.where(np.isnan(res), np.inf, res)  # a line projected to a point: no distance, never NaN
     n = len(skeleton)
     heads, tails = skeleton.joints(pose)
     bone_status = np.full(n, "failed" if status == "failed" else "prior", dtype=object)
@@ -1284,13 +1292,15 @@ def _solve(skeleton, view, fs, frame, priors, start, mode, settings, choose_flip
 
 
 def _image_rms(rows, pose, focal) -> float:
-    """RMS image error per feature endpoint, as FrameResult.rms_px (inf if behind the camera)."""
+    """RMS image error per feature endpoint, as FrameResult.rms_px (inf if behind the camera or a
+    line projects to a point)."""
     r, ok = rows.residuals(pose, focal)
     if not ok:
         return np.inf
     res = rows.feature_rms(r)
     w = rows.feature_weight * rows.feature_endpoints
-    return float(np.sqrt(np.sum(w * res**2) / np.sum(w)))
+    rms = float(np.sqrt(np.sum(w * res**2) / np.sum(w)))
+    return np.inf if np.isnan(rms) else rms
 
 
 def _recovered(skeleton, view, fs, problem, best, settings):

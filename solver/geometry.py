@@ -243,7 +243,10 @@ def _line_distances(ax, ay, bx, by, qx, qy):
     and the (x, y) pairs of d d / d a and d d / d b. The rigid fit keeps coordinates apart, on the
     first axis of its arrays, and calls this directly."""
     dx, dy = bx - ax, by - ay
+    # A model segment along a viewing ray projects to a point and has no normal: NaN distances
+    # (the articulated fit scores them inf), without numpy's warning about 0 / 0.
     length = np.sqrt(dx * dx + dy * dy)
+    length = np.where(length > 0.0, length, np.nan)
     nx, ny = -dy / length, dx / length
     sx, sy = qx - ax, qy - ay
     dist = nx * sx + ny * sy

@@ -1,5 +1,6 @@
 """One frame of the whole-body solve: Jacobians, recovery, per-bone mode, statuses and bad input."""
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -229,6 +230,36 @@ def test_a_solved_focal_length_stays_positive():
     r = solve_frame(sk, camera, rolled, fs, pose, settings=SolveSettings(solve_focal=True))
     print(f"camera rolled half a turn, focal solved: {r.message}; focal {r.camera.focal_px:.0f} px")
     assert r.status == "solved" and r.rms_px < 2.0 and r.camera.focal_px > 0.0
+
+
+@pytest.mark.parametrize("R", [np.zeros((3, 3)), np.outer([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]), np.diag([1.0, 1.0, -1.0]),
+                               2.0 * np.eye(3)], ids=["zero", "rank one", "mirror", "scaled"])
+def test_a_camera_transform_that_is_not_a_rotation_is_refused(scene, R):
+    """A zero or rank-one matrix led to lines of no length and NaN residuals in a failed frame; a
+    mirror or a scale is not a camera pose either. Refused, naming the fix."""
+    sk, pose, camera, cfa, rng = scene
+    fs = pose_features(sk, pose, camera, cfa, "lines")
+    with pytest.raises(ValueError, match="camera_from_armature.R must be a rotation"):
+        solve_frame(sk, camera, Pose(R, cfa.t), fs, pose)
+
+
+@pytest.mark.parametrize("mode", ["articulated", "per_bone"])
+def test_a_line_seen_end_on_at_the_start_is_no_nan(mode):
+    """A pelvis line whose model segment lies exactly along a viewing ray at the prior pose projects
+    to a point: it has no normal, numpy warned about 0 / 0, the NaN objective looked like a body
+    behind the camera without being recovered like one, and the frame failed with a NaN residual.
+    Now it is scored inf, recovered from the features, and nothing in the result is NaN."""
+    sk = stick_figure()
+    camera = Camera(focal_px=1024.0, principal_px=(640.0, 360.0))
+    cfa = Pose(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]), np.array([0.0, 1.0, 4.0]))
+    # Bone-local (0.5, 0, 0) and (1, 0, -4) go to camera (0.5, 0, 4) and (1, 0, 8): one ray.
+    fs = FeatureSet.from_arrays(sk, [0], ["pelvis"], ["line"], np.array([[[760.0, 340.0], [760.0, 380.0]]]),
+                                np.array([[[0.5, 0.0, 0.0], [1.0, 0.0, -4.0]]]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        r = solve_frame(sk, camera, cfa, fs, sk.rest_pose(), mode=mode)
+    assert r.status == "solved" and r.recovered, r.message
+    assert np.all(np.isfinite(r.residuals_px)) and np.isfinite(r.rms_px) and not np.isnan(r.flip_cost).any()
 
 
 def test_robust_loss_shrugs_off_a_wrong_line(scene):
