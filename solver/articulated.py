@@ -1064,8 +1064,18 @@ def _view(camera, camera_from_armature, solve_focal) -> _View:
 
 def _frame_features(skeleton, features, frame):
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
-    if fs.bone.size and fs.bone.max() >= len(skeleton):
-        raise ValueError(f"features refer to bone {int(fs.bone.max())}, the skeleton has {len(skeleton)} bones")
+    if fs.bone.size and (fs.bone.max() >= len(skeleton) or fs.bone.min() < 0):
+        bad = fs.bone.max() if fs.bone.max() >= len(skeleton) else fs.bone.min()
+        raise ValueError(f"features refer to bone {int(bad)}, the skeleton has bones 0..{len(skeleton) - 1}")
+    if isinstance(features, FeatureSet):
+        # Built or changed without from_arrays / from_features (``dataclasses.replace``): the
+        # same checks, so that a NaN or a negative weight is named, not met as NaN further on.
+        for name in ("image", "model"):
+            bad = ~np.isfinite(getattr(fs, name)).all(axis=(1, 2))
+            if bad.any():
+                m = int(np.argmax(bad))
+                raise ValueError(f"feature {int(fs.index[m])} (frame {int(fs.frame[m])}): its {name} coordinates must be finite")
+        FeatureSet._checked(fs.frame, fs.bone, fs.is_line, fs.image, fs.model, fs.joints, fs.weight)
     if frame is None:
         frames = fs.frames
         if len(frames) > 1:

@@ -312,6 +312,26 @@ def test_bad_features_are_refused_with_a_reason(scene, feature, message):
         FeatureSet.from_features(sk, [feature])
 
 
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda fs: {"image": np.where(np.arange(len(fs))[:, None, None] == 2, np.nan, fs.image)}, "feature 2 .*image .*finite"),
+        (lambda fs: {"model": np.where(np.arange(len(fs))[:, None, None] == 1, np.inf, fs.model)}, "feature 1 .*model .*finite"),
+        (lambda fs: {"weight": np.where(np.arange(len(fs)) == 0, -5.0, fs.weight)}, "feature 0: weight"),
+        (lambda fs: {"bone": np.where(np.arange(len(fs)) == 0, -1, fs.bone)}, "bone -1"),
+    ],
+    ids=["NaN image", "inf model", "negative weight", "bone -1"],
+)
+def test_a_feature_set_changed_in_place_is_checked_too(scene, change, message):
+    """A FeatureSet built directly or changed with ``dataclasses.replace`` skipped the checks of
+    from_arrays: a NaN image failed the frame as if the body were behind the camera (with NaN
+    residuals), a negative weight ended in a SkeletonPose error, bone -1 in numpy's bincount."""
+    sk, pose, camera, cfa, _ = scene
+    fs = pose_features(sk, pose, camera, cfa, "lines", noise_px=1.0)
+    with pytest.raises(ValueError, match=message):
+        solve_frame(sk, camera, cfa, dataclasses.replace(fs, **change(fs)), pose)
+
+
 def test_a_frame_without_features_holds_its_prior(scene):
     sk, pose, camera, cfa, _ = scene
     r = solve_frame(sk, camera, cfa, FeatureSet.from_features(sk, []), pose, frame=3)
