@@ -100,6 +100,9 @@ _RECOVERY_GAIN = 0.7
 _FLIP_REFINE_MARGIN = 2.0
 # Fewer equations than this and a bone's rigid fit is underdetermined (6 pose parameters).
 _RIGID_EQUATIONS = 6
+# The range of every SolveSettings sigma (inf too: no pull) and of solve_frame's prior_scale (their
+# squares' inverses are precisions: beyond it they overflow a float or swamp every other term).
+SIGMA_RANGE = (1e-30, 1e30)
 # The smallest variance (m^2, rad^2) a rigid fit's covariance is taken to have (``_rigid_fits``).
 _TINY_VARIANCE = 1e-24
 
@@ -335,6 +338,10 @@ class SolveSettings:
             value = float(getattr(self, name))
             if not value > 0.0:
                 raise ValueError(f"SolveSettings {name} must be positive, got {value!r}")
+            # Their precisions are 1 / sigma^2: far outside this they overflow a float (inf: no pull).
+            if not (SIGMA_RANGE[0] <= value <= SIGMA_RANGE[1] or value == np.inf):
+                raise ValueError(f"SolveSettings {name} must be between {SIGMA_RANGE[0]:g} and {SIGMA_RANGE[1]:g} "
+                                 f"(or inf), got {value!r}")
         if int(self.max_iterations) < 1:
             raise ValueError(f"SolveSettings max_iterations must be at least 1, got {self.max_iterations!r}")
         _robust_phases(self)
@@ -1514,8 +1521,8 @@ def solve_frame(
     settings = SolveSettings() if settings is None else settings
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if not (np.isfinite(prior_scale) and prior_scale > 0.0):
-        raise ValueError(f"prior_scale must be a positive number, got {prior_scale!r}")
+    if not (np.isfinite(prior_scale) and SIGMA_RANGE[0] <= prior_scale <= SIGMA_RANGE[1]):
+        raise ValueError(f"prior_scale must be a positive number between {SIGMA_RANGE[0]:g} and {SIGMA_RANGE[1]:g}, got {prior_scale!r}")
     view = _view(camera, camera_from_armature, settings.solve_focal)
     fs, frame = _frame_features(skeleton, features, frame)
     for name, p in (("prior", prior), ("start", start)):

@@ -459,6 +459,18 @@ def test_invalid_calls_are_refused(scene):
     assert isinstance(camera, Camera)
 
 
+@pytest.mark.parametrize("settings", [dict(rotation_sigma_rad=1e-200), dict(feature_sigma_px=1e200), dict(limit_sigma_rad=1e-40)])
+def test_sigmas_that_would_overflow_are_refused(scene, settings):
+    """A sigma's precision is 1 / sigma^2: 1e-200 raised OverflowError out of the solve (review,
+    helper-30). Refused when the settings are made, naming the setting and its range."""
+    name = next(iter(settings))
+    with pytest.raises(ValueError, match=f"SolveSettings {name} must be between 1e-30 and 1e\\+30"):
+        SolveSettings(**settings)
+    sk, pose, camera, cfa, _ = scene
+    with pytest.raises(ValueError, match="prior_scale must be a positive number between"):
+        solve_frame(sk, camera, cfa, pose_features(sk, pose, camera, cfa, "joints"), pose, prior_scale=1e-300)
+
+
 def test_a_frame_with_no_flip_candidates_solves(scene):
     # No bone's mirror reaches flip_min_angle_deg, so the flip check has zero poses to score.
     sk, pose, camera, cfa, _ = scene
