@@ -29,7 +29,8 @@ a round. Slow, and no help over a long run, so it is a measurement, not a solver
 candidate is two iterations of the whole-run minimisation, 10-40 s of CPU per 60-frame run (one
 BLAS thread) against 1.5 s for the solve; over 300 frames about 5 minutes a round, and on the
 three-quarter view, seed 2, three rounds (22 minutes) lowered the objective from 34.8 k to 32.6 k
-(the truth's minimum: 17.4 k) while the joints moved further off, 73.9 to 77.1 mm.
+(the truth's minimum: 17.4 k) while the joints moved further off, 73.9 to 77.1 mm (side view:
+one round, 69.6 to 65.0 mm).
 
 Needs the CMU walk in ``../shared/data`` (exits with a message when it is absent).
 """
