@@ -855,14 +855,12 @@ class _ImageRows:
         else:
             X = self.skeleton.bone_points(*frames, self.point_bone, self.point_local)
         in_front = (X[..., 2] > _MIN_DEPTH).all(axis=-1)
-        if in_front.all():
-            return self._stack(project_points(np.asarray(focal)[..., None], self.view.camera.principal, X)), in_front
-        # A pose with a point behind the camera scores inf (``in_front``): its points are set to
-        # one dummy point so the arithmetic stays finite, and its lines, of no length there, are
-        # not worth numpy's warning about their 0 / 0.
-        X = np.where(in_front[..., None, None], X, 1.0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return self._stack(project_points(np.asarray(focal)[..., None], self.view.camera.principal, X)), in_front
+        if not in_front.all():
+            # Scored inf (``in_front``): its points set to one dummy point keep the arithmetic
+            # finite (its lines then have no length: NaN distances, ``line_distances``).
+            X = np.where(in_front[..., None, None], X, 1.0)
+        uv = project_points(np.asarray(focal)[..., None], self.view.camera.principal, X)
+        return self._stack(uv), in_front
 
     def linearise(self, pose: SkeletonPose, focal):
         """Residuals (rows,) and Jacobian (rows, parameters) at one pose."""
