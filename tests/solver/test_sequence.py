@@ -134,7 +134,7 @@ def test_a_frame_without_features_does_not_disturb_its_neighbours():
 
 
 def test_a_pose_behind_the_camera_is_scored_without_warnings():
-    """Lines matched line to line, scored at a pose partly behind the camera (a prior 14 m off, a
+    """Lines matched line to line, scored at a pose partly behind the camera (a prior far off, a
     mirror candidate that swings a limb past the camera): the objective is inf there, and the
     points behind, set aside, no longer trip numpy's "invalid value encountered in divide" on
     stderr (it printed during the CMU walk's line-to-line survey)."""
@@ -142,25 +142,25 @@ def test_a_pose_behind_the_camera_is_scored_without_warnings():
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 6)
     fs = motion_features(sk, motion, camera, cfa, "lines", 0.5)
+
     def depths(pose):
         return (np.concatenate(sk.joints(pose)) @ cfa.R.T + cfa.t)[:, 2]
 
     view = art._view(camera, cfa, False)
     one = fs.select(np.flatnonzero(fs.frame == 0))
     problem = art.frame_problem(sk, view, one, "articulated", SolveSettings(), motion[0])
-    # Moved along the camera's view axis (the root bone's axes) until a line is partly behind it.
-    for metres in np.arange(0.0, 20.0, 0.05):
-        loc = motion[0].locations.copy()
-        loc[0] -= metres * cfa.R[2]
-        partly = SkeletonPose(motion[0].rotations, loc)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if problem.objective(partly, camera.focal_px) == np.inf:
-                break
-    assert depths(partly).max() > 0.0, "part of the body should still be in front of the camera"
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
+        # Moved along the camera's view axis (the root bone's axes) until a line is behind it.
+        for metres in np.arange(0.0, 20.0, 0.05):
+            loc = motion[0].locations.copy()
+            loc[0] -= metres * cfa.R[2]
+            partly = SkeletonPose(motion[0].rotations, loc)
+            if problem.objective(partly, camera.focal_px) == np.inf:
+                break
         assert problem.objective(partly, camera.focal_px) == np.inf
         assert np.isfinite(problem.objective(motion[0], camera.focal_px))
+    assert depths(partly).max() > 0.0, "part of the body should still be in front of the camera"
 
 
 @pytest.mark.parametrize("mode", ["articulated", "per_bone"])
