@@ -18,6 +18,7 @@ VERSION = 1
 _DECIMALS = 3
 _MIN_LENGTH = 1e-6  # pixels (image) or metres (model): shorter lines have no direction
 _KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled"}
+_FAR_IMAGES = 10  # image and principal point coordinates this many image sizes off the image are refused
 
 
 @dataclass(frozen=True)
@@ -53,9 +54,24 @@ def _fail(where, problem):
 def _number(where, name, value):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         _fail(where, f"'{name}' must be a number, got {json.dumps(value)}")
-    if not math.isfinite(value):
-        _fail(where, f"'{name}' must be a finite number, got {value}")
-    return float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer with hundreds of digits
+        number = math.inf
+    if not math.isfinite(number):
+        _fail(where, f"'{name}' must be a finite number, got {value if isinstance(value, float) else 'an integer too large'}")
+    return number
+
+
+def _near_image(where, name, points, image_size, far=None):
+    """Refuse pixel coordinates more than ``far`` (default _FAR_IMAGES) image sizes off the image: a
+    unit or export mistake, and numbers the scene (single precision) and the overlay cannot hold."""
+    far = _FAR_IMAGES if far is None else far
+    for point in points:
+        for value, size, axis in zip(point, image_size, "xy"):
+            if not -far * size <= value <= (far + 1) * size:
+                _fail(where, f"'{name}' {axis} = {value:g} px is far outside the {image_size[0]}x{image_size[1]} image; "
+                      "give pixel coordinates of this image_size")
 
 
 def _vector(where, name, value, size):
@@ -107,10 +123,13 @@ def _camera(data, image_size):
     if focal <= 0:
         _fail("Feature file camera", f"'focal_px' must be positive, got {focal}")
     principal = _vector("Feature file camera", "principal_px", camera["principal_px"], 2) if "principal_px" in camera else None
+    if principal is not None:
+        # Within one image size of the image: the camera's shift (Blender's lens shift) stays in range.
+        _near_image("Feature file camera", "principal_px", [principal], image_size, far=1)
     return Camera(focal_px=focal, principal_px=principal, image_size=image_size)
 
 
-def _feature(index, entry, bones, frames):
+def _feature(index, entry, bones, frames, image_size):
     where = f"Feature {index + 1}"
     if not isinstance(entry, dict):
         _fail(where, f"must be a JSON object, got {json.dumps(entry)}")
@@ -135,6 +154,7 @@ def _feature(index, entry, bones, frames):
     if "image" not in entry:
         _fail(where, "'image' is missing: give the feature's pixel coordinates")
     image = _points(where, "image", entry["image"], count, 2)
+    _near_image(where, "image", image, image_size)
     model = entry.get("model", "bone")
     if model == "bone":
         if kind == "point":
@@ -164,13 +184,16 @@ def parse(text, bones, frames):
         data = json.loads(text, parse_constant=float)
     except json.JSONDecodeError as exc:
         raise FeatureFileError(f"Feature file is not valid JSON ({exc}). Nothing was imported; choose a feature file (.json)") from None
+    except RecursionError:
+        raise FeatureFileError("Feature file nests its lists or objects too deeply to be a feature file. Nothing was imported; "
+                               "choose a feature file (.json)") from None
     image_size = _header(data)
     camera = _camera(data, image_size)
     entries = data.get("features")
     if not isinstance(entries, list):
         _fail("Feature file", f"'features' must be a list, got {json.dumps(entries)}")
     bones = set(bones)
-    features = tuple(_feature(i, entry, bones, frames) for i, entry in enumerate(entries))
+    features = tuple(_feature(i, entry, bones, frames, image_size) for i, entry in enumerate(entries))
     return FeatureFile(image_size, camera, features)
 
 

@@ -395,7 +395,7 @@ class VAS_OT_import_features(_ArmatureOperator, bpy.types.Operator, ImportHelper
     def execute(self, context):
         armature = active_armature(context)
         try:
-            with open(self.filepath, encoding="utf-8") as f:
+            with open(self.filepath, encoding="utf-8-sig") as f:
                 text = f.read()
         except (OSError, UnicodeDecodeError) as exc:
             self.report({'ERROR'}, f"Cannot read feature file '{self.filepath}' ({exc}): choose a readable .json file")

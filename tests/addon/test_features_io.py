@@ -43,6 +43,14 @@ BAD = [
     ("fractional frame", _with(2, frame=7.5), "Feature 3: 'frame' must be an integer"),
     ("typo in a key", _with(0, endpoint_are_joints=True), "unknown key 'endpoint_are_joints'"),
     ("other image shape", _with(image_size=[640, 640]), "the shapes differ"),
+    # From a review of the command line (each raised a Python error, not a message):
+    ("nested too deeply", "[" * 100000 + "]" * 100000, "nests its lists or objects too deeply"),
+    ("an integer too large", _with(2, image=[[10**400, 100.0], [101.5, 250.0]]), "'image' must be a finite number, got an integer too large"),
+    # Accepted, these were stored clamped to single precision, and the overlay's cv2.line refused them.
+    ("far off the image", _with(2, image=[[1e15, 100.0], [101.5, 250.0]]), "'image' x = 1e+15 px is far outside the 640x480 image"),
+    # Accepted, this became an infinite camera shift, and every later solve and render failed on it.
+    ("principal point far off", _with(camera={"focal_px": 888.0, "principal_px": [1e300, 1e300]}),
+     "'principal_px' x = 1e+300 px is far outside the 640x480 image"),
 ]
 
 
@@ -66,6 +74,17 @@ def test_bad_file_is_refused_naming_the_entry_and_changes_nothing(blender, movie
         bpy.ops.vas.import_features(filepath=_write(tmp_path, text), replace=True)
     assert message in str(info.value)
     assert _snapshot(rig) == before
+
+
+def test_a_feature_file_written_with_a_byte_order_mark_imports(blender, movie_file, tmp_path):
+    """Some Windows editors start UTF-8 files with a byte order mark: it was refused as not JSON."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    path = tmp_path / "features.json"
+    path.write_text(json.dumps(GOOD), encoding="utf-8-sig")
+    assert path.read_bytes()[:3] == b"\xef\xbb\xbf"
+    assert bpy.ops.vas.import_features(filepath=str(path)) == {"FINISHED"}
+    assert len(rig.vas.features) == len(GOOD["features"])
 
 
 def test_import_converts_pixels_to_clip_coordinates(blender, movie_file, tmp_path):
