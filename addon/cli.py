@@ -133,6 +133,11 @@ def main(argv=None):
     except UserError as exc:
         print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        # Ctrl-C. solve, track, features and render write their output whole at the end (render
+        # moves its finished video into place), so a file that was there before is still there.
+        print(f"{PROG} {args.command}: interrupted before it finished", file=sys.stderr)
+        return 130
 
 
 _cli_handle = None

@@ -212,7 +212,12 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
 
     if frames < KEY_EVERY + 1:
         raise UserError(f"The demo needs at least {KEY_EVERY + 1} frames (lines are drawn every {KEY_EVERY}), got {frames}")
-    os.makedirs(output_dir, exist_ok=True)
+    try:
+        os.makedirs(output_dir, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"Cannot make the demo's folder '{output_dir}' ({exc}): choose another --output") from None
+    if not os.access(output_dir, os.W_OK):
+        raise UserError(f"The demo's folder '{output_dir}' cannot be written to: choose another --output")
     started = time.perf_counter()
     rng = np.random.default_rng(SEED)
     frame_numbers = list(range(1, frames + 1))

@@ -45,22 +45,41 @@ def find_object(bpy, name, kind):
     return obj
 
 
-def check_output(path, option="--output"):
-    """Refuse an output whose folder does not exist, before any long work is done."""
+def _same_file(a, b):
+    return os.path.realpath(os.path.abspath(a)) == os.path.realpath(os.path.abspath(b))
+
+
+def check_output(path, option="--output", keep=()):
+    """Refuse an output before any long work is done: its folder does not exist or cannot be
+    written, it is a folder, or it is one of the files in ``keep`` ((option or role, path): the
+    input scene, another output), which writing it would destroy."""
     directory = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(directory):
         raise UserError(f"Folder '{directory}' does not exist: create it or choose another {option}")
+    if os.path.isdir(path):
+        raise UserError(f"{option} '{path}' is a folder: give a file name in it")
+    if not os.access(directory, os.W_OK):
+        raise UserError(f"Folder '{directory}' cannot be written to: choose another {option}")
+    for role, other in keep:
+        if other and _same_file(path, other):
+            raise UserError(f"{option} '{path}' is also the {role}, which writing it would destroy: choose another {option}")
 
 
 def save_scene(bpy, path):
     check_output(path)
-    bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(path))
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(path))
+    except RuntimeError as exc:
+        message = " ".join(str(exc).split())
+        raise UserError(f"Blender cannot save '{path}' ({message}): choose another --output") from None
 
 
 def read_feature_file(path):
     """The text of the feature file at ``path``; UserError when it cannot be read."""
     try:
-        with open(path, encoding="utf-8") as f:
+        with open(path, encoding="utf-8-sig") as f:
             return f.read()
     except OSError as exc:
         raise UserError(f"Cannot read feature file '{path}' ({exc})") from None
+    except UnicodeDecodeError:
+        raise UserError(f"Feature file '{path}' is not UTF-8 text: give the .json file that 'features export' writes") from None

@@ -2,10 +2,14 @@
 import sys
 
 from ..errors import UserError
-from ._scene import find_object, open_scene, read_feature_file, save_scene
+from ._scene import check_output, find_object, open_scene, read_feature_file, save_scene
 
 
 def run(args):
+    if args.action == "export":
+        check_output(args.file, "--file", keep=[("input scene", args.scene)])
+    elif args.output:
+        check_output(args.output, keep=[("input scene", args.scene), ("--file", args.file)])
     bpy = open_scene(args.scene)
     from .. import ops_features
 

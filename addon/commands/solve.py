@@ -60,10 +60,21 @@ def report(summary):
     }
 
 
+def _write_report(path, summary):
+    """Write the --report file; the reason it could not be written, or None."""
+    try:
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump(report(summary), f, indent=1)
+    except OSError as exc:
+        return str(exc)
+    return None
+
+
 def run(args):
-    check_output(args.output)
+    inputs = [("input scene", args.scene), ("--features file", args.features)]
+    check_output(args.output, keep=inputs + [("--report file", args.report)])
     if args.report:
-        check_output(args.report, "--report")
+        check_output(args.report, "--report", keep=inputs + [("--output scene", args.output)])
     bpy = open_scene(args.scene)
     from .. import ops_features, ops_solve
 
@@ -80,10 +91,18 @@ def run(args):
     progress = _progress(args.frames[1] - args.frames[0] + 1, armature.vas.solve_restarts, armature.vas.use_smoothing)
     summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
     print(f"solve: {summary.message()}", file=sys.stderr)
-    if args.report:
-        with open(args.report, "w", encoding="utf-8") as f:
-            json.dump(report(summary), f, indent=1)
     if not summary.keyed:
-        raise UserError(f"No frame in {args.frames[0]}-{args.frames[1]} solved, so nothing was saved: add features on those frames")
+        # The report still says why each frame failed.
+        where = ""
+        if args.report:
+            problem = _write_report(args.report, summary)
+            where = f" (the per-frame report is in {args.report})" if problem is None else f" (the report could not be written: {problem})"
+        raise UserError(f"No frame in {args.frames[0]}-{args.frames[1]} solved, so no scene was saved{where}: add features on those frames")
+    # The scene first: a report that cannot be written does not lose the solve.
     save_scene(bpy, args.output)
+    if args.report:
+        problem = _write_report(args.report, summary)
+        if problem is not None:
+            raise UserError(f"The solved scene was saved to {args.output}, but the report could not be written to {args.report} "
+                            f"({problem}): choose another --report")
     return 0

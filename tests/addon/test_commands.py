@@ -181,6 +181,65 @@ def test_features_import_then_export_round_trip(scene, tmp_path):
     assert json.loads(again.read_text())["features"] == json.loads(features.read_text())["features"]
 
 
+def _digest(path):
+    import hashlib
+
+    return hashlib.md5(path.read_bytes()).hexdigest()
+
+
+SOLVE = ("solve", "--armature", "Rig", "--camera", "Camera", "--frames", "1-3")
+
+
+@pytest.mark.parametrize("case", ["output is the scene", "output is a folder", "report is the scene", "features are not text",
+                                  "export over the scene", "render over the movie", "odd render size"])
+def test_commands_refuse_to_destroy_what_the_user_has(scene, tmp_path, movie_file, case):
+    """From a review of the command line: each of these overwrote the user's scene, feature file or
+    video (exit 0), or ended in a Python traceback. Now each is an error naming the problem (exit
+    1), before any work, and every file is as it was."""
+    path, features = scene
+    folder = tmp_path / "out"
+    folder.mkdir()
+    args, message = {
+        "output is the scene": ((*SOLVE[:1], str(path), *SOLVE[1:], "--output", str(path)), "is also the input scene"),
+        "output is a folder": ((*SOLVE[:1], str(path), *SOLVE[1:], "--output", str(folder)), "is a folder"),
+        "report is the scene": ((*SOLVE[:1], str(path), *SOLVE[1:], "--output", str(tmp_path / "solved.blend"), "--report", str(path)),
+                                "is also the input scene"),
+        "features are not text": ((*SOLVE[:1], str(path), *SOLVE[1:], "--features", str(path), "--output", str(tmp_path / "solved.blend")),
+                                  "is not UTF-8 text"),
+        "export over the scene": (("features", "export", str(path), "--armature", "Rig", "--file", str(path)), "is also the input scene"),
+        "render over the movie": (("render", str(path), "--frames", "1-2", "--output", str(movie_file)), "is also the movie of clip"),
+        "odd render size": (("render", str(path), "--frames", "1-2", "--output", str(tmp_path / "odd.mp4"), "--size", "65x48"),
+                            "needs an even width and height"),
+    }[case]
+    before = {p: _digest(p) for p in (path, features, movie_file)}
+    result = _cli(*args, cwd=tmp_path)
+    assert result.returncode == 1 and message in result.stderr and "Traceback" not in result.stderr, result.stderr
+    assert {p: _digest(p) for p in before} == before
+    assert not (tmp_path / "solved.blend").exists() and not (tmp_path / "odd.mp4").exists() and list(folder.iterdir()) == []
+
+
+def test_a_render_stopped_with_ctrl_c_leaves_the_video_that_was_there(scene, tmp_path):
+    """Ctrl-C during a render printed a KeyboardInterrupt traceback and left a part-written video
+    in place of the one that was there. The video is now written beside the frames and moved into
+    place only when whole: the old one stays, and the command says it was interrupted (exit 130)."""
+    import signal
+
+    path, _ = scene
+    video = tmp_path / "out.mp4"
+    video.write_bytes(b"the video the user already had")
+    process = subprocess.Popen([sys.executable, "-m", "video_animation_studio", "render", str(path), "--frames", "1-48",
+                                "--output", str(video), "--engine", "cycles", "--size", "64x48"],
+                               stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    for line in process.stderr:
+        if line.startswith("render: frame 2 "):
+            process.send_signal(signal.SIGINT)
+            break
+    rest = process.stderr.read()
+    assert process.wait(timeout=300) == 130, rest
+    assert "interrupted before it finished" in rest and "Traceback" not in rest, rest
+    assert video.read_bytes() == b"the video the user already had"
+
+
 def test_render_command_writes_a_video(scene, tmp_path):
     import cv2
 
