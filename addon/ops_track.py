@@ -190,6 +190,13 @@ class TrackingJob:
         if last < first:
             raise UserError(f"The frame range {first}-{last} ends before it starts")
         clip = actor_clip(armature)
+        # Checked before any work: the solved pose for every frame of a range far past the clip
+        # took a minute and a half before the video said it had ended.
+        start = clip.frame_start - clip.frame_offset
+        end = start + clip.frame_duration - 1
+        if first < start or last > end:
+            raise UserError(f"Frames {first}-{last} run outside the clip, which covers scene frames {start}-{end}: "
+                            "track within them")
         self.armature_name = armature.name
         self.first, self.last = first, last
         features = armature.vas.features

@@ -87,8 +87,9 @@ def test_a_failing_track_changes_nothing(blender, figure, tmp_path):
     bpy = blender
     rig = _scene_with_lines(bpy, figure, drawn_frames=(1, 13))
     before = [tuple(item.image) for item in rig.vas.features]
-    # Frames beyond the end of the clip's file cannot be read.
-    with pytest.raises(RuntimeError, match="has no frame 26"):
+    # Frames beyond the end of the clip are refused before any work (they were found when the
+    # video could not be read there).
+    with pytest.raises(RuntimeError, match="Frames 1-40 run outside the clip, which covers scene frames 1-25"):
         bpy.ops.vas.track_features(frame_start=1, frame_end=40)
     assert [tuple(item.image) for item in rig.vas.features] == before
     with pytest.raises(RuntimeError, match="No feature lines are drawn on frames 2-12"):
