@@ -153,6 +153,9 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     skel = rig.skeleton(armature, scale)
     features, _ = rig.solver_features(armature, skel, size, scale)
     if features is None:
+        if len(settings.features):
+            raise UserError(f"Armature '{armature.name}' has {len(settings.features)} feature lines, but none is enabled with a "
+                            "weight above 0: enable some or raise their weight before solving")
         raise UserError(f"Armature '{armature.name}' has no feature lines: draw, track or import some before solving")
     mode = MODES[mode or settings.solve_mode]
     # A solved frame just before the range carries its pose (and the choice of depth flips) on.

@@ -28,7 +28,8 @@ def open_scene(path):
     try:
         bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path))
     except RuntimeError as exc:
-        raise UserError(f"Blender cannot open '{path}' ({exc}). Give a .blend file saved by Blender 4.5 or later") from None
+        message = " ".join(str(exc).split())  # Blender's message runs over several lines
+        raise UserError(f"Blender cannot open '{path}' ({message}). Give a .blend file saved by Blender 4.5 or later") from None
     return bpy
 
 

@@ -5,7 +5,7 @@ import importlib
 import numpy as np
 import pytest
 
-from scene_helpers import MODULE, add_video_rig, filmed_features, installed, walk_with_a_cut
+from scene_helpers import MODULE, add_feature, add_video_rig, filmed_features, installed, walk_with_a_cut
 from scene_helpers import swinging_walk as _walk
 
 FILMED = [1, 2, 3, 6, 7, 8]  # frames 4 and 5 have no features
@@ -98,6 +98,12 @@ def test_solve_refuses_without_features_or_camera(blender, movie_file):
     bpy = blender
     rig = add_video_rig(bpy, movie_file)
     with pytest.raises(RuntimeError, match="has no feature lines"):
+        bpy.ops.vas.solve(frame_start=1, frame_end=3)
+    # Lines that are all disabled or weightless are named as such (a file with every weight 0 was
+    # "imported", then the solve said there were no lines).
+    add_feature(rig, 1, "Hips", (0.4, 0.4, 0.5, 0.6)).weight = 0.0
+    add_feature(rig, 2, "Hips", (0.4, 0.4, 0.5, 0.6)).enabled = False
+    with pytest.raises(RuntimeError, match="has 2 feature lines, but none is enabled with a weight above 0"):
         bpy.ops.vas.solve(frame_start=1, frame_end=3)
     rig.vas.camera = None
     with pytest.raises(RuntimeError, match="has no camera"):
