@@ -216,18 +216,26 @@ class FeatureSet:
         return cls._checked(frames.astype(np.int64), bone_idx, is_line, image, model, joints.copy(), weight.copy())
 
     @classmethod
-    def _checked(cls, frame, bone, is_line, image, model, joints, weight) -> "FeatureSet":
+    def _checked(cls, frame, bone, is_line, image, model, joints, weight, index=None) -> "FeatureSet":
+        """The FeatureSet of these arrays, or ValueError naming the first bad feature (by ``index``,
+        the features' positions in the caller's input; default: their order here)."""
+        index = np.arange(len(frame)) if index is None else index
+        for name, values in (("image", image), ("model", model)):
+            bad = ~np.isfinite(values).all(axis=(1, 2))
+            if bad.any():
+                m = int(np.argmax(bad))
+                raise ValueError(f"feature {int(index[m])} (frame {int(frame[m])}): its {name} coordinates must be finite")
         bad = ~np.isfinite(weight) | (weight < 0.0)
         if bad.any():
             m = int(np.argmax(bad))
-            raise ValueError(f"feature {m}: weight must be a finite number >= 0, got {weight[m]}")
+            raise ValueError(f"feature {int(index[m])}: weight must be a finite number >= 0, got {weight[m]}")
         img_len = np.linalg.norm(image[:, 1] - image[:, 0], axis=-1)
         mod_len = np.linalg.norm(model[:, 1] - model[:, 0], axis=-1)
         for bad, what in ((is_line & (img_len < 1e-9), "image"), (is_line & (mod_len < 1e-12), "model")):
             if bad.any():
                 m = int(np.argmax(bad))
-                raise ValueError(f"feature {m} (frame {frame[m]}): the line has zero length in the {what}")
-        return cls(frame, bone, is_line, image, model, joints, weight, np.arange(len(frame)))
+                raise ValueError(f"feature {int(index[m])} (frame {frame[m]}): the line has zero length in the {what}")
+        return cls(frame, bone, is_line, image, model, joints, weight, index)
 
     def select(self, which) -> "FeatureSet":
         """The features at ``which`` (a boolean mask or indices), keeping their input indices."""
@@ -1075,12 +1083,7 @@ def _frame_features(skeleton, features, frame):
     if isinstance(features, FeatureSet):
         # Built or changed without from_arrays / from_features (``dataclasses.replace``): the
         # same checks, so that a NaN or a negative weight is named, not met as NaN further on.
-        for name in ("image", "model"):
-            bad = ~np.isfinite(getattr(fs, name)).all(axis=(1, 2))
-            if bad.any():
-                m = int(np.argmax(bad))
-                raise ValueError(f"feature {int(fs.index[m])} (frame {int(fs.frame[m])}): its {name} coordinates must be finite")
-        FeatureSet._checked(fs.frame, fs.bone, fs.is_line, fs.image, fs.model, fs.joints, fs.weight)
+        FeatureSet._checked(fs.frame, fs.bone, fs.is_line, fs.image, fs.model, fs.joints, fs.weight, fs.index)
     if frame is None:
         frames = fs.frames
         if len(frames) > 1:
