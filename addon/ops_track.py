@@ -191,9 +191,10 @@ class TrackingJob:
             raise UserError(f"The frame range {first}-{last} ends before it starts")
         clip = actor_clip(armature)
         # Checked before any work: the solved pose for every frame of a range far past the clip
-        # took a minute and a half before the video said it had ended.
-        start = clip.frame_start - clip.frame_offset
-        end = start + clip.frame_duration - 1
+        # took a minute and a half before the video said it had ended. The clip's frames, moved by
+        # the offset the tracker reads the file with (``tracking.FrameSource``; the clip's
+        # duration is its file's whatever the offset).
+        start, end = (frame - clip.frame_offset for frame in coords.clip_frame_range(clip))
         if first < start or last > end:
             raise UserError(f"Frames {first}-{last} run outside the clip, which covers scene frames {start}-{end}: "
                             "track within them")

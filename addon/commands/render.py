@@ -124,9 +124,8 @@ def _sources(bpy):
 
 
 def run(args):
-    check_output(args.output, keep=[("input scene", args.scene)])
     bpy = open_scene(args.scene)
-    check_output(args.output, keep=_sources(bpy))
+    check_output(args.output, keep=[("input scene", args.scene)] + _sources(bpy))
     import cv2
 
     scene = bpy.context.scene

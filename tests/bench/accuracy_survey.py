@@ -8,7 +8,7 @@ frames). Run it before and after a change to the tracker: over a long run which 
 mirror branch is chaotic, so one draw moves by +-20 mm between neighbouring settings and only an
 average over many draws says whether a change helps.
 
-    .venv/bin/python tests/bench/accuracy_survey.py [--frames 300] [--seeds 2-6] [--style joints|lines|rich]
+    .venv/bin/python tests/bench/accuracy_survey.py [--frames 300] [--seeds 2-6] [--style joints|lines|two|rich]
         [--mode articulated|per_bone] [--smooth] [--restarts K] [--track-recover-factor S] [--oracle] [--flip-search]
 
 --style two or rich (the joint line and one or two lines along the limb's surface) leaves no bone

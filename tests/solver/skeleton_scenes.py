@@ -448,7 +448,7 @@ def smoothing_objective(sk, camera, cfa, fs, frames):
     focals = [camera.focal_px] * len(frames)
 
     # One BLAS thread, as the solver's public calls run: numpy's OpenBLAS threads spin on these
-    # small systems (a flip search's CPU time was 2-20 times its one-thread time).
+    # small systems (a 60-frame flip search's CPU time was about twice its one-thread time).
     @single_threaded
     def total(poses):
         R, loc = np.stack([p.rotations for p in poses]), np.stack([p.locations for p in poses])
