@@ -163,6 +163,13 @@ def test_per_bone_mode_takes_a_rigid_fit_that_barely_sees_the_bones_twist():
     assert np.all(np.isfinite(near_axis)) and np.mean(near_axis) < np.mean(axis_only) + 0.005
 
 
+def exact_view():
+    """A camera whose armature-to-camera transform has exact 0 / 1 entries (x_c = x, y_c = 1 - z,
+    z_c = y + 4), so that projections of simple points are exact in floating point."""
+    camera = Camera(focal_px=1024.0, principal_px=(640.0, 360.0))
+    return camera, Pose(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]), np.array([0.0, 1.0, 4.0]))
+
+
 def test_per_bone_mode_takes_a_rigid_fit_with_no_residual_at_all():
     """Points on the pelvis seen exactly, with exact 0 / 1 entries in the camera so that the rigid
     fit's residual is exactly zero: its variance, and so its covariance, is zero, and inverting that
@@ -170,8 +177,7 @@ def test_per_bone_mode_takes_a_rigid_fit_with_no_residual_at_all():
     taken as it is, and the pelvis lands where the points say."""
     sk = stick_figure()
     pose = sk.rest_pose()
-    camera = Camera(focal_px=1024.0, principal_px=(640.0, 360.0))
-    cfa = Pose(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]), np.array([0.0, 1.0, 4.0]))
+    camera, cfa = exact_view()
     local = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.25, 0.25, 2.0]])
     cam = np.stack([local[:, 0], -local[:, 1], 4.0 - local[:, 2]], axis=1)
     uv = 1024.0 * cam[:, :2] / cam[:, 2:] + [640.0, 360.0]
@@ -250,8 +256,7 @@ def test_a_line_seen_end_on_at_the_start_is_no_nan(mode):
     behind the camera without being recovered like one, and the frame failed with a NaN residual.
     Now it is scored inf, recovered from the features, and nothing in the result is NaN."""
     sk = stick_figure()
-    camera = Camera(focal_px=1024.0, principal_px=(640.0, 360.0))
-    cfa = Pose(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]), np.array([0.0, 1.0, 4.0]))
+    camera, cfa = exact_view()
     # Bone-local (0.5, 0, 0) and (1, 0, -4) go to camera (0.5, 0, 4) and (1, 0, 8): one ray.
     fs = FeatureSet.from_arrays(sk, [0], ["pelvis"], ["line"], np.array([[[760.0, 340.0], [760.0, 380.0]]]),
                                 np.array([[[0.5, 0.0, 0.0], [1.0, 0.0, -4.0]]]))
