@@ -9,6 +9,7 @@ import argparse
 import importlib
 import sys
 
+from ..solver.sequence import RESTARTS
 from .errors import UserError
 
 PROG = "video_animation_studio"
@@ -33,9 +34,6 @@ def frame_range(text):
     return first, last
 
 
-# The Restarts setting's range (``properties``' solve_restarts reads it from here: this module
-# imports without bpy).
-RESTARTS = (1, 9)
 
 
 def restart_count(text):

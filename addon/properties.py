@@ -17,7 +17,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from .cli import RESTARTS
+from ..solver.sequence import RESTARTS
 
 FEATURE_SOURCES = (
     ('DRAWN', "Drawn", "Drawn in the Clip Editor"),

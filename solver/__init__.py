@@ -3,9 +3,9 @@ from .geometry import Camera, Pose
 from .rigid import BatchFitResult, FitResult, PosePrior, feature_residuals, fit_pose, fit_pose_batch
 
 __all__ = ["Camera", "Pose", "PosePrior", "FitResult", "BatchFitResult", "fit_pose", "fit_pose_batch", "feature_residuals"]
-from .skeleton import Skeleton, SkeletonPose
+from .skeleton import Skeleton, SkeletonPose, matrix_from_quaternion, quaternion_from_matrix
 from .articulated import Feature, FeatureSet, FrameResult, GroundContact, SolveSettings, flip_bone, solve_frame
-from .sequence import SequenceResult, jitter_mm, solve_sequence
+from .sequence import RESTARTS, SequenceResult, continuous_quaternions, jitter_mm, solve_sequence
 
-__all__ += ["Skeleton", "SkeletonPose", "Feature", "FeatureSet", "FrameResult", "GroundContact", "SolveSettings", "solve_frame", "flip_bone",
+__all__ += ["Skeleton", "SkeletonPose", "quaternion_from_matrix", "matrix_from_quaternion", "RESTARTS", "continuous_quaternions", "Feature", "FeatureSet", "FrameResult", "GroundContact", "SolveSettings", "solve_frame", "flip_bone",
             "SequenceResult", "solve_sequence", "jitter_mm"]

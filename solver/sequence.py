@@ -118,8 +118,10 @@ _TRIAL_ITERATIONS = 8
 _MAX_TRIALS = 4
 # Restarts run at velocity_damping + _RESTART_DAMPING_STEP * (0, -1, +1, -2, +2, ...) (_restart_dampings).
 _RESTART_DAMPING_STEP = 0.1
+# The range of restarts the add-on offers (its Restarts setting and the command line's --restarts).
+RESTARTS = (1, 9)
 
-__all__ = ["SequenceResult", "solve_sequence", "extrapolate", "jitter_mm", "continuous_quaternions"]
+__all__ = ["RESTARTS", "SequenceResult", "solve_sequence", "extrapolate", "jitter_mm", "continuous_quaternions"]
 
 
 @dataclass(frozen=True)
