@@ -4,8 +4,9 @@ from .rigid import BatchFitResult, FitResult, PosePrior, feature_residuals, fit_
 
 __all__ = ["Camera", "Pose", "PosePrior", "FitResult", "BatchFitResult", "fit_pose", "fit_pose_batch", "feature_residuals"]
 from .skeleton import Skeleton, SkeletonPose, matrix_from_quaternion, quaternion_from_matrix
-from .articulated import Feature, FeatureSet, FrameResult, GroundContact, SolveSettings, flip_bone, solve_frame
+from .articulated import BONE_STATUSES, FEATURE_KINDS, FRAME_STATUSES, MODES, Feature, FeatureSet, FrameResult, GroundContact, SolveSettings, flip_bone, solve_frame
 from .sequence import RESTARTS, SequenceResult, continuous_quaternions, jitter_mm, solve_sequence
 
-__all__ += ["Skeleton", "SkeletonPose", "quaternion_from_matrix", "matrix_from_quaternion", "RESTARTS", "continuous_quaternions", "Feature", "FeatureSet", "FrameResult", "GroundContact", "SolveSettings", "solve_frame", "flip_bone",
+__all__ += ["Skeleton", "SkeletonPose", "quaternion_from_matrix", "matrix_from_quaternion", "RESTARTS", "continuous_quaternions",
+            "MODES", "FEATURE_KINDS", "BONE_STATUSES", "FRAME_STATUSES", "Feature", "FeatureSet", "FrameResult", "GroundContact", "SolveSettings", "solve_frame", "flip_bone",
             "SequenceResult", "solve_sequence", "jitter_mm"]

@@ -28,6 +28,8 @@ normal_equations(J, r, weights=None)   -> A (..., P, P), g (..., P)
 add_prior(A, g, precision, residual, jacobian=None) -> A, g with the stabilisation rows added
 prior_cost(precision, residual)        -> (...) 0.5 * sum(P * rp^2)
 solve_damped(A, g, lam)                -> h (..., P)
+damping(diag, lam, largest)            -> (..., P) lam * floored diag(A), the damping of every step
+lowered(lam), raised(lam)              -> lam after an accepted / a rejected step
 next_lambda(lam, accepted)             -> lam lowered where accepted, raised elsewhere
 solve_spd(A, b)                        -> x (..., P, K) for symmetric positive definite A
 scaled_inverse(A)                      -> A^-1 (..., P, P) and its condition number (...)
@@ -52,6 +54,9 @@ __all__ = [
     "add_prior",
     "prior_cost",
     "solve_damped",
+    "damping",
+    "lowered",
+    "raised",
     "next_lambda",
     "solve_spd",
     "scaled_inverse",
@@ -388,9 +393,27 @@ def _identity(P):
     return _IDENTITIES[P]
 
 
+def damping(diag, lam, largest):
+    """(..., P) what a Levenberg-Marquardt step adds to the diagonal of A: ``lam`` times Marquardt's
+    scaling ``diag`` (A's diagonal), floored at _DIAGONAL_FLOOR of ``largest`` (the largest diagonal
+    entry of the system, or of all the systems solved together) and above zero, so that a
+    parameter no residual sees is still damped. The one damping rule of every fit here."""
+    return np.maximum(diag, _DIAGONAL_FLOOR * largest + _TINY) * lam
+
+
+def lowered(lam):
+    """lam after an accepted step: ten times smaller, not below LAMBDA_MIN (scalar or array)."""
+    return np.maximum(lam * LAMBDA_DOWN, LAMBDA_MIN)
+
+
+def raised(lam):
+    """lam after a rejected step: ten times larger (past LAMBDA_MAX no step is left to try)."""
+    return lam * LAMBDA_UP
+
+
 def next_lambda(lam, accepted):
-    """Lower lam tenfold where the step was accepted, raise it tenfold where it was rejected."""
-    return np.where(accepted, np.maximum(lam * LAMBDA_DOWN, LAMBDA_MIN), lam * LAMBDA_UP)
+    """Lower lam where the step was accepted, raise it where it was rejected."""
+    return np.where(accepted, lowered(lam), raised(lam))
 
 
 # From this many systems on, elimination vectorised over the batch beats LAPACK's per-matrix calls
