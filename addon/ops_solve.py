@@ -89,7 +89,7 @@ def frame_ranges(frames):
 def solve_settings(armature, skel, scale):
     """SolveSettings from the armature's panel settings; prior strength 0 switches the prior off.
     skel, scale: the solver's skeleton of the armature and its metres per armature unit."""
-    from ..solver.articulated import SolveSettings
+    from ..solver import SolveSettings
 
     settings = armature.vas
     strength = settings.prior_strength
@@ -105,7 +105,7 @@ def solve_settings(armature, skel, scale):
 
 def ground_contact(armature, skel, scale):
     """The panel's floor (world Z = ground_height) as a GroundContact in the solver's armature space."""
-    from ..solver.articulated import GroundContact
+    from ..solver import GroundContact
 
     settings = armature.vas
     listed = [name.strip() for name in settings.ground_bones.split(",") if name.strip()]
@@ -296,7 +296,7 @@ class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
 
 def flip(context, armature, bone, frame_start, frame_end):
     """Put ``bone`` on its other depth branch on ``frame_start`` and re-solve the frames up to ``frame_end`` from there."""
-    from ..solver.articulated import flip_bone, solve_frame
+    from ..solver import flip_bone, solve_frame
 
     if bone not in armature.data.bones:
         raise UserError(f"Choose the bone to flip: armature '{armature.name}' has no bone '{bone}'")

@@ -7,7 +7,7 @@ before keying (``unscaled_locations``).
 """
 import numpy as np
 
-from ..solver.articulated import FeatureSet
+from ..solver import FeatureSet
 from ..solver.skeleton import Skeleton, SkeletonPose
 from . import coords
 from .errors import UserError

@@ -20,6 +20,7 @@ __all__ = [
     "skew",
     "rotation_from_vector",
     "vector_from_rotation",
+    "inverse_right_jacobian",
     "project_points",
     "line_distances",
 ]
@@ -197,6 +198,23 @@ def vector_from_rotation(R: np.ndarray) -> np.ndarray:
         sign[sign == 0] = 1.0
         w[near_pi] = axis * (sign * theta[near_pi])[..., None]
     return w
+
+
+def inverse_right_jacobian(phi):
+    """(..., 3) rotation vectors -> (..., 3, 3) d log(exp(phi) exp(d)) / d d at d = 0."""
+    theta2 = (phi * phi).sum(axis=-1)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-4
+    any_small = small.any()
+    safe = np.where(small, 1.0, theta) if any_small else theta
+    # Beyond ~3 rad the coefficient blows up as sin -> 0; the rows only steer, so cap it there.
+    coeff = 1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.maximum(np.sin(safe), 1e-3))
+    if any_small:
+        coeff = np.where(small, 1.0 / 12.0 + theta2 / 720.0, coeff)
+    # I + K / 2 + coeff K^2 with K = skew(phi), K^2 = phi phi^T - theta^2 I.
+    J = coeff[..., None, None] * (phi[..., :, None] * phi[..., None, :]) + skew(0.5 * phi)
+    J.reshape(J.shape[:-2] + (9,))[..., ::4] += (1.0 - coeff * theta2)[..., None]
+    return J
 
 
 def project_points(focal_px, principal_px, X_cam: np.ndarray, jacobian: bool = False):

@@ -1,4 +1,4 @@
-"""Least-squares machinery shared by the rigid fit (``rigid``) and the articulated fit.
+"""Least-squares machinery shared by the rigid fit (``rigid``) and the frame objective (``objective``).
 
 Every function broadcasts over leading batch axes ``...``: one problem has leading shape (),
 B problems have (B,). Nothing here loops over problems in Python.
@@ -31,6 +31,7 @@ solve_damped(A, g, lam)                -> h (..., P)
 damping(diag, lam, largest)            -> (..., P) lam * floored diag(A), the damping of every step
 lowered(lam), raised(lam)              -> lam after an accepted / a rejected step
 next_lambda(lam, accepted)             -> lam lowered where accepted, raised elsewhere
+levenberg_marquardt(state, cost, ...)  -> the iteration of one problem, for any state and solver
 solve_spd(A, b)                        -> x (..., P, K) for symmetric positive definite A
 scaled_inverse(A)                      -> A^-1 (..., P, P) and its condition number (...)
 scaled_condition_number(A)             -> (...) condition number of A after Jacobi scaling
@@ -58,6 +59,7 @@ __all__ = [
     "lowered",
     "raised",
     "next_lambda",
+    "levenberg_marquardt",
     "solve_spd",
     "scaled_inverse",
     "scaled_condition_number",
@@ -535,3 +537,36 @@ def covariance(A, residual_variance):
     degrees of freedom.
     """
     return np.asarray(residual_variance, dtype=float)[..., None, None] * scaled_inverse(A)[0]
+
+
+def levenberg_marquardt(state, cost, linearise, step, evaluate, converged, max_iterations, tick=None):
+    """Levenberg-Marquardt on one problem whose state is whatever the callables pass around.
+
+    linearise(state) -> the system at state; step(state, system, lam) -> (h, new state), the damped
+    step (``solve_damped`` or a structured solver using ``damping``); evaluate(state) -> its
+    objective; converged(h, cost, new_cost) -> True to stop after taking this step; tick(): called
+    after each accepted step, True stops. A rejected step raises lam and is retried; past
+    LAMBDA_MAX no step is left to try and the iteration ends where it is. Returns (state, cost,
+    iterations: the systems built, stopped: True when tick stopped it).
+    """
+    lam = LAMBDA_INITIAL
+    iterations = 0
+    for _ in range(max_iterations):
+        system = linearise(state)
+        iterations += 1
+        while True:
+            h, new_state = step(state, system, lam)
+            new_cost = evaluate(new_state)
+            if new_cost <= cost:
+                break
+            lam = raised(lam)
+            if lam > LAMBDA_MAX:
+                return state, cost, iterations, False
+        done = converged(h, cost, new_cost)
+        state, cost = new_state, new_cost
+        lam = lowered(lam)
+        if tick is not None and tick():
+            return state, cost, iterations, True
+        if done:
+            break
+    return state, cost, iterations, False

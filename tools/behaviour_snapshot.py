@@ -15,8 +15,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "tests", "solver"))
 sys.path.insert(0, os.path.join(HERE, "..", "tests", "addon"))
 
-from video_animation_studio import solver  # noqa: E402
-from video_animation_studio.solver import Camera, Pose, SolveSettings, fit_pose, fit_pose_batch, flip_bone, solve_frame  # noqa: E402
+from video_animation_studio.solver import Pose, SolveSettings, fit_pose, fit_pose_batch, flip_bone, solve_frame  # noqa: E402
 from video_animation_studio.solver import GroundContact, solve_sequence  # noqa: E402
 
 

@@ -43,7 +43,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "solver"))
 
-from video_animation_studio.solver.articulated import SolveSettings  # noqa: E402
+from video_animation_studio.solver import SolveSettings  # noqa: E402
 from video_animation_studio.solver.flips import hinge_axes, mirror_angles, mirror_poses  # noqa: E402
 from video_animation_studio.solver.sequence import solve_sequence  # noqa: E402
 from video_animation_studio.solver.skeleton import SkeletonPose  # noqa: E402

@@ -14,8 +14,9 @@ import numpy as np
 
 sys.path.insert(0, __import__("os").path.join(__import__("os").path.dirname(__file__), "..", "solver"))
 
-from video_animation_studio.solver import articulated as art  # noqa: E402
-from video_animation_studio.solver.articulated import SolveSettings, solve_frame  # noqa: E402
+from video_animation_studio.solver import FeatureSet, SolveSettings, solve_frame  # noqa: E402
+from video_animation_studio.solver.frame import View  # noqa: E402
+from video_animation_studio.solver.objective import ImageRows, Priors, Problem  # noqa: E402
 from video_animation_studio.solver.sequence import solve_sequence  # noqa: E402
 from skeleton_scenes import load_walk, walk_camera, walk_features  # noqa: E402
 
@@ -38,10 +39,10 @@ def scipy_peer(sk, camera, cfa, fs, prior, start):
     difference Jacobian, or ours): image rows / sigma, then the stabilisation rows."""
     from scipy.optimize import least_squares
 
-    view = art._view(camera, cfa, False)
+    view = View.of(camera, cfa, False)
     settings = SolveSettings()
-    rows = art._ImageRows(sk, view, fs, settings.feature_sigma_px)
-    priors = art._Priors(sk, settings, prior, 1.0, camera, view)
+    rows = ImageRows(sk, view, fs, settings.feature_sigma_px)
+    priors = Priors(sk, settings, prior, 1.0, view)
     sqrt_info = np.linalg.cholesky(priors.information).T
     sqrt_rest = np.sqrt(priors.rest_precision)
 
@@ -79,7 +80,7 @@ def main():
     k = 150
     prior = seq.results[k - 1].pose
     one = fs.at_frame(int(frames[k]))
-    dragged = art.FeatureSet(one.frame, one.bone, one.is_line, one.image + np.where(np.arange(len(one))[:, None, None] == 5, 3.0, 0.0),
+    dragged = FeatureSet(one.frame, one.bone, one.is_line, one.image + np.where(np.arange(len(one))[:, None, None] == 5, 3.0, 0.0),
                              one.model, one.joints, one.weight, one.index)
     last = seq.results[k].pose
     t_drag, drag = best_cpu(lambda: [solve_frame(sk, camera, cfa, dragged, prior, start=last) for _ in range(20)])
@@ -89,8 +90,8 @@ def main():
     except ImportError:  # an interpreter without scipy (Blender's) still times the solver
         peer = None
     else:
-        ours = art._Problem(sk, art._view(camera, cfa, False), [art._ImageRows(sk, art._view(camera, cfa, False), dragged, 1.0)],
-                            art._Priors(sk, SolveSettings(), prior, 1.0, camera, art._view(camera, cfa, False)), SolveSettings())
+        view = View.of(camera, cfa, False)
+        ours = Problem(sk, view, [ImageRows(sk, view, dragged, 1.0)], Priors(sk, SolveSettings(), prior, 1.0, view), SolveSettings())
         peer_cost = float(ours.objective(sk.apply_step(prior, peer[0].x), camera.focal_px))
 
     print(f"{len(sk)} bones, {len(frames)} frames ({rig.fps:.0f} fps), one line per bone through its joints, 1 px noise")

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from video_animation_studio.solver import Camera, Pose
-from video_animation_studio.solver import sequence
-from video_animation_studio.solver.articulated import FeatureSet, SolveSettings, _view, frame_problem
+from video_animation_studio.solver import sequence, smoothing
+from video_animation_studio.solver import FeatureSet, SolveSettings
+from video_animation_studio.solver.frame import Frame, View, frame_problem
 from video_animation_studio.solver.blas import single_threaded
 from video_animation_studio.solver.geometry import project_points, rotation_from_vector, vector_from_rotation
 from video_animation_studio.solver.skeleton import Skeleton, SkeletonPose, rest_matrices_from_bones
@@ -429,7 +430,7 @@ def pose_features(skeleton: Skeleton, pose: SkeletonPose, camera: Camera, camera
 
 
 # The oracle's minima are run to convergence (the smoothing pass itself stops after
-# sequence._SMOOTH_ITERATIONS).
+# smoothing.SMOOTH_ITERATIONS).
 ORACLE_ITERATIONS = 50
 
 
@@ -441,10 +442,11 @@ def smoothing_objective(sk, camera, cfa, fs, frames):
     ``accuracy_survey --oracle`` and the walk tests: started from the true poses, it says what the
     objective itself would make of the truth."""
     settings = SolveSettings()
-    view = _view(camera, cfa, False)
-    problems = [frame_problem(sk, view, fs.select(np.flatnonzero(fs.frame == k)), "articulated", settings, None) for k in frames]
+    view = View.of(camera, cfa, False)
+    problems = [frame_problem(Frame(sk, settings, "articulated", (view.with_features(fs.select(np.flatnonzero(fs.frame == k))),), k), None)
+                for k in frames]
     defaults = inspect.signature(sequence.solve_sequence).parameters
-    acceleration = sequence._Acceleration(sk, defaults["smooth_sigma_rad"].default, defaults["smooth_sigma_m"].default)
+    acceleration = smoothing.Acceleration(sk, defaults["smooth_sigma_rad"].default, defaults["smooth_sigma_m"].default)
     focals = [camera.focal_px] * len(frames)
 
     # One BLAS thread, as the solver's public calls run: numpy's OpenBLAS threads spin on these
@@ -456,6 +458,6 @@ def smoothing_objective(sk, camera, cfa, fs, frames):
 
     @single_threaded
     def minimise(poses, iterations=ORACLE_ITERATIONS):
-        return sequence._smooth_run(sk, problems, poses, focals, acceleration, iterations, settings.cost_tolerance)
+        return smoothing.smooth_run(sk, problems, poses, focals, acceleration, iterations, settings.cost_tolerance)
 
     return total, minimise

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from video_animation_studio.solver import blas
-from video_animation_studio.solver.articulated import FeatureSet, solve_frame
+from video_animation_studio.solver import FeatureSet, solve_frame
 from video_animation_studio.solver.rigid import fit_pose
 from video_animation_studio.solver.geometry import Camera, Pose
 from video_animation_studio.solver.sequence import solve_sequence
@@ -76,8 +76,8 @@ def test_the_switch_holds_inside_nested_calls_and_comes_back_after_an_error(two_
 
 
 def test_every_public_solver_call_is_switched():
-    from video_animation_studio.solver import articulated, rigid, sequence
+    from video_animation_studio.solver import rigid, sequence, strategy
 
     # A decorated function runs the decorator's wrapper code (the switch), whatever it wraps.
-    for function in (rigid.fit_pose, rigid.fit_pose_batch, articulated.solve_frame, articulated.flip_bone, sequence.solve_sequence):
+    for function in (rigid.fit_pose, rigid.fit_pose_batch, strategy.solve_frame, strategy.flip_bone, sequence.solve_sequence):
         assert function.__code__ is blas.single_threaded(lambda: None).__code__, function.__name__

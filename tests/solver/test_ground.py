@@ -4,8 +4,9 @@ import pytest
 
 from video_animation_studio.sample_rigs import humanoid
 from video_animation_studio.sample_rigs.walk import walk_cycle
-from video_animation_studio.solver import articulated as art
-from video_animation_studio.solver.articulated import FeatureSet, GroundContact, SolveSettings
+from video_animation_studio.solver.frame import View
+from video_animation_studio.solver.objective import GroundRows, Priors, Problem
+from video_animation_studio.solver import FeatureSet, GroundContact, SolveSettings
 from video_animation_studio.solver.geometry import Camera, Pose
 from video_animation_studio.solver.sequence import solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
@@ -63,16 +64,16 @@ def mpjpe_mm(sk, result, truth):
 
 @pytest.mark.parametrize("solve_focal", [False, True])
 def test_ground_rows_jacobian_matches_finite_differences(walker, solve_focal):
-    from test_articulated import finite_difference
+    from test_frame import finite_difference
 
     sk, truth, camera, cfa = walker
-    view = art._view(camera, cfa, solve_focal)
+    view = View.of(camera, cfa, solve_focal)
     # A tilted floor and explicit sole points, so that some points are below it and others above.
     ground = GroundContact(FEET, points=([[0.0, 0.0, -0.07], [0.0, 0.13, -0.03]], [[0.0, 0.05, -0.05]], [[0.0, 0.05, 0.0]], None),
                            plane=((0.1, -0.2, 2.0), 0.05))
-    rows = art._GroundRows(sk, view, ground)
+    rows = GroundRows(sk, view, ground)
     settings = SolveSettings(ground=ground)
-    problem = art._Problem(sk, view, [rows], art._Priors(sk, settings, None, 1.0, camera, view), settings)
+    problem = Problem(sk, view, [rows], Priors(sk, settings, None, 1.0, view), settings)
     rng = np.random.default_rng(3)
     at = sk.apply_step(truth[10], rng.normal(0.0, 0.05, sk.parameter_count))
     r, J = rows.linearise(at, camera.focal_px)
@@ -97,7 +98,7 @@ def test_ground_contact_refuses_bad_input(walker):
     with pytest.raises(ValueError, match="GroundContact"):
         SolveSettings(ground=FEET)
     with pytest.raises(ValueError, match="Knee"):
-        art._GroundRows(sk, art._view(camera, cfa, False), GroundContact(("Knee",)))
+        GroundRows(sk, View.of(camera, cfa, False), GroundContact(("Knee",)))
 
 
 def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):

@@ -5,7 +5,7 @@ the hinge mirror turns the parent back (``flips.mirror_poses(hinges=...)``)."""
 import numpy as np
 import pytest
 
-from video_animation_studio.solver.articulated import SolveSettings, flip_bone, solve_frame
+from video_animation_studio.solver import SolveSettings, flip_bone, solve_frame
 from video_animation_studio.solver.flips import branch_signs, hinge_axes, mirror_frames, mirror_poses
 from video_animation_studio.solver.geometry import rotation_from_vector
 from video_animation_studio.solver.skeleton import Skeleton, SkeletonPose

@@ -5,9 +5,10 @@ import warnings
 import numpy as np
 import pytest
 
-from video_animation_studio.solver import articulated as art
 from video_animation_studio.solver import sequence as seq_mod
-from video_animation_studio.solver.articulated import FeatureSet, SolveSettings
+from video_animation_studio.solver import smoothing
+from video_animation_studio.solver.frame import Frame, View, frame_problem
+from video_animation_studio.solver import FeatureSet, SolveSettings, solve_frame
 from video_animation_studio.solver.geometry import rotation_from_vector
 from video_animation_studio.solver.sequence import continuous_quaternions, extrapolate, jitter_mm, solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
@@ -63,7 +64,7 @@ def test_banded_solve_matches_a_dense_solve():
     U1 = np.stack([A[k * P:(k + 1) * P, (k + 1) * P:(k + 2) * P] for k in range(F - 1)])
     U2 = np.stack([A[k * P:(k + 1) * P, (k + 2) * P:(k + 3) * P] for k in range(F - 2)])
     b = rng.normal(size=(F, P))
-    np.testing.assert_allclose(seq_mod._banded_solve(D, U1, U2, b).ravel(), np.linalg.solve(A, b.ravel()), atol=1e-12)
+    np.testing.assert_allclose(smoothing.banded_solve(D, U1, U2, b).ravel(), np.linalg.solve(A, b.ravel()), atol=1e-12)
 
 
 def test_acceleration_prior_gradient_matches_finite_differences():
@@ -72,7 +73,7 @@ def test_acceleration_prior_gradient_matches_finite_differences():
     F = 6
     R = rotation_from_vector(rng.normal(0, 0.5, (F, len(sk), 3)))
     loc = rng.normal(0, 0.1, (F, len(sk), 3))
-    acc = seq_mod._Acceleration(sk, 0.05, 0.01)
+    acc = smoothing.Acceleration(sk, 0.05, 0.01)
     P = sk.parameter_count
     D, U1, U2, g = np.zeros((F, P, P)), np.zeros((F - 1, P, P)), np.zeros((F - 2, P, P)), np.zeros((F, P))
     acc.add(D, U1, U2, g, R, loc)
@@ -146,9 +147,9 @@ def test_a_pose_behind_the_camera_is_scored_without_warnings():
     def depths(pose):
         return (np.concatenate(sk.joints(pose)) @ cfa.R.T + cfa.t)[:, 2]
 
-    view = art._view(camera, cfa, False)
+    view = View.of(camera, cfa, False)
     one = fs.select(np.flatnonzero(fs.frame == 0))
-    problem = art.frame_problem(sk, view, one, "articulated", SolveSettings(), motion[0])
+    problem = frame_problem(Frame(sk, SolveSettings(), "articulated", (view.with_features(one),)), motion[0])
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         # Moved along the camera's view axis (the root bone's axes) until a line is behind it.
@@ -228,7 +229,7 @@ def test_a_tracked_frame_can_be_recovered_from_a_smaller_misfit_than_a_lone_fram
     assert [r.frame for r in result.results if r.recovered] == [8]
     assert result.rms_px[8] < 1.6
     new = errors(sk, result, motion, result.frames).max(axis=1)
-    lone = art.solve_frame(sk, camera, cfa, fs, extrapolate([(6, result.results[6].pose), (7, result.results[7].pose)], 8)[0], frame=8)
+    lone = solve_frame(sk, camera, cfa, fs, extrapolate([(6, result.results[6].pose), (7, result.results[7].pose)], 8)[0], frame=8)
     assert not lone.recovered and 1.6 < lone.rms_px <= SolveSettings().recover_factor
     held = solve_sequence(sk, camera, cfa, fs, initial=motion[0])
     assert not any(r.recovered for r in held.results) and 1.6 < held.rms_px[8] <= 2.0
@@ -419,12 +420,12 @@ def test_restarts_keep_the_run_the_objective_scores_lowest():
     # Each objective is the smoothing pass's own (frames' image rows, rest pull and limits plus the
     # acceleration prior, joined to the initial pose the pass holds), summed here independently.
     settings = LOSING
-    view = art._view(camera, cfa, False)
-    acceleration = seq_mod._Acceleration(sk, 0.05, 0.01)
+    view = View.of(camera, cfa, False)
+    acceleration = smoothing.Acceleration(sk, 0.05, 0.01)
     for d, objective in result.restarts:
         poses = [r.pose for r in single[d].results]
-        frames_cost = sum(float(art.frame_problem(sk, view, fs.select(np.flatnonzero(fs.frame == r.frame)), "articulated", settings,
-                                                  None).objective(r.pose, camera.focal_px)) for r in single[d].results)
+        frames_cost = sum(float(frame_problem(Frame(sk, settings, "articulated", (view.with_features(fs.select(np.flatnonzero(fs.frame == r.frame))),)),
+                                              None).objective(r.pose, camera.focal_px)) for r in single[d].results)
         joined = [motion[0]] + poses
         expected = frames_cost + acceleration.cost(np.stack([p.rotations for p in joined]), np.stack([p.locations for p in joined]))
         assert objective == pytest.approx(expected, rel=1e-12)
@@ -539,13 +540,13 @@ def test_a_pass_that_leaves_a_frame_unsolved_ranks_after_one_that_solves_them_al
     fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
     plain = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING)
     damping = record_pass_dampings(monkeypatch)
-    real_solve_frame = seq_mod.solve_frame
+    real_solve = seq_mod.solve_one
 
-    def solve_frame(*args, frame, **kwargs):
-        result = real_solve_frame(*args, frame=frame, **kwargs)
-        return dataclasses.replace(result, status="failed") if frame == 8 and damping[-1] == 0.8 else result
+    def solve_one(frame, *args, **kwargs):
+        result = real_solve(frame, *args, **kwargs)
+        return dataclasses.replace(result, status="failed") if frame.number == 8 and damping[-1] == 0.8 else result
 
-    monkeypatch.setattr(seq_mod, "solve_frame", solve_frame)
+    monkeypatch.setattr(seq_mod, "solve_one", solve_one)
     result = solve_sequence(sk, camera, cfa, fs, initial=motion[0], settings=LOSING, restarts=3)
     objective = dict(result.restarts)
     assert min(objective, key=objective.get) == 0.8, result.restarts

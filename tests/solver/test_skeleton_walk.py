@@ -18,7 +18,7 @@ Two questions, measured separately because they fail for different reasons:
 import numpy as np
 import pytest
 
-from video_animation_studio.solver.articulated import solve_frame
+from video_animation_studio.solver import solve_frame
 from video_animation_studio.solver.sequence import extrapolate, jitter_mm, solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
 from skeleton_scenes import evaluation_joints, load_walk, smoothing_objective, walk_camera, walk_features

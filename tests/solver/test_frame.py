@@ -5,10 +5,12 @@ import warnings
 import numpy as np
 import pytest
 
-from video_animation_studio.solver import articulated as art
-from video_animation_studio.solver.articulated import Feature, FeatureSet, SolveSettings, flip_bone, solve_frame
+from video_animation_studio.solver.frame import Frame, View, frame_problem
+from video_animation_studio.solver.objective import ImageRows, Priors, Problem
+from video_animation_studio.solver.per_bone import PoseRows
+from video_animation_studio.solver import Feature, FeatureSet, SolveSettings, flip_bone, solve_frame
 from video_animation_studio.solver.flips import branch_signs, mirror_poses
-from video_animation_studio.solver.geometry import Camera, Pose
+from video_animation_studio.solver.geometry import Camera, Pose, rotation_from_vector
 from video_animation_studio.solver.skeleton import SkeletonPose
 from skeleton_scenes import look_at_camera, pose_features, project, stick_camera, stick_figure, stick_pose
 
@@ -44,10 +46,10 @@ def finite_difference(f, problem, pose, focal, eps=1e-6):
 @pytest.mark.parametrize("style, solve_focal", [("joints", False), ("lines", True), ("rich", True)])
 def test_image_rows_jacobian_matches_finite_differences(scene, style, solve_focal):
     sk, pose, camera, cfa, rng = scene
-    view = art._view(camera, cfa, solve_focal)
+    view = View.of(camera, cfa, solve_focal)
     fs = pose_features(sk, pose, camera, cfa, style, noise_px=2.0)
-    rows = art._ImageRows(sk, view, fs, 1.0)
-    problem = art._Problem(sk, view, [rows], art._Priors(sk, SolveSettings(), None, 1.0, camera, view), SolveSettings())
+    rows = ImageRows(sk, view, fs, 1.0)
+    problem = Problem(sk, view, [rows], Priors(sk, SolveSettings(), None, 1.0, view), SolveSettings())
     start = sk.apply_step(pose, rng.normal(0, 0.1, sk.parameter_count))
     r, J = rows.linearise(start, camera.focal_px * 1.05)
     Jn = finite_difference(lambda p, f: rows.residuals(p, f)[0], problem, start, camera.focal_px * 1.05)
@@ -60,13 +62,13 @@ def test_image_rows_jacobian_matches_finite_differences(scene, style, solve_foca
 def test_objective_gradient_matches_finite_differences_with_every_prior(scene, full_precision):
     """With a caller's full precision of the prior, and with the sigmas (block-diagonal rows)."""
     sk, pose, camera, cfa, rng = scene
-    view = art._view(camera, cfa, False)
+    view = View.of(camera, cfa, False)
     fs = pose_features(sk, pose, camera, cfa, "joints", noise_px=1.0)
     target = sk.apply_step(pose, rng.normal(0, 0.2, sk.parameter_count))
     information = np.cov(rng.normal(size=(sk.parameter_count, 200))) * 50.0 if full_precision else None
     settings = SolveSettings(robust="huber")
-    priors = art._Priors(sk, settings, target, 1.0, camera, view, information)
-    problem = art._Problem(sk, view, [art._ImageRows(sk, view, fs, 1.0)], priors, settings)
+    priors = Priors(sk, settings, target, 1.0, view, information)
+    problem = Problem(sk, view, [ImageRows(sk, view, fs, 1.0)], priors, settings)
     # Far enough from the target that the knee limits are active.
     at = sk.apply_step(pose, rng.normal(0, 0.3, sk.parameter_count))
     _, g = problem.normal_equations(at, camera.focal_px)
@@ -78,11 +80,11 @@ def test_sigma_priors_build_the_same_rows_as_their_diagonal_precision(scene):
     """The temporal sigmas' block-diagonal rows against the same prior as a full (diagonal)
     precision matrix, which goes through the dense products: objective, A and g agree."""
     sk, pose, camera, cfa, rng = scene
-    view = art._view(camera, cfa, False)
+    view = View.of(camera, cfa, False)
     settings = SolveSettings()
     target = sk.apply_step(pose, rng.normal(0, 0.2, sk.parameter_count))
-    sigmas = art._Priors(sk, settings, target, 1.7, camera, view)
-    full = art._Priors(sk, settings, target, 1.7, camera, view, sigmas.information)
+    sigmas = Priors(sk, settings, target, 1.7, view)
+    full = Priors(sk, settings, target, 1.7, view, sigmas.information)
     at = sk.apply_step(pose, rng.normal(0, 0.3, sk.parameter_count))
     batch = sk.apply_step(pose, rng.normal(0, 0.3, sk.parameter_count))
     for rest in (True, False):
@@ -106,9 +108,9 @@ def test_frame_information_is_computed_when_read_and_kept(scene):
     prior = sk.apply_step(pose, rng.normal(0, 0.05, sk.parameter_count))
     r = solve_frame(sk, camera, cfa, fs, prior)
     assert callable(vars(r)["_information"])  # not computed yet
-    view = art._view(camera, cfa, False)
+    view = View.of(camera, cfa, False)
     settings = SolveSettings()
-    problem = art._Problem(sk, view, [art._ImageRows(sk, view, fs, 1.0)], art._Priors(sk, settings, prior, 1.0, camera, view), settings)
+    problem = Problem(sk, view, [ImageRows(sk, view, fs, 1.0)], Priors(sk, settings, prior, 1.0, view), settings)
     expected = problem.information(r.pose, camera.focal_px)
     assert r.information.shape == (sk.parameter_count,) * 2 and np.array_equal(r.information, expected)
     assert r.information is r.information
@@ -116,14 +118,14 @@ def test_frame_information_is_computed_when_read_and_kept(scene):
 
 def test_per_bone_pose_rows_jacobian_matches_finite_differences(scene):
     sk, pose, camera, cfa, rng = scene
-    view = art._view(camera, cfa, False)
+    view = View.of(camera, cfa, False)
     bones = np.array([0, 3, 4, 8])
     W, H = sk.forward(pose)
-    R_fit = cfa.R @ W[bones] @ art.rotation_from_vector(rng.normal(0, 0.1, (4, 3)))
+    R_fit = cfa.R @ W[bones] @ rotation_from_vector(rng.normal(0, 0.1, (4, 3)))
     t_fit = H[bones] @ cfa.R.T + cfa.t + rng.normal(0, 0.02, (4, 3))
     A = rng.normal(size=(4, 6, 6))
-    rows = art._PoseRows(sk, view, bones, R_fit, t_fit, A @ A.transpose(0, 2, 1) + np.eye(6))
-    problem = art._Problem(sk, view, [rows], art._Priors(sk, SolveSettings(), None, 1.0, camera, view), SolveSettings())
+    rows = PoseRows(sk, view, bones, R_fit, t_fit, A @ A.transpose(0, 2, 1) + np.eye(6))
+    problem = Problem(sk, view, [rows], Priors(sk, SolveSettings(), None, 1.0, view), SolveSettings())
     _, J = rows.linearise(pose, camera.focal_px)
     Jn = finite_difference(lambda p, f: rows.residuals(p, f)[0], problem, pose, camera.focal_px)
     assert np.abs(J - Jn).max() < 1e-5 * np.abs(J).max()
@@ -355,7 +357,7 @@ def test_a_prior_behind_the_camera_is_solved_from_the_features(scene, mode):
     sk, pose, camera, cfa, _ = scene
     fs = pose_features(sk, pose, camera, cfa, "joints")
     behind = Pose(cfa.R, cfa.t - np.array([0.0, 0.0, 10.0]))
-    problem = art.frame_problem(sk, art._view(camera, behind, False), fs, "articulated", SolveSettings(), None)
+    problem = frame_problem(Frame(sk, SolveSettings(), "articulated", (View.of(camera, behind, False, fs),)), None)
     assert problem.objective(pose, camera.focal_px) == np.inf
     r = solve_frame(sk, camera, behind, fs, pose, mode=mode)
     assert r.status == "solved" and r.rms_px < 0.5 and r.recovered, (r.status, r.message, r.rms_px)
@@ -437,7 +439,7 @@ def test_an_ambiguous_bone_offers_its_alternative(scene):
 def test_a_cold_frame_finds_a_body_turned_sideways(scene):
     sk, _, camera, cfa, rng = scene
     pose = stick_pose(sk, rng, spread=0.2)
-    turned = Pose(cfa.R @ art.rotation_from_vector([0.0, 0.0, np.pi / 2]), cfa.t)
+    turned = Pose(cfa.R @ rotation_from_vector([0.0, 0.0, np.pi / 2]), cfa.t)
     fs = pose_features(sk, pose, camera, turned, "rich")
     r = solve_frame(sk, camera, turned, fs, None)
     err = joint_error(sk, r.pose, pose)

@@ -1,0 +1,118 @@
+"""What a frame is to the solver: a skeleton, the settings, the mode, and what each camera saw.
+
+``View``: one camera (intrinsics, the armature-to-camera transform ``camera_from_armature`` folded
+from the armature's and the camera's world matrices, whether the focal length is solved) and the
+features seen through it on this frame. ``Frame``: the skeleton, ``SolveSettings``, the mode
+(``settings.MODES``), the frame number and its views. Today a frame has one view; the objective
+sums the image rows of every view, while placing, depth flips and the report work in the first.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .features import FeatureSet, frame_features
+from .geometry import Camera, Pose
+from .objective import GroundRows, ImageRows, Priors, Problem
+from .per_bone import per_bone_problem
+from .settings import MODES, SolveSettings
+from .skeleton import Skeleton
+
+__all__ = ["View", "Frame", "frame_rows", "frame_problem"]
+
+
+@dataclass(frozen=True)
+class View:
+    """One camera's look at the frame. camera: Camera; R (3, 3), t (3,): camera_from_armature,
+    ``X_cam = R @ X_armature + t``; solve_focal: the focal length is a parameter; features: the
+    FeatureSet seen through this camera (None until given: ``with_features``)."""
+
+    camera: Camera
+    R: np.ndarray
+    t: np.ndarray
+    solve_focal: bool
+    features: FeatureSet | None = None
+
+    @classmethod
+    def of(cls, camera, camera_from_armature, solve_focal, features=None) -> "View":
+        """The view after checking its camera and transform (ValueError naming the fix)."""
+        if not isinstance(camera, Camera):
+            raise ValueError(f"camera must be a Camera, got {type(camera).__name__}")
+        if not isinstance(camera_from_armature, Pose) or camera_from_armature.R.shape != (3, 3):
+            raise ValueError("camera_from_armature must be one Pose (R (3, 3), t (3,)) mapping armature space to the camera")
+        R = camera_from_armature.R
+        # Blender's matrices are single precision: a rotation read from one is orthonormal to about 1e-7.
+        if not (np.abs(R.T @ R - np.eye(3)).max() < 1e-4 and np.linalg.det(R) > 0.0):
+            raise ValueError("camera_from_armature.R must be a rotation (orthonormal, determinant +1); take a scale or a "
+                             f"mirror out of it first, got {np.round(R, 4).tolist()}")
+        return cls(camera, camera_from_armature.R, camera_from_armature.t, bool(solve_focal), features)
+
+    @property
+    def camera_from_armature(self) -> Pose:
+        return Pose(self.R, self.t)
+
+    def with_features(self, features: FeatureSet) -> "View":
+        return dataclasses.replace(self, features=features)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One frame to solve: skeleton, settings, mode, its number and its views (a tuple of View)."""
+
+    skeleton: Skeleton
+    settings: SolveSettings
+    mode: str
+    views: tuple
+    number: int = 0
+
+    @classmethod
+    def of(cls, skeleton, camera, camera_from_armature, features, frame=None, *, mode="articulated", settings=None,
+           solve_focal=None) -> "Frame":
+        """The frame of one camera's features after the input checks (ValueError naming the
+        problem): ``features`` a FeatureSet or a list of Feature, narrowed to ``frame`` (None: the
+        only frame they have); solve_focal: default ``settings.solve_focal``."""
+        settings = SolveSettings() if settings is None else settings
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        view = View.of(camera, camera_from_armature, settings.solve_focal if solve_focal is None else solve_focal)
+        fs, number = frame_features(skeleton, features, frame)
+        return cls(skeleton, settings, mode, (view.with_features(fs),), number)
+
+    @property
+    def view(self) -> View:
+        """The first view: the one placing, the depth flips and the report work in."""
+        return self.views[0]
+
+    @property
+    def features(self) -> FeatureSet:
+        return self.view.features
+
+    def with_features(self, features: FeatureSet, number: int | None = None) -> "Frame":
+        """This frame with the first view's features replaced (and its number, when given)."""
+        views = (self.view.with_features(features),) + self.views[1:]
+        return dataclasses.replace(self, views=views, number=self.number if number is None else int(number))
+
+    def priors(self, target=None, scale: float = 1.0, information=None) -> Priors:
+        """The stabilisation rows towards ``target`` (None: rest pull and limits only)."""
+        return Priors(self.skeleton, self.settings, target, scale, self.view, information)
+
+
+def frame_rows(frame: Frame) -> list:
+    """Rows of one frame's objective that depend on the pose: the image of every view first (what
+    the reports and the lost-track check read), then the ground contact when asked."""
+    sigma_px = frame.settings.feature_sigma_px
+    rows = [ImageRows(frame.skeleton, view, view.features, sigma_px) for view in frame.views]
+    if frame.settings.ground is not None:
+        rows.append(GroundRows(frame.skeleton, frame.view, frame.settings.ground))
+    return rows
+
+
+def frame_problem(frame: Frame, pose) -> Problem:
+    """One frame's objective without a temporal prior (rest pull and limits only), linearised
+    around ``pose`` for the per-bone fits: what ``smoothing`` sums over frames."""
+    priors = frame.priors()
+    if frame.mode == "per_bone":
+        return per_bone_problem(frame, priors, pose)[0]
+    return Problem(frame.skeleton, frame.view, frame_rows(frame), priors, frame.settings)

@@ -1,0 +1,524 @@
+"""One frame's objective: its terms (image, floor, stabilisation) and the minimiser.
+
+A term is a set of residual rows with ``residuals(pose, focal, frames=None)`` for any pose or
+batch of poses, ``linearise(pose, focal)`` at one pose, ``weights`` and ``detached()``:
+``ImageRows`` (the features of one view), ``GroundRows`` (feet on the floor) and, in the per-bone
+mode, ``per_bone.PoseRows``. ``Priors`` are Lowe's stabilisation rows on the parameters (temporal,
+rest pull, soft joint limits). ``Problem`` sums them and minimises by Levenberg-Marquardt
+(``lsq.levenberg_marquardt``). Parameters: ``Skeleton.parameter_count`` (each bone's rotation, the
+roots' locations), then the focal length when it is solved.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import copy
+import functools
+
+import numpy as np
+
+from . import lsq
+from .features import FeatureSet
+from .geometry import inverse_right_jacobian, line_distances, project_points, vector_from_rotation
+from .settings import GroundContact, SolveSettings, robust_phases
+from .skeleton import Skeleton, SkeletonPose
+
+if TYPE_CHECKING:
+    from .frame import View
+
+__all__ = ["MIN_DEPTH", "Priors", "GroundRows", "ImageRows", "Problem"]
+
+# Nearer than this (metres in front of the camera centre) a model point counts as behind it.
+MIN_DEPTH = 1e-6
+
+
+class _LastArgument:
+    """``function`` remembered for the last two arguments it was called with, matched by identity.
+
+    The LM loop evaluates a pose's objective and then linearises at that same pose object, so
+    each piece of work the two share is done once. Two entries, because between the solve and
+    its report the depth flips evaluate a batch of mirror poses, which would otherwise push the
+    solved pose out. Poses are never changed in place (and the entries hold them, so an identity
+    is never reused while remembered).
+    """
+
+    def __init__(self, function):
+        self.function = function
+        self.argument = self.value = None
+        self.previous = (None, None)
+
+    def __call__(self, argument):
+        if argument is self.argument:
+            return self.value
+        previous, value = self.previous
+        if argument is not previous:
+            value = self.function(argument)
+        self.previous = (self.argument, self.value)
+        self.argument, self.value = argument, value
+        return value
+
+
+class Priors:
+    """Lowe's stabilisation rows on the pose parameters: temporal, rest and soft joint limits.
+
+    The temporal rows pull towards ``target`` with independent sigmas (``rotation_sigma_rad``,
+    ``location_sigma_m`` times ``scale``) or, given ``information`` (P, P) over the skeleton's
+    parameters, with that full precision (a caller's own; ``sequence`` uses the sigmas, see there
+    why).
+
+    Every row of the sigma kind sits on one bone's rotation vector or one root's location, so its
+    normal-equation terms are 3 x 3 blocks on the diagonal: ``add`` builds those per bone, the
+    rest pull, the limits and the temporal rows in one product, instead of the dense (P, P)
+    products a full precision needs (they were the main cost of the rows in an iteration).
+    """
+
+    def __init__(self, skeleton: Skeleton, settings: SolveSettings, target: SkeletonPose | None, scale: float, view,
+                 information: np.ndarray | None = None):
+        n = len(skeleton)
+        self.skeleton = skeleton
+        self.target = target
+        sigmas = np.full((n, 3), settings.rest_sigma_rad) if skeleton.rest_sigmas is None else skeleton.rest_sigmas
+        # The root's orientation is the body's heading: nothing pulls it to rest.
+        self.rest_precision = np.where((skeleton.parents >= 0)[:, None], sigmas**-2.0, 0.0)
+        # The temporal rows' precisions as sigmas: (rotations, roots' locations); None when there
+        # is no target or ``information`` is a caller's full matrix.
+        self.sigma_precisions = None
+        self._information = None
+        if target is not None and information is None:
+            self.sigma_precisions = ((settings.rotation_sigma_rad * scale) ** -2, (settings.location_sigma_m * scale) ** -2)
+        elif information is not None:
+            # Only the symmetric part of a caller's precision counts (exactly the same matrix when
+            # symmetric); ``add`` relies on the symmetry.
+            self._information = 0.5 * (information + information.T)
+        self.limits = skeleton.limits
+        self.limit_precision = settings.limit_sigma_rad**-2
+        self.focal_target = view.camera.focal_px
+        self.focal_precision = settings.focal_sigma_px**-2 if view.solve_focal else 0.0
+        # Keyed by the identity of the (immutable) pose or rotations asked last.
+        self._rotation_vectors = _LastArgument(self._rotation_vectors_of)
+        self._rotation_terms = _LastArgument(self._rotation_terms_of)
+        self._temporal_residual = _LastArgument(self._temporal_residual_of)
+
+    def detached(self) -> "Priors":
+        """A copy with empty caches (``Problem.detached``)."""
+        priors = copy.copy(self)
+        priors._rotation_vectors = _LastArgument(priors._rotation_vectors_of)
+        priors._rotation_terms = _LastArgument(priors._rotation_terms_of)
+        priors._temporal_residual = _LastArgument(priors._temporal_residual_of)
+        return priors
+
+    @property
+    def information(self) -> np.ndarray | None:
+        """(P, P) precision of the temporal rows (the sigmas' diagonal, or the caller's matrix), or
+        None without a target."""
+        if self.sigma_precisions is None:
+            return self._information
+        rot, loc = self.sigma_precisions
+        n, roots = len(self.skeleton), len(self.skeleton.roots)
+        return np.diag(np.concatenate([np.full(3 * n, rot), np.full(3 * roots, loc)]))
+
+    def _rotation_vectors_of(self, R):
+        """(K, ..., N, 3): the local rotation vectors and, with a target, those of each bone's
+        turn from it (K = 2, else 1), from one ``vector_from_rotation`` over both (the same
+        numbers as two); ``add`` hands the pair to one ``inverse_right_jacobian`` as it is."""
+        if self.target is None:
+            return vector_from_rotation(R[None])
+        both = np.empty((2,) + R.shape)
+        both[0] = R
+        np.matmul(self.target.rotations.swapaxes(-1, -2), R, out=both[1])
+        return vector_from_rotation(both)
+
+    def _rotation_terms_of(self, R):
+        """Rest pull and limits, both functions of the local rotation vectors rv (..., N, 3):
+        returns rv and how far each component lies outside its limits (..., N, 3; zero inside
+        them, None without limits). The rest rows weigh rv with ``rest_precision``, the limit rows
+        the excess with ``limit_precision`` where it is not zero."""
+        rv = self._rotation_vectors(R)[0]
+        return rv, self._excess(rv)
+
+    def _excess(self, rv):
+        """How far each component of rotation vectors rv (..., N, 3) lies outside the limits (zero
+        inside them), or None without limits."""
+        if self.limits is None:
+            return None
+        lower, upper = self.limits
+        return rv - np.minimum(np.maximum(rv, lower), upper)
+
+    def _rotation_squares(self, rv, excess):
+        """(..., N, 3) precision times residual squared of the rest pull and the limit rows."""
+        squares = self.rest_precision * rv * rv
+        if excess is not None:
+            squares = squares + self.limit_precision * excess * excess
+        return squares
+
+    def bone_costs(self, R) -> np.ndarray:
+        """(..., N) each bone's rest pull and joint-limit cost (objective units) at local rotations
+        R (..., N, 3, 3): a batch the fit does not evaluate, so nothing is cached."""
+        rv = vector_from_rotation(R)
+        return 0.5 * self._rotation_squares(rv, self._excess(rv)).sum(axis=-1)
+
+    def _temporal_residual_of(self, pose: SkeletonPose):
+        """(..., P) current minus target, rotations in the tangent at the target, then locations;
+        and the rotation vectors (..., N, 3)."""
+        rt = self._rotation_vectors(pose.rotations)[1]
+        lead = rt.shape[:-2]
+        return np.concatenate([rt.reshape(lead + (-1,)), self._location_residual(pose).reshape(lead + (-1,))], axis=-1), rt
+
+    def _location_residual(self, pose: SkeletonPose):
+        """(..., roots, 3) the roots' locations minus the target's."""
+        roots = self.skeleton.roots
+        return pose.locations[..., roots, :] - self.target.locations[roots]
+
+    def cost(self, pose: SkeletonPose, focal) -> np.ndarray:
+        # 0.5 * precision * residual^2 summed over the rows, those shaped like rv summed together.
+        squares = self._rotation_squares(*self._rotation_terms(pose.rotations))
+        if self.sigma_precisions is not None:
+            rot, loc = self.sigma_precisions
+            rt = self._rotation_vectors(pose.rotations)[1]
+            rl = self._location_residual(pose)
+            squares = squares + rot * rt * rt
+            total = 0.5 * (squares.sum(axis=(-2, -1)) + loc * (rl * rl).sum(axis=(-2, -1)))
+        else:
+            total = 0.5 * squares.sum(axis=(-2, -1))
+            if self.target is not None:
+                r, _ = self._temporal_residual(pose)
+                total = total + 0.5 * np.sum((r @ self._information) * r, axis=-1)
+        if self.focal_precision:
+            total = total + 0.5 * self.focal_precision * (np.asarray(focal) - self.focal_target) ** 2
+        return total
+
+    def add(self, A, g, pose: SkeletonPose, focal, rest: bool = True):
+        """Add the stabilisation rows at ``pose`` to the normal equations (in place); ``rest=False``
+        leaves out the rest pull and the limits (``Problem.information``)."""
+        n = len(self.skeleton)
+        with_target = self.target is not None
+        sigmas = self.sigma_precisions is not None
+        # (rv) or (rv, rt); the rest pull and the limits have the Jacobian d rv / d step =
+        # Jr^-1(rv), the temporal rotations Jr^-1(rt): one call for the rows asked (the same
+        # numbers as one each).
+        vectors = self._rotation_vectors(pose.rotations)[0 if rest else 1 :]
+        if len(vectors):
+            J = inverse_right_jacobian(vectors)
+            JT = J.swapaxes(-1, -2)
+        # Per bone, the precision and the precision-weighted residual of the block-diagonal rows
+        # (W, Wr (blocks, n, 3)): the rest pull with the limits on rv, then (sigmas) the temporal
+        # rows on rt; their J^T W J and J^T Wr land on A's 3 x 3 diagonal blocks and g.
+        blocks = int(rest) + int(with_target and sigmas)
+        if blocks:
+            W = np.empty((blocks, n, 3))
+            Wr = np.empty((blocks, n, 3))
+            if rest:
+                rv, excess = self._rotation_terms(pose.rotations)
+                if excess is None:
+                    W[0] = self.rest_precision
+                    np.multiply(self.rest_precision, rv, out=Wr[0])
+                else:
+                    limit = np.where(excess != 0.0, self.limit_precision, 0.0)
+                    np.add(self.rest_precision, limit, out=W[0])
+                    Wr[0] = self.rest_precision * rv + limit * excess
+            if with_target and sigmas:
+                rot, loc = self.sigma_precisions
+                W[-1] = rot
+                np.multiply(rot, vectors[-1], out=Wr[-1])
+            Jb, JbT = J[:blocks], JT[:blocks]
+            _add_to_blocks(A, ((JbT * W[:, :, None, :]) @ Jb).sum(axis=0))
+            g[: 3 * n] += np.einsum("knij,knj->ni", JbT, Wr).reshape(-1)
+        if with_target:
+            if sigmas:
+                m = 3 * n + 3 * len(self.skeleton.roots)
+                locations = np.arange(3 * n, m)
+                A[locations, locations] += loc
+                g[3 * n : m] += loc * self._location_residual(pose).reshape(-1)
+            else:
+                r, _ = self._temporal_residual(pose)
+                P = len(r)
+                # d r / d step: J = blockdiag(Jr^-1(rt) per bone, I on the locations). L is
+                # symmetric, so J^T L J = J^T (J^T L)^T: twice J^T applied to the rows of a matrix.
+                JtL = _block_rows_product(JT[-1], self._information)
+                A[:P, :P] += _block_rows_product(JT[-1], JtL.T)
+                g[:P] += JtL @ r
+        if self.focal_precision:
+            A[-1, -1] += self.focal_precision
+            g[-1] += self.focal_precision * (focal - self.focal_target)
+
+
+@functools.cache
+def _block_positions(n, P):
+    """Flat positions in a C-ordered (P, P) matrix of its first n diagonal 3 x 3 blocks, (n, 3, 3)."""
+    i = 3 * np.arange(n)[:, None, None] + np.arange(3)[None, :, None]
+    return i * P + np.swapaxes(i, -1, -2)
+
+
+def _add_to_blocks(A, blocks):
+    """A[3b:3b+3, 3b:3b+3] += blocks[b] for every bone b, in place: one indexed update of A's flat
+    view (the normal equations build A C-contiguous), else of its rows and columns."""
+    positions = _block_positions(len(blocks), A.shape[-1])
+    if A.flags.c_contiguous:
+        A.reshape(-1)[positions] += blocks
+    else:
+        A[positions // A.shape[-1], positions % A.shape[-1]] += blocks
+
+
+def _block_rows_product(blocks, X):
+    """blockdiag(blocks, I) @ X: blocks (n, 3, 3) act on the first 3n rows of X (P, Q), the
+    remaining rows (the roots' locations) are copied. Returns a new (P, Q) array."""
+    m = 3 * len(blocks)
+    out = X.copy()
+    out[:m] = (blocks @ X[:m].reshape(len(blocks), 3, -1)).reshape(m, -1)
+    return out
+
+
+def _chain_points(skeleton: Skeleton, pose: SkeletonPose, bones, local, R=None, t=None):
+    """Bone frames and the points ``local`` (K, 3) on ``bones`` (K,) for any pose (batched), in
+    armature space or, given the rotation R and translation t, in the frame X' = R X + t (the
+    camera's): (W, H, X) ready for ``Skeleton.point_jacobian(W, H, bones, X, frame=R)``."""
+    W, H = skeleton.forward(pose, None if R is None else (R, t))
+    return W, H, skeleton.bone_points(W, H, bones, local)
+
+
+class GroundRows:
+    """``GroundContact`` rows of one frame: one per contact point, its depth below the floor
+    (zero above it), weighted by penetration_sigma_m; and one for the lowest point's height
+    above the floor, weighted by sigma_m. Heights are in metres along the plane's unit normal."""
+
+    robust = False
+
+    def __init__(self, skeleton: Skeleton, view: View, ground: GroundContact):
+        self.skeleton = skeleton
+        self.view = view
+        bones = [skeleton.bone_index(b) for b in ground.bones]
+        points = [None] * len(bones) if ground.points is None else ground.points
+        local = [np.array([[0.0, 0.0, 0.0], [0.0, skeleton.lengths[b], 0.0]]) if p is None else np.asarray(p, dtype=float).reshape(-1, 3)
+                 for b, p in zip(bones, points)]
+        if not all(np.all(np.isfinite(p)) for p in local):
+            raise ValueError("GroundContact points must be finite")
+        self.point_bone = np.concatenate([np.full(len(p), b, dtype=np.intp) for b, p in zip(bones, local)])
+        self.point_local = np.concatenate(local)
+        normal, offset = ground.plane
+        length = np.linalg.norm(normal)
+        self.normal = np.asarray(normal, dtype=float) / length
+        self.offset = float(offset) / length
+        K = len(self.point_bone)
+        self.weights = np.append(np.full(K, ground.penetration_sigma_m**-2), ground.sigma_m**-2)
+        self.n_rows = K + 1
+
+    def detached(self):
+        """These rows keep no caches (``Problem.detached``)."""
+        return self
+
+    def _heights(self, pose):
+        W, H, X = _chain_points(self.skeleton, pose, self.point_bone, self.point_local)
+        return W, H, X, X @ self.normal - self.offset
+
+    def residuals(self, pose, focal, frames=None):
+        """(..., K + 1) metres: each point's depth below the floor, then the lowest point's height.
+        frames (camera axes, see ``ImageRows.residuals``) are not used: the floor is in armature space."""
+        _, _, _, h = self._heights(pose)
+        r = np.concatenate([np.minimum(h, 0.0), h.min(axis=-1, keepdims=True)], axis=-1)
+        return r, np.ones(h.shape[:-1], dtype=bool)
+
+    def linearise(self, pose, focal):
+        W, H, X, h = self._heights(pose)
+        dh = self.normal @ self.skeleton.point_jacobian(W, H, self.point_bone, X)
+        below = (h < 0.0)[:, None]
+        J = np.concatenate([np.where(below, dh, 0.0), dh[np.argmin(h)][None]])
+        if self.view.solve_focal:
+            J = np.concatenate([J, np.zeros((len(J), 1))], axis=-1)
+        return np.append(np.minimum(h, 0.0), h.min()), J
+
+
+class ImageRows:
+    """The image residuals of one frame's features, for any pose (batched) and linearised."""
+
+    robust = True
+
+    def __init__(self, skeleton: Skeleton, view: View, features: FeatureSet, sigma_px: float):
+        self.skeleton = skeleton
+        self.view = view
+        self.features = features
+        self.sigma_px = sigma_px
+        line = features.is_line
+        pure = np.flatnonzero(line & ~features.joints)
+        joint = np.flatnonzero(line & features.joints)
+        single = np.flatnonzero(~line)
+        # The model points: those matched as points (each point, then the first and the second
+        # endpoints of the joint lines), then the pure lines' first and second endpoints. Each
+        # kind is then a slice of the projected points, in the order of its residual rows.
+        feature = np.concatenate([single, joint, joint, pure, pure])
+        end = np.concatenate([np.zeros(len(single) + len(joint), dtype=np.intp), np.ones(len(joint), dtype=np.intp),
+                              np.zeros(len(pure), dtype=np.intp), np.ones(len(pure), dtype=np.intp)])
+        self.point_bone = features.bone[feature]
+        self.point_local = features.model[feature, end]
+        n_points = len(single) + 2 * len(joint)
+        self.points = slice(0, n_points)
+        self.line_ends = (slice(n_points, n_points + len(pure)), slice(n_points + len(pure), n_points + 2 * len(pure)))
+        self.line_image = features.image[pure]
+        self.point_image = np.concatenate([features.image[single, 0], features.image[joint, 0], features.image[joint, 1]])
+        # Residual rows, in order: pure lines (2 each), points (2 each, u then v).
+        owner = np.concatenate([np.repeat(pure, 2), np.repeat(np.concatenate([single, joint, joint]), 2)])
+        self.row_feature = owner
+        w = features.weight[owner] / sigma_px**2
+        self.weights = w
+        # Endpoints per feature, the divisor of its RMS: lines and joint lines 2, points 1.
+        self.feature_endpoints = np.where(line, 2.0, 1.0)
+        self.n_rows = len(owner)
+        self.feature_weight = features.weight
+        self._camera_points = _LastArgument(self._camera_points_of)
+        self._jacobian_layout = None  # on the first linearise: many rows are only ever evaluated
+
+    def detached(self) -> "ImageRows":
+        """A copy sharing the arrays, with empty caches (``Problem.detached``)."""
+        rows = copy.copy(self)
+        rows._camera_points = _LastArgument(rows._camera_points_of)
+        rows._jacobian_layout = None
+        return rows
+
+    def _camera_points_of(self, pose):
+        return _chain_points(self.skeleton, pose, self.point_bone, self.point_local, self.view.R, self.view.t)
+
+    def _stack(self, uv):
+        parts = []
+        if len(self.line_image):
+            a, b = (uv[..., ends, :] for ends in self.line_ends)
+            parts.append(line_distances(a, b, self.line_image).reshape(uv.shape[:-2] + (-1,)))
+        if len(self.point_image):
+            parts.append((uv[..., self.points, :] - self.point_image).reshape(uv.shape[:-2] + (-1,)))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=-1)
+
+    def residuals(self, pose: SkeletonPose, focal, frames=None):
+        """(..., rows) residuals in pixels and (...,) whether every model point is in front.
+        frames: the pose's bone frames in camera axes (W, H) when the caller has them already
+        (``flips.mirror_frames``), else they come from the forward kinematics."""
+        if frames is None:
+            _, _, X = self._camera_points(pose)
+        else:
+            X = self.skeleton.bone_points(*frames, self.point_bone, self.point_local)
+        in_front = (X[..., 2] > MIN_DEPTH).all(axis=-1)
+        if not in_front.all():
+            # Scored inf (``in_front``): its points set to one dummy point keep the arithmetic
+            # finite (its lines then have no length: NaN distances, ``line_distances``).
+            X = np.where(in_front[..., None, None], X, 1.0)
+        uv = project_points(np.asarray(focal)[..., None], self.view.camera.principal, X)
+        return self._stack(uv), in_front
+
+    def linearise(self, pose: SkeletonPose, focal):
+        """Residuals (rows,) and Jacobian (rows, parameters) at one pose."""
+        Wc, Hc, X = self._camera_points(pose)
+        if self._jacobian_layout is None:
+            self._jacobian_layout = self.skeleton.jacobian_layout(self.point_bone, self.view.R)
+        Jx = self.skeleton.point_jacobian(Wc, Hc, self.point_bone, X, layout=self._jacobian_layout)
+        uv, duv, xy = project_points(focal, self.view.camera.principal, X, jacobian=True)
+        Juv = duv @ Jx
+        if self.view.solve_focal:
+            Juv = np.concatenate([Juv, xy[..., None]], axis=-1)
+        r_parts, J_parts = [], []
+        if len(self.line_image):
+            a, b = self.line_ends
+            dist, dda, ddb = line_distances(uv[a], uv[b], self.line_image, jacobian=True)
+            r_parts.append(dist.ravel())
+            J_parts.append((dda @ Juv[a] + ddb @ Juv[b]).reshape(-1, Juv.shape[-1]))
+        if len(self.point_image):
+            p = self.points
+            r_parts.append((uv[p] - self.point_image).ravel())
+            J_parts.append(Juv[p].reshape(-1, Juv.shape[-1]))
+        if len(r_parts) == 1:
+            return r_parts[0], J_parts[0]
+        return np.concatenate(r_parts), np.concatenate(J_parts)
+
+    def feature_rms(self, r):
+        """(rows,) -> per-feature RMS in pixels (M,)."""
+        sq = np.bincount(self.row_feature, weights=r * r, minlength=len(self.feature_endpoints))
+        return np.sqrt(sq / self.feature_endpoints)
+
+
+class Problem:
+    """One frame's objective: image (and per-bone pose) rows plus stabilisation, minimised by
+    Levenberg-Marquardt on the lsq primitives."""
+
+    def __init__(self, skeleton: Skeleton, view: View, rows, priors: Priors, settings: SolveSettings):
+        self.skeleton = skeleton
+        self.view = view
+        self.rows = rows
+        self.priors = priors
+        self.settings = settings
+        self.phases = robust_phases(settings)
+        self.n_params = skeleton.parameter_count + int(view.solve_focal)
+
+    def objective(self, pose: SkeletonPose, focal, phase: int = -1, frames=None) -> np.ndarray:
+        """(...,) objective of a pose or a batch of poses; inf where a model point is behind the
+        camera. frames: the poses' bone frames in camera axes, when known (``flip_search.mirrors``)."""
+        kind, scale = self.phases[phase]
+        total = self.priors.cost(pose, focal)
+        # A solved focal length stays positive: an image mirrored about its centre fits exactly
+        # with -f (a camera rolled half a turn), and a Camera cannot hold that.
+        valid = np.asarray(focal) > 0.0 if self.view.solve_focal else True
+        for rows in self.rows:
+            r, ok = rows.residuals(pose, focal, frames)
+            rho = lsq.robust_cost(r, kind, scale) if rows.robust and kind is not None else 0.5 * r * r
+            total = total + (rows.weights * rho).sum(axis=-1)
+            valid = valid & ok
+        # NaN (a line projected to a point) is as unusable as a point behind the camera.
+        valid = valid & ~np.isnan(total)
+        return total if np.all(valid) else np.where(valid, total, np.inf)
+
+    def normal_equations(self, pose, focal, phase: int = -1, rest: bool = True):
+        kind, scale = self.phases[phase]
+        P = self.n_params
+        A = g = None
+        for rows in self.rows:
+            r, J = rows.linearise(pose, focal)
+            # Without a robust kind every IRLS weight is 1: the product would be the weights.
+            w = rows.weights * lsq.robust_weights(r, kind, scale) if rows.robust and kind is not None else rows.weights
+            Ar, gr = lsq.normal_equations(J, r, w)
+            if A is None:  # new arrays: the first rows' are the sums so far
+                A, g = Ar, gr
+            else:
+                A += Ar
+                g += gr
+        if A is None:
+            A, g = np.zeros((P, P)), np.zeros(P)
+        self.priors.add(A, g, pose, focal, rest)
+        return A, g
+
+    def detached(self) -> "Problem":
+        """The same objective without what its evaluations left in caches (poses, their points,
+        the Jacobian's layout): what a FrameResult keeps to compute its information later."""
+        return Problem(self.skeleton, self.view, [rows.detached() for rows in self.rows], self.priors.detached(), self.settings)
+
+    def information(self, pose, focal) -> np.ndarray:
+        """(P, P) precision of the skeleton parameters at ``pose`` from the image rows and the
+        temporal prior (not the rest pull or the limits, which hold for any frame alone):
+        ``FrameResult.information``."""
+        A, _ = self.normal_equations(pose, focal, rest=False)
+        P = self.skeleton.parameter_count
+        return A[:P, :P]
+
+    def apply(self, pose, focal, h):
+        n0 = self.skeleton.parameter_count
+        return self.skeleton.apply_step(pose, h[:n0]), (focal + h[n0] if self.view.solve_focal else focal)
+
+    def minimise(self, pose: SkeletonPose, focal: float, max_iterations: int | None = None):
+        """Returns (pose, focal, objective, iterations); objective inf if the start is unusable."""
+        max_iterations = self.settings.max_iterations if max_iterations is None else max_iterations
+        iterations = 0
+        cost = np.inf
+        state = (pose, focal)
+        for phase in range(len(self.phases)):
+            cost = float(self.objective(*state, phase))
+            if not np.isfinite(cost):
+                return state[0], state[1], cost, iterations
+
+            def step(state, system, lam):
+                h = lsq.solve_damped(*system, lam)
+                return h, self.apply(*state, h)
+
+            def converged(h, cost, new_cost):
+                # Lowe's iteration converges in a few steps where the image determines the pose; in
+                # the curved, nearly flat valleys of what it cannot see (a bone's twist) it would crawl.
+                return np.abs(h).max() <= self.settings.step_tolerance or cost - new_cost <= self.settings.cost_tolerance
+
+            state, cost, used, _ = lsq.levenberg_marquardt(
+                state, cost, lambda state: self.normal_equations(*state, phase), step, lambda state: float(self.objective(*state, phase)),
+                converged, max_iterations)
+            iterations += used
+        return state[0], state[1], cost, iterations

@@ -1,0 +1,218 @@
+"""The solve of one frame as the caller gets it: ``FrameResult``, and the report that builds it."""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import flip_search
+from .flip_search import camera_frames, flip_candidates
+from .geometry import Camera
+from .objective import ImageRows
+from .skeleton import SkeletonPose, quaternion_from_matrix
+
+__all__ = ["BONE_STATUSES", "FRAME_STATUSES", "BONE_METHODS", "FrameResult", "unsolved", "report_frame", "image_rms"]
+
+BONE_STATUSES = ("solved", "prior", "ambiguous", "failed")
+FRAME_STATUSES = ("solved", "no_features", "failed")
+BONE_METHODS = ("articulated", "rigid", "prior")
+
+
+class _OnFirstRead:
+    """A dataclass field whose value may be given as a function of no arguments: it is called the
+    first time the field is read, and its answer kept as the value (a field that costs something
+    to compute and that most callers never read). The default is None."""
+
+    def __set_name__(self, owner, name):
+        self.slot = "_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return None
+        value = obj.__dict__[self.slot]
+        if callable(value):
+            value = value()
+            obj.__dict__[self.slot] = value
+        return value
+
+    def __set__(self, obj, value):
+        obj.__dict__[self.slot] = value
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """The solve of one frame, ready to key.
+
+    pose: SkeletonPose, local (pose-bone space) rotations and locations of every bone; quaternions
+    (N, 4) (w, x, y, z) and locations (N, 3) are the same, for ``pose_bone.rotation_quaternion`` /
+    ``pose_bone.location``; root_location / root_quaternion: those of the (first) root bone; heads,
+    tails: (N, 3) armature-space joints of the solved pose (for an overlay).
+    status: "solved" | "no_features" | "failed"; message says why.
+    bone_status: (N,) "solved" | "prior" (no feature sees the bone or its children) | "ambiguous"
+    (its depth flip fits as well: see ``alternatives``) | "failed" (its own features fit worse
+    than max_rms_px, or the frame failed); bone_method: (N,) "articulated" | "rigid" | "prior".
+    residuals_px: (M,) per feature of the frame, in ``feature_index`` order (the FeatureSet's
+    input indices): RMS over a line's two endpoint distances, a point's image distance, or the RMS
+    over a joint line's two endpoint distances; rms_px over all features (weighted).
+    flip_angle_deg: (N,) angle between each bone's direction and its mirror (0: none or the same);
+    flip_cost: (N,) how much more the mirror costs (objective units; inf where there is none);
+    alternatives: bone name -> SkeletonPose of the mirrored pose, for the ambiguous bones.
+    information: (P, P) precision of the solved parameters (image and temporal rows; see
+    ``Skeleton.parameter_count`` for the layout), None when the frame was not solved: how well
+    the frame determined each parameter (its inverse is the covariance; ``sequence`` no longer
+    carries it forward as the next frame's prior). Nothing in the solve reads it, so it is
+    computed the first time it is read (the same numbers as at the solve: a result holds what
+    it takes, ``objective.Problem.detached``).
+    recovered: the frame lost track (its prior no longer let the image fit, or put the body
+    behind the camera) and was solved without the prior instead (the message says so):
+    ``sequence`` then predicts the next frame from this pose alone, with no velocity across the
+    jump.
+    """
+
+    frame: int
+    status: str
+    message: str
+    pose: SkeletonPose
+    camera: Camera
+    bone_status: np.ndarray
+    bone_method: np.ndarray
+    residuals_px: np.ndarray
+    feature_index: np.ndarray
+    rms_px: float
+    iterations: int
+    objective: float
+    heads: np.ndarray
+    tails: np.ndarray
+    flip_angle_deg: np.ndarray
+    flip_cost: np.ndarray
+    alternatives: dict = field(default_factory=dict)
+    root: int = 0
+    information: np.ndarray | None = _OnFirstRead()
+    recovered: bool = False
+
+    @property
+    def quaternions(self) -> np.ndarray:
+        return quaternion_from_matrix(self.pose.rotations)
+
+    @property
+    def locations(self) -> np.ndarray:
+        return self.pose.locations
+
+    @property
+    def root_location(self) -> np.ndarray:
+        return self.pose.locations[self.root]
+
+    @property
+    def root_quaternion(self) -> np.ndarray:
+        return self.quaternions[self.root]
+
+    @property
+    def solved(self) -> bool:
+        return self.status == "solved"
+
+
+
+def unsolved(frame, pose, status, message) -> FrameResult:
+    """The FrameResult of a frame left at ``pose`` unsolved (status "no_features" or "failed")."""
+    skeleton, view, fs, settings = frame.skeleton, frame.view, frame.features, frame.settings
+    rows = ImageRows(skeleton, view, fs, settings.feature_sigma_px)
+    r, ok = rows.residuals(pose, view.camera.focal_px) if rows.n_rows else (np.zeros(0), True)
+    res = rows.feature_rms(r) if ok else np.full(len(fs), np.inf)
+    res = np.where(np.isnan(res), np.inf, res)  # a line projected to a point: no distance, never NaN
+    n = len(skeleton)
+    heads, tails = skeleton.joints(pose)
+    bone_status = np.full(n, "failed" if status == "failed" else "prior", dtype=object)
+    return FrameResult(
+        frame=frame.number, status=status, message=message, pose=pose, camera=view.camera,
+        bone_status=bone_status, bone_method=np.full(n, "prior", dtype=object),
+        residuals_px=res, feature_index=fs.index, rms_px=float("inf") if status == "failed" else 0.0,
+        iterations=0, objective=float("inf"), heads=heads, tails=tails,
+        flip_angle_deg=np.zeros(n), flip_cost=np.full(n, np.inf), root=int(skeleton.roots[0]),
+    )
+
+
+
+def image_rms(rows, pose, focal) -> float:
+    """RMS image error per feature endpoint, as FrameResult.rms_px (inf if behind the camera or a
+    line projects to a point)."""
+    r, ok = rows.residuals(pose, focal)
+    if not ok:
+        return np.inf
+    res = rows.feature_rms(r)
+    w = rows.feature_weight * rows.feature_endpoints
+    rms = float(np.sqrt(np.sum(w * res**2) / np.sum(w)))
+    return np.inf if np.isnan(rms) else rms
+
+def _problem_image_rows(frame, problem):
+    """The image rows of all of ``fs`` as ``problem`` holds them (their points at the solved pose
+    are then computed already), else new ones (the per-bone mode's problem has only some)."""
+    fs, sigma_px = frame.features, frame.settings.feature_sigma_px
+    for rows in problem.rows:
+        if isinstance(rows, ImageRows) and rows.features is fs and rows.sigma_px == sigma_px:
+            return rows
+    return ImageRows(frame.skeleton, frame.view, fs, sigma_px)
+
+
+def report_frame(frame, problem, pose, focal, iterations, method, ambiguous=None, mirrors=None, objective=None,
+                 recovered=False) -> FrameResult:
+    """The FrameResult of ``pose`` on ``problem``: residuals, statuses and depth-flip alternatives.
+
+    ambiguous: (N,) bool decided elsewhere, or None to judge it on this frame; mirrors:
+    (candidates, ``flip_search.mirrors`` at this pose) and objective (``problem.objective`` at this pose)
+    when already computed; recovered: the pose was solved without the prior (``FrameResult``)."""
+    skeleton, view, fs, settings = frame.skeleton, frame.view, frame.features, frame.settings
+    n = len(skeleton)
+    objective = float(problem.objective(pose, focal)) if objective is None else objective
+    if mirrors is None:
+        frames = camera_frames(frame, problem, pose)
+        candidates = flip_candidates(frame, pose, frames)
+        # With the ambiguity decided elsewhere only the ambiguous bones' alternatives are wanted:
+        # the other bones' flip costs are their plain mirrors'.
+        mirrors = (candidates, flip_search.mirrors(frame, problem, pose, focal, candidates, frames, only=ambiguous,
+                                                   objective=objective))
+    candidates, (alt_poses, angles, alt_objective) = mirrors
+    camera = view.camera.with_focal(focal) if view.solve_focal else view.camera
+    rows = _problem_image_rows(frame, problem)
+    r, _ = rows.residuals(pose, focal)
+    res = rows.feature_rms(r)
+    endpoints = rows.feature_endpoints
+    w = fs.weight
+    rms = float(np.sqrt(np.sum(w * endpoints * res**2) / np.sum(w * endpoints)))
+    bone_sq = np.bincount(fs.bone, weights=w * endpoints * res**2, minlength=n)
+    bone_n = np.bincount(fs.bone, weights=w * endpoints, minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bone_rms = np.sqrt(bone_sq / bone_n)
+
+    flip_angle = np.zeros(n)
+    flip_cost = np.full(n, np.inf)
+    flip_angle[candidates] = angles
+    flip_cost[candidates] = alt_objective - objective
+    if ambiguous is None:
+        ambiguous = flip_cost < settings.ambiguity_margin
+    ambiguous = ambiguous & (flip_angle >= settings.flip_min_angle_deg)
+    alternatives = {skeleton.names[b]: alt_poses[k] for k, b in enumerate(candidates) if ambiguous[b]}
+
+    status = np.where(method == "prior", "prior", "solved").astype(object)
+    status[ambiguous] = "ambiguous"
+    status[bone_rms > settings.max_rms_px] = "failed"
+    heads, tails = skeleton.joints(pose)
+    failed = not rms <= settings.max_rms_px
+    message = (
+        f"frame {frame.number}: rms {rms:.3g} px is above max_rms_px {settings.max_rms_px:g}: the features do not fit the skeleton"
+        if failed
+        else f"frame {frame.number}: solved, rms {rms:.3g} px, {iterations} iterations, {int(ambiguous.sum())} ambiguous bones"
+        + (", recovered without the prior (it no longer fitted)" if recovered else "")
+    )
+    if failed:
+        status[:] = "failed"
+    return FrameResult(
+        frame=frame.number, status="failed" if failed else "solved", message=message, pose=pose, camera=camera,
+        bone_status=status, bone_method=method, residuals_px=res, feature_index=fs.index, rms_px=rms,
+        iterations=iterations, objective=float(objective), heads=heads, tails=tails,
+        flip_angle_deg=flip_angle, flip_cost=flip_cost, alternatives=alternatives, root=int(skeleton.roots[0]),
+        information=None if failed else functools.partial(problem.detached().information, pose, focal),
+        recovered=recovered and not failed,
+    )
+
+

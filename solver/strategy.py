@@ -1,0 +1,260 @@
+"""How one frame is solved: starts, lost track and its recovery, the per-bone mode's order, and
+the depth flips; ``solve_frame`` and the add-on's ``flip_bone``.
+
+The solver works in *armature space* (the armature object's own space, ``bone.matrix_local``'s)
+seen through a camera in the OpenCV convention (x right, y down, z forward; image pixels from the
+top-left corner). The add-on folds the armature object's world matrix, the Blender camera's world
+matrix and ``R_cv_from_blender_camera = diag(1, -1, -1)`` into one known extrinsic::
+
+    camera_from_armature = Pose(R, t):   X_cam = R @ X_armature + t
+    R, t from  diag(1, -1, -1, 1) @ camera.matrix_world^-1 @ armature.matrix_world
+
+and solves the root bone's transform and every bone's local rotation in pose-bone space, so a
+result keys directly: ``pose_bone.rotation_quaternion = result.quaternions[i]`` (w, x, y, z) for
+every bone and ``pose_bone.location = result.locations[i]`` for the root(s) (``skeleton``: the
+forward kinematics).
+
+A pure line is matched line to line (paper 2.1: distances of the image endpoints from the
+projected model line, so any visible stretch of the limb will do); a line whose endpoints are the
+joints adds point terms (its two endpoints matched as points, which contains the line-to-line
+distance as the across-line component).
+
+Modes. ``"articulated"`` (default; Lowe 1991): one least-squares problem over the root's location
+and rotation, 3 rotation parameters per bone (and the focal length when asked) with every feature;
+stabilisation rows pull each bone towards a prior pose (the previous frame extrapolated by its
+velocity, see ``sequence``; the rest pose when there is none), every non-root bone weakly towards
+its rest pose (so a bone's twist, which a line along it cannot see, stays put), and soft joint
+limits. When the image stops fitting (rms above ``recover_factor`` sigmas: the prior has dragged
+the body off, mostly in depth) the frame is re-solved without the temporal rows. Then the depth
+flips (``flip_search``): continuity and limits decide. ``"per_bone"`` (the paper, 2.2):
+``per_bone``, seeded by an articulated solve when the frame starts cold.
+
+Results never hold NaN: a frame that cannot be solved keeps its prior (or start) pose, with status
+"failed" and a message; a bone no feature sees is "prior".
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .blas import single_threaded
+from .features import seen_bones
+from .flip_search import best_branch, mirrors
+from .flips import mirror_poses
+from .frame import Frame, frame_problem, frame_rows
+from .geometry import Camera, Pose, rotation_from_vector
+from .objective import ImageRows, Problem
+from .per_bone import per_bone_problem
+from .result import FrameResult, image_rms, report_frame, unsolved
+from .settings import MODES, SIGMA_RANGE, SolveSettings
+from .skeleton import SkeletonPose, Skeleton
+from .validation import as_finite_array
+
+__all__ = ["solve_frame", "flip_bone", "solve"]
+
+# Headings tried when a frame has no prior pose (Lowe's iteration converges from within ~90 deg).
+_START_HEADINGS_DEG = (0.0, 90.0, 180.0, 270.0)
+# A re-solve after lost track must fit this much better (rms ratio) to replace the tracked pose.
+_RECOVERY_GAIN = 0.7
+
+
+def _placed(frame, pose: SkeletonPose) -> SkeletonPose:
+    """``pose`` with its roots translated so the features' model points cover their image points.
+
+    Weak perspective: the depth makes the spread of the projected model points match the spread
+    of the image points, and the centroids line up.
+    """
+    skeleton, view, fs = frame.skeleton, frame.view, frame.features
+    use = fs.weight > 0.0
+    rows = ImageRows(skeleton, view, fs.select(use), 1.0)
+    _, _, X = rows._camera_points(pose)
+    image = np.where(fs.is_line[use, None, None], fs.image[use], fs.image[use, :1])
+    keep = np.stack([np.ones(int(use.sum()), dtype=bool), fs.is_line[use]], axis=1).ravel()
+    q = image.reshape(-1, 2)[keep]
+    f, c = view.camera.focal_px, view.camera.principal
+    centre = X.mean(axis=0)
+    spread_model = np.sqrt(np.mean(np.sum((X[:, :2] - centre[:2]) ** 2, axis=-1)))
+    spread_image = np.sqrt(np.mean(np.sum((q - q.mean(axis=0)) ** 2, axis=-1)))
+    depth = f * spread_model / spread_image if spread_model > 0.0 and spread_image > 1e-6 else max(centre[2], 1.0)
+    target = np.append((q.mean(axis=0) - c) * depth / f, depth)
+    shift = view.R.T @ (target - centre)
+    loc = pose.locations.copy()
+    roots = skeleton.roots
+    loc[roots] += np.einsum("rji,j->ri", skeleton.offset_rotations[roots], shift)
+    return SkeletonPose(pose.rotations, loc)
+
+
+def _heading_starts(frame, base: SkeletonPose):
+    """Cold starts: the base pose turned about the image's vertical axis and placed on the features."""
+    skeleton = frame.skeleton
+    up = frame.view.R.T @ np.array([0.0, -1.0, 0.0])
+    starts = []
+    for heading in _START_HEADINGS_DEG:
+        turn = rotation_from_vector(up * np.radians(heading))
+        R = base.rotations.copy()
+        C = skeleton.offset_rotations[skeleton.roots]
+        R[skeleton.roots] = np.swapaxes(C, -1, -2) @ turn @ C @ R[skeleton.roots]
+        starts.append(_placed(frame, SkeletonPose(R, base.locations)))
+    return starts
+
+
+
+def _solve(frame, priors, start, choose_flips):
+    skeleton, view, fs, settings, mode, number = frame.skeleton, frame.view, frame.features, frame.settings, frame.mode, frame.number
+    base = start if start is not None else priors.target if priors.target is not None else skeleton.rest_pose()
+    if not np.any(fs.weight > 0.0):
+        return unsolved(frame, base, "no_features", f"frame {number} has no features with weight > 0: the pose is held")
+    focal = view.camera.focal_px
+    cold = start is None and priors.target is None
+    problem = Problem(skeleton, view, frame_rows(frame), priors, settings)
+    method = np.where(seen_bones(skeleton, fs), "articulated", "prior").astype(object)
+    best = (base, focal, np.inf, 0)
+    iterations = 0
+    recovered = False
+    # A per-bone solve from a prior that puts the body behind the camera starts from an
+    # articulated recovery, as a cold one starts from an articulated solve.
+    behind = mode == "per_bone" and not cold and not np.isfinite(problem.objective(base, focal))
+    if mode == "articulated" or cold or behind:
+        # A cold per-bone solve takes its rigid fits' initial poses from an articulated solve.
+        for s in _heading_starts(frame, base) if cold else [base]:
+            trial = problem.minimise(s, focal)
+            iterations += trial[3]
+            if trial[2] < best[2]:
+                best = trial
+        if priors.target is not None:
+            # A prior that puts part of the body behind the camera (a pose or extrapolation far
+            # off, a camera moved) cannot even be scored: recovered like a lost frame, from the
+            # features, rather than failed (in a sequence every later frame would be predicted
+            # from the same prior and fail too).
+            warm = problem
+            problem, best, extra = _recovered(frame, problem, best)
+            iterations += extra
+            recovered = problem is not warm
+    if mode == "per_bone":
+        seed = best[0] if np.isfinite(best[2]) else base
+        # Recovered: the prior it could not use is left out of the per-bone fit too.
+        held = frame.priors() if recovered else priors
+        problem, rigid = per_bone_problem(frame, held, seed)
+        best = problem.minimise(seed, focal)
+        iterations += best[3]
+        method[rigid] = "rigid"
+    pose, focal, objective, _ = best
+    if not np.isfinite(objective):
+        return unsolved(frame, base, "failed", f"frame {number}: every start puts part of the body behind the camera; give a start pose in front of it")
+
+    pose, focal, objective, flipped, mirrors = best_branch(frame, problem, pose, focal, objective, choose_flips)
+    return report_frame(frame, problem, pose, focal, iterations + flipped, method, mirrors=mirrors, objective=objective,
+                        recovered=recovered)
+
+def _recovered(frame, problem, best):
+    """Lost track: when the image no longer fits (rms above recover_factor noise sigmas) the prior
+    has pulled the pose off (typically the whole body drifting in depth, which the image barely
+    sees). Re-solve without the temporal rows from the pose re-placed on the features, and keep it
+    if it fits again (rms within recover_factor sigmas) and clearly better; else also from the cold
+    starts, and keep the best of all if it fits clearly better. A ``best`` behind the camera (its
+    objective inf: the prior put the body there) counts as lost, with an rms of inf. (The cold
+    starts are not screened after a few iterations: their order then is not their order at
+    convergence.) Returns (problem, best, iterations)."""
+    skeleton, view, settings = frame.skeleton, frame.view, frame.settings
+    rows = problem.rows[0]
+    rms = image_rms(rows, best[0], best[1])  # inf when best is behind the camera
+    limit = settings.recover_factor * settings.feature_sigma_px
+    if not rms > limit:
+        return problem, best, 0
+    free = Problem(skeleton, view, problem.rows, frame.priors(), settings)
+    trials = [free.minimise(_placed(frame, best[0]), best[1])]
+    iterations = trials[0][3]
+    placed_rms = image_rms(rows, trials[0][0], trials[0][1])
+    if not (placed_rms <= limit and placed_rms < _RECOVERY_GAIN * rms):
+        cold = [free.minimise(start, best[1]) for start in _heading_starts(frame, skeleton.rest_pose())]
+        trials += cold
+        iterations += sum(t[3] for t in cold)
+    trial_rms = [image_rms(rows, t[0], t[1]) for t in trials]
+    k = int(np.argmin(trial_rms))
+    if trial_rms[k] < _RECOVERY_GAIN * rms:
+        return free, trials[k], iterations
+    return problem, best, iterations
+
+
+
+@single_threaded
+def solve_frame(
+    skeleton: Skeleton,
+    camera: Camera,
+    camera_from_armature: Pose,
+    features,
+    prior: SkeletonPose | None = None,
+    *,
+    frame: int | None = None,
+    start: SkeletonPose | None = None,
+    prior_scale: float = 1.0,
+    prior_information: np.ndarray | None = None,
+    mode: str = "articulated",
+    settings: SolveSettings | None = None,
+) -> FrameResult:
+    """Solve one frame.
+
+    features: a FeatureSet or a list of Feature (``frame`` picks one frame when they span more).
+    prior: the pose to stabilise towards (the previous frame extrapolated by its velocity, as
+    ``sequence`` does), or None: then the rest pose anchors the bones, the root is free, and the
+    iteration starts from four headings placed on the features. start: where to start iterating
+    (default: the prior), e.g. the frame's last solution while a feature is dragged. prior_scale:
+    multiplies the prior's sigmas (frames since the prior was solved). prior_information: (P, P)
+    precision of the prior over the skeleton's parameters instead of those sigmas (no caller in
+    the package passes one: ``sequence`` explains why it holds every parameter with the sigmas).
+    mode: "articulated" or
+    "per_bone". Raises ValueError for invalid input (unknown bones, bad arrays); anything the
+    solve finds is the result's status.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if not (np.isfinite(prior_scale) and SIGMA_RANGE[0] <= prior_scale <= SIGMA_RANGE[1]):
+        raise ValueError(f"prior_scale must be a positive number between {SIGMA_RANGE[0]:g} and {SIGMA_RANGE[1]:g}, got {prior_scale!r}")
+    here = Frame.of(skeleton, camera, camera_from_armature, features, frame, mode=mode, settings=settings)
+    for name, p in (("prior", prior), ("start", start)):
+        if p is not None and (not isinstance(p, SkeletonPose) or p.rotations.shape != (len(skeleton), 3, 3)):
+            raise ValueError(f"{name} must be a SkeletonPose of the skeleton's {len(skeleton)} bones")
+    P = skeleton.parameter_count
+    if prior_information is not None:
+        prior_information = as_finite_array("prior_information", prior_information, (P, P))
+    return solve(here, prior, prior_scale=prior_scale, start=start, prior_information=prior_information)
+
+
+def solve(frame: Frame, prior: SkeletonPose | None = None, *, prior_scale: float = 1.0, start: SkeletonPose | None = None,
+          prior_information: np.ndarray | None = None) -> FrameResult:
+    """``solve_frame`` on a Frame already checked (``Frame.of``): what ``sequence`` calls per frame."""
+    return _solve(frame, frame.priors(prior, prior_scale, prior_information), start, choose_flips=True)
+
+
+@single_threaded
+def flip_bone(
+    skeleton: Skeleton,
+    camera: Camera,
+    camera_from_armature: Pose,
+    features,
+    result: FrameResult,
+    bone,
+    *,
+    mode: str = "articulated",
+    settings: SolveSettings | None = None,
+) -> FrameResult:
+    """The add-on's per-bone flip: ``result`` re-solved with ``bone`` on its other depth branch.
+
+    The mirror pose (``flips.mirror_poses``; of a hinge or a hinge's parent, the cheaper of its two
+    mirrors on this frame, see ``flip_search.mirrors``) is the start and the prior, so the other bones stay
+    where they were and the iteration keeps the flipped bone on its new branch. Solve the frames
+    after it with this result as their prior (``sequence.solve_sequence(initial=...)``) to carry
+    the flip through a range.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    i = skeleton.bone_index(bone)
+    here = Frame.of(skeleton, camera, camera_from_armature, features, result.frame, mode=mode, settings=settings)
+    if np.any(here.features.weight > 0.0):
+        # Of the bone's mirrors (``flip_search.mirrors``), the one the frame alone (image, rest pull, limits) prefers.
+        problem = frame_problem(here, result.pose)
+        mirrored = mirrors(here, problem, result.pose, result.camera.focal_px, np.array([i]), reach=np.inf)[0][0]
+    else:
+        flip = np.zeros((1, len(skeleton)), dtype=bool)
+        flip[0, i] = True
+        mirrored = mirror_poses(skeleton, result.pose, camera_from_armature, flip)[0][0]
+    return _solve(here, here.priors(mirrored), mirrored, choose_flips=False)
