@@ -3,8 +3,11 @@
 ``Feature`` is one correspondence (a frame, a bone, a kind, image coordinates in pixels from the
 top-left corner, model coordinates in the bone's rest space, metres, +Y along the bone; ``"bone"``
 means head to tail for a line and the head for a point; a weight; and for a line whether its
-endpoints are the joints themselves). ``FeatureSet`` holds many as arrays, the form the solver
-takes; ``FeatureSet.from_arrays`` builds one in bulk. Every check of a feature lives here, once.
+endpoints are the joints themselves; whether it is enabled). It is the one representation of a
+feature outside Blender: the feature file's reader produces it, its writer takes it, the add-on
+converts its data model to and from it, and the solver takes it. ``FeatureSet`` holds many as
+arrays, the form the solver works on; ``FeatureSet.from_arrays`` builds one in bulk. The checks of
+a feature live here (the file reader adds only what JSON itself can get wrong).
 """
 from __future__ import annotations
 
@@ -15,12 +18,11 @@ import numpy as np
 from .skeleton import Skeleton
 from .validation import as_finite_array
 
-__all__ = ["FEATURE_KINDS", "Feature", "FeatureSet", "checked_features", "frame_features", "bone_equations", "seen_bones"]
+__all__ = ["FEATURE_KINDS", "MIN_LINE_LENGTH", "too_short", "Feature", "FeatureSet", "checked_features", "frame_features", "bone_equations", "seen_bones"]
 
 FEATURE_KINDS = ("line", "point")
 # A line shorter than this has no direction: pixels in the image, metres on the model.
-MIN_IMAGE_LENGTH_PX = 1e-9
-MIN_MODEL_LENGTH_M = 1e-12
+MIN_LINE_LENGTH = 1e-6
 
 
 @dataclass(frozen=True)
@@ -30,7 +32,8 @@ class Feature:
     frame: int; bone: name or index; kind: "line" or "point"; image: (2, 2) segment endpoints or
     (2,) point, pixels, top-left origin; model: "bone" or bone-local rest coordinates, (2, 3) for
     a line, (3,) for a point (metres); endpoints_are_joints: a line's image endpoints are the
-    images of its model endpoints (not just somewhere on the limb); weight: >= 0.
+    images of its model endpoints (not just somewhere on the limb); weight: >= 0; enabled: False
+    leaves the feature out of the solve (``FeatureSet.from_features``), kept for the user.
     """
 
     frame: int
@@ -40,6 +43,12 @@ class Feature:
     model: object = "bone"
     endpoints_are_joints: bool = False
     weight: float = 1.0
+    enabled: bool = True
+
+
+def too_short(start, end) -> np.ndarray:
+    """(...) bool: lines from ``start`` to ``end`` (..., D) shorter than MIN_LINE_LENGTH (no direction)."""
+    return np.linalg.norm(np.asarray(end, dtype=float) - np.asarray(start, dtype=float), axis=-1) < MIN_LINE_LENGTH
 
 
 @dataclass(frozen=True)
@@ -66,8 +75,10 @@ class FeatureSet:
 
     @classmethod
     def from_features(cls, skeleton: Skeleton, features) -> "FeatureSet":
-        """A list of ``Feature`` -> FeatureSet; ValueError naming the feature and bone on bad input."""
-        features = list(features)
+        """A list of ``Feature`` -> FeatureSet of the enabled ones (``index``: their positions in
+        the list); ValueError naming the feature and bone on bad input."""
+        index = np.array([m for m, f in enumerate(features) if f.enabled], dtype=np.intp)
+        features = [f for f in features if f.enabled]
         M = len(features)
         frame = np.zeros(M, dtype=np.int64)
         bone = np.zeros(M, dtype=np.intp)
@@ -77,7 +88,7 @@ class FeatureSet:
         joints = np.zeros(M, dtype=bool)
         weight = np.zeros(M)
         for m, f in enumerate(features):
-            where = f"feature {m} (frame {f.frame}, bone {f.bone!r})"
+            where = f"feature {int(index[m])} (frame {f.frame}, bone {f.bone!r})"
             if f.kind not in FEATURE_KINDS:
                 raise ValueError(f"{where}: kind must be one of {FEATURE_KINDS}, got {f.kind!r}")
             try:
@@ -96,13 +107,15 @@ class FeatureSet:
                 model[m] = as_finite_array(f"{where} model", f.model, (2, 3) if k == 2 else (3,))
             joints[m] = bool(f.endpoints_are_joints) and is_line[m]
             weight[m] = f.weight
-        return cls._checked(frame, bone, is_line, image, model, joints, weight)
+        return cls._checked(frame, bone, is_line, image, model, joints, weight, index)
 
     @classmethod
-    def from_arrays(cls, skeleton: Skeleton, frame, bone, kind, image, model=None, endpoints_are_joints=False, weight=1.0) -> "FeatureSet":
+    def from_arrays(cls, skeleton: Skeleton, frame, bone, kind, image, model=None, endpoints_are_joints=False, weight=1.0,
+                    index=None) -> "FeatureSet":
         """Bulk input. frame: (M,) int; bone: (M,) names or indices; kind: (M,) "line"/"point";
         image: (M, 2, 2) (points in row 0); model: None for "bone" everywhere, or (M, 2, 3) with
-        NaN rows meaning "bone"; endpoints_are_joints, weight: scalars or (M,)."""
+        NaN rows meaning "bone"; endpoints_are_joints, weight: scalars or (M,); index: (M,) the
+        features' own numbers, which results and messages name (default 0..M-1)."""
         kind = np.asarray(kind)
         M = len(kind)
         unknown = sorted(set(kind.tolist()) - set(FEATURE_KINDS))
@@ -129,7 +142,8 @@ class FeatureSet:
         model[~is_line, 1] = model[~is_line, 0]
         joints = np.broadcast_to(np.asarray(endpoints_are_joints, dtype=bool), (M,)) & is_line
         weight = np.broadcast_to(np.asarray(weight, dtype=float), (M,))
-        return cls._checked(frames.astype(np.int64), bone_idx, is_line, image, model, joints.copy(), weight.copy())
+        index = np.arange(M) if index is None else np.asarray(index, dtype=np.intp).reshape(M)
+        return cls._checked(frames.astype(np.int64), bone_idx, is_line, image, model, joints.copy(), weight.copy(), index)
 
     @classmethod
     def _checked(cls, frame, bone, is_line, image, model, joints, weight, index=None) -> "FeatureSet":
@@ -145,9 +159,7 @@ class FeatureSet:
         if bad.any():
             m = int(np.argmax(bad))
             raise ValueError(f"feature {int(index[m])}: weight must be a finite number >= 0, got {weight[m]}")
-        img_len = np.linalg.norm(image[:, 1] - image[:, 0], axis=-1)
-        mod_len = np.linalg.norm(model[:, 1] - model[:, 0], axis=-1)
-        for bad, what in ((is_line & (img_len < MIN_IMAGE_LENGTH_PX), "image"), (is_line & (mod_len < MIN_MODEL_LENGTH_M), "model")):
+        for bad, what in ((is_line & too_short(image[:, 0], image[:, 1]), "image"), (is_line & too_short(model[:, 0], model[:, 1]), "model")):
             if bad.any():
                 m = int(np.argmax(bad))
                 raise ValueError(f"feature {int(index[m])} (frame {frame[m]}): the line has zero length in the {what}")

@@ -319,6 +319,36 @@ def test_bad_features_are_refused_with_a_reason(scene, feature, message):
         FeatureSet.from_features(sk, [feature])
 
 
+def test_a_line_shorter_than_the_one_tolerance_is_refused_in_the_image_and_on_the_model(scene):
+    sk, _, _, _, _ = scene
+    from video_animation_studio.solver.features import MIN_LINE_LENGTH
+
+    FeatureSet.from_features(sk, [Feature(0, "head", "line", [[0, 0], [2 * MIN_LINE_LENGTH, 0]])])
+    with pytest.raises(ValueError, match="zero length in the image"):
+        FeatureSet.from_features(sk, [Feature(0, "head", "line", [[0, 0], [0.5 * MIN_LINE_LENGTH, 0]])])
+    with pytest.raises(ValueError, match="feature 0 .*zero length in the model"):
+        FeatureSet.from_features(sk, [Feature(0, "head", "line", [[0, 0], [10, 0]], model=[[0, 0, 0], [0, 0.5 * MIN_LINE_LENGTH, 0]])])
+
+
+def test_disabled_features_are_left_out_and_the_others_keep_their_numbers(scene):
+    """A disabled feature is the user's, kept but not solved; results and messages name the
+    others by their place in the caller's list (the add-on's collection indices)."""
+    sk, pose, camera, cfa, _ = scene
+    full = pose_features(sk, pose, camera, cfa, "joints")
+    listed = [Feature(int(full.frame[m]), int(full.bone[m]), "line", full.image[m], full.model[m], True) for m in range(len(full))]
+    listed[3] = dataclasses.replace(listed[3], enabled=False)
+    fs = FeatureSet.from_features(sk, listed)
+    assert len(fs) == len(full) - 1 and 3 not in fs.index and list(fs.index) == [m for m in range(len(listed)) if m != 3]
+    r = solve_frame(sk, camera, cfa, fs, pose)
+    assert list(r.feature_index) == list(fs.index)
+    listed[5] = dataclasses.replace(listed[5], weight=-1.0)
+    with pytest.raises(ValueError, match="feature 5: weight"):
+        FeatureSet.from_features(sk, listed)
+    numbered = FeatureSet.from_arrays(sk, full.frame, full.bone, np.full(len(full), "line"), full.image, full.model,
+                                      index=np.arange(len(full)) + 100)
+    assert list(solve_frame(sk, camera, cfa, numbered, pose).feature_index) == list(range(100, 100 + len(full)))
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
