@@ -206,8 +206,8 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
     tracked lines the tracker doubts."""
     import bpy
 
-    from ..sample_rigs import build
     from ..sample_rigs.walk import walk_cycle
+    from . import sample_rig
     from .commands.render import draw_lines, overlay_lines, render_frame, use_engine
 
     if frames < KEY_EVERY + 1:
@@ -223,8 +223,8 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
     frame_numbers = list(range(1, frames + 1))
 
     scene = _clean_scene(bpy, frames)
-    truth = build.build_walker(bpy.context, "Truth")
-    build.key_walk(truth, walk_cycle(frames, float(FPS)))
+    truth = sample_rig.build_walker(bpy.context, "Truth")
+    sample_rig.key_walk(truth, walk_cycle(frames, float(FPS)))
     scene.frame_set(frames)
     path_end = np.array(truth.matrix_world @ truth.pose.bones[0].head) * np.array([1.0, 1.0, 0.0])
     camera_obj = _camera(bpy, scene, (0.0, 0.0, 0.0), path_end)
@@ -251,7 +251,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
             scene.frame_set(frame)
             truth_joints.append(_joints(truth))
 
-        actor = build.build_walker(bpy.context, "Actor")
+        actor = sample_rig.build_walker(bpy.context, "Actor")
         bpy.context.view_layer.objects.active = actor
         if bpy.ops.vas.load_video(filepath=input_path) != {'FINISHED'}:
             raise UserError("Loading the rendered video failed")

@@ -23,7 +23,7 @@ class VAS_OT_add_sample_rig(bpy.types.Operator):
 
     def execute(self, context):
         # Imported here so registering the extension stays fast.
-        from ..sample_rigs.build import build_walker, key_walk
+        from .sample_rig import build_walker, key_walk
         from ..sample_rigs.walk import walk_cycle
 
         scene = context.scene

@@ -60,7 +60,7 @@ class Gait:
 
 @dataclass(frozen=True)
 class Walk:
-    """A walk sampled at frames: what ``build.key_walk`` keys.
+    """A walk sampled at frames: what ``addon.sample_rig.key_walk`` keys.
 
     names: N bone names (``humanoid.NAMES``); times_s: (F,) seconds from the first frame;
     rotations: (F, N, 3, 3) local rotations (``pose_bone.matrix_basis``); root_location: (F, 3) the

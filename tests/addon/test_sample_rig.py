@@ -254,7 +254,7 @@ _RENDER_SCRIPT = """
 import sys
 import bpy
 from mathutils import Vector
-from video_animation_studio.sample_rigs.build import build_walker, key_walk
+from video_animation_studio.addon.sample_rig import build_walker, key_walk
 
 bpy.ops.wm.read_homefile(app_template="")
 scene = bpy.context.scene

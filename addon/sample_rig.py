@@ -1,16 +1,16 @@
 """Build the sample walker in Blender: the armature, its skinned body and the walk's keys.
 
-Everything here copies arrays from the bpy-free modules (``humanoid``, ``body``, ``walk``) into
-Blender data, so two builds are identical and the geometry is what the tests check without Blender.
+Everything here copies arrays from the bpy-free modules of ``sample_rigs`` (``humanoid``, ``body``,
+``walk``) into Blender data, so two builds are identical and the geometry is what the tests check without Blender.
 """
 import math
 
 import bpy
 import numpy as np
 
-from ..addon.keying import key_pose
-from . import body, humanoid
-from .walk import walk_cycle
+from ..sample_rigs import body, humanoid
+from ..sample_rigs.walk import walk_cycle
+from .keying import key_pose
 
 __all__ = ["build_walker", "key_walk", "COLOUR_ATTRIBUTE"]
 
