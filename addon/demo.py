@@ -26,6 +26,7 @@ import numpy as np
 
 from . import coords
 from .errors import UserError
+from .rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
 
 FPS = 24
 IMAGE_SIZE = (640, 360)
@@ -188,16 +189,9 @@ def _contact_sheet(inputs, results, masks, path, crop=(200, 320)):
 
 
 def _write_video(path, images):
-    import cv2
-
-    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), float(FPS), IMAGE_SIZE)
-    if not writer.isOpened():
-        raise UserError(f"Cannot write the video '{path}': check that the output folder is writable")
-    try:
+    with mp4_writer(path, FPS, IMAGE_SIZE, f"Cannot write the video '{path}': check that the output folder is writable") as writer:
         for image in images:
             writer.write(image)
-    finally:
-        writer.release()
 
 
 def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False):
@@ -208,7 +202,6 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
 
     from ..sample_rigs.walk import walk_cycle
     from . import sample_rig
-    from .commands.render import draw_lines, overlay_lines, render_frame, use_engine
 
     if frames < KEY_EVERY + 1:
         raise UserError(f"The demo needs at least {KEY_EVERY + 1} frames (lines are drawn every {KEY_EVERY}), got {frames}")
