@@ -8,17 +8,9 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..solver import Camera
 from . import coords, features_io, overlay
 from .errors import UserError
-from .properties import active_armature
+from .properties import active_armature, actor_clip
 
 _ASPECT_TOLERANCE = 1e-3
-
-
-def actor_clip(armature):
-    """The armature's clip; UserError when it has none."""
-    clip = armature.vas.clip
-    if clip is None:
-        raise UserError(f"Armature '{armature.name}' has no clip: load the video or choose its clip in the Video panel")
-    return clip
 
 
 def store_feature(item, feature, image_size, source):

@@ -15,8 +15,7 @@ from bpy.props import EnumProperty, IntProperty, StringProperty
 
 from . import coords, keying, rig
 from .errors import UserError
-from .ops_features import actor_clip
-from .properties import active_armature
+from .properties import active_armature, actor_clip
 
 MODES = {'ARTICULATED': "articulated", 'PER_BONE': "per_bone"}
 # Ranges at least this long solve in the background with a progress bar when run interactively.

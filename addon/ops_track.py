@@ -25,9 +25,8 @@ from bpy.props import BoolProperty, IntProperty
 
 from . import coords
 from .errors import UserError
-from .ops_features import actor_clip
 from .panels import CATEGORY
-from .properties import active_armature
+from .properties import active_armature, actor_clip
 
 CONFIDENCE_KEY = "confidence"
 LOW_CONFIDENCE = 0.5

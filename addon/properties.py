@@ -18,6 +18,7 @@ from bpy.props import (
 )
 
 from ..solver.sequence import RESTARTS
+from .errors import UserError
 
 FEATURE_SOURCES = (
     ('DRAWN', "Drawn", "Drawn in the Clip Editor"),
@@ -155,6 +156,14 @@ def active_armature(context):
     """The armature object the operators and panels work on: the active object, when it is an armature."""
     obj = context.active_object
     return obj if obj is not None and obj.type == 'ARMATURE' else None
+
+
+def actor_clip(armature):
+    """The armature's clip; UserError when it has none."""
+    clip = armature.vas.clip
+    if clip is None:
+        raise UserError(f"Armature '{armature.name}' has no clip: load the video or choose its clip in the Video panel")
+    return clip
 
 
 classes = (VAS_PG_feature, VAS_PG_actor)
