@@ -1,5 +1,5 @@
-"""Tracking feature lines through the video: ``vas.track_features``, its panel, and the function the
-``track`` command and the overlay share.
+"""Tracking feature lines through the video: ``vas.track_features`` and the functions the ``track``
+command and the Feature Tracking panel (``panels``) share.
 
 The tracker itself (``tracking``) needs OpenCV; this module imports it only when tracking runs, so
 the rest of the extension works without OpenCV and the operator says why it is disabled.
@@ -16,7 +16,6 @@ disabled, so the solve leaves them out. Lines the user made (drawn, from markers
 annotations or a file) are never changed.
 """
 import collections
-import textwrap
 import time
 
 import bpy
@@ -25,7 +24,6 @@ from bpy.props import BoolProperty, IntProperty
 
 from . import coords
 from .errors import UserError
-from .panels import CATEGORY
 from .properties import active_armature, actor_clip
 
 CONFIDENCE_KEY = "confidence"
@@ -268,7 +266,8 @@ def track_armature(scene, armature, first, last, use_solved_pose=True):
     return job.summary(job.apply())
 
 
-def _frame_range(context):
+def tracking_frame_range(context):
+    """The frames the panel's Track button covers: the preview range when it is on, else the scene's."""
     scene = context.scene
     if scene.use_preview_range:
         return scene.frame_preview_start, scene.frame_preview_end
@@ -309,7 +308,7 @@ class VAS_OT_track_features(bpy.types.Operator):
         return cls.__doc__ if reason is None else f"{cls.__doc__}.\n{reason}"
 
     def _range(self, context):
-        first, last = _frame_range(context)
+        first, last = tracking_frame_range(context)
         if self.properties.is_property_set("frame_start"):
             first = self.frame_start
         if self.properties.is_property_set("frame_end"):
@@ -382,40 +381,5 @@ class VAS_OT_track_features(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class CLIP_PT_vas_tracking(bpy.types.Panel):
-    bl_space_type = 'CLIP_EDITOR'
-    bl_region_type = 'UI'
-    bl_category = CATEGORY
-    bl_label = "Feature Tracking"
-    _MAX_LISTED = 12
-
-    def draw(self, context):
-        layout = self.layout
-        reason = tracking_unavailable_reason()
-        if reason is not None:
-            col = layout.column(align=True)
-            for n, line in enumerate(textwrap.wrap(reason, 40)):
-                col.label(text=line, icon='ERROR' if n == 0 else 'BLANK1')
-            return
-        first, last = _frame_range(context)
-        op = layout.operator(VAS_OT_track_features.bl_idname, text=f"Track Frames {first}-{last}", icon='TRACKER')
-        op.frame_start, op.frame_end = first, last
-        armature = active_armature(context)
-        if armature is None:
-            return
-        layout.prop(armature.vas, "track_leave_doubted_out")
-        marks = low_confidence_marks(armature)
-        if not marks:
-            return
-        col = layout.column(align=True)
-        col.label(text=f"Low confidence ({len(marks)} lines):", icon='ERROR')
-        features = armature.vas.features
-        for mark in marks[: self._MAX_LISTED]:
-            left_out = "" if features[mark.index].enabled else ", left out"
-            col.label(text=f"Frame {mark.frame}: {mark.bone} ({mark.confidence:.2f}{left_out})")
-        if len(marks) > self._MAX_LISTED:
-            col.label(text=f"... and {len(marks) - self._MAX_LISTED} more")
-
-
-classes = (VAS_OT_track_features, CLIP_PT_vas_tracking)
+classes = (VAS_OT_track_features,)
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -2,11 +2,15 @@
 
 Each panel exists in both editors (the same draw code, two space types): the video and the
 armature's clip and camera, the bones with their feature counts on the current frame and the
-tools that make features, and the solve with the current frame's residual.
+tools that make features, and the solve with the current frame's residual. The Feature Tracking
+panel (the Track button and the tracked lines to redraw) is the Clip Editor's only.
 """
+import textwrap
+
 import bpy
 
 from .keying import RESIDUAL_PROPERTY
+from .ops_track import low_confidence_marks, tracking_frame_range, tracking_unavailable_reason
 from .properties import active_armature
 
 CATEGORY = "Video & Animation"
@@ -120,6 +124,39 @@ class _SolvePanel(_ArmaturePanel):
             layout.label(text=f"Residual on frame {frame}: {armature[RESIDUAL_PROPERTY]:.2f} px", icon='DRIVER_DISTANCE')
 
 
+class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
+    bl_space_type = 'CLIP_EDITOR'
+    bl_label = "Feature Tracking"
+    _MAX_LISTED = 12
+
+    def draw(self, context):
+        layout = self.layout
+        reason = tracking_unavailable_reason()
+        if reason is not None:
+            col = layout.column(align=True)
+            for n, line in enumerate(textwrap.wrap(reason, 40)):
+                col.label(text=line, icon='ERROR' if n == 0 else 'BLANK1')
+            return
+        first, last = tracking_frame_range(context)
+        op = layout.operator("vas.track_features", text=f"Track Frames {first}-{last}", icon='TRACKER')
+        op.frame_start, op.frame_end = first, last
+        armature = active_armature(context)
+        if armature is None:
+            return
+        layout.prop(armature.vas, "track_leave_doubted_out")
+        marks = low_confidence_marks(armature)
+        if not marks:
+            return
+        col = layout.column(align=True)
+        col.label(text=f"Low confidence ({len(marks)} lines):", icon='ERROR')
+        features = armature.vas.features
+        for mark in marks[: self._MAX_LISTED]:
+            left_out = "" if features[mark.index].enabled else ", left out"
+            col.label(text=f"Frame {mark.frame}: {mark.bone} ({mark.confidence:.2f}{left_out})")
+        if len(marks) > self._MAX_LISTED:
+            col.label(text=f"... and {len(marks) - self._MAX_LISTED} more")
+
+
 def _in_both_editors(panel, name):
     """A panel class per editor: CLIP_PT_vas_<name> and VIEW3D_PT_vas_<name>."""
     return tuple(
@@ -133,5 +170,6 @@ classes = (
     *_in_both_editors(_VideoPanel, "video"),
     *_in_both_editors(_FeaturesPanel, "features"),
     *_in_both_editors(_SolvePanel, "solve"),
+    CLIP_PT_vas_tracking,
 )
 register, unregister = bpy.utils.register_classes_factory(classes)
