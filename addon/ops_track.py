@@ -1,7 +1,7 @@
 """Tracking feature lines through the video: ``vas.track_features`` and the functions the ``track``
 command and the Feature Tracking panel (``panels``) share.
 
-The tracker itself (``tracking``) needs OpenCV; this module imports it only when tracking runs, so
+The tracker itself (``tracker``) needs OpenCV; this module imports it only when tracking runs, so
 the rest of the extension works without OpenCV and the operator says why it is disabled.
 
 Which lines belong together: on every frame, the lines drawn for one bone with the same model side
@@ -113,20 +113,16 @@ def joint_groups(armature, tracks, features):
     its parent's tail when it is connected to the parent or sits on the parent's tail in the rest
     pose; two lines of one bone share both joints. Bones the armature lacks are left out.
     """
+    from .tracker.joints import JointSets
+
     bones = armature.data.bones
-    parent = {}
-
-    def root(node):
-        while parent.setdefault(node, node) != node:
-            node = parent[node]
-        return node
-
+    joints = JointSets()
     for bone in bones:
         up = bone.parent
         if up is not None:
             tolerance = 1e-4 * max(up.length, 1e-3)
             if bone.use_connect or (bone.head_local - up.tail_local).length < tolerance:
-                parent[root((bone.name, "head"))] = root((up.name, "tail"))
+                joints.join((bone.name, "head"), (up.name, "tail"))
     members = collections.defaultdict(list)
     for number, (_key, index) in enumerate(tracks):
         item = features[index]
@@ -136,16 +132,16 @@ def joint_groups(armature, tracks, features):
         for end in (0, 1):
             joint = _endpoint_joint(bones[item.bone], model, end)
             if joint is not None:
-                members[root(joint)].append((number, end))
+                members[joints.find(joint)].append((number, end))
     return [group for group in members.values() if len(group) >= 2]
 
 
 def frame_source(clip):
-    """A ``tracking.FrameSource`` over the clip's own file with the clip's frame mapping."""
-    from . import tracking
+    """A ``tracker.FrameSource`` over the clip's own file with the clip's frame mapping."""
+    from .tracker import FrameSource
 
     path = bpy.path.abspath(clip.filepath, library=clip.library)
-    return tracking.FrameSource(path, is_sequence=clip.source == 'SEQUENCE', frame_start=clip.frame_start, frame_offset=clip.frame_offset)
+    return FrameSource(path, is_sequence=clip.source == 'SEQUENCE', frame_start=clip.frame_start, frame_offset=clip.frame_offset)
 
 
 def solved_pose_segments(scene, armature, bones, frames, image_size):
@@ -182,14 +178,14 @@ class TrackingJob:
     """
 
     def __init__(self, scene, armature, first, last, use_solved_pose=True):
-        from . import tracking
+        from .tracker import LineTracker
 
         if last < first:
             raise UserError(f"The frame range {first}-{last} ends before it starts")
         clip = actor_clip(armature)
         # Checked before any work: the solved pose for every frame of a range far past the clip
         # took a minute and a half before the video said it had ended. The clip's frames, moved by
-        # the offset the tracker reads the file with (``tracking.FrameSource``; the clip's
+        # the offset the tracker reads the file with (``tracker.FrameSource``; the clip's
         # duration is its file's whatever the offset).
         start, end = (frame - clip.frame_offset for frame in coords.clip_frame_range(clip))
         if first < start or last > end:
@@ -209,7 +205,7 @@ class TrackingJob:
         bones = [key[0] for key, _ in self.tracks]
         prediction = solved_pose_segments(scene, armature, bones, range(first, last + 1), size) if use_solved_pose else None
         joints = joint_groups(armature, self.tracks, features)
-        self.tracker = tracking.LineTracker(self.source, first, last, drawn_px, prediction=prediction, joints=joints or None)
+        self.tracker = LineTracker(self.source, first, last, drawn_px, prediction=prediction, joints=joints or None)
 
     def steps(self):
         yield from self.tracker.steps()

@@ -1,4 +1,4 @@
-"""The line tracker (``addon.tracking``) on a synthetic video of a textured figure with known truth.
+"""The line tracker (``addon.tracker``) on a synthetic video of a textured figure with known truth.
 
 The tracker needs no Blender; these tests run in the Blender environments because that is where
 the extension's OpenCV and numpy versions are pinned.
@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from video_animation_studio.addon import tracking
+from video_animation_studio.addon import tracker
 from video_animation_studio.addon.errors import UserError
 
 import tracking_video
@@ -37,7 +37,7 @@ def _endpoint_errors(result, truth):
 
 
 def test_importing_the_tracker_does_not_import_blender():
-    code = "import sys, video_animation_studio.addon.tracking; assert 'bpy' not in sys.modules, 'bpy was imported'"
+    code = "import sys, video_animation_studio.addon.tracker; assert 'bpy' not in sys.modules, 'bpy was imported'"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
 
@@ -46,7 +46,7 @@ def test_importing_the_tracker_does_not_import_blender():
 def test_scene_frames_map_to_the_file_like_blender(tmp_path, frame_start, frame_offset):
     first_file, _ = tracking_video.write_sequence(tmp_path / "seq", 8, size=(64, 48), first_number=5)
     images = [cv2.imread(str(tmp_path / "seq" / f"frame_{5 + i:04d}.png"), cv2.IMREAD_GRAYSCALE) for i in range(8)]
-    source = tracking.FrameSource(first_file, is_sequence=True, frame_start=frame_start, frame_offset=frame_offset, block_frames=3)
+    source = tracker.FrameSource(first_file, is_sequence=True, frame_start=frame_start, frame_offset=frame_offset, block_frames=3)
     assert source.size == (64, 48)
     # Backwards, so every block is reached by seeking rather than by reading on.
     for scene_frame in range(frame_start + 7 - frame_offset, frame_start - 1, -1):
@@ -59,9 +59,9 @@ def test_scene_frames_map_to_the_file_like_blender(tmp_path, frame_start, frame_
 
 def test_movie_frames_read_backwards_match_reading_forwards(figure_movie):
     path, _ = figure_movie
-    forwards = tracking.FrameSource(path, block_frames=8)
+    forwards = tracker.FrameSource(path, block_frames=8)
     ahead = [forwards.gray(f) for f in range(1, 30)]
-    backwards = tracking.FrameSource(path, block_frames=8, cached_blocks=1)
+    backwards = tracker.FrameSource(path, block_frames=8, cached_blocks=1)
     for f in range(29, 0, -1):
         np.testing.assert_array_equal(backwards.gray(f), ahead[f - 1], err_msg=f"frame {f}")
 
@@ -70,13 +70,13 @@ def test_unreadable_video_is_a_user_error(tmp_path):
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(b"not a video")
     with pytest.raises(UserError, match="cannot open"):
-        tracking.FrameSource(junk)
+        tracker.FrameSource(junk)
 
 
 def test_lines_drawn_every_12th_frame_are_tracked_within_2px_median_6px_p95(figure_movie):
     path, truth = figure_movie
     drawn = _drawn_every(truth, 12)
-    result = tracking.LineTracker(tracking.FrameSource(path), 1, FRAMES, drawn).run()
+    result = tracker.LineTracker(tracker.FrameSource(path), 1, FRAMES, drawn).run()
 
     np.testing.assert_array_equal(result.drawn, np.isfinite(drawn).all(axis=(2, 3)))
     np.testing.assert_array_equal(result.endpoints_px[result.drawn], drawn[result.drawn])
@@ -97,7 +97,7 @@ def test_drift_with_lines_drawn_on_the_first_frame_only(figure_movie):
     path, truth = figure_movie
     drawn = np.full_like(truth, np.nan)
     drawn[0] = truth[0]
-    result = tracking.LineTracker(tracking.FrameSource(path), 1, FRAMES, drawn).run()
+    result = tracker.LineTracker(tracker.FrameSource(path), 1, FRAMES, drawn).run()
     errors = _endpoint_errors(result, truth).mean(axis=2)
     print("\ndrift with lines on frame 1 only (endpoint error over the lines still tracked, px):")
     for frame in (6, 12, 24, 36, 48):
@@ -112,9 +112,9 @@ def test_drift_with_lines_drawn_on_the_first_frame_only(figure_movie):
 def test_vectorised_tracking_matches_tracking_each_line_alone(figure_movie):
     path, truth = figure_movie
     drawn = _drawn_every(truth[:13], 12)
-    together = tracking.LineTracker(tracking.FrameSource(path), 1, 13, drawn).run()
+    together = tracker.LineTracker(tracker.FrameSource(path), 1, 13, drawn).run()
     for line in (0, 5, 9):
-        alone = tracking.LineTracker(tracking.FrameSource(path), 1, 13, drawn[:, line : line + 1]).run()
+        alone = tracker.LineTracker(tracker.FrameSource(path), 1, 13, drawn[:, line : line + 1]).run()
         np.testing.assert_allclose(alone.endpoints_px[:, 0], together.endpoints_px[:, line], atol=1e-4)
         np.testing.assert_allclose(alone.confidence[:, 0], together.confidence[:, line], atol=1e-6)
 
@@ -140,11 +140,11 @@ def test_solved_pose_prediction_carries_motion_too_fast_for_optical_flow(tmp_pat
     truth = _bar_video(tmp_path / "bar.mp4", [120, 120, 120])
     drawn = np.full_like(truth, np.nan)
     drawn[0] = truth[0]
-    source = tracking.FrameSource(tmp_path / "bar.mp4")
-    settings = tracking.TrackSettings(pyramid_levels=2)
-    plain = tracking.LineTracker(source, 1, 4, drawn, settings=settings).run()
+    source = tracker.FrameSource(tmp_path / "bar.mp4")
+    settings = tracker.TrackSettings(pyramid_levels=2)
+    plain = tracker.LineTracker(source, 1, 4, drawn, settings=settings).run()
     # Off by a constant, as a projected bone is from a line drawn beside it: only motion is used.
-    predicted = tracking.LineTracker(source, 1, 4, drawn, prediction=truth + [0.0, 15.0], settings=settings).run()
+    predicted = tracker.LineTracker(source, 1, 4, drawn, prediction=truth + [0.0, 15.0], settings=settings).run()
     plain_error = np.linalg.norm(np.nan_to_num(plain.endpoints_px[1:] - truth[1:], nan=1e3), axis=3)
     assert plain_error.max() > 20.0, "the jump should be beyond plain optical flow"
     np.testing.assert_allclose(predicted.endpoints_px[1:], truth[1:], atol=1.0)
@@ -174,9 +174,9 @@ def test_a_limb_passing_in_front_does_not_drag_the_line_along(tmp_path):
     line = _occluder_video(tmp_path / "occluder.mp4")
     drawn = np.full((12, 1, 2, 2), np.nan)
     drawn[0] = line
-    source = tracking.FrameSource(tmp_path / "occluder.mp4")
-    without_check = tracking.LineTracker(source, 1, 12, drawn, settings=tracking.TrackSettings(max_patch_rms=0.0)).run()
-    result = tracking.LineTracker(source, 1, 12, drawn).run()
+    source = tracker.FrameSource(tmp_path / "occluder.mp4")
+    without_check = tracker.LineTracker(source, 1, 12, drawn, settings=tracker.TrackSettings(max_patch_rms=0.0)).run()
+    result = tracker.LineTracker(source, 1, 12, drawn).run()
     dragged = np.linalg.norm(np.nan_to_num(without_check.endpoints_px[:, 0] - line[0], nan=0.0), axis=2).max()
     assert dragged > 20.0, "without the appearance check the occluder should drag the line"
     # Points that slid onto the occluder no longer look like the limb: the line stays while enough
@@ -193,8 +193,8 @@ def test_a_track_that_misses_the_next_drawn_line_loses_confidence(figure_movie):
     drawn = _drawn_every(truth[:13], 12)
     # The second drawn line of line 0 is drawn 15 px away from where the video puts it.
     drawn[12, 0] += [15.0, 0.0]
-    result = tracking.LineTracker(tracking.FrameSource(path), 1, 13, drawn).run()
-    plain = tracking.LineTracker(tracking.FrameSource(path), 1, 13, drawn, settings=tracking.TrackSettings(closure_px=0.0)).run()
+    result = tracker.LineTracker(tracker.FrameSource(path), 1, 13, drawn).run()
+    plain = tracker.LineTracker(tracker.FrameSource(path), 1, 13, drawn, settings=tracker.TrackSettings(closure_px=0.0)).run()
     assert (result.confidence[1:12, 0] < 0.5 * plain.confidence[1:12, 0]).all()
     np.testing.assert_allclose(result.confidence[1:12, 1:], plain.confidence[1:12, 1:], atol=0.1)
 
@@ -203,9 +203,9 @@ def test_snapping_puts_a_line_on_the_strongest_edge_along_its_normal():
     image = np.full((100, 200), 60, np.uint8)
     image[50:, :] = 200  # edge between rows 49 and 50: y = 50 in corner-origin pixels
     image = cv2.GaussianBlur(image, (0, 0), 1.0)
-    settings = tracking.TrackSettings()
+    settings = tracker.TrackSettings()
     lines = np.array([[[20.0, 52.0], [180.0, 48.5]], [[20.0, 20.0], [180.0, 20.0]]])
-    snapped = tracking.snap_to_edges(image, lines, tracking.line_params(settings), settings)
+    snapped = tracker.snap_to_edges(image, lines, tracker.line_params(settings), settings)
     np.testing.assert_allclose(snapped[0, :, 1], 50.0, atol=0.25)
     np.testing.assert_allclose(snapped[0, :, 0], lines[0, :, 0], atol=0.5)
     # Far from any edge: nothing to snap to, the line stays.
@@ -213,13 +213,13 @@ def test_snapping_puts_a_line_on_the_strongest_edge_along_its_normal():
 
 
 def test_line_fit_ignores_points_that_left_the_line():
-    settings = tracking.TrackSettings()
-    params = tracking.line_params(settings)
+    settings = tracker.TrackSettings()
+    params = tracker.line_params(settings)
     truth = np.array([[[10.0, 10.0], [110.0, 60.0]]])
-    points = tracking.points_on_lines(truth, params)
+    points = tracker.points_on_lines(truth, params)
     points[0, 2] += [9.0, -7.0]
     points[0, 6] += [0.0, 25.0]
-    fitted, weights, _ = tracking.fit_lines(points, params, np.ones(points.shape[:2]), settings)
+    fitted, weights, _ = tracker.fit_lines(points, params, np.ones(points.shape[:2]), settings)
     np.testing.assert_allclose(fitted, truth, atol=1e-6)
     assert weights[0, 2] == 0.0 and weights[0, 6] == 0.0
 
@@ -249,10 +249,10 @@ def test_a_shared_joint_keeps_a_dragged_line_on_its_partner(tmp_path):
     lines = _jointed_limbs_video(tmp_path / "joint.mp4")
     drawn = np.full((12, 2, 2, 2), np.nan)
     drawn[0] = lines
-    source = tracking.FrameSource(tmp_path / "joint.mp4")
-    alone = tracking.LineTracker(source, 1, 12, drawn).run()
+    source = tracker.FrameSource(tmp_path / "joint.mp4")
+    alone = tracker.LineTracker(source, 1, 12, drawn).run()
     # The first line's end and the second line's start are one joint (a bone's tail, its child's head).
-    joined = tracking.LineTracker(source, 1, 12, drawn, joints=[[(0, 1), (1, 0)]]).run()
+    joined = tracker.LineTracker(source, 1, 12, drawn, joints=[[(0, 1), (1, 0)]]).run()
     alone_error = np.linalg.norm(alone.endpoints_px[:, 1, 0] - lines[1, 0], axis=1)
     assert alone_error.max() > 20.0, "on its own the second line should be dragged off the joint"
     joint_error = np.linalg.norm(joined.endpoints_px[:, :, :] - lines, axis=3)
@@ -265,7 +265,7 @@ def test_a_shared_joint_keeps_a_dragged_line_on_its_partner(tmp_path):
     assert far_off.any() and (joined.confidence[far_off, 1] < 0.3).all(), joined.confidence[:, 1]
     np.testing.assert_array_equal(joined.endpoints_px[0], lines)
     with pytest.raises(ValueError, match="joint"):
-        tracking.LineTracker(source, 1, 12, drawn, joints=[[(0, 1), (2, 0)]])
+        tracker.LineTracker(source, 1, 12, drawn, joints=[[(0, 1), (2, 0)]])
 
 
 def test_a_shared_joint_does_not_depend_on_the_order_of_the_lines(tmp_path):
@@ -274,8 +274,8 @@ def test_a_shared_joint_does_not_depend_on_the_order_of_the_lines(tmp_path):
     lines = _jointed_limbs_video(tmp_path / "joint.mp4")[::-1].copy()
     drawn = np.full((12, 2, 2, 2), np.nan)
     drawn[0] = lines
-    source = tracking.FrameSource(tmp_path / "joint.mp4")
-    joined = tracking.LineTracker(source, 1, 12, drawn, joints=[[(1, 1), (0, 0)]]).run()
+    source = tracker.FrameSource(tmp_path / "joint.mp4")
+    joined = tracker.LineTracker(source, 1, 12, drawn, joints=[[(1, 1), (0, 0)]]).run()
     joint_error = np.linalg.norm(joined.endpoints_px - lines, axis=3)
     assert (joint_error[:, 0, 0] < 1.0).all(), joint_error[:, 0, 0]
     assert (joint_error[:, 1] < 1.0).all(), "the line in view stays where it is"
@@ -283,9 +283,9 @@ def test_a_shared_joint_does_not_depend_on_the_order_of_the_lines(tmp_path):
 
 def test_an_even_vote_between_far_apart_estimates_moves_nobody():
     estimates = np.array([[[0.0, 0.0], [30.0, 0.0]]])
-    joint, _, found = tracking._joint_consensus(estimates, np.array([[0.8, 0.8]]), np.array([[1.0, 1.0]]), 3.0)
+    joint, _, found = tracker.joints.joint_consensus(estimates, np.array([[0.8, 0.8]]), np.array([[1.0, 1.0]]), 3.0)
     assert not found[0]
-    joint, _, found = tracking._joint_consensus(estimates, np.array([[0.9, 0.3]]), np.array([[1.0, 1.0]]), 3.0)
+    joint, _, found = tracker.joints.joint_consensus(estimates, np.array([[0.9, 0.3]]), np.array([[1.0, 1.0]]), 3.0)
     assert found[0] and np.allclose(joint[0], [0.0, 0.0])
 
 
@@ -305,6 +305,6 @@ def test_the_appearance_check_samples_any_number_of_lines(tmp_path):
     lines = np.stack([start, start + [20.0, 5.0]], axis=1)
     drawn = np.full((2, count, 2, 2), np.nan)
     drawn[0] = lines
-    result = tracking.LineTracker(tracking.FrameSource(path), 1, 2, drawn).run()
+    result = tracker.LineTracker(tracker.FrameSource(path), 1, 2, drawn).run()
     assert result.tracked_mask()[1].mean() > 0.9
     assert np.nanmedian(np.abs(result.endpoints_px[1, :, :, 0] - lines[:, :, 0] - 1.0)) < 0.5

@@ -18,7 +18,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "addon"))
 import tracking_video  # noqa: E402
 
-from video_animation_studio.addon import tracking  # noqa: E402
+from video_animation_studio.addon import tracker  # noqa: E402
 
 FRAMES, SIZE, COPIES, EVERY = 300, (1280, 720), 3, 12
 TARGET_S = 10.0
@@ -26,7 +26,7 @@ TARGET_S = 10.0
 
 def naive_per_line(path, drawn, settings):
     """Forwards from each drawn line, one LK call per line per frame; returns (F, L, 2, 2)."""
-    params = tracking.line_params(settings)
+    params = tracker.line_params(settings)
     capture = cv2.VideoCapture(str(path))
     out = np.full_like(drawn, np.nan)
     previous = None
@@ -39,7 +39,7 @@ def naive_per_line(path, drawn, settings):
                 continue
             if previous is None or not np.isfinite(out[i - 1, line]).all():
                 continue
-            points = tracking.points_on_lines(out[i - 1, line], params).astype(np.float32).reshape(-1, 1, 2)
+            points = tracker.points_on_lines(out[i - 1, line], params).astype(np.float32).reshape(-1, 1, 2)
             moved, status, _ = cv2.calcOpticalFlowPyrLK(previous, gray, points, None, winSize=(settings.window_px,) * 2, maxLevel=settings.pyramid_levels)
             good = status.ravel() == 1
             if good.sum() >= 2:
@@ -62,10 +62,10 @@ def main():
         truth = tracking_video.write_movie(path, FRAMES, SIZE, copies=COPIES)
         drawn = np.full_like(truth, np.nan)
         drawn[::EVERY] = truth[::EVERY]
-        settings = tracking.TrackSettings()
+        settings = tracker.TrackSettings()
 
         start = time.perf_counter()
-        result = tracking.LineTracker(tracking.FrameSource(path), 1, FRAMES, drawn, settings=settings).run()
+        result = tracker.LineTracker(tracker.FrameSource(path), 1, FRAMES, drawn, settings=settings).run()
         ours_s = time.perf_counter() - start
         start = time.perf_counter()
         peer = naive_per_line(path, drawn, settings)
