@@ -7,7 +7,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..solver import Camera
 from . import coords, features_io, overlay
-from .errors import UserError
+from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
 _ASPECT_TOLERANCE = 1e-3
@@ -250,13 +250,10 @@ class VAS_OT_features_from_tracks(_ArmatureOperator, bpy.types.Operator):
     bl_label = "Lines from Tracks"
     bl_options = {'REGISTER', 'UNDO'}
 
+    @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
-        try:
-            added, names = features_from_tracks(armature)
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        added, names = features_from_tracks(armature)
         self.report({'INFO'}, f"Added {added} lines for '{armature.vas.active_bone}' from tracks '{names[0]}' and '{names[1]}'")
         return {'FINISHED'}
 
@@ -268,13 +265,10 @@ class VAS_OT_features_from_annotations(_ArmatureOperator, bpy.types.Operator):
     bl_label = "Lines from Annotations"
     bl_options = {'REGISTER', 'UNDO'}
 
+    @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
-        try:
-            added, skipped = features_from_annotations(armature)
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        added, skipped = features_from_annotations(armature)
         note = f"; {skipped} strokes were not straight or had no bone" if skipped else ""
         self.report({'WARNING' if skipped else 'INFO'}, f"Made {added} feature lines from annotation strokes{note}")
         return {'FINISHED'}
@@ -296,13 +290,10 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
             and armature is not None and armature.vas.clip == space.clip
         )
 
+    @reports_user_errors
     def invoke(self, context, _event):
         armature = active_armature(context)
-        try:
-            _bone_for_new_lines(armature)
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        _bone_for_new_lines(armature)
         self._drag = None  # (feature index, end 0 or 1) while dragging
         self._changed = False
         context.window_manager.modal_handler_add(self)
@@ -384,6 +375,7 @@ class VAS_OT_import_features(_ArmatureOperator, bpy.types.Operator, ImportHelper
     filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
     replace: BoolProperty(name="Replace", description="Remove the armature's features before importing", default=False)
 
+    @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
         try:
@@ -392,11 +384,7 @@ class VAS_OT_import_features(_ArmatureOperator, bpy.types.Operator, ImportHelper
         except (OSError, UnicodeDecodeError) as exc:
             self.report({'ERROR'}, f"Cannot read feature file '{self.filepath}' ({exc}): choose a readable .json file")
             return {'CANCELLED'}
-        try:
-            count, note = import_features(context, armature, text, self.replace)
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        count, note = import_features(context, armature, text, self.replace)
         self.report({'INFO'}, f"Imported {count} features for '{armature.name}'{note}")
         return {'FINISHED'}
 
@@ -410,15 +398,13 @@ class VAS_OT_export_features(_ArmatureOperator, bpy.types.Operator, ExportHelper
     filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
 
+    @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
         try:
             text = export_features(context, armature)
             with open(self.filepath, "w", encoding="utf-8") as f:
                 f.write(text)
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
         except OSError as exc:
             self.report({'ERROR'}, f"Cannot write '{self.filepath}' ({exc}): choose a folder you can write to")
             return {'CANCELLED'}

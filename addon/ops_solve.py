@@ -14,7 +14,7 @@ import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
 from . import coords, keying, rig
-from .errors import UserError
+from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
 MODES = {'ARTICULATED': "articulated", 'PER_BONE': "per_bone"}
@@ -230,29 +230,23 @@ class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
     def _mode(self):
         return None if self.mode == 'SETTINGS' else self.mode
 
+    @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
-        try:
-            summary = solve(context, armature, *self.frame_range(context), self._mode())
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        summary = solve(context, armature, *self.frame_range(context), self._mode())
         return self._finished(summary)
 
     def _finished(self, summary):
         self.report({'WARNING'} if summary.no_features or summary.failed else {'INFO'}, summary.message())
         return {'FINISHED'} if summary.keyed else {'CANCELLED'}
 
+    @reports_user_errors
     def invoke(self, context, _event):
         start, end = self.frame_range(context)
         if end - start + 1 < MODAL_MIN_FRAMES:
             return self.execute(context)
         armature = active_armature(context)
-        try:
-            self._job = prepare(context, armature, start, end, self._mode())
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        self._job = prepare(context, armature, start, end, self._mode())
         self._done, self._cancelled, self._outcome = 0, False, None
         self._thread = threading.Thread(target=self._work, daemon=True)
         self._thread.start()
@@ -324,14 +318,11 @@ class VAS_OT_flip_bone(_RangeOperator, bpy.types.Operator):
 
     bone: StringProperty(name="Bone", description="Bone to flip (default: the active pose bone, else the chosen bone)")
 
+    @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
         bone = self.bone or (context.active_pose_bone.name if context.active_pose_bone else armature.vas.active_bone)
-        try:
-            summary = flip(context, armature, bone, *self.frame_range(context))
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        summary = flip(context, armature, bone, *self.frame_range(context))
         self.report({'INFO'}, f"Flipped '{bone}'. " + summary.message())
         return {'FINISHED'}
 

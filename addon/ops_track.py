@@ -23,7 +23,7 @@ import numpy as np
 from bpy.props import BoolProperty, IntProperty
 
 from . import coords
-from .errors import UserError
+from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
 CONFIDENCE_KEY = "confidence"
@@ -315,31 +315,25 @@ class VAS_OT_track_features(bpy.types.Operator):
     def _job(self, context):
         return TrackingJob(context.scene, active_armature(context), *self._range(context), self.use_solved_pose)
 
+    @reports_user_errors
     def execute(self, context):
         wm = context.window_manager
+        job = self._job(context)
+        wm.progress_begin(0, 1)
         try:
-            job = self._job(context)
-            wm.progress_begin(0, 1)
-            try:
-                for done, total in job.steps():
-                    wm.progress_update(done / total)
-            finally:
-                wm.progress_end()
-                job.close()
-            self.report({'INFO'}, job.summary(job.apply()))
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            for done, total in job.steps():
+                wm.progress_update(done / total)
+        finally:
+            wm.progress_end()
+            job.close()
+        self.report({'INFO'}, job.summary(job.apply()))
         return {'FINISHED'}
 
+    @reports_user_errors
     def invoke(self, context, _event):
         if context.window is None:
             return self.execute(context)
-        try:
-            self._tracking = self._job(context)
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        self._tracking = self._job(context)
         self._steps = self._tracking.steps()
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.01, window=context.window)
@@ -355,6 +349,7 @@ class VAS_OT_track_features(bpy.types.Operator):
         wm.progress_end()
         context.workspace.status_text_set(None)
 
+    @reports_user_errors
     def modal(self, context, event):
         if event.type == 'ESC':
             self._stop(context)
@@ -368,12 +363,12 @@ class VAS_OT_track_features(bpy.types.Operator):
                 if time.perf_counter() > deadline:
                     context.window_manager.progress_update(done / total)
                     return {'RUNNING_MODAL'}
+        except UserError:
+            # The video failed under way: the timer and progress go before the error is reported.
             self._stop(context)
-            self.report({'INFO'}, self._tracking.summary(self._tracking.apply()))
-        except UserError as exc:
-            self._stop(context)
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            raise
+        self._stop(context)
+        self.report({'INFO'}, self._tracking.summary(self._tracking.apply()))
         return {'FINISHED'}
 
 

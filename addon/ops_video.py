@@ -4,7 +4,7 @@ import os
 import bpy
 from bpy.props import BoolProperty, StringProperty
 
-from .errors import UserError
+from .errors import UserError, reports_user_errors
 
 # A freshly loaded clip's tracking camera holds Blender's defaults (24 mm on a 35 mm sensor);
 # only values the user (or a camera solve) changed say anything about the real lens.
@@ -124,12 +124,9 @@ class VAS_OT_load_video(bpy.types.Operator):
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
+    @reports_user_errors
     def execute(self, context):
-        try:
-            clip = load_video(context, self.filepath)
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        clip = load_video(context, self.filepath)
         self.report({'INFO'}, f"Loaded '{clip.name}': {clip.frame_duration} frames, {clip.size[0]}x{clip.size[1]}")
         return {'FINISHED'}
 

@@ -108,6 +108,9 @@ def test_solve_refuses_without_features_or_camera(blender, movie_file):
     rig.vas.camera = None
     with pytest.raises(RuntimeError, match="has no camera"):
         bpy.ops.vas.solve(frame_start=1, frame_end=3)
+    # Invoked on a long range (the background solve's invoke), the same error is reported.
+    with pytest.raises(RuntimeError, match="has no camera"):
+        bpy.ops.vas.solve('INVOKE_DEFAULT', frame_start=1, frame_end=20)
     assert rig.animation_data is None
 
 
