@@ -8,6 +8,7 @@ rotation mode, so the animator's rig settings are kept.
 """
 import numpy as np
 
+from ..solver import continuous_quaternions, quaternion_from_matrix
 from ..solver.geometry import vector_from_rotation
 
 RESIDUAL_PROPERTY = "vas_residual_px"
@@ -67,16 +68,13 @@ def rotation_channels(rotations, mode):
     """
     if mode in EULER_ORDERS:
         return "rotation_euler", np.unwrap(_euler(rotations, mode), axis=0)
-    w = vector_from_rotation(rotations)
-    angle = np.linalg.norm(w, axis=-1)
-    # The rest pose's axis is Blender's default (0, 1, 0).
-    axis = np.where(angle[:, None] > 1e-12, w / np.maximum(angle, 1e-300)[:, None], (0.0, 1.0, 0.0))
     if mode == 'AXIS_ANGLE':
+        w = vector_from_rotation(rotations)
+        angle = np.linalg.norm(w, axis=-1)
+        # The rest pose's axis is Blender's default (0, 1, 0).
+        axis = np.where(angle[:, None] > 1e-12, w / np.maximum(angle, 1e-300)[:, None], (0.0, 1.0, 0.0))
         return "rotation_axis_angle", np.column_stack([angle, axis])
-    q = np.column_stack([np.cos(angle / 2), axis * np.sin(angle / 2)[:, None]])
-    flips = np.cumsum(np.r_[False, np.sum(q[1:] * q[:-1], axis=1) < 0.0]) % 2 == 1
-    q[flips] *= -1.0
-    return "rotation_quaternion", q
+    return "rotation_quaternion", continuous_quaternions(quaternion_from_matrix(rotations))
 
 
 def write_keys(bag, data_path, index, frames, values, group=None):

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..solver.geometry import rotation_from_vector, vector_from_rotation
+from ..solver.skeleton import quaternion_from_matrix
 from . import humanoid
 
 __all__ = ["Gait", "Walk", "walk_cycle"]
@@ -78,10 +79,7 @@ class Walk:
     @property
     def quaternions(self) -> np.ndarray:
         """(F, N, 4) local rotations as (w, x, y, z) for ``pose_bone.rotation_quaternion``, w >= 0."""
-        w = vector_from_rotation(self.rotations)
-        angle = np.linalg.norm(w, axis=-1, keepdims=True)
-        axis = np.divide(w, angle, out=np.zeros_like(w), where=angle > 1e-12)
-        return np.concatenate([np.cos(angle / 2), axis * np.sin(angle / 2)], axis=-1)
+        return quaternion_from_matrix(self.rotations)
 
 
 # Phases of a foot's stance, as fractions of the cycle: the sole is flat from _FOOT_FLAT until
