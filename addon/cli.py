@@ -9,7 +9,7 @@ import argparse
 import importlib
 import sys
 
-from ..solver.sequence import RESTARTS
+from ..solver import MODES, RESTARTS
 from .errors import UserError
 
 PROG = "video_animation_studio"
@@ -63,7 +63,7 @@ def _add_commands(subparsers):
     solve.add_argument("--camera", required=True, help="name of the camera object that filmed the video")
     solve.add_argument("--features", help="feature file (JSON) to import first; default: the features in the scene")
     solve.add_argument("--frames", type=frame_range, required=True, help="scene frames to solve, e.g. 1-72")
-    solve.add_argument("--mode", choices=("articulated", "per_bone"), default="articulated")
+    solve.add_argument("--mode", choices=MODES, default=MODES[0])
     solve.add_argument("--smooth", choices=("scene", "on", "off"), default="scene",
                        help="Smooth Motion after the frame-by-frame solve: the armature's setting in the scene (default), "
                        "on or off; the choice is saved with --output")

@@ -15,9 +15,8 @@ from bpy.props import EnumProperty, IntProperty, StringProperty
 
 from . import coords, keying, rig
 from .errors import UserError, reports_user_errors
-from .properties import active_armature, actor_clip
+from .properties import SOLVE_MODE_ITEMS, active_armature, actor_clip, solver_mode
 
-MODES = {'ARTICULATED': "articulated", 'PER_BONE': "per_bone"}
 # Ranges at least this long solve in the background with a progress bar when run interactively.
 MODAL_MIN_FRAMES = 8
 _KEYED_BONE_STATUSES = ("solved", "ambiguous")
@@ -156,7 +155,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
             raise UserError(f"Armature '{armature.name}' has {len(settings.features)} feature lines, but none is enabled with a "
                             "weight above 0: enable some or raise their weight before solving")
         raise UserError(f"Armature '{armature.name}' has no feature lines: draw, track or import some before solving")
-    mode = MODES[mode or settings.solve_mode]
+    mode = solver_mode(mode or settings.solve_mode)
     # A solved frame just before the range carries its pose (and the choice of depth flips) on.
     before = frame_start - 1
     initial = pose_at(context.scene, armature, before, skel, scale) if _was_solved(armature, before) else None
@@ -223,7 +222,7 @@ class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
 
     mode: EnumProperty(
         name="Mode",
-        items=[('SETTINGS', "From Settings", "Use the armature's solve mode")] + [(k, k.replace('_', ' ').title(), "") for k in MODES],
+        items=(('SETTINGS', "From Settings", "Use the armature's solve mode"), *SOLVE_MODE_ITEMS),
         default='SETTINGS',
     )
 

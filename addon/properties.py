@@ -17,8 +17,28 @@ from bpy.props import (
     StringProperty,
 )
 
-from ..solver.sequence import RESTARTS
+from ..solver import MODES, RESTARTS
 from .errors import UserError
+
+# The solver's modes (``solver.MODES``, its default first) as the interface names them. A mode's
+# enum identifier, saved in .blend files, is the mode in capitals.
+_SOLVE_MODE_TEXT = {
+    "articulated": ("Whole Body", "One fit over the whole skeleton (recommended)"),
+    "per_bone": ("Per Bone", "Fit each bone alone, then join them to the skeleton (the paper's method)"),
+}
+
+
+def mode_identifier(mode):
+    """The Solve Mode enum identifier ('ARTICULATED') of a solver mode ('articulated')."""
+    return mode.upper()
+
+
+def solver_mode(identifier):
+    """The solver mode ('articulated') of a Solve Mode enum identifier ('ARTICULATED')."""
+    return identifier.lower()
+
+
+SOLVE_MODE_ITEMS = tuple((mode_identifier(mode), *_SOLVE_MODE_TEXT[mode]) for mode in MODES)
 
 FEATURE_SOURCES = (
     ('DRAWN', "Drawn", "Drawn in the Clip Editor"),
@@ -81,14 +101,7 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     camera: PointerProperty(
         name="Camera", type=bpy.types.Object, poll=_poll_camera, description="Camera that filmed the video"
     )
-    solve_mode: EnumProperty(
-        name="Solve Mode",
-        items=(
-            ('ARTICULATED', "Whole Body", "One fit over the whole skeleton (recommended)"),
-            ('PER_BONE', "Per Bone", "Fit each bone alone, then join them to the skeleton (the paper's method)"),
-        ),
-        default='ARTICULATED',
-    )
+    solve_mode: EnumProperty(name="Solve Mode", items=SOLVE_MODE_ITEMS, default=mode_identifier(MODES[0]))
     prior_strength: FloatProperty(
         name="Prior Strength",
         description="How strongly a bone is held to its motion from the previous frames when features are few",

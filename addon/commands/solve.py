@@ -77,6 +77,7 @@ def run(args):
         check_output(args.report, "--report", keep=inputs + [("--output scene", args.output)])
     bpy = open_scene(args.scene)
     from .. import ops_features, ops_solve
+    from ..properties import mode_identifier
 
     armature = find_object(bpy, args.armature, 'ARMATURE')
     armature.vas.camera = find_object(bpy, args.camera, 'CAMERA')
@@ -87,7 +88,7 @@ def run(args):
         armature.vas.use_smoothing = args.smooth == "on"
     if args.restarts is not None:
         armature.vas.solve_restarts = args.restarts
-    mode = {"articulated": 'ARTICULATED', "per_bone": 'PER_BONE'}[args.mode]
+    mode = mode_identifier(args.mode)
     progress = _progress(args.frames[1] - args.frames[0] + 1, armature.vas.solve_restarts, armature.vas.use_smoothing)
     summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
     print(f"solve: {summary.message()}", file=sys.stderr)
