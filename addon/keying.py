@@ -1,8 +1,8 @@
 """Writing a solved pose sequence as keyframes, in bulk.
 
-One solve keys thousands of values; ``keyframe_insert`` per bone per frame is two orders of
-magnitude slower than adding all keys of an F-curve at once (``keyframe_points.add`` +
-``foreach_set``). F-curves live in the channelbag of the action's slot: ``Action.fcurves`` is
+One solve keys thousands of values, so all keys of an F-curve are added at once
+(``keyframe_points.add`` + ``foreach_set``) instead of by ``keyframe_insert`` per bone per frame,
+which is far slower (docs/decisions/addon.md). F-curves live in the channelbag of the action's slot: ``Action.fcurves`` is
 gone in Blender 5.x, and 4.5 already has slotted actions. Each pose bone is keyed in its own
 rotation mode, so the animator's rig settings are kept.
 """

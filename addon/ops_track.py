@@ -183,10 +183,10 @@ class TrackingJob:
         if last < first:
             raise UserError(f"The frame range {first}-{last} ends before it starts")
         clip = actor_clip(armature)
-        # Checked before any work: the solved pose for every frame of a range far past the clip
-        # took a minute and a half before the video said it had ended. The clip's frames, moved by
-        # the offset the tracker reads the file with (``tracker.FrameSource``; the clip's
-        # duration is its file's whatever the offset).
+        # Checked before any work: the solved pose of every frame of a range far past the clip
+        # is slow to compute before the video says it has ended (docs/decisions/addon.md). The
+        # clip's frames, moved by the offset the tracker reads the file with
+        # (``tracker.FrameSource``; the clip's duration is its file's whatever the offset).
         start, end = (frame - clip.frame_offset for frame in coords.clip_frame_range(clip))
         if first < start or last > end:
             raise UserError(f"Frames {first}-{last} run outside the clip, which covers scene frames {start}-{end}: "
@@ -249,7 +249,7 @@ class TrackingJob:
     def summary(self, written):
         marks = low_confidence_marks(bpy.data.objects[self.armature_name])
         low = sum(self.first <= mark.frame <= self.last for mark in marks)
-        return f"Tracked {len(self.tracks)} feature lines over frames {self.first}-{self.last}: {written} lines written, {low} with low confidence"
+        return f"Tracked {len(self.tracks)} feature lines over frames {self.first}-{self.last}: {written} lines written, {low} doubted"
 
 
 def track_armature(scene, armature, first, last, use_solved_pose=True):

@@ -148,7 +148,7 @@ class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
         if not marks:
             return
         col = layout.column(align=True)
-        col.label(text=f"Low confidence ({len(marks)} lines):", icon='ERROR')
+        col.label(text=f"Doubted ({len(marks)} lines):", icon='ERROR')
         features = armature.vas.features
         for mark in marks[: self._MAX_LISTED]:
             left_out = "" if features[mark.index].enabled else ", left out"

@@ -149,11 +149,9 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     ground_height: FloatProperty(name="Floor Height", description="World Z of the floor", default=0.0, subtype='DISTANCE')
     track_leave_doubted_out: BoolProperty(
         name="Leave Doubted Lines Out",
-        description="Write the tracked lines the Feature Tracking panel lists for redrawing (confidence "
-        "below 0.5) disabled, so the solve leaves them out until you enable or redraw them. On the "
-        "walking demo this lowered the mean joint error (88 to 77 mm over 8 noise draws) and the "
-        "silhouette overlap (0.886 to 0.861): the limbs those lines covered then follow the motion "
-        "instead of the video",
+        description="Write the tracked lines the Feature Tracking panel lists as doubted (confidence "
+        "below 0.5) disabled, so the solve leaves them out until you enable or redraw them: the limbs "
+        "those lines cover then follow the motion instead of the video",
         default=False,
     )
     active_bone: StringProperty(name="Bone", description="Bone that new feature lines are drawn for")

@@ -8,8 +8,7 @@ class TrackSettings:
 
     points_per_line: int = 9
     # Lucas-Kanade's window should lie mostly on the limb: one that takes in much background, or
-    # a limb passing behind, follows that instead. On the demo's walker (limbs about 10 px wide,
-    # legs and arms crossing) 11 px rather than 15 px took the p95 endpoint error from 5.1 to 3.7 px.
+    # a limb passing behind, follows that instead (docs/decisions/addon.md).
     window_px: int = 11
     pyramid_levels: int = 3
     # A point whose forward-backward error exceeds this is not trusted on that frame.
