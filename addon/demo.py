@@ -26,6 +26,7 @@ import numpy as np
 
 from . import coords
 from .errors import UserError
+from .rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
 
 FPS = 24
 IMAGE_SIZE = (640, 360)
@@ -188,16 +189,9 @@ def _contact_sheet(inputs, results, masks, path, crop=(200, 320)):
 
 
 def _write_video(path, images):
-    import cv2
-
-    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), float(FPS), IMAGE_SIZE)
-    if not writer.isOpened():
-        raise UserError(f"Cannot write the video '{path}': check that the output folder is writable")
-    try:
+    with mp4_writer(path, FPS, IMAGE_SIZE, f"Cannot write the video '{path}': check that the output folder is writable") as writer:
         for image in images:
             writer.write(image)
-    finally:
-        writer.release()
 
 
 def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False):
@@ -206,9 +200,8 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
     tracked lines the tracker doubts."""
     import bpy
 
-    from ..sample_rigs import build
     from ..sample_rigs.walk import walk_cycle
-    from .commands.render import draw_lines, overlay_lines, render_frame, use_engine
+    from . import sample_rig
 
     if frames < KEY_EVERY + 1:
         raise UserError(f"The demo needs at least {KEY_EVERY + 1} frames (lines are drawn every {KEY_EVERY}), got {frames}")
@@ -223,8 +216,8 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
     frame_numbers = list(range(1, frames + 1))
 
     scene = _clean_scene(bpy, frames)
-    truth = build.build_walker(bpy.context, "Truth")
-    build.key_walk(truth, walk_cycle(frames, float(FPS)))
+    truth = sample_rig.build_walker(bpy.context, "Truth")
+    sample_rig.key_walk(truth, walk_cycle(frames, float(FPS)))
     scene.frame_set(frames)
     path_end = np.array(truth.matrix_world @ truth.pose.bones[0].head) * np.array([1.0, 1.0, 0.0])
     camera_obj = _camera(bpy, scene, (0.0, 0.0, 0.0), path_end)
@@ -251,7 +244,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
             scene.frame_set(frame)
             truth_joints.append(_joints(truth))
 
-        actor = build.build_walker(bpy.context, "Actor")
+        actor = sample_rig.build_walker(bpy.context, "Actor")
         bpy.context.view_layer.objects.active = actor
         if bpy.ops.vas.load_video(filepath=input_path) != {'FINISHED'}:
             raise UserError("Loading the rendered video failed")

@@ -1,13 +1,14 @@
 """Writing a solved pose sequence as keyframes, in bulk.
 
-One solve keys thousands of values; ``keyframe_insert`` per bone per frame is two orders of
-magnitude slower than adding all keys of an F-curve at once (``keyframe_points.add`` +
-``foreach_set``). F-curves live in the channelbag of the action's slot: ``Action.fcurves`` is
+One solve keys thousands of values, so all keys of an F-curve are added at once
+(``keyframe_points.add`` + ``foreach_set``) instead of by ``keyframe_insert`` per bone per frame,
+which is far slower (docs/decisions/addon.md). F-curves live in the channelbag of the action's slot: ``Action.fcurves`` is
 gone in Blender 5.x, and 4.5 already has slotted actions. Each pose bone is keyed in its own
 rotation mode, so the animator's rig settings are kept.
 """
 import numpy as np
 
+from ..solver import continuous_quaternions, quaternion_from_matrix
 from ..solver.geometry import vector_from_rotation
 
 RESIDUAL_PROPERTY = "vas_residual_px"
@@ -67,16 +68,13 @@ def rotation_channels(rotations, mode):
     """
     if mode in EULER_ORDERS:
         return "rotation_euler", np.unwrap(_euler(rotations, mode), axis=0)
-    w = vector_from_rotation(rotations)
-    angle = np.linalg.norm(w, axis=-1)
-    # The rest pose's axis is Blender's default (0, 1, 0).
-    axis = np.where(angle[:, None] > 1e-12, w / np.maximum(angle, 1e-300)[:, None], (0.0, 1.0, 0.0))
     if mode == 'AXIS_ANGLE':
+        w = vector_from_rotation(rotations)
+        angle = np.linalg.norm(w, axis=-1)
+        # The rest pose's axis is Blender's default (0, 1, 0).
+        axis = np.where(angle[:, None] > 1e-12, w / np.maximum(angle, 1e-300)[:, None], (0.0, 1.0, 0.0))
         return "rotation_axis_angle", np.column_stack([angle, axis])
-    q = np.column_stack([np.cos(angle / 2), axis * np.sin(angle / 2)[:, None]])
-    flips = np.cumsum(np.r_[False, np.sum(q[1:] * q[:-1], axis=1) < 0.0]) % 2 == 1
-    q[flips] *= -1.0
-    return "rotation_quaternion", q
+    return "rotation_quaternion", continuous_quaternions(quaternion_from_matrix(rotations))
 
 
 def write_keys(bag, data_path, index, frames, values, group=None):

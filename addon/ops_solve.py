@@ -14,11 +14,9 @@ import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
 from . import coords, keying, rig
-from .errors import UserError
-from .ops_features import actor_clip
-from .properties import active_armature
+from .errors import UserError, reports_user_errors
+from .properties import SOLVE_MODE_ITEMS, active_armature, actor_clip, solver_mode
 
-MODES = {'ARTICULATED': "articulated", 'PER_BONE': "per_bone"}
 # Ranges at least this long solve in the background with a progress bar when run interactively.
 MODAL_MIN_FRAMES = 8
 _KEYED_BONE_STATUSES = ("solved", "ambiguous")
@@ -157,7 +155,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
             raise UserError(f"Armature '{armature.name}' has {len(settings.features)} feature lines, but none is enabled with a "
                             "weight above 0: enable some or raise their weight before solving")
         raise UserError(f"Armature '{armature.name}' has no feature lines: draw, track or import some before solving")
-    mode = MODES[mode or settings.solve_mode]
+    mode = solver_mode(mode or settings.solve_mode)
     # A solved frame just before the range carries its pose (and the choice of depth flips) on.
     before = frame_start - 1
     initial = pose_at(context.scene, armature, before, skel, scale) if _was_solved(armature, before) else None
@@ -224,36 +222,30 @@ class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
 
     mode: EnumProperty(
         name="Mode",
-        items=[('SETTINGS', "From Settings", "Use the armature's solve mode")] + [(k, k.replace('_', ' ').title(), "") for k in MODES],
+        items=(('SETTINGS', "From Settings", "Use the armature's solve mode"), *SOLVE_MODE_ITEMS),
         default='SETTINGS',
     )
 
     def _mode(self):
         return None if self.mode == 'SETTINGS' else self.mode
 
+    @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
-        try:
-            summary = solve(context, armature, *self.frame_range(context), self._mode())
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        summary = solve(context, armature, *self.frame_range(context), self._mode())
         return self._finished(summary)
 
     def _finished(self, summary):
         self.report({'WARNING'} if summary.no_features or summary.failed else {'INFO'}, summary.message())
         return {'FINISHED'} if summary.keyed else {'CANCELLED'}
 
+    @reports_user_errors
     def invoke(self, context, _event):
         start, end = self.frame_range(context)
         if end - start + 1 < MODAL_MIN_FRAMES:
             return self.execute(context)
         armature = active_armature(context)
-        try:
-            self._job = prepare(context, armature, start, end, self._mode())
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        self._job = prepare(context, armature, start, end, self._mode())
         self._done, self._cancelled, self._outcome = 0, False, None
         self._thread = threading.Thread(target=self._work, daemon=True)
         self._thread.start()
@@ -325,14 +317,11 @@ class VAS_OT_flip_bone(_RangeOperator, bpy.types.Operator):
 
     bone: StringProperty(name="Bone", description="Bone to flip (default: the active pose bone, else the chosen bone)")
 
+    @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
         bone = self.bone or (context.active_pose_bone.name if context.active_pose_bone else armature.vas.active_bone)
-        try:
-            summary = flip(context, armature, bone, *self.frame_range(context))
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        summary = flip(context, armature, bone, *self.frame_range(context))
         self.report({'INFO'}, f"Flipped '{bone}'. " + summary.message())
         return {'FINISHED'}
 

@@ -1,7 +1,7 @@
-"""Tracking feature lines through the video: ``vas.track_features``, its panel, and the function the
-``track`` command and the overlay share.
+"""Tracking feature lines through the video: ``vas.track_features`` and the functions the ``track``
+command and the Feature Tracking panel (``panels``) share.
 
-The tracker itself (``tracking``) needs OpenCV; this module imports it only when tracking runs, so
+The tracker itself (``tracker``) needs OpenCV; this module imports it only when tracking runs, so
 the rest of the extension works without OpenCV and the operator says why it is disabled.
 
 Which lines belong together: on every frame, the lines drawn for one bone with the same model side
@@ -16,7 +16,6 @@ disabled, so the solve leaves them out. Lines the user made (drawn, from markers
 annotations or a file) are never changed.
 """
 import collections
-import textwrap
 import time
 
 import bpy
@@ -24,10 +23,8 @@ import numpy as np
 from bpy.props import BoolProperty, IntProperty
 
 from . import coords
-from .errors import UserError
-from .ops_features import actor_clip
-from .panels import CATEGORY
-from .properties import active_armature
+from .errors import UserError, reports_user_errors
+from .properties import active_armature, actor_clip
 
 CONFIDENCE_KEY = "confidence"
 LOW_CONFIDENCE = 0.5
@@ -116,20 +113,16 @@ def joint_groups(armature, tracks, features):
     its parent's tail when it is connected to the parent or sits on the parent's tail in the rest
     pose; two lines of one bone share both joints. Bones the armature lacks are left out.
     """
+    from .tracker.joints import JointSets
+
     bones = armature.data.bones
-    parent = {}
-
-    def root(node):
-        while parent.setdefault(node, node) != node:
-            node = parent[node]
-        return node
-
+    joints = JointSets()
     for bone in bones:
         up = bone.parent
         if up is not None:
             tolerance = 1e-4 * max(up.length, 1e-3)
             if bone.use_connect or (bone.head_local - up.tail_local).length < tolerance:
-                parent[root((bone.name, "head"))] = root((up.name, "tail"))
+                joints.join((bone.name, "head"), (up.name, "tail"))
     members = collections.defaultdict(list)
     for number, (_key, index) in enumerate(tracks):
         item = features[index]
@@ -139,16 +132,16 @@ def joint_groups(armature, tracks, features):
         for end in (0, 1):
             joint = _endpoint_joint(bones[item.bone], model, end)
             if joint is not None:
-                members[root(joint)].append((number, end))
+                members[joints.find(joint)].append((number, end))
     return [group for group in members.values() if len(group) >= 2]
 
 
 def frame_source(clip):
-    """A ``tracking.FrameSource`` over the clip's own file with the clip's frame mapping."""
-    from . import tracking
+    """A ``tracker.FrameSource`` over the clip's own file with the clip's frame mapping."""
+    from .tracker import FrameSource
 
     path = bpy.path.abspath(clip.filepath, library=clip.library)
-    return tracking.FrameSource(path, is_sequence=clip.source == 'SEQUENCE', frame_start=clip.frame_start, frame_offset=clip.frame_offset)
+    return FrameSource(path, is_sequence=clip.source == 'SEQUENCE', frame_start=clip.frame_start, frame_offset=clip.frame_offset)
 
 
 def solved_pose_segments(scene, armature, bones, frames, image_size):
@@ -185,15 +178,15 @@ class TrackingJob:
     """
 
     def __init__(self, scene, armature, first, last, use_solved_pose=True):
-        from . import tracking
+        from .tracker import LineTracker
 
         if last < first:
             raise UserError(f"The frame range {first}-{last} ends before it starts")
         clip = actor_clip(armature)
-        # Checked before any work: the solved pose for every frame of a range far past the clip
-        # took a minute and a half before the video said it had ended. The clip's frames, moved by
-        # the offset the tracker reads the file with (``tracking.FrameSource``; the clip's
-        # duration is its file's whatever the offset).
+        # Checked before any work: the solved pose of every frame of a range far past the clip
+        # is slow to compute before the video says it has ended (docs/decisions/addon.md). The
+        # clip's frames, moved by the offset the tracker reads the file with
+        # (``tracker.FrameSource``; the clip's duration is its file's whatever the offset).
         start, end = (frame - clip.frame_offset for frame in coords.clip_frame_range(clip))
         if first < start or last > end:
             raise UserError(f"Frames {first}-{last} run outside the clip, which covers scene frames {start}-{end}: "
@@ -212,7 +205,7 @@ class TrackingJob:
         bones = [key[0] for key, _ in self.tracks]
         prediction = solved_pose_segments(scene, armature, bones, range(first, last + 1), size) if use_solved_pose else None
         joints = joint_groups(armature, self.tracks, features)
-        self.tracker = tracking.LineTracker(self.source, first, last, drawn_px, prediction=prediction, joints=joints or None)
+        self.tracker = LineTracker(self.source, first, last, drawn_px, prediction=prediction, joints=joints or None)
 
     def steps(self):
         yield from self.tracker.steps()
@@ -256,7 +249,7 @@ class TrackingJob:
     def summary(self, written):
         marks = low_confidence_marks(bpy.data.objects[self.armature_name])
         low = sum(self.first <= mark.frame <= self.last for mark in marks)
-        return f"Tracked {len(self.tracks)} feature lines over frames {self.first}-{self.last}: {written} lines written, {low} with low confidence"
+        return f"Tracked {len(self.tracks)} feature lines over frames {self.first}-{self.last}: {written} lines written, {low} doubted"
 
 
 def track_armature(scene, armature, first, last, use_solved_pose=True):
@@ -269,7 +262,8 @@ def track_armature(scene, armature, first, last, use_solved_pose=True):
     return job.summary(job.apply())
 
 
-def _frame_range(context):
+def tracking_frame_range(context):
+    """The frames the panel's Track button covers: the preview range when it is on, else the scene's."""
     scene = context.scene
     if scene.use_preview_range:
         return scene.frame_preview_start, scene.frame_preview_end
@@ -310,7 +304,7 @@ class VAS_OT_track_features(bpy.types.Operator):
         return cls.__doc__ if reason is None else f"{cls.__doc__}.\n{reason}"
 
     def _range(self, context):
-        first, last = _frame_range(context)
+        first, last = tracking_frame_range(context)
         if self.properties.is_property_set("frame_start"):
             first = self.frame_start
         if self.properties.is_property_set("frame_end"):
@@ -321,31 +315,25 @@ class VAS_OT_track_features(bpy.types.Operator):
     def _job(self, context):
         return TrackingJob(context.scene, active_armature(context), *self._range(context), self.use_solved_pose)
 
+    @reports_user_errors
     def execute(self, context):
         wm = context.window_manager
+        job = self._job(context)
+        wm.progress_begin(0, 1)
         try:
-            job = self._job(context)
-            wm.progress_begin(0, 1)
-            try:
-                for done, total in job.steps():
-                    wm.progress_update(done / total)
-            finally:
-                wm.progress_end()
-                job.close()
-            self.report({'INFO'}, job.summary(job.apply()))
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            for done, total in job.steps():
+                wm.progress_update(done / total)
+        finally:
+            wm.progress_end()
+            job.close()
+        self.report({'INFO'}, job.summary(job.apply()))
         return {'FINISHED'}
 
+    @reports_user_errors
     def invoke(self, context, _event):
         if context.window is None:
             return self.execute(context)
-        try:
-            self._tracking = self._job(context)
-        except UserError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+        self._tracking = self._job(context)
         self._steps = self._tracking.steps()
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.01, window=context.window)
@@ -361,6 +349,7 @@ class VAS_OT_track_features(bpy.types.Operator):
         wm.progress_end()
         context.workspace.status_text_set(None)
 
+    @reports_user_errors
     def modal(self, context, event):
         if event.type == 'ESC':
             self._stop(context)
@@ -374,49 +363,14 @@ class VAS_OT_track_features(bpy.types.Operator):
                 if time.perf_counter() > deadline:
                     context.window_manager.progress_update(done / total)
                     return {'RUNNING_MODAL'}
+        except UserError:
+            # The video failed under way: the timer and progress go before the error is reported.
             self._stop(context)
-            self.report({'INFO'}, self._tracking.summary(self._tracking.apply()))
-        except UserError as exc:
-            self._stop(context)
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            raise
+        self._stop(context)
+        self.report({'INFO'}, self._tracking.summary(self._tracking.apply()))
         return {'FINISHED'}
 
 
-class CLIP_PT_vas_tracking(bpy.types.Panel):
-    bl_space_type = 'CLIP_EDITOR'
-    bl_region_type = 'UI'
-    bl_category = CATEGORY
-    bl_label = "Feature Tracking"
-    _MAX_LISTED = 12
-
-    def draw(self, context):
-        layout = self.layout
-        reason = tracking_unavailable_reason()
-        if reason is not None:
-            col = layout.column(align=True)
-            for n, line in enumerate(textwrap.wrap(reason, 40)):
-                col.label(text=line, icon='ERROR' if n == 0 else 'BLANK1')
-            return
-        first, last = _frame_range(context)
-        op = layout.operator(VAS_OT_track_features.bl_idname, text=f"Track Frames {first}-{last}", icon='TRACKER')
-        op.frame_start, op.frame_end = first, last
-        armature = active_armature(context)
-        if armature is None:
-            return
-        layout.prop(armature.vas, "track_leave_doubted_out")
-        marks = low_confidence_marks(armature)
-        if not marks:
-            return
-        col = layout.column(align=True)
-        col.label(text=f"Low confidence ({len(marks)} lines):", icon='ERROR')
-        features = armature.vas.features
-        for mark in marks[: self._MAX_LISTED]:
-            left_out = "" if features[mark.index].enabled else ", left out"
-            col.label(text=f"Frame {mark.frame}: {mark.bone} ({mark.confidence:.2f}{left_out})")
-        if len(marks) > self._MAX_LISTED:
-            col.label(text=f"... and {len(marks) - self._MAX_LISTED} more")
-
-
-classes = (VAS_OT_track_features, CLIP_PT_vas_tracking)
+classes = (VAS_OT_track_features,)
 register, unregister = bpy.utils.register_classes_factory(classes)

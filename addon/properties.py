@@ -17,7 +17,28 @@ from bpy.props import (
     StringProperty,
 )
 
-from ..solver.sequence import RESTARTS
+from ..solver import MODES, RESTARTS
+from .errors import UserError
+
+# The solver's modes (``solver.MODES``, its default first) as the interface names them. A mode's
+# enum identifier, saved in .blend files, is the mode in capitals.
+_SOLVE_MODE_TEXT = {
+    "articulated": ("Whole Body", "One fit over the whole skeleton (recommended)"),
+    "per_bone": ("Per Bone", "Fit each bone alone, then join them to the skeleton (the paper's method)"),
+}
+
+
+def mode_identifier(mode):
+    """The Solve Mode enum identifier ('ARTICULATED') of a solver mode ('articulated')."""
+    return mode.upper()
+
+
+def solver_mode(identifier):
+    """The solver mode ('articulated') of a Solve Mode enum identifier ('ARTICULATED')."""
+    return identifier.lower()
+
+
+SOLVE_MODE_ITEMS = tuple((mode_identifier(mode), *_SOLVE_MODE_TEXT[mode]) for mode in MODES)
 
 FEATURE_SOURCES = (
     ('DRAWN', "Drawn", "Drawn in the Clip Editor"),
@@ -80,14 +101,7 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     camera: PointerProperty(
         name="Camera", type=bpy.types.Object, poll=_poll_camera, description="Camera that filmed the video"
     )
-    solve_mode: EnumProperty(
-        name="Solve Mode",
-        items=(
-            ('ARTICULATED', "Whole Body", "One fit over the whole skeleton (recommended)"),
-            ('PER_BONE', "Per Bone", "Fit each bone alone, then join them to the skeleton (the paper's method)"),
-        ),
-        default='ARTICULATED',
-    )
+    solve_mode: EnumProperty(name="Solve Mode", items=SOLVE_MODE_ITEMS, default=mode_identifier(MODES[0]))
     prior_strength: FloatProperty(
         name="Prior Strength",
         description="How strongly a bone is held to its motion from the previous frames when features are few",
@@ -135,11 +149,9 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     ground_height: FloatProperty(name="Floor Height", description="World Z of the floor", default=0.0, subtype='DISTANCE')
     track_leave_doubted_out: BoolProperty(
         name="Leave Doubted Lines Out",
-        description="Write the tracked lines the Feature Tracking panel lists for redrawing (confidence "
-        "below 0.5) disabled, so the solve leaves them out until you enable or redraw them. On the "
-        "walking demo this lowered the mean joint error (88 to 77 mm over 8 noise draws) and the "
-        "silhouette overlap (0.886 to 0.861): the limbs those lines covered then follow the motion "
-        "instead of the video",
+        description="Write the tracked lines the Feature Tracking panel lists as doubted (confidence "
+        "below 0.5) disabled, so the solve leaves them out until you enable or redraw them: the limbs "
+        "those lines cover then follow the motion instead of the video",
         default=False,
     )
     active_bone: StringProperty(name="Bone", description="Bone that new feature lines are drawn for")
@@ -155,6 +167,14 @@ def active_armature(context):
     """The armature object the operators and panels work on: the active object, when it is an armature."""
     obj = context.active_object
     return obj if obj is not None and obj.type == 'ARMATURE' else None
+
+
+def actor_clip(armature):
+    """The armature's clip; UserError when it has none."""
+    clip = armature.vas.clip
+    if clip is None:
+        raise UserError(f"Armature '{armature.name}' has no clip: load the video or choose its clip in the Video panel")
+    return clip
 
 
 classes = (VAS_PG_feature, VAS_PG_actor)
