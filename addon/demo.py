@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from . import coords
+from . import coords, feature_store
 from .errors import UserError
 from .rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
 
@@ -123,26 +123,23 @@ def _error_parts(error, view_axis):
 def _tracking_errors(actor, exact):
     """Pixel distances of every tracked endpoint from Truth's exact projection, and whether its
     line is doubted (below the confidence the Feature Tracking panel lists), per endpoint."""
-    from .ops_track import CONFIDENCE_KEY, LOW_CONFIDENCE
-
     bones = {b.name: i for i, b in enumerate(actor.data.bones)}
-    tracked = [f for f in actor.vas.features if f.source == 'TRACKED']
+    tracked = feature_store.tracked_lines(actor)
     if not tracked:
         return np.zeros(0), np.zeros(0, bool)
-    got = np.array([tuple(f.image) for f in tracked]).reshape(-1, 2, 2)
+    got = np.stack([f.image for f in tracked])
     want = np.stack([exact[f.frame][bones[f.bone]] for f in tracked])
-    doubted = np.repeat([f.get(CONFIDENCE_KEY, 1.0) < LOW_CONFIDENCE for f in tracked], 2)
+    doubted = np.repeat([f.confidence < feature_store.LOW_CONFIDENCE for f in tracked], 2)
     return np.linalg.norm((got - want) * IMAGE_SIZE, axis=-1).ravel(), doubted
 
 
 def _add_lines(actor, lines):
     """The user's lines, one per bone from its head to its tail, on each frame of ``lines``."""
-    from .ops_features import add_line
-
     bones = [b.name for b in actor.data.bones]
+    features = feature_store.features_of(actor)
     for frame, ends in lines.items():
         for bone, image in zip(bones, ends):
-            add_line(actor.vas.features, frame, bone, image.ravel(), 'DRAWN').endpoints_are_joints = True
+            feature_store.add_line(features, frame, bone, image.ravel(), 'DRAWN').endpoints_are_joints = True
 
 
 def _only_visible(scene, visible):
@@ -315,7 +312,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         "tracking_p95_trusted_px": trusted_p95,
         "leave_doubted_out": bool(leave_doubted_out),
         # The tracked lines the solve used (all of them unless leave_doubted_out).
-        "tracked_lines_used": sum(1 for f in actor.vas.features if f.source == 'TRACKED' and f.enabled),
+        "tracked_lines_used": sum(1 for f in feature_store.tracked_lines(actor) if f.enabled),
         "engine": used_engine,
         "track_s": round(track_s, 3),
         "solve_s": round(solve_s, 3),

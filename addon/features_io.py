@@ -1,8 +1,8 @@
 """The feature interchange file (JSON, version 1): parsing, strict validation and writing.
 
-No ``bpy`` here: ``parse`` turns text into ``Feature`` records in pixels (top-left origin) and
-refuses the whole file at the first problem, naming the entry, so an import never half-happens;
-``dump`` writes records back. Coordinates are written to a thousandth of a pixel: the data model
+No ``bpy`` here: ``parse`` turns text into the solver's ``Feature`` records in pixels (top-left
+origin) and refuses the whole file at the first problem, naming the entry, so an import never
+half-happens; ``dump`` writes records back. Coordinates are written to a thousandth of a pixel: the data model
 stores normalised single-precision floats (about 1e-4 px at 1280 px), so rounding there gives
 back exactly what was imported.
 """
@@ -10,30 +10,17 @@ import json
 import math
 from dataclasses import dataclass
 
-from ..solver import Camera
+import numpy as np
+
+from ..solver import FEATURE_KINDS, Camera, Feature
+from ..solver.features import too_short
 from .errors import UserError
 
 FORMAT = "video_animation_studio.features"
 VERSION = 1
 _DECIMALS = 3
-_MIN_LENGTH = 1e-6  # pixels (image) or metres (model): shorter lines have no direction
 _KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled"}
 _FAR_IMAGES = 10  # image and principal point coordinates this many image sizes off the image are refused
-
-
-@dataclass(frozen=True)
-class Feature:
-    """One correspondence. image_px: ((x, y), (x, y)) for a line, ((x, y),) for a point, in pixels;
-    model: None for the bone's head-to-tail axis, else bone-local rest points in metres, one per image point."""
-
-    frame: int
-    bone: str
-    kind: str  # 'LINE' or 'POINT', the data model's enum items
-    image_px: tuple
-    model: tuple | None = None
-    endpoints_are_joints: bool = False
-    weight: float = 1.0
-    enabled: bool = True
 
 
 @dataclass(frozen=True)
@@ -87,7 +74,7 @@ def _points(where, name, value, count, size):
     if not isinstance(value, list) or len(value) != count:
         _fail(where, f"'{name}' must be a list of {count} points of {size} numbers, got {json.dumps(value)}")
     points = tuple(_vector(where, name, v, size) for v in value)
-    if math.dist(*points) < _MIN_LENGTH:
+    if too_short(*points):
         _fail(where, f"'{name}' is a zero-length line (both ends at {list(points[0])}); draw it between two different points")
     return points
 
@@ -148,7 +135,7 @@ def _feature(index, entry, bones, frames, image_size):
     if bone not in bones:
         _fail(where, f"the armature has no bone '{bone}'; rename the bone in the file or in the armature")
     kind = entry.get("kind")
-    if kind not in ("line", "point"):
+    if kind not in FEATURE_KINDS:
         _fail(where, f"'kind' must be \"line\" or \"point\", got {json.dumps(kind)}")
     count = 2 if kind == "line" else 1
     if "image" not in entry:
@@ -159,9 +146,9 @@ def _feature(index, entry, bones, frames, image_size):
     if model == "bone":
         if kind == "point":
             _fail(where, "a point needs explicit 'model' coordinates [x, y, z] on the bone, not \"bone\"")
-        model = None
     else:
         model = _points(where, "model", model, count, 3)
+        model = model if count == 2 else model[0]
     flags = {}
     for key, default in (("endpoints_are_joints", False), ("enabled", True)):
         flags[key] = entry.get(key, default)
@@ -170,7 +157,7 @@ def _feature(index, entry, bones, frames, image_size):
     weight = _number(where, "weight", entry.get("weight", 1.0))
     if weight < 0:
         _fail(where, f"'weight' must not be negative, got {weight}")
-    return Feature(frame, bone, kind.upper(), image, model, flags["endpoints_are_joints"], weight, flags["enabled"])
+    return Feature(frame, bone, kind, image if count == 2 else image[0], model, flags["endpoints_are_joints"], weight, flags["enabled"])
 
 
 def parse(text, bones, frames):
@@ -198,9 +185,10 @@ def parse(text, bones, frames):
 
 
 def _rounded(points, decimals):
-    """One point as a flat list, several as a list of lists, as ``parse`` reads them."""
-    values = [[round(v, decimals) for v in point] for point in points]
-    return values[0] if len(values) == 1 else values
+    """One point ((D,)) as a flat list, several ((K, D)) as a list of lists, as ``parse`` reads them."""
+    points = np.asarray(points, dtype=float)
+    values = [[round(float(v), decimals) for v in point] for point in points.reshape(-1, points.shape[-1])]
+    return values[0] if points.ndim == 1 else values
 
 
 def dump(feature_file):
@@ -211,9 +199,9 @@ def dump(feature_file):
         data["camera"] = {"focal_px": round(camera.focal_px, 6), "principal_px": [round(v, 6) for v in camera.principal_px]}
     entries = []
     for f in feature_file.features:
-        entry = {"frame": f.frame, "bone": f.bone, "kind": f.kind.lower(), "image": _rounded(f.image_px, _DECIMALS)}
-        entry["model"] = "bone" if f.model is None else _rounded(f.model, 6)
-        if f.kind == "LINE":
+        entry = {"frame": f.frame, "bone": f.bone, "kind": f.kind, "image": _rounded(f.image, _DECIMALS)}
+        entry["model"] = "bone" if isinstance(f.model, str) else _rounded(f.model, 6)
+        if f.kind == "line":
             entry["endpoints_are_joints"] = f.endpoints_are_joints
         if f.weight != 1.0:
             entry["weight"] = round(f.weight, 6)

@@ -6,45 +6,11 @@ from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..solver import Camera
-from . import coords, features_io, overlay
+from . import coords, feature_store, features_io, overlay
 from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
 _ASPECT_TOLERANCE = 1e-3
-
-
-def store_feature(item, feature, image_size, source):
-    """Fill a VAS_PG_feature from a ``features_io.Feature`` in pixels of ``image_size``."""
-    image = coords.pixels_to_normalised(feature.image_px, image_size).ravel()
-    model = feature.model or ((0.0, 0.0, 0.0),)
-    item.frame = feature.frame
-    item.bone = feature.bone
-    item.kind = feature.kind
-    # A point repeats its coordinate in the unused second half, so both halves always hold valid values.
-    item.image = tuple(image) * (2 if feature.kind == 'POINT' else 1)
-    item.use_bone_axis = feature.model is None
-    item.model = tuple(v for point in model for v in point) * (2 if len(model) == 1 else 1)
-    item.endpoints_are_joints = feature.endpoints_are_joints
-    item.weight = feature.weight
-    item.enabled = feature.enabled
-    item.source = source
-
-
-def feature_of(item, image_size):
-    """The ``features_io.Feature`` (pixels of ``image_size``) of a VAS_PG_feature."""
-    count = 2 if item.kind == 'LINE' else 1
-    image = coords.normalised_to_pixels(np.reshape(item.image[: 2 * count], (count, 2)), image_size)
-    model = None if item.use_bone_axis else tuple(tuple(item.model[3 * i : 3 * i + 3]) for i in range(count))
-    return features_io.Feature(
-        frame=item.frame,
-        bone=item.bone,
-        kind=item.kind,
-        image_px=tuple(tuple(float(v) for v in p) for p in image),
-        model=model,
-        endpoints_are_joints=item.endpoints_are_joints,
-        weight=item.weight,
-        enabled=item.enabled,
-    )
 
 
 def _rescaled(camera, image_size):
@@ -81,11 +47,11 @@ def import_features(context, armature, text, replace=False):
             lens, shift_x, shift_y = coords.lens_for(_rescaled(parsed.camera, clip.size), camera_obj.data, context.scene.render)
             camera_obj.data.lens, camera_obj.data.shift_x, camera_obj.data.shift_y = lens, shift_x, shift_y
             note = f"; camera '{camera_obj.name}' set to the file's lens ({lens:.2f} mm)"
-    features = armature.vas.features
+    features = feature_store.features_of(armature)
     if replace:
         features.clear()
     for feature in parsed.features:
-        store_feature(features.add(), feature, parsed.image_size, 'IMPORTED')
+        feature_store.add(features, feature, parsed.image_size, 'IMPORTED')
     return len(parsed.features), note
 
 
@@ -95,7 +61,7 @@ def export_features(context, armature):
     size = tuple(clip.size)
     camera_obj = armature.vas.camera
     camera = None if camera_obj is None else coords.solver_camera(camera_obj.data, context.scene.render, size)
-    features = tuple(feature_of(item, size) for item in armature.vas.features)
+    features = tuple(feature_store.read(item, size) for item in feature_store.features_of(armature))
     return features_io.dump(features_io.FeatureFile(size, camera, features))
 
 
@@ -114,17 +80,6 @@ def _bone_for_new_lines(armature):
             if bone else "Choose the bone to draw for in the Video & Animation panel"
         )
     return bone
-
-
-def _has_feature(features, frame, bone, image):
-    return any(f.frame == frame and f.bone == bone and np.allclose(tuple(f.image), image, atol=1e-7) for f in features)
-
-
-def add_line(features, frame, bone, image, source):
-    """Append a feature line on ``frame`` for ``bone``: image (4,) normalised clip coordinates."""
-    item = features.add()
-    item.frame, item.bone, item.kind, item.image, item.source = frame, bone, 'LINE', tuple(image), source
-    return item
 
 
 def _selected_track_pair(clip):
@@ -162,12 +117,12 @@ def features_from_tracks(armature):
     lines = [(f, im) for f, im in lines_from_tracks(clip, first, second) if np.hypot(im[2] - im[0], im[3] - im[1]) > 0]
     if not lines:
         raise UserError(f"Tracks '{first.name}' and '{second.name}' share no frame with both markers enabled: track them further")
-    features = armature.vas.features
+    features = feature_store.features_of(armature)
     added = 0
     for frame, image in lines:
         # Running the operator again on the same tracks adds nothing twice.
-        if not _has_feature(features, frame, bone, image):
-            add_line(features, frame, bone, image, 'TRACKS')
+        if not feature_store.has_line(features, frame, bone, image):
+            feature_store.add_line(features, frame, bone, image, 'TRACKS')
             added += 1
     return added, (first.name, second.name)
 
@@ -234,12 +189,10 @@ def features_from_annotations(armature):
             f"None of the {len(strokes)} annotation strokes became a line: draw straight strokes, on layers named after bones "
             "or with the bone chosen in the Video & Animation panel"
         )
-    features = armature.vas.features
-    for i in reversed(range(len(features))):
-        if features[i].source == 'ANNOTATION':
-            features.remove(i)
+    features = feature_store.features_of(armature)
+    feature_store.remove(features, [i for i, item in enumerate(features) if item.source == 'ANNOTATION'])
     for frame, bone, image in lines:
-        add_line(features, frame, bone, image, 'ANNOTATION')
+        feature_store.add_line(features, frame, bone, image, 'ANNOTATION')
     return len(lines), skipped
 
 
@@ -307,7 +260,7 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
         return overlay.view_to_normalised(view, overlay.view_size(context.space_data.clip)), np.array(region_xy, dtype=float)
 
     def _frame_lines_in_region(self, context, armature):
-        indices, image = overlay.frame_features(armature, context.scene.frame_current)
+        indices, image = feature_store.on_frame(armature, context.scene.frame_current)
         size = overlay.view_size(context.space_data.clip)
         view2d = context.region.view2d
         region = [[view2d.view_to_region(*p, clip=False) for p in overlay.normalised_to_view(line, size)] for line in image]
@@ -318,15 +271,13 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
         if armature is None or context.space_data is None or context.space_data.type != 'CLIP_EDITOR':
             return self._finish(context)
         context.area.tag_redraw()
-        features = armature.vas.features
+        features = feature_store.features_of(armature)
         if event.type in {'ESC', 'RIGHTMOUSE'} and event.value == 'PRESS':
             return self._finish(context)
         if event.type == 'MOUSEMOVE' and self._drag is not None:
             index, end = self._drag
             uv, _ = self._mouse(context, event)
-            image = list(features[index].image)
-            image[2 * end : 2 * end + 2] = uv
-            features[index].image = image
+            feature_store.set_end(features[index], end, uv)
             return {'RUNNING_MODAL'}
         if event.type == 'LEFTMOUSE' and event.value == 'PRESS':
             uv, xy = self._mouse(context, event)
@@ -335,24 +286,23 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
             if hit is not None:
                 self._drag = (indices[hit[0]], hit[1])
             else:
-                add_line(features, context.scene.frame_current, armature.vas.active_bone, (*uv, *uv), 'DRAWN')
+                feature_store.add_line(features, context.scene.frame_current, armature.vas.active_bone, (*uv, *uv), 'DRAWN')
                 self._drag = (len(features) - 1, 1)
             self._changed = True
             return {'RUNNING_MODAL'}
         if event.type == 'LEFTMOUSE' and event.value == 'RELEASE' and self._drag is not None:
             index, _ = self._drag
             self._drag = None
-            item = features[index]
             # A click without a drag leaves no zero-length line behind.
-            if item.kind == 'LINE' and np.allclose(item.image[:2], item.image[2:], atol=1e-6):
-                features.remove(index)
+            if feature_store.has_no_length(features[index], context.space_data.clip.size):
+                feature_store.remove(features, [index])
             return {'RUNNING_MODAL'}
         if event.type in {'X', 'DEL'} and event.value == 'PRESS':
             _, xy = self._mouse(context, event)
             indices, lines = self._frame_lines_in_region(context, armature)
             hit = overlay.nearest_segment(xy, lines[:, 0], lines[:, 1])
             if hit is not None:
-                features.remove(indices[hit])
+                feature_store.remove(features, [indices[hit]])
                 self._changed = True
             return {'RUNNING_MODAL'}
         return {'PASS_THROUGH'}

@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
-from . import coords, keying, rig
+from . import coords, feature_store, keying, rig
 from .errors import UserError, reports_user_errors
 from .properties import SOLVE_MODE_ITEMS, active_armature, actor_clip, solver_mode
 
@@ -149,7 +149,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     camera = coords.solver_camera(settings.camera.data, context.scene.render, size)
     cam_pose, scale = coords.camera_from_armature(settings.camera, armature)
     skel = rig.skeleton(armature, scale)
-    features, _ = rig.solver_features(armature, skel, size, scale)
+    features = feature_store.solver_features(armature, skel, size, scale)
     if features is None:
         if len(settings.features):
             raise UserError(f"Armature '{armature.name}' has {len(settings.features)} feature lines, but none is enabled with a "
@@ -177,9 +177,11 @@ def run(job, progress=None):
 
 
 def apply(armature, job, results):
-    """Key the solved frames of ``results`` (FrameResults); frames without features or that failed get no keys."""
+    """Key the solved frames of ``results`` (FrameResults) and note each of their features' residual;
+    frames without features or that failed get no keys."""
     solved = [r for r in results if r.solved]
     skel = job.skeleton
+    feature_store.set_residuals(armature, solved)
     if solved:
         keying.key_pose(
             armature, [r.frame for r in solved], skel.names, np.stack([r.pose.rotations for r in solved]),

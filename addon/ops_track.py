@@ -11,7 +11,7 @@ where the armature joins their bones (a bone's tail is its connected child's hea
 dragged off a joint is put back by its partners. Tracked lines are written with source 'TRACKED'
 and a ``confidence`` custom property (0..1); their weight is the drawn line's weight times that
 confidence, so the solve trusts an uncertain line less, and with the armature's Leave Doubted
-Lines Out those below LOW_CONFIDENCE (the ones the panel lists for redrawing) are written
+Lines Out those below ``feature_store.LOW_CONFIDENCE`` (the doubted lines the panel lists for redrawing) are written
 disabled, so the solve leaves them out. Lines the user made (drawn, from markers,
 annotations or a file) are never changed.
 """
@@ -22,16 +22,12 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty
 
-from . import coords
+from . import coords, feature_store
 from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
-CONFIDENCE_KEY = "confidence"
-LOW_CONFIDENCE = 0.5
 # How long one modal step may keep the interface waiting, in seconds.
 _STEP_BUDGET_S = 0.1
-
-LowConfidenceMark = collections.namedtuple("LowConfidenceMark", "frame bone confidence index")
 
 _cv2_reason = []
 
@@ -49,46 +45,6 @@ def tracking_unavailable_reason():
                 "Install the build of this extension made for your platform, which bundles OpenCV"
             )
     return _cv2_reason[0]
-
-
-def low_confidence_marks(armature, threshold=LOW_CONFIDENCE):
-    """Tracked lines of ``armature`` whose confidence is below ``threshold``, sorted by frame.
-
-    Returns [LowConfidenceMark(frame, bone, confidence, index into armature.vas.features)].
-    """
-    marks = [
-        LowConfidenceMark(item.frame, item.bone, float(item.get(CONFIDENCE_KEY, 1.0)), index)
-        for index, item in enumerate(armature.vas.features)
-        if item.source == 'TRACKED' and item.get(CONFIDENCE_KEY, 1.0) < threshold
-    ]
-    return sorted(marks, key=lambda mark: (mark.frame, mark.bone))
-
-
-def _line_key(item):
-    model = () if item.use_bone_axis else tuple(round(v, 6) for v in item.model)
-    return item.bone, model, item.endpoints_are_joints
-
-
-def drawn_lines(features, first, last):
-    """Group the user's lines on frames first..last into tracks.
-
-    Returns (tracks, drawn): tracks is a list of (key, template feature index) and drawn maps
-    (frame, track number) -> feature index.
-    """
-    tracks, numbers, drawn = [], {}, {}
-    seen_on_frame = collections.Counter()
-    for index, item in enumerate(features):
-        if item.kind != 'LINE' or item.source == 'TRACKED' or not item.enabled or not first <= item.frame <= last:
-            continue
-        key = _line_key(item)
-        ordinal = seen_on_frame[item.frame, key]
-        seen_on_frame[item.frame, key] += 1
-        track_key = key + (ordinal,)
-        if track_key not in numbers:
-            numbers[track_key] = len(tracks)
-            tracks.append((track_key, index))
-        drawn[item.frame, numbers[track_key]] = index
-    return tracks, drawn
 
 
 def _endpoint_joint(bone, model, end):
@@ -193,15 +149,15 @@ class TrackingJob:
                             "track within them")
         self.armature_name = armature.name
         self.first, self.last = first, last
-        features = armature.vas.features
-        self.tracks, drawn = drawn_lines(features, first, last)
+        features = feature_store.features_of(armature)
+        self.tracks, drawn = feature_store.drawn_lines(features, first, last)
         if not self.tracks:
             raise UserError(f"No feature lines are drawn on frames {first}-{last}: draw the lines on at least one frame of the range first")
         self.source = frame_source(clip)
         size = self.source.size
         drawn_px = np.full((last - first + 1, len(self.tracks), 2, 2), np.nan)
         for (frame, number), index in drawn.items():
-            drawn_px[frame - first, number] = coords.normalised_to_pixels(np.reshape(features[index].image, (2, 2)), size)
+            drawn_px[frame - first, number] = feature_store.image_px(features[index], size)
         bones = [key[0] for key, _ in self.tracks]
         prediction = solved_pose_segments(scene, armature, bones, range(first, last + 1), size) if use_solved_pose else None
         joints = joint_groups(armature, self.tracks, features)
@@ -223,31 +179,25 @@ class TrackingJob:
         result = self.tracker.result
         self.close()
         armature = bpy.data.objects[self.armature_name]
-        features = armature.vas.features
+        features = feature_store.features_of(armature)
         leave_out = armature.vas.track_leave_doubted_out
-        templates = [features[index] for _key, index in self.tracks]
+        # Read before the old tracked lines go: removing items moves the ones after them.
+        templates = [feature_store.line_template(features[index]) for _key, index in self.tracks]
         new = []
         size = self.source.size
         for f, number in zip(*np.nonzero(result.tracked_mask())):
-            template = templates[number]
             confidence = float(result.confidence[f, number])
             image = coords.pixels_to_normalised(result.endpoints_px[f, number], size).ravel()
-            new.append((int(result.frames[f]), template.bone, tuple(image), template.use_bone_axis, tuple(template.model), template.endpoints_are_joints, template.weight * confidence, confidence))
-        stale = [i for i, item in enumerate(features) if item.source == 'TRACKED' and self.first <= item.frame <= self.last]
-        for index in reversed(stale):
-            features.remove(index)
-        for frame, bone, image, use_bone_axis, model, endpoints_are_joints, weight, confidence in new:
-            item = features.add()
-            item.frame, item.bone, item.kind, item.image = frame, bone, 'LINE', image
-            item.use_bone_axis, item.model, item.endpoints_are_joints = use_bone_axis, model, endpoints_are_joints
-            item.weight, item.source = weight, 'TRACKED'
-            item.enabled = not (leave_out and confidence < LOW_CONFIDENCE)
-            item[CONFIDENCE_KEY] = confidence
+            new.append((int(result.frames[f]), number, tuple(image), confidence))
+        feature_store.remove(features, feature_store.tracked_on(features, self.first, self.last))
+        for frame, number, image, confidence in new:
+            feature_store.add_tracked(features, frame, templates[number], image, confidence,
+                                      enabled=not (leave_out and confidence < feature_store.LOW_CONFIDENCE))
         armature.vas.active_feature_index = min(armature.vas.active_feature_index, len(features) - 1)
         return len(new)
 
     def summary(self, written):
-        marks = low_confidence_marks(bpy.data.objects[self.armature_name])
+        marks = feature_store.doubted_lines(bpy.data.objects[self.armature_name])
         low = sum(self.first <= mark.frame <= self.last for mark in marks)
         return f"Tracked {len(self.tracks)} feature lines over frames {self.first}-{self.last}: {written} lines written, {low} doubted"
 

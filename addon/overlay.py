@@ -1,5 +1,6 @@
-"""The Clip Editor overlay: feature lines coloured per bone with their names, and after a solve the
-projected model bones coloured by the frame's residual.
+"""The Clip Editor overlay: feature lines coloured per bone with their names (and each line's
+residual once its frame is solved), and after a solve the projected model bones coloured by the
+frame's residual.
 
 Coordinates: the Clip Editor's main region keeps a View2D whose view space is the frame in pixels
 times the clip's display aspect, origin bottom left (``movieclip_main_area_set_view2d``), so
@@ -8,12 +9,13 @@ the editor are stored in that same view space. The mapping and hit-testing funct
 plain arithmetic and tested; only ``_draw`` touches ``gpu``, which raises ``SystemError`` in
 background mode, so shaders are made inside the callback and never at import or register time.
 """
+import collections
 import colorsys
 import zlib
 
 import numpy as np
 
-from . import coords
+from . import coords, feature_store
 from .errors import UserError
 
 # Residuals below GOOD draw green, above BAD red, yellow between (pixels).
@@ -76,13 +78,22 @@ def nearest_segment(point, starts, ends, radius=HIT_RADIUS_PX):
     return k if dist[k] <= radius else None
 
 
-def frame_features(armature, frame):
-    """Indices and (K, 2, 2) normalised endpoints of the armature's features on ``frame`` (points as zero-length lines)."""
-    items = [(i, f) for i, f in enumerate(armature.vas.features) if f.frame == frame]
-    if not items:
-        return [], np.zeros((0, 2, 2))
-    image = np.array([tuple(f.image) for _, f in items]).reshape(-1, 2, 2)
-    return [i for i, _ in items], image
+FeatureLabel = collections.namedtuple("FeatureLabel", "index image is_point colour text")
+
+
+def feature_labels(armature, frame):
+    """What the overlay draws of each feature on ``frame``: its (2, 2) normalised ends, whether it
+    is a point, its bone's colour, and its label: the bone, and the line's residual in the last
+    solve of the frame."""
+    indices, image = feature_store.on_frame(armature, frame)
+    features = feature_store.features_of(armature)
+    labels = []
+    for i, ends in zip(indices, image):
+        item = features[i]
+        residual = feature_store.residual(item)
+        text = item.bone if residual is None else f"{item.bone} {residual:.1f} px"
+        labels.append(FeatureLabel(i, ends, feature_store.KINDS[item.kind] == "point", bone_colour(item.bone), text))
+    return labels
 
 
 def model_bones(context, armature):
@@ -142,18 +153,15 @@ def _draw():
         colour = residual_colour(float(armature[RESIDUAL_PROPERTY]))
         lines(region_points(np.stack([heads, tails], axis=1)), colour[:3] + (0.8,), 3.0)
 
-    indices, image = frame_features(armature, frame)
-    features = armature.vas.features
-    for k, i in enumerate(indices):
-        colour = bone_colour(features[i].bone)
-        ends = region_points(image[k])
-        if features[i].kind == 'POINT':
+    for label in feature_labels(armature, frame):
+        ends = region_points(label.image)
+        if label.is_point:
             ends = ends[0] + np.array([[-5, -5], [5, 5], [-5, 5], [5, -5]])
-        lines(ends, colour, 2.0)
-        blf.color(0, *colour)
+        lines(ends, label.colour, 2.0)
+        blf.color(0, *label.colour)
         blf.position(0, ends[0, 0] + 6, ends[0, 1] + 6, 0)
         blf.size(0, 12)
-        blf.draw(0, features[i].bone)
+        blf.draw(0, label.text)
     gpu.state.blend_set('NONE')
 
 

@@ -9,8 +9,9 @@ import textwrap
 
 import bpy
 
+from . import feature_store
 from .keying import RESIDUAL_PROPERTY
-from .ops_track import low_confidence_marks, tracking_frame_range, tracking_unavailable_reason
+from .ops_track import tracking_frame_range, tracking_unavailable_reason
 from .properties import active_armature
 
 CATEGORY = "Video & Animation"
@@ -57,10 +58,7 @@ class VAS_UL_bones(bpy.types.UIList):
         # Counted once per redraw here rather than once per row in draw_item.
         armature = data.id_data
         frame = context.scene.frame_current
-        self.counts = {}
-        for feature in armature.vas.features:
-            if feature.frame == frame:
-                self.counts[feature.bone] = self.counts.get(feature.bone, 0) + 1
+        self.counts = feature_store.counts_on_frame(armature, frame)
         return [], []
 
     def draw_item(self, _context, layout, _data, item, _icon, _active_data, _active_propname, _index=0):
@@ -144,12 +142,12 @@ class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
         if armature is None:
             return
         layout.prop(armature.vas, "track_leave_doubted_out")
-        marks = low_confidence_marks(armature)
+        marks = feature_store.doubted_lines(armature)
         if not marks:
             return
         col = layout.column(align=True)
         col.label(text=f"Doubted ({len(marks)} lines):", icon='ERROR')
-        features = armature.vas.features
+        features = feature_store.features_of(armature)
         for mark in marks[: self._MAX_LISTED]:
             left_out = "" if features[mark.index].enabled else ", left out"
             col.label(text=f"Frame {mark.frame}: {mark.bone} ({mark.confidence:.2f}{left_out})")

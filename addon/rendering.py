@@ -57,10 +57,9 @@ def overlay_lines(bpy, scene, frame, size):
 
     lines = []
     for armature in (o for o in scene.objects if o.type == 'ARMATURE' and o.vas.clip is not None):
-        indices, image = overlay.frame_features(armature, frame)
-        for i, ends in zip(indices, image):
-            r, g, b, _ = overlay.bone_colour(armature.vas.features[i].bone)
-            lines.append((*coords.normalised_to_pixels(ends, size), (b * 255, g * 255, r * 255)))
+        for label in overlay.feature_labels(armature, frame):
+            r, g, b, _ = label.colour
+            lines.append((*coords.normalised_to_pixels(label.image, size), (b * 255, g * 255, r * 255)))
         solved = overlay.model_bones(bpy.context, armature) if RESIDUAL_PROPERTY in armature else None
         if solved is not None:
             r, g, b, _ = overlay.residual_colour(float(armature[RESIDUAL_PROPERTY]))

@@ -1,4 +1,4 @@
-"""Armature -> solver arrays: the skeleton, the current pose and the features.
+"""Armature -> solver arrays: the skeleton and the current pose (the features: ``feature_store``).
 
 The solver works in armature space through the camera's extrinsic (``coords.camera_from_armature``).
 An armature object's uniform scale (0.01 on rigs imported in centimetres) is folded into the
@@ -7,9 +7,7 @@ before keying (``unscaled_locations``).
 """
 import numpy as np
 
-from ..solver import FeatureSet
 from ..solver.skeleton import Skeleton, SkeletonPose
-from . import coords
 from .errors import UserError
 
 
@@ -66,40 +64,3 @@ def current_pose(armature_obj, skel, scale=1.0):
 def unscaled_locations(locations, scale):
     """Solved locations back in the armature's own units."""
     return np.asarray(locations) / scale
-
-
-def solver_features(armature_obj, skel, image_size, scale=1.0):
-    """The armature's enabled features as a FeatureSet in pixels of ``image_size``, and their collection indices.
-
-    Raises UserError naming a feature whose bone the armature does not have.
-    """
-    items = [(i, f) for i, f in enumerate(armature_obj.vas.features) if f.enabled and f.weight > 0.0]
-    for i, f in items:
-        if f.bone not in skel.index:
-            raise UserError(
-                f"Feature {i + 1} on frame {f.frame} is for bone '{f.bone}', which armature '{armature_obj.name}' "
-                "does not have: rename the bone back or delete the feature"
-            )
-    if not items:
-        return None, np.zeros(0, dtype=np.intp)
-    try:
-        fs = _feature_set(skel, items, image_size, scale)
-    except ValueError as exc:  # the solver's own check, e.g. a zero-length line drawn by a script
-        raise UserError(f"Armature '{armature_obj.name}' has a feature the solver cannot use ({exc}): fix or delete it") from None
-    return fs, np.array([i for i, _ in items], dtype=np.intp)
-
-
-def _feature_set(skel, items, image_size, scale):
-    image = np.array([tuple(f.image) for _, f in items]).reshape(-1, 2, 2)
-    model = np.array([tuple(f.model) for _, f in items]).reshape(-1, 2, 3) * scale
-    model[np.array([f.use_bone_axis for _, f in items])] = np.nan  # NaN rows: the bone's own head-to-tail axis
-    return FeatureSet.from_arrays(
-        skel,
-        frame=np.array([f.frame for _, f in items], dtype=np.int64),
-        bone=[f.bone for _, f in items],
-        kind=["line" if f.kind == 'LINE' else "point" for _, f in items],
-        image=coords.normalised_to_pixels(image, image_size),
-        model=model,
-        endpoints_are_joints=np.array([f.endpoints_are_joints for _, f in items]),
-        weight=np.array([f.weight for _, f in items]),
-    )

@@ -40,7 +40,8 @@ def _progress(frames, restarts=1, smooth=False):
 
 def report(summary):
     """The --report file: per-frame status, RMS in pixels, whether the frame was recovered after
-    losing track, and per-bone statuses."""
+    losing track, per-bone statuses, and each feature's residual in pixels by its number (its place
+    in the armature's feature list, as ``features export`` writes them)."""
     return {
         "keyed": summary.keyed,
         "no_features": summary.no_features,
@@ -54,6 +55,7 @@ def report(summary):
                 "recovered": bool(r.solved and r.recovered),
                 "message": r.message,
                 "bones": dict(zip(summary.bone_names, r.bone_status.tolist())),
+                "features": {str(int(i)): float(res) for i, res in zip(r.feature_index, r.residuals_px)} if r.solved else {},
             }
             for r in summary.results
         ],

@@ -52,6 +52,10 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
     frames = {f["frame"]: f for f in data["frames"]}
     assert frames[4]["status"] == "no_features" and frames[4]["rms_px"] is None
     assert frames[2]["rms_px"] < 0.5 and frames[2]["bones"]["Shin.L"] in ("solved", "ambiguous")
+    # Each line's residual, by its number in the feature file the solve imported.
+    listed = json.loads(features.read_text())["features"]
+    assert sorted(map(int, frames[2]["features"])) == [i for i, f in enumerate(listed) if f["frame"] == 2]
+    assert max(frames[2]["features"].values()) < 1.0 and frames[4]["features"] == {}
 
     import bpy
 

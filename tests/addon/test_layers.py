@@ -14,7 +14,7 @@ LAYERS = (
     ("solver",),
     ("sample_rigs",),
     ("addon.errors",),
-    ("addon.coords", "addon.features_io", "addon.keying", "addon.rig", "addon.tracker", "addon.properties"),
+    ("addon.coords", "addon.features_io", "addon.feature_store", "addon.keying", "addon.rig", "addon.tracker", "addon.properties"),
     ("addon.overlay", "addon.rendering", "addon.sample_rig"),
     ("addon.ops_video", "addon.ops_features", "addon.ops_solve", "addon.ops_track", "addon.ops_sample_rig"),
     ("addon.panels",),

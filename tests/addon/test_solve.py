@@ -49,6 +49,29 @@ def test_solve_keys_filmed_frames_and_leaves_the_others_untouched(filmed):
         assert worst <= max(3 * residuals[frame], 0.05), (frame, worst, residuals[frame])
 
 
+def test_each_line_keeps_its_residual_for_the_overlay_and_a_disabled_line_none(filmed):
+    """The solve carries every feature's number through to its result, so each line's own
+    residual reaches the line (and the overlay's label) rather than only the frame's."""
+    bpy, rig, truth = filmed
+    feature_store, overlay = installed("feature_store"), installed("overlay")
+    features = rig.vas.features
+    shin = next(i for i, f in enumerate(features) if f.frame == 2 and f.bone == "Shin.L")
+    features[shin].enabled = False
+    # One line on frame 3 moved 4 px off its joints: its residual stands out from the others'.
+    moved = next(i for i, f in enumerate(features) if f.frame == 3 and f.bone == "Thigh.L")
+    size = tuple(rig.vas.clip.size)
+    features[moved].image = tuple(np.asarray(features[moved].image) + 4.0 / size[0])
+    summary = installed("ops_solve").solve(bpy.context, rig, 1, 8)
+    assert summary.keyed == FILMED
+    assert feature_store.residual(features[shin]) is None
+    on_three = {i: feature_store.residual(features[i]) for i, f in enumerate(features) if f.frame == 3}
+    assert all(r is not None for r in on_three.values()) and max(on_three, key=on_three.get) == moved, on_three
+    label = next(x for x in overlay.feature_labels(rig, 3) if x.index == moved)
+    assert label.text == f"Thigh.L {on_three[moved]:.1f} px"
+    result = next(r for r in summary.results if r.frame == 2)
+    assert shin not in result.feature_index and set(result.feature_index) == {i for i, f in enumerate(features) if f.frame == 2} - {shin}
+
+
 def test_solve_reports_the_frames_without_features(filmed):
     bpy, rig, _ = filmed
     ops_solve = installed("ops_solve")

@@ -96,14 +96,14 @@ def test_a_failing_track_changes_nothing(blender, figure, tmp_path):
         bpy.ops.vas.track_features(frame_start=2, frame_end=12)
 
 
-def test_low_confidence_marks_list_the_uncertain_tracked_lines(blender, figure):
+def test_doubted_lines_list_the_uncertain_tracked_lines(blender, figure):
     bpy = blender
-    ops_track = _installed("ops_track")
+    feature_store = _installed("feature_store")
     rig = _scene_with_lines(bpy, figure, drawn_frames=(1,))
     bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
     confidences = {(item.frame, item.bone): item["confidence"] for item in rig.vas.features if item.source == 'TRACKED'}
     threshold = float(np.median(list(confidences.values())))
-    marks = ops_track.low_confidence_marks(rig, threshold)
+    marks = feature_store.doubted_lines(rig, threshold)
     assert marks and [m.frame for m in marks] == sorted(m.frame for m in marks)
     assert {(m.frame, m.bone) for m in marks} == {key for key, c in confidences.items() if c < threshold}
     assert all(rig.vas.features[m.index].bone == m.bone for m in marks)
@@ -113,7 +113,7 @@ def test_low_confidence_marks_list_the_uncertain_tracked_lines(blender, figure):
 
 def test_doubted_lines_can_be_left_out_of_the_solve(blender, figure):
     bpy = blender
-    ops_track = _installed("ops_track")
+    feature_store = _installed("feature_store")
     rig = _scene_with_lines(bpy, figure, drawn_frames=(1, 25))
     bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
     assert all(item.enabled for item in rig.vas.features), "by default every tracked line is used"
@@ -121,20 +121,20 @@ def test_doubted_lines_can_be_left_out_of_the_solve(blender, figure):
     rig.vas.track_leave_doubted_out = True
     bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
     tracked = [item for item in rig.vas.features if item.source == 'TRACKED']
-    doubted = {(item.frame, item.bone) for item in tracked if item["confidence"] < ops_track.LOW_CONFIDENCE}
+    doubted = {(item.frame, item.bone) for item in tracked if item["confidence"] < feature_store.LOW_CONFIDENCE}
     print(f"{len(doubted)} of {len(tracked)} tracked lines doubted")
     assert doubted and len(doubted) < len(tracked)
     assert {(item.frame, item.bone) for item in tracked if not item.enabled} == doubted
     assert all(item.enabled for item in rig.vas.features if item.source == 'DRAWN')
     # Still listed for redrawing, and left out of what the solve reads.
-    assert {(m.frame, m.bone) for m in ops_track.low_confidence_marks(rig)} == doubted
+    assert {(m.frame, m.bone) for m in feature_store.doubted_lines(rig)} == doubted
     bpy.ops.object.mode_set(mode='EDIT')
     for n, name in enumerate(tracking_video.NAMES):
         bone = rig.data.edit_bones.new(name)
         bone.head, bone.tail = (0.1 * n, 0.0, 0.0), (0.1 * n, 0.0, 0.3)
     bpy.ops.object.mode_set(mode='OBJECT')
     rig_module = _installed("rig")
-    _, used = rig_module.solver_features(rig, rig_module.skeleton(rig), SIZE)
+    used = feature_store.solver_features(rig, rig_module.skeleton(rig), SIZE).index
     features = rig.vas.features
     assert {(features[i].frame, features[i].bone) for i in used} == {(f.frame, f.bone) for f in features} - doubted
 
@@ -197,7 +197,7 @@ def test_track_command_writes_the_tracked_scene(blender, figure, tmp_path):
     rig = bpy.data.objects["Rig"]
     assert rig.vas.track_leave_doubted_out
     assert {(f.frame, f.bone) for f in rig.vas.features if not f.enabled} == {
-        (f.frame, f.bone) for f in rig.vas.features if f.source == 'TRACKED' and f["confidence"] < _installed("ops_track").LOW_CONFIDENCE}
+        (f.frame, f.bone) for f in rig.vas.features if f.source == 'TRACKED' and f["confidence"] < _installed("feature_store").LOW_CONFIDENCE}
 
     missing = track("--armature", "Nobody", "--frames", "1-13", "--output", str(output))
     assert missing.returncode == 1
@@ -226,7 +226,7 @@ def test_lines_share_the_joints_the_armature_connects(blender):
         for bone, joints in (("Upper", True), ("Lower", True), ("Touching", True), ("Apart", True), ("Lower", False), ("Missing", True)):
             item = rig.vas.features.add()
             item.frame, item.bone, item.endpoints_are_joints = frame, bone, joints
-    tracks, _ = ops_track.drawn_lines(rig.vas.features, 1, 13)
+    tracks, _ = _installed("feature_store").drawn_lines(rig.vas.features, 1, 13)
     number = {key[0] + ("" if key[2] else " (axis only)"): n for n, (key, _index) in enumerate(tracks)}
     groups = ops_track.joint_groups(rig, tracks, rig.vas.features)
     # Upper's tail is Lower's and Touching's head; Apart's head is off Upper's tail; a line that only

@@ -1,0 +1,247 @@
+"""The armature's feature lines in Blender's data model: the one module that reads and writes them.
+
+A feature lives as a ``VAS_PG_feature`` in ``armature.vas.features`` (normalised clip coordinates,
+bottom-left origin; the kind as the enum items 'LINE' / 'POINT'); everywhere else it is the
+solver's ``Feature`` (pixels from the top-left corner, the kinds "line" / "point"), which the
+feature file's reader produces and its writer takes. Operators, the tracker's glue, the overlay
+and the panels go through the functions here, so the data model's layout is known in one place.
+A feature's number is its index in the collection: the solve carries it (``FeatureSet.index``)
+and writes each line's residual back (``set_residuals``).
+"""
+import collections
+
+import numpy as np
+
+from ..solver.features import Feature, FeatureSet, too_short
+from . import coords
+from .errors import UserError
+
+# The data model's enum items of a feature's kind, and the solver's (and the feature file's) kinds.
+KINDS = {'LINE': "line", 'POINT': "point"}
+ITEMS = {kind: item for item, kind in KINDS.items()}
+# ID properties of a feature: the tracker's confidence in a tracked line (0..1), and the residual
+# of the last solve of its frame (pixels).
+CONFIDENCE_KEY = "confidence"
+RESIDUAL_KEY = "residual_px"
+# Tracked lines below this confidence are the doubted ones (listed for redrawing, and left out
+# with Leave Doubted Lines Out).
+LOW_CONFIDENCE = 0.5
+
+DoubtedLine = collections.namedtuple("DoubtedLine", "frame bone confidence index")
+TrackedLine = collections.namedtuple("TrackedLine", "frame bone image confidence enabled")
+# What a tracked line takes from the drawn line it follows (``line_template``).
+LineTemplate = collections.namedtuple("LineTemplate", "bone use_bone_axis model endpoints_are_joints weight")
+
+
+def features_of(armature):
+    """The armature's feature collection."""
+    return armature.vas.features
+
+
+def read(item, image_size) -> Feature:
+    """The ``Feature`` (pixels of ``image_size``) of a VAS_PG_feature."""
+    kind = KINDS[item.kind]
+    count = 2 if kind == "line" else 1
+    image = coords.normalised_to_pixels(np.reshape(item.image[: 2 * count], (count, 2)), image_size)
+    model = "bone" if item.use_bone_axis else np.reshape(item.model[: 3 * count], (count, 3))
+    return Feature(
+        frame=item.frame,
+        bone=item.bone,
+        kind=kind,
+        image=image if count == 2 else image[0],
+        model=model if count == 2 or isinstance(model, str) else model[0],
+        endpoints_are_joints=item.endpoints_are_joints,
+        weight=item.weight,
+        enabled=item.enabled,
+    )
+
+
+def add(features, feature: Feature, image_size, source):
+    """Append ``feature`` (pixels of ``image_size``) to the collection ``features``."""
+    item = features.add()
+    write(item, feature, image_size, source)
+    return item
+
+
+def write(item, feature: Feature, image_size, source):
+    """Fill a VAS_PG_feature from a ``Feature`` in pixels of ``image_size``."""
+    image = coords.pixels_to_normalised(np.reshape(feature.image, (-1, 2)), image_size).ravel()
+    model = (0.0, 0.0, 0.0) if isinstance(feature.model, str) else np.ravel(feature.model)
+    item.frame = feature.frame
+    item.bone = feature.bone
+    item.kind = ITEMS[feature.kind]
+    # A point repeats its coordinate in the unused second half, so both halves always hold valid values.
+    item.image = tuple(image) * (2 if feature.kind == "point" else 1)
+    item.use_bone_axis = isinstance(feature.model, str)
+    item.model = tuple(model) * (2 if len(model) == 3 else 1)
+    item.endpoints_are_joints = feature.endpoints_are_joints
+    item.weight = feature.weight
+    item.enabled = feature.enabled
+    item.source = source
+
+
+def add_line(features, frame, bone, image, source):
+    """Append a feature line on ``frame`` for ``bone``: image (4,) normalised clip coordinates."""
+    item = features.add()
+    item.frame, item.bone, item.kind, item.image, item.source = frame, bone, ITEMS["line"], tuple(image), source
+    return item
+
+
+def line_template(item) -> LineTemplate:
+    """The values a tracked line takes from the drawn line ``item`` it follows, read now (an item's
+    reference moves when items before it are removed)."""
+    return LineTemplate(item.bone, item.use_bone_axis, tuple(item.model), item.endpoints_are_joints, item.weight)
+
+
+def add_tracked(features, frame, template: LineTemplate, image, confidence, enabled):
+    """Append the tracker's line on ``frame`` following ``template`` (``line_template``): image (4,)
+    normalised; its weight is the template's times the confidence."""
+    item = add_line(features, frame, template.bone, image, 'TRACKED')
+    item.use_bone_axis, item.model, item.endpoints_are_joints = template.use_bone_axis, tuple(template.model), template.endpoints_are_joints
+    item.weight = template.weight * confidence
+    item.enabled = enabled
+    item[CONFIDENCE_KEY] = confidence
+    return item
+
+
+def set_end(item, end, uv):
+    """Move endpoint ``end`` (0 or 1) of a line to normalised ``uv`` (the draw tool's drag)."""
+    image = list(item.image)
+    image[2 * end : 2 * end + 2] = uv
+    item.image = image
+
+
+def has_no_length(item, image_size) -> bool:
+    """A line whose two ends coincide in the image (a click without a drag): the solver refuses it."""
+    return KINDS[item.kind] == "line" and bool(too_short(*coords.normalised_to_pixels(np.reshape(item.image, (2, 2)), image_size)))
+
+
+def has_line(features, frame, bone, image) -> bool:
+    """``features`` hold a line on ``frame`` for ``bone`` at normalised ``image`` (4,) already."""
+    return any(f.frame == frame and f.bone == bone and np.allclose(tuple(f.image), image, atol=1e-7) for f in features)
+
+
+def remove(features, indices):
+    """Remove the features at ``indices`` (any order)."""
+    for index in sorted(indices, reverse=True):
+        features.remove(index)
+
+
+def on_frame(armature, frame):
+    """Indices and (K, 2, 2) normalised endpoints of the armature's features on ``frame`` (points as
+    zero-length lines)."""
+    items = [(i, f) for i, f in enumerate(features_of(armature)) if f.frame == frame]
+    if not items:
+        return [], np.zeros((0, 2, 2))
+    image = np.array([tuple(f.image) for _, f in items]).reshape(-1, 2, 2)
+    return [i for i, _ in items], image
+
+
+def counts_on_frame(armature, frame) -> dict:
+    """{bone name: number of features on ``frame``}."""
+    return dict(collections.Counter(f.bone for f in features_of(armature) if f.frame == frame))
+
+
+def solver_features(armature, skeleton, image_size, scale=1.0) -> FeatureSet | None:
+    """The enabled features with weight above 0 as a FeatureSet in pixels of ``image_size`` (model
+    points in the solver's metres: ``scale`` per armature unit), numbered by their collection
+    indices (``FeatureSet.index``); None when there are none. UserError naming a feature whose
+    bone the armature does not have, or that the solver cannot use."""
+    items = [(i, f) for i, f in enumerate(features_of(armature)) if f.enabled and f.weight > 0.0]
+    for i, f in items:
+        if f.bone not in skeleton.index:
+            raise UserError(
+                f"Feature {i + 1} on frame {f.frame} is for bone '{f.bone}', which armature '{armature.name}' "
+                "does not have: rename the bone back or delete the feature"
+            )
+    if not items:
+        return None
+    try:
+        return _feature_set(skeleton, items, image_size, scale)
+    except ValueError as exc:  # the solver's own check, e.g. a zero-length line drawn by a script
+        raise UserError(f"Armature '{armature.name}' has a feature the solver cannot use ({exc}): fix or delete it") from None
+
+
+def _feature_set(skeleton, items, image_size, scale):
+    image = np.array([tuple(f.image) for _, f in items]).reshape(-1, 2, 2)
+    model = np.array([tuple(f.model) for _, f in items]).reshape(-1, 2, 3) * scale
+    model[np.array([f.use_bone_axis for _, f in items])] = np.nan  # NaN rows: the bone's own head-to-tail axis
+    return FeatureSet.from_arrays(
+        skeleton,
+        frame=np.array([f.frame for _, f in items], dtype=np.int64),
+        bone=[f.bone for _, f in items],
+        kind=[KINDS[f.kind] for _, f in items],
+        image=coords.normalised_to_pixels(image, image_size),
+        model=model,
+        endpoints_are_joints=np.array([f.endpoints_are_joints for _, f in items]),
+        weight=np.array([f.weight for _, f in items]),
+        index=np.array([i for i, _ in items], dtype=np.intp),
+    )
+
+
+def set_residuals(armature, results):
+    """Store each solved frame's per-feature residuals (``FrameResult.residuals_px`` by
+    ``feature_index``, the collection indices) on the features, for the overlay and the report."""
+    features = features_of(armature)
+    for result in results:
+        for index, residual in zip(result.feature_index, result.residuals_px):
+            features[int(index)][RESIDUAL_KEY] = float(residual)
+
+
+def residual(item):
+    """The residual (px) of the last solve of the feature's frame, or None."""
+    return item.get(RESIDUAL_KEY)
+
+
+def doubted_lines(armature, threshold=LOW_CONFIDENCE):
+    """Tracked lines whose confidence is below ``threshold``, sorted by frame: [DoubtedLine(frame,
+    bone, confidence, index into the features)]."""
+    marks = [
+        DoubtedLine(item.frame, item.bone, float(item.get(CONFIDENCE_KEY, 1.0)), index)
+        for index, item in enumerate(features_of(armature))
+        if item.source == 'TRACKED' and item.get(CONFIDENCE_KEY, 1.0) < threshold
+    ]
+    return sorted(marks, key=lambda mark: (mark.frame, mark.bone))
+
+
+def tracked_lines(armature) -> list:
+    """The tracker's lines: [TrackedLine(frame, bone, (2, 2) normalised image, confidence, enabled)]."""
+    return [TrackedLine(item.frame, item.bone, np.reshape(tuple(item.image), (2, 2)), float(item.get(CONFIDENCE_KEY, 1.0)), item.enabled)
+            for item in features_of(armature) if item.source == 'TRACKED']
+
+
+def tracked_on(features, first, last):
+    """Indices of the tracker's lines on frames first..last (the ones a new track replaces)."""
+    return [i for i, item in enumerate(features) if item.source == 'TRACKED' and first <= item.frame <= last]
+
+
+def _line_key(item):
+    model = () if item.use_bone_axis else tuple(round(v, 6) for v in item.model)
+    return item.bone, model, item.endpoints_are_joints
+
+
+def drawn_lines(features, first, last):
+    """Group the user's lines on frames first..last into tracks.
+
+    Returns (tracks, drawn): tracks is a list of (key, template feature index) and drawn maps
+    (frame, track number) -> feature index.
+    """
+    tracks, numbers, drawn = [], {}, {}
+    seen_on_frame = collections.Counter()
+    for index, item in enumerate(features):
+        if KINDS[item.kind] != "line" or item.source == 'TRACKED' or not item.enabled or not first <= item.frame <= last:
+            continue
+        key = _line_key(item)
+        ordinal = seen_on_frame[item.frame, key]
+        seen_on_frame[item.frame, key] += 1
+        track_key = key + (ordinal,)
+        if track_key not in numbers:
+            numbers[track_key] = len(tracks)
+            tracks.append((track_key, index))
+        drawn[item.frame, numbers[track_key]] = index
+    return tracks, drawn
+
+
+def image_px(item, image_size) -> np.ndarray:
+    """(2, 2) the line's endpoints in pixels of ``image_size``."""
+    return coords.normalised_to_pixels(np.reshape(item.image, (2, 2)), image_size)
