@@ -57,7 +57,7 @@ class FeatureSet:
 
     frame: (M,) int; bone: (M,) bone index; is_line: (M,) bool; image: (M, 2, 2) pixels (a point
     in row 0, repeated in row 1); model: (M, 2, 3) bone-local rest coordinates (a point in row 0);
-    joints: (M,) bool, a line's endpoints are its joints; weight: (M,) >= 0; index: (M,) position of
+    endpoints_are_joints: (M,) bool, a line's endpoints are its joints; weight: (M,) >= 0; index: (M,) position of
     each feature in the input, so results map back to the caller's list.
     """
 
@@ -66,7 +66,7 @@ class FeatureSet:
     is_line: np.ndarray
     image: np.ndarray
     model: np.ndarray
-    joints: np.ndarray
+    endpoints_are_joints: np.ndarray
     weight: np.ndarray
     index: np.ndarray
 
@@ -188,7 +188,7 @@ def checked_features(skeleton: Skeleton, features) -> FeatureSet:
     if isinstance(features, FeatureSet):
         # Built or changed without from_arrays / from_features (``dataclasses.replace``): the
         # same checks, so that a NaN or a negative weight is named, not met as NaN further on.
-        FeatureSet._checked(fs.frame, fs.bone, fs.is_line, fs.image, fs.model, fs.joints, fs.weight, fs.index)
+        FeatureSet._checked(fs.frame, fs.bone, fs.is_line, fs.image, fs.model, fs.endpoints_are_joints, fs.weight, fs.index)
     return fs
 
 
@@ -208,7 +208,7 @@ def frame_features(skeleton: Skeleton, features, frame) -> tuple:
 
 def bone_equations(skeleton: Skeleton, fs: FeatureSet) -> np.ndarray:
     """(N,) image equations per bone from its own features with weight > 0."""
-    per = np.where(fs.is_line & fs.joints, 4, 2) * (fs.weight > 0.0)
+    per = np.where(fs.is_line & fs.endpoints_are_joints, 4, 2) * (fs.weight > 0.0)
     return np.bincount(fs.bone, weights=per, minlength=len(skeleton))
 
 

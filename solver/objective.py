@@ -338,8 +338,8 @@ class ImageRows:
         self.features = features
         self.sigma_px = sigma_px
         line = features.is_line
-        pure = np.flatnonzero(line & ~features.joints)
-        joint = np.flatnonzero(line & features.joints)
+        pure = np.flatnonzero(line & ~features.endpoints_are_joints)
+        joint = np.flatnonzero(line & features.endpoints_are_joints)
         single = np.flatnonzero(~line)
         # The model points: those matched as points (each point, then the first and the second
         # endpoints of the joint lines), then the pure lines' first and second endpoints. Each

@@ -101,8 +101,8 @@ def rigid_fits(frame, base: SkeletonPose):
     bones = np.flatnonzero(bone_equations(skeleton, fs) >= RIGID_EQUATIONS)
     if not len(bones):
         return bones, None, None, None
-    joint = fs.is_line & fs.joints
-    pure = fs.is_line & ~fs.joints
+    joint = fs.is_line & fs.endpoints_are_joints
+    pure = fs.is_line & ~fs.endpoints_are_joints
     # Points per feature: a joint line's two endpoints, or a point.
     p_model = np.concatenate([fs.model[joint, 0], fs.model[joint, 1], fs.model[~fs.is_line, 0]])
     p_image = np.concatenate([fs.image[joint, 0], fs.image[joint, 1], fs.image[~fs.is_line, 0]])

@@ -81,7 +81,7 @@ def main():
     prior = seq.results[k - 1].pose
     one = fs.at_frame(int(frames[k]))
     dragged = FeatureSet(one.frame, one.bone, one.is_line, one.image + np.where(np.arange(len(one))[:, None, None] == 5, 3.0, 0.0),
-                             one.model, one.joints, one.weight, one.index)
+                             one.model, one.endpoints_are_joints, one.weight, one.index)
     last = seq.results[k].pose
     t_drag, drag = best_cpu(lambda: [solve_frame(sk, camera, cfa, dragged, prior, start=last) for _ in range(20)])
     t_cold, cold = best_cpu(lambda: [solve_frame(sk, camera, cfa, dragged, prior) for _ in range(5)])

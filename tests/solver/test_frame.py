@@ -146,7 +146,7 @@ def test_per_bone_mode_takes_a_rigid_fit_that_barely_sees_the_bones_twist():
     for seed in range(10):
         pose = stick_pose(sk, np.random.default_rng(seed))
         fs = pose_features(sk, pose, camera, cfa, "rich", noise_px=1.0, seed=seed)
-        side = (fs.bone == b) & ~fs.joints
+        side = (fs.bone == b) & ~fs.endpoints_are_joints
         axis_only.append(joint_error(sk, solve_frame(sk, camera, cfa, fs.select(~side), pose, mode="per_bone").pose, pose))
         W, H = sk.forward(pose)
         rng = np.random.default_rng(100 + seed)
@@ -274,7 +274,7 @@ def test_robust_loss_shrugs_off_a_wrong_line(scene):
     fs = pose_features(sk, pose, camera, cfa, "rich", noise_px=0.5)
     image = fs.image.copy()
     image[2] += 60.0
-    bad = FeatureSet(fs.frame, fs.bone, fs.is_line, image, fs.model, fs.joints, fs.weight, fs.index)
+    bad = FeatureSet(fs.frame, fs.bone, fs.is_line, image, fs.model, fs.endpoints_are_joints, fs.weight, fs.index)
     plain = joint_error(sk, solve_frame(sk, camera, cfa, bad, pose).pose, pose)
     robust = solve_frame(sk, camera, cfa, bad, pose, settings=SolveSettings(robust="tukey"))
     print(f"60 px outlier: worst joint {1000 * plain:.0f} mm plain, {1000 * joint_error(sk, robust.pose, pose):.1f} mm with Tukey")
