@@ -216,7 +216,7 @@ def solve_damped(A, g, lam):
         # One system: the same arithmetic in fewer numpy calls (fit_pose runs this every iteration).
         diag = A.diagonal()
         M = A.copy()
-        M.ravel()[:: len(diag) + 1] += np.maximum(diag, _DIAGONAL_FLOOR * float(diag.max()) + _TINY) * lam
+        M.ravel()[:: len(diag) + 1] += damping(diag, lam, float(diag.max()))
         return np.linalg.solve(M, -g)
     P = A.shape[-1]
     if not _few(A):
@@ -225,9 +225,8 @@ def solve_damped(A, g, lam):
         h = _solve_damped_last(A.reshape(-1, P, P).transpose(1, 2, 0), g.reshape(-1, P).T, lam)
         return h.T.reshape(lead + (P,))
     diag = np.diagonal(A, axis1=-2, axis2=-1)
-    damping = np.maximum(diag, _DIAGONAL_FLOOR * diag.max(axis=-1, keepdims=True) + _TINY)
-    damping = damping * np.asarray(lam, dtype=float)[..., None]
-    return np.linalg.solve(A + damping[..., None] * _identity(P), -g[..., :, None])[..., 0]
+    added = damping(diag, np.asarray(lam, dtype=float)[..., None], diag.max(axis=-1, keepdims=True))
+    return np.linalg.solve(A + added[..., None] * _identity(P), -g[..., :, None])[..., 0]
 
 
 def _entry(i, j):
@@ -375,12 +374,10 @@ def _solve_damped_last(A, g, lam):
     P = len(A)
     diagonal = np.arange(P), np.arange(P)
     diag = A[diagonal]
-    damping = np.maximum(diag, _DIAGONAL_FLOOR * diag.max(axis=0) + _TINY)
-    damping *= lam
     M = np.empty((P, P + 1) + A.shape[2:])
     M[:, :P] = A
     np.negative(g, out=M[:, P])
-    M[diagonal] += damping
+    M[diagonal] += damping(diag, lam, diag.max(axis=0))
     return _eliminate(M)[:, 0]
 
 

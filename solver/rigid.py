@@ -605,7 +605,7 @@ def _iterate(setup, data, R, p, f, max_iterations):
             trial = {"R": R_t, "p": p_t, "f": f_t, "r": r_t, "J": J_t, "rp": rp_t, "Jp": Jp_t, "cost": cost_t}
             if accept.all():
                 work.update((key, new) for key, new in trial.items() if new is not None)
-                work["lam"] = np.maximum(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
+                work["lam"] = lsq.lowered(lam)
             else:
                 if accept.any():
                     for key, new in trial.items():
@@ -666,12 +666,12 @@ def _iterate_single(setup, data, R, p, f, max_iterations):
                 cost_t = float(_objective(setup, data, r_t, threshold, rp_t)) if valid_t else np.inf
                 if valid_t and cost_t <= cost:
                     R, p, f, r, J, rp, Jp, cost = R_t, p_t, f_t, r_t, J_t, rp_t, Jp_t, cost_t
-                    lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
+                    lam = lsq.lowered(lam)
                     if abs(p[2]) * inv_scale[2] > _RUNAWAY:
                         code = _RAN_AWAY
                         break
                 else:
-                    lam *= lsq.LAMBDA_UP
+                    lam = lsq.raised(lam)
                     if lam > lsq.LAMBDA_MAX:
                         code = _DIVERGED
                         break
@@ -1139,12 +1139,12 @@ def _fit_plain(camera, pose, X, uv, max_iterations):
                 if M_t is not None and cost_t <= cost:
                     R, t, cost, M, rows, Rf, tf = R_t, t_t, cost_t, M_t, rows_t, Rf_t, tf_t
                     current = 1 - current
-                    lam = max(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
+                    lam = lsq.lowered(lam)
                     if abs(tf[2]) * inv_distance > _RUNAWAY:
                         code = _RAN_AWAY
                         break
                 else:
-                    lam *= lsq.LAMBDA_UP
+                    lam = lsq.raised(lam)
                     if lam > lsq.LAMBDA_MAX:
                         code = _DIVERGED
                         break
@@ -1517,7 +1517,7 @@ def _fit_plain_batch(camera, poses, X, uv, max_iterations):
             if accept.all():
                 for key in trial:
                     work[key], trial[key] = trial[key], work[key]
-                lam = np.maximum(lam * lsq.LAMBDA_DOWN, lsq.LAMBDA_MIN)
+                lam = lsq.lowered(lam)
             else:
                 if accept.any():
                     # Keep the trial arrays and put the rejected problems' state back.
