@@ -149,7 +149,7 @@ def normal_equations(J, r, weights=None):
 # layout without batch axes. The rigid fit works in this layout.
 
 
-def _normal_equations_last(J, r, weights=None):
+def normal_equations_last(J, r, weights=None):
     """J (P, K, ...), r (K, ...), weights (K, ...) or None -> A (P, P, ...), g (P, ...)."""
     Jw = J if weights is None else J * weights
     if J.ndim == 2:
@@ -169,7 +169,7 @@ def _normal_equations_last(J, r, weights=None):
     return A, g
 
 
-def _add_prior_last(A, g, precision, residual, jacobian=None):
+def add_prior_last(A, g, precision, residual, jacobian=None):
     """``add_prior`` in the last-axes layout: precision, residual (Q, ...), jacobian (Q, P, ...) or None."""
     if jacobian is None:
         P = len(A)
@@ -222,7 +222,7 @@ def solve_damped(A, g, lam):
     if not _few(A):
         lead = A.shape[:-2]
         lam = np.broadcast_to(np.asarray(lam, dtype=float), lead).reshape(-1)
-        h = _solve_damped_last(A.reshape(-1, P, P).transpose(1, 2, 0), g.reshape(-1, P).T, lam)
+        h = solve_damped_last(A.reshape(-1, P, P).transpose(1, 2, 0), g.reshape(-1, P).T, lam)
         return h.T.reshape(lead + (P,))
     diag = np.diagonal(A, axis1=-2, axis2=-1)
     added = damping(diag, np.asarray(lam, dtype=float)[..., None], diag.max(axis=-1, keepdims=True))
@@ -347,7 +347,7 @@ _INVERSE_ARRAYS = {6: _compiled(_inverse_source(6), "_inverse_arrays_6")}
 
 
 def _scaled_inverse_arrays(A, work):
-    """``_scaled_inverse_last`` for many 6 x 6 matrices A (6, 6, B) by ``_INVERSE_ARRAYS``;
+    """``scaled_inverse_last`` for many 6 x 6 matrices A (6, 6, B) by ``_INVERSE_ARRAYS``;
     equal up to roundoff. A is scaled in place (its values are lost); work, an array like A,
     takes the temporaries, and the inverse is a new array."""
     P = len(A)
@@ -367,7 +367,7 @@ def _scaled_inverse_arrays(A, work):
     return inverse, cond
 
 
-def _solve_damped_last(A, g, lam):
+def solve_damped_last(A, g, lam):
     """``solve_damped`` in the last-axes layout: A (P, P, ...), g (P, ...), lam scalar or (...)."""
     if A.ndim == 2:
         return solve_damped(A, g, lam)
@@ -473,13 +473,13 @@ def scaled_inverse(A):
     """
     P = A.shape[-1]
     if A.ndim == 2:
-        return _scaled_inverse_last(A)
+        return scaled_inverse_last(A)
     lead = A.shape[:-2]
-    inverse, cond = _scaled_inverse_last(A.reshape(-1, P, P).transpose(1, 2, 0))
+    inverse, cond = scaled_inverse_last(A.reshape(-1, P, P).transpose(1, 2, 0))
     return inverse.transpose(2, 0, 1).reshape(lead + (P, P)), cond.reshape(lead)
 
 
-def _scaled_inverse_last(A):
+def scaled_inverse_last(A):
     """``scaled_inverse`` in the last-axes layout: A (P, P, ...) -> A^-1 (P, P, ...), cond (...)."""
     P = len(A)
     diagonal = np.arange(P), np.arange(P)
