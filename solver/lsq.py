@@ -31,10 +31,11 @@ solve_damped(A, g, lam)                -> h (..., P)
 damping(diag, lam, largest)            -> (..., P) lam * floored diag(A), the damping of every step
 lowered(lam), raised(lam)              -> lam after an accepted / a rejected step
 next_lambda(lam, accepted)             -> lam lowered where accepted, raised elsewhere
-solve_spd(A, b)                        -> x (..., P, K) for symmetric positive definite A
 scaled_inverse(A)                      -> A^-1 (..., P, P) and its condition number (...)
 scaled_condition_number(A)             -> (...) condition number of A after Jacobi scaling
 covariance(A, residual_variance)       -> (..., P, P) residual_variance * A^-1
+normal_equations_last, add_prior_last, solve_damped_last, scaled_inverse_last: the same with the
+    problems on the last axes (the layout the rigid fit works in)
 
 A status "ill_conditioned" means ``scaled_condition_number(A) > ILL_CONDITIONED``; the inverse
 and covariance are then all inf (the features leave some combination of parameters free).
@@ -58,10 +59,13 @@ __all__ = [
     "lowered",
     "raised",
     "next_lambda",
-    "solve_spd",
     "scaled_inverse",
     "scaled_condition_number",
     "covariance",
+    "normal_equations_last",
+    "add_prior_last",
+    "solve_damped_last",
+    "scaled_inverse_last",
 ]
 
 ROBUST_KINDS = (None, "huber", "tukey")
@@ -229,144 +233,6 @@ def solve_damped(A, g, lam):
     return np.linalg.solve(A + added[..., None] * _identity(P), -g[..., :, None])[..., 0]
 
 
-def _entry(i, j):
-    return f"m{min(i, j)}_{max(i, j)}"
-
-
-def _eliminate_lines(P, rhs):
-    """Straight-line Gaussian elimination (no pivoting) of a symmetric system held in the upper
-    triangle ``m{i}_{j}`` (and right-hand side ``b{i}`` when ``rhs``): the arithmetic of
-    ``_eliminate``'s forward sweep, with the lower triangle read from the upper. Every update
-    makes a new value (on arrays: the inputs are never written, so need no copy)."""
-    lines = []
-    for k in range(P - 1):
-        lines.append(f"    p = 1.0 / {_entry(k, k)}")
-        for i in range(k + 1, P):
-            lines.append(f"    f = {_entry(k, i)} * p")
-            for j in range(i, P):
-                lines.append(f"    {_entry(i, j)} = {_entry(i, j)} - f * {_entry(k, j)}")
-            if rhs:
-                lines.append(f"    b{i} = b{i} - f * b{k}")
-    return lines
-
-
-def _damped_solver_source(P, augmented=False):
-    """Source of ``solve_damped`` for one P x P system given as nested lists of Python floats
-    (``augmented``: one argument, the rows of [A | g] and any rows after them, as a fit's
-    [J; r] [J; r]^T holds them): straight-line symmetric Gaussian elimination without
-    pivoting. One system costs a few
-    microseconds this way against ~10 for ``np.linalg.solve`` (whose LAPACK call may wake
-    threads on some builds). Equal to ``solve_damped`` up to roundoff; ``_solve_damped_blocks``
-    does the same arithmetic on many systems. A zero pivot raises ZeroDivisionError (the caller
-    falls back)."""
-    m = _entry
-    name = f"_solve_damped_{'augmented' if augmented else 'lists'}_{P}"
-    if augmented:
-        lines = [f"def {name}(rows, lam):"]
-        lines.append("    " + ", ".join(f"r{i}" for i in range(P)) + " = rows[:" + str(P) + "]")
-        for i in range(P):
-            lines.append("    " + ", ".join("_" if j < i else m(i, j) for j in range(P)) + f", b{i} = r{i}[:{P + 1}]")
-    else:
-        lines = [f"def {name}(A, g, lam):"]
-        lines.append("    " + ", ".join(f"r{i}" for i in range(P)) + " = A")
-        for i in range(P):
-            lines.append("    " + ", ".join("_" if j < i else m(i, j) for j in range(P)) + f" = r{i}")
-        lines.append("    " + ", ".join(f"b{i}" for i in range(P)) + " = g")
-    diagonal = ", ".join(m(i, i) for i in range(P))
-    lines.append(f"    floor = {_DIAGONAL_FLOOR!r} * max({diagonal}) + {_TINY!r}")
-    for i in range(P):
-        lines.append(f"    {m(i, i)} = {m(i, i)} + ({m(i, i)} if {m(i, i)} > floor else floor) * lam")
-    lines += _eliminate_lines(P, rhs=True)
-    for k in range(P - 1, -1, -1):
-        terms = "".join(f" - {m(k, j)} * x{j}" for j in range(k + 1, P))
-        lines.append(f"    x{k} = (-b{k}{terms}) / {m(k, k)}")
-    lines.append("    return [" + ", ".join(f"x{i}" for i in range(P)) + "]")
-    return "\n".join(lines) + "\n"
-
-
-def _inverse_source(P):
-    """Source of the inverse of many symmetric positive definite matrices, every entry a (B,)
-    array: elimination of the upper triangle, then back substitution for the upper triangle of
-    the inverse only (its lower triangle is the same by symmetry, and the eliminated identity
-    is zero above the diagonal). Returns the P * P entries of the inverse, row by row."""
-    m = _entry
-    lines = [f"def _inverse_arrays_{P}(A):"]
-    lines.append("    " + ", ".join(f"r{i}" for i in range(P)) + " = A")
-    for i in range(P):
-        lines.append("    " + ", ".join("_" if j < i else m(i, j) for j in range(P)) + f" = r{i}")
-    lines += _eliminate_lines(P, rhs=False)
-    x = lambda i, j: f"x{min(i, j)}_{max(i, j)}"  # noqa: E731
-    for c in range(P - 1, -1, -1):
-        for k in range(c, -1, -1):
-            terms = "".join(f" - {m(k, j)} * {x(j, c)}" for j in range(k + 1, P))
-            lines.append(f"    {x(k, c)} = ({'1.0' if k == c else ''}{terms}) / {m(k, k)}")
-    lines.append("    return (" + ", ".join(x(i, j) for i in range(P) for j in range(P)) + ",)")
-    return "\n".join(lines) + "\n"
-
-
-def _compiled(source, name):
-    namespace = {"np": np}
-    exec(source, namespace)  # noqa: S102 - generated from the fixed templates above
-    return namespace[name]
-
-
-# solve_damped on one system of lists, by size P: (A as P lists of P floats, g as P floats, lam) -> h as a list.
-_SOLVE_DAMPED_LISTS = {P: _compiled(_damped_solver_source(P), f"_solve_damped_lists_{P}") for P in (6, 7)}
-# The same on the rows of [A | g] (P lists of at least P + 1 floats, more rows may follow) -> h as a list.
-_SOLVE_DAMPED_AUGMENTED = {6: _compiled(_damped_solver_source(6, True), "_solve_damped_augmented_6")}
-
-
-def _solve_damped_blocks(A, g, lam, M, T):
-    """solve_damped on many symmetric systems, A (P, P, B), g (P, B), lam (B,) -> h (P, B), with
-    the arithmetic of ``_damped_solver_source``'s straight-line elimination (the same bits as
-    ``_SOLVE_DAMPED_LISTS`` on each system) in fewer numpy calls: each pivot updates the whole
-    trailing block of [A | -g] at once, the lower triangle too, which is never read (every
-    entry read, (k, j) with j > k, is updated exactly as the upper-triangle code does). M and T,
-    both (P, P + 1, B), are the caller's work arrays. A zero pivot gives non-finite entries."""
-    P = len(A)
-    d = np.arange(P)
-    M[:, :P] = A
-    np.negative(g, out=M[:, P])
-    diag = M[d, d]
-    floor = _DIAGONAL_FLOOR * diag.max(axis=0) + _TINY
-    M[d, d] = diag + np.maximum(diag, floor) * lam
-    for k in range(P - 1):
-        factors = M[k, k + 1 : P] * (1.0 / M[k, k])
-        block = np.multiply(factors[:, None], M[k, None, k + 1 :], out=T[k + 1 :, k + 1 :])
-        M[k + 1 :, k + 1 :] -= block
-    x = [None] * P
-    for k in range(P - 1, -1, -1):
-        total = M[k, P]
-        for j in range(k + 1, P):
-            total = total - M[k, j] * x[j]
-        x[k] = total / M[k, k]
-    return np.array(x)
-
-
-_INVERSE_ARRAYS = {6: _compiled(_inverse_source(6), "_inverse_arrays_6")}
-
-
-def _scaled_inverse_arrays(A, work):
-    """``scaled_inverse_last`` for many 6 x 6 matrices A (6, 6, B) by ``_INVERSE_ARRAYS``;
-    equal up to roundoff. A is scaled in place (its values are lost); work, an array like A,
-    takes the temporaries, and the inverse is a new array."""
-    P = len(A)
-    diagonal = np.arange(P), np.arange(P)
-    diag = A[diagonal]
-    seen = (diag > 0.0).all(axis=0)
-    s = 1.0 / np.sqrt(np.where(diag > 0.0, diag, 1.0))
-    ss = np.multiply(s[:, None], s[None, :], out=work)
-    scaled = np.multiply(A, ss, out=A)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        scaled_inv = np.stack(_INVERSE_ARRAYS[P](scaled)).reshape(A.shape)
-        cond = np.abs(scaled, out=A).sum(axis=0).max(axis=0) * np.abs(scaled_inv, out=A).sum(axis=0).max(axis=0)
-    scaled_inv *= ss
-    cond = np.where(seen & np.isfinite(cond), cond, np.inf)
-    determined = cond <= ILL_CONDITIONED
-    inverse = scaled_inv if determined.all() else np.where(determined, scaled_inv, np.inf)
-    return inverse, cond
-
-
 def solve_damped_last(A, g, lam):
     """``solve_damped`` in the last-axes layout: A (P, P, ...), g (P, ...), lam scalar or (...)."""
     if A.ndim == 2:
@@ -418,33 +284,8 @@ def next_lambda(lam, accepted):
 _MANY_SYSTEMS = 16
 
 
-def solve_spd(A, b):
-    """Solve ``A x = b`` for symmetric positive definite A (..., P, P) and b (..., P, K).
-
-    A few systems go to LAPACK; many go through Gaussian elimination vectorised over the batch,
-    without pivoting, which positive definite matrices do not need. A singular system yields
-    non-finite entries, never an exception.
-    """
-    if _few(A):
-        try:
-            return np.linalg.solve(A, b)
-        except np.linalg.LinAlgError:
-            pass
-    return _unstacked(_eliminate(_stacked(A, b)), A.shape[:-2])
-
-
 def _few(A):
     return A.ndim == 2 or A.size < _MANY_SYSTEMS * A.shape[-1] ** 2
-
-
-def _stacked(A, b):
-    """[A | b] with the systems along the last axis, (P, P + K, n): every operation of the
-    elimination then runs along contiguous rows of systems."""
-    P, K = A.shape[-1], b.shape[-1]
-    M = np.empty((P, P + K, A.size // (P * P)))
-    M[:, :P] = A.reshape(-1, P, P).transpose(1, 2, 0)
-    M[:, P:] = np.broadcast_to(b, A.shape[:-2] + (P, K)).reshape(-1, P, K).transpose(1, 2, 0)
-    return M
 
 
 def _eliminate(M):
@@ -457,10 +298,6 @@ def _eliminate(M):
         for k in range(P - 1, 0, -1):
             M[:k, P:] -= M[:k, k, None] * M[k, None, P:]
     return M[:, P:]
-
-
-def _unstacked(x, lead):
-    return x.transpose(2, 0, 1).reshape(lead + x.shape[:2])
 
 
 def scaled_inverse(A):
@@ -506,13 +343,8 @@ def _scaled_inverse_one(A, diag):
     ss = s[:, None] * s
     scaled = A * ss
     try:
-        if len(A) in _INVERSE_ARRAYS:
-            # A rigid fit's 6 x 6: the batch's straight-line elimination on floats, which also
-            # takes less time than LAPACK's call here.
-            scaled_inv = np.array(_INVERSE_ARRAYS[len(A)](scaled.tolist())).reshape(A.shape)
-        else:
-            scaled_inv = np.linalg.inv(scaled)
-    except (np.linalg.LinAlgError, ZeroDivisionError):
+        scaled_inv = np.linalg.inv(scaled)
+    except np.linalg.LinAlgError:
         return np.full(A.shape, np.inf), np.inf
     cond = float(np.abs(scaled).sum(axis=0).max() * np.abs(scaled_inv).sum(axis=0).max())
     if not cond <= ILL_CONDITIONED:

@@ -34,7 +34,20 @@ starting distance, or when the start already puts it behind the camera; "ill_con
 features leave a combination of parameters free (condition number of the Jacobi-scaled normal
 matrix above 1e12; the covariance is then inf); "max_iterations" otherwise.
 """
-from .fit import (  # noqa: F401 - the package's interface, listed once in fit.__all__
-    DEFAULT_ROBUST_SCALE_PX, PROJECTIONS, STATUSES, BatchFitResult, FitResult, PosePrior, __all__, feature_residuals,
-    fit_pose, fit_pose_batch,
-)
+from .fit import feature_residuals, fit_pose, fit_pose_batch
+from .prior import PosePrior
+from .projection import PROJECTIONS
+from .results import STATUSES, BatchFitResult, FitResult
+from .robust import DEFAULT_ROBUST_SCALE_PX
+
+__all__ = [
+    "PROJECTIONS",
+    "STATUSES",
+    "DEFAULT_ROBUST_SCALE_PX",
+    "PosePrior",
+    "FitResult",
+    "BatchFitResult",
+    "fit_pose",
+    "fit_pose_batch",
+    "feature_residuals",
+]

@@ -6,25 +6,12 @@ import numpy as np
 
 from ..blas import single_threaded
 from ..geometry import Camera, Pose
-from .fast_path import fit_plain, fit_plain_batch, plain_batch, plain_points
+from .fast_path import fit_many, fit_one, plain_points
 from .inputs import check_solvable, prepare
 from .iteration import iterate, iterate_single
 from .prior import PosePrior
-from .projection import PROJECTIONS, evaluate
-from .results import STATUS_NAMES, STATUSES, BatchFitResult, FitResult, finish, message, public_layout
-from .robust import DEFAULT_ROBUST_SCALE_PX
-
-__all__ = [
-    "PROJECTIONS",
-    "STATUSES",
-    "DEFAULT_ROBUST_SCALE_PX",
-    "PosePrior",
-    "FitResult",
-    "BatchFitResult",
-    "fit_pose",
-    "fit_pose_batch",
-    "feature_residuals",
-]
+from .projection import evaluate
+from .results import STATUS_NAMES, BatchFitResult, FitResult, finish, message, public_layout
 
 
 def _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, lead):
@@ -92,14 +79,9 @@ def fit_pose(
     Invalid input raises ValueError naming the array; everything the iteration finds (a start
     behind the camera, no progress, rank deficiency) is the result's status and message.
     """
-    if (
-        lines is None and weights is None and prior is None and robust is None and not solve_focal
-        and projection == "perspective" and type(camera) is Camera and type(initial_pose) is Pose
-    ):
-        plain = plain_points(points, initial_pose, max_iterations)
-        fit = None if plain is None else fit_plain(camera, initial_pose, *plain, max_iterations)
-        if fit is not None:
-            return fit
+    plain = plain_points(camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, False)
+    if plain is not None:
+        return fit_one(camera, initial_pose, *plain, max_iterations)
     setup, out = _fit(camera, initial_pose, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, ())
     code = int(out["codes"])
     return FitResult(
@@ -138,13 +120,9 @@ def fit_pose_batch(
     values). All problems share the camera and the settings; prior fields may carry the batch axis.
     Each problem gets the same answer as ``fit_pose`` on its unpadded features.
     """
-    if (
-        lines is None and weights is None and prior is None and robust is None and not solve_focal
-        and projection == "perspective" and type(camera) is Camera and type(initial_poses) is Pose
-    ):
-        plain = plain_batch(points, initial_poses, max_iterations)
-        if plain is not None:
-            return fit_plain_batch(camera, initial_poses, *plain, max_iterations)
+    plain = plain_points(camera, initial_poses, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, True)
+    if plain is not None:
+        return fit_many(camera, initial_poses, *plain, max_iterations)
     setup, out = _fit(camera, initial_poses, points, lines, weights, projection, solve_focal, prior, robust, max_iterations, (None,))
     return BatchFitResult(
         pose=Pose(out["R"], out["t"]),

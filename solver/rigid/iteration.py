@@ -49,7 +49,7 @@ def _objective(setup, data, r, threshold, prior_residual):
     return cost
 
 
-def _retract(R, p, f, h):
+def retract(R, p, f, h):
     if R.ndim == 2:
         R = rotation_from_vector(h[3:6]) @ R
     else:
@@ -57,7 +57,7 @@ def _retract(R, p, f, h):
     return R, p + h[:3], (f + h[6] if len(h) == 7 else f)
 
 
-def _stopping(g, h, inv_scale, cost, lam):
+def stopping(g, h, inv_scale, cost, lam):
     """Whether the fit is done without taking step h: only while the damping is light (heavy
     damping shrinks every step), when the step is below STEP_TOLERANCE or the decrease the
     Gauss-Newton model promises (-g.h / 2 for a lightly damped step) is below
@@ -70,6 +70,17 @@ def _stopping(g, h, inv_scale, cost, lam):
     light = lam <= lsq.LAMBDA_INITIAL
     small = np.abs(h * inv_scale).max(axis=0) <= STEP_TOLERANCE
     return light & (small | (-0.5 * dot(g, h) <= DECREASE_TOLERANCE * cost))
+
+
+def judged(accepted, lam, distance):
+    """One problem's lam after a trial step, and the code that ends its fit there or None: an
+    accepted step lowers lam, and a part now at ``distance`` (its depth over the starting
+    distance) beyond RUNAWAY has run off; a rejected step raises lam, and past LAMBDA_MAX no step
+    is left to try."""
+    if accepted:
+        return lsq.lowered(lam), (RAN_AWAY if distance > RUNAWAY else None)
+    lam = lsq.raised(lam)
+    return lam, (DIVERGED if lam > lsq.LAMBDA_MAX else None)
 
 
 def dot(a, b):
@@ -120,11 +131,11 @@ def iterate(setup, data, R, p, f, max_iterations):
         R, p, f, r, lam = work["R"], work["p"], work["f"], work["r"], work["lam"]
         A, g = _normal_equations(setup, work, work["J"], r, work["threshold"], work["rp"], work["Jp"])
         h = lsq.solve_damped_last(A, g, lam)
-        small = _stopping(g, h, work["inv_scale"], work["cost"], lam)
+        small = stopping(g, h, work["inv_scale"], work["cost"], lam)
         converged = small
         diverged = ran_away = None
         if not small.all():
-            R_t, p_t, f_t = _retract(R, p, f, h)
+            R_t, p_t, f_t = retract(R, p, f, h)
             r_t, J_t, valid_t = evaluate(setup, work, R_t, p_t, f_t)
             rp_t, Jp_t = prior_terms(setup, work, R_t, p_t, f_t) if setup.has_prior else (None, None)
             cost_t = _objective(setup, work, r_t, work["threshold"], rp_t)
@@ -186,23 +197,19 @@ def iterate_single(setup, data, R, p, f, max_iterations):
             iteration += 1
             A, g = _normal_equations(setup, data, J, r, threshold, rp, Jp)
             h = lsq.solve_damped_last(A, g, lam)
-            small = _stopping(g, h, inv_scale, cost, lam)
+            small = stopping(g, h, inv_scale, cost, lam)
             if not small:
-                R_t, p_t, f_t = _retract(R, p, f, h)
+                R_t, p_t, f_t = retract(R, p, f, h)
                 r_t, J_t, valid_t = evaluate(setup, data, R_t, p_t, f_t)
                 rp_t, Jp_t = prior_terms(setup, data, R_t, p_t, f_t) if setup.has_prior else (None, None)
                 cost_t = float(_objective(setup, data, r_t, threshold, rp_t)) if valid_t else np.inf
-                if valid_t and cost_t <= cost:
+                accepted = valid_t and cost_t <= cost
+                if accepted:
                     R, p, f, r, J, rp, Jp, cost = R_t, p_t, f_t, r_t, J_t, rp_t, Jp_t, cost_t
-                    lam = lsq.lowered(lam)
-                    if abs(p[2]) * inv_scale[2] > RUNAWAY:
-                        code = RAN_AWAY
-                        break
-                else:
-                    lam = lsq.raised(lam)
-                    if lam > lsq.LAMBDA_MAX:
-                        code = DIVERGED
-                        break
+                lam, end = judged(accepted, lam, abs(p[2]) * inv_scale[2])
+                if end is not None:
+                    code = end
+                    break
             if small:
                 if final:
                     code = CONVERGED

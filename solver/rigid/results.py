@@ -170,38 +170,51 @@ def finish(setup, data, state, codes, behind):
         squares, equations = dot(r, r), r.shape[0]
     else:
         squares, equations = dot(weights * r, r), (weights > 0.0).sum(axis=0)
-    dof = equations - P
-    one = r.ndim == 1
-    if one:
-        variance = float(squares) / int(dof) if dof > 0 else 1.0
-    else:
-        variance = np.where(dof > 0, squares / np.maximum(dof, 1), 1.0)
+    variance = residual_variance(squares, equations - P)
     # inv(A / s^2 + prior) = s^2 inv(A + s^2 prior), which stays finite for a noise-free fit (s = 0).
     if setup.has_prior:
         A, _ = lsq.add_prior_last(A, g, data["precision"] * variance, state["rp"], state["Jp"])
-    inverse, cond = lsq.scaled_inverse_last(A)
-    # A fit that ran off or stalled says so; ill-conditioning there is a consequence, not the cause.
-    if one:
-        determined = cond <= lsq.ILL_CONDITIONED
-        covariance = variance * inverse if determined else np.full((P, P), np.inf)
-        if not determined and int(codes) in (CONVERGED, MAX_ITERATIONS):
-            codes = np.array(ILL_CONDITIONED)
-    else:
-        determined = cond <= lsq.ILL_CONDITIONED
-        with np.errstate(invalid="ignore"):
-            covariance = np.where(determined, variance * inverse, np.inf)
-        codes = np.where(((codes == CONVERGED) | (codes == MAX_ITERATIONS)) & ~determined, ILL_CONDITIONED, codes)
+    covariance, cond, codes = conditioned(A, variance, codes)
     rms = np.sqrt(dot(r, r) / r.shape[0] if w is None else dot(w * r, r) / w.sum(axis=0))
     t = p if setup.projection == "perspective" else translation_from_paper(p, f, setup.principal)[0]
     if bad_start.any():
-        r = np.where(bad_start, np.nan, r)
-        rms = np.where(bad_start, np.nan, rms)
-        cond = np.where(bad_start, np.nan, cond)
-        t = np.where(bad_start, data["t0"], t)
+        r, rms, cond, t = marked_bad_starts(bad_start, r, rms, cond, t, data["t0"])
     return {
         "R": R, "t": t, "f": f, "codes": codes, "iterations": state["iterations"], "rms": rms, "r": r,
         "covariance": covariance, "cond": cond, "behind": behind,
     }
+
+
+def residual_variance(squares, dof):
+    """The residual variance ``s^2 = squares / dof``, 1 px^2 where there are no more equations
+    than unknowns; a float for one problem."""
+    if np.ndim(squares) == 0 and np.ndim(dof) == 0:
+        return float(squares) / int(dof) if dof > 0 else 1.0
+    return np.where(dof > 0, squares / np.maximum(dof, 1), 1.0)
+
+
+def conditioned(A, variance, codes):
+    """The covariance ``variance * A^-1`` (P, P, ...), all inf where the features do not determine
+    the pose, the condition number (...), and the codes with such a converged or stopped fit made
+    ILL_CONDITIONED (a fit that ran off or stalled says so: ill-conditioning there is a
+    consequence, not the cause)."""
+    inverse, cond = lsq.scaled_inverse_last(A)
+    determined = cond <= lsq.ILL_CONDITIONED
+    if np.ndim(cond) == 0:
+        covariance = variance * inverse if determined else np.full(A.shape, np.inf)
+        if not determined and int(codes) in (CONVERGED, MAX_ITERATIONS):
+            codes = np.array(ILL_CONDITIONED)
+        return covariance, cond, codes
+    with np.errstate(invalid="ignore"):
+        covariance = np.where(determined, variance * inverse, np.inf)
+    codes = np.where(((codes == CONVERGED) | (codes == MAX_ITERATIONS)) & ~determined, ILL_CONDITIONED, codes)
+    return covariance, cond, codes
+
+
+def marked_bad_starts(bad_start, r, rms, cond, t, t0):
+    """Residuals, rms and condition number NaN and the pose's translation the start's where the
+    start put the part behind the camera (nothing was fitted)."""
+    return np.where(bad_start, np.nan, r), np.where(bad_start, np.nan, rms), np.where(bad_start, np.nan, cond), np.where(bad_start, t0, t)
 
 
 def public_layout(setup, out):

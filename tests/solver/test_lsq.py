@@ -40,19 +40,20 @@ def test_damped_solve_tends_to_gauss_newton_and_broadcasts():
     assert np.linalg.norm(lsq.solve_damped(A[0], g[0], 10.0)) < np.linalg.norm(h[0])
 
 
-def test_the_blocked_batch_solve_is_the_one_system_solve_bit_for_bit():
-    """The rigid batch's solver (many 6 x 6 systems, one block update per pivot) against the
-    straight-line solver of a single fit on Python floats, and against LAPACK up to roundoff."""
+def test_many_systems_are_damped_as_one_is():
+    """From _MANY_SYSTEMS systems on, solve_damped eliminates on the whole batch instead of calling
+    LAPACK: the same damping rule, the same steps up to roundoff; a parameter no residual sees is
+    still damped (the floor), so its step stays bounded."""
     rng = np.random.default_rng(3)
     B = 40
     J = rng.normal(size=(B, 16, 6)) * np.array([1.0, 1.0, 1e3, 3e2, 3e2, 3e2])
+    J[0, :, 4] = 0.0
     A, g = lsq.normal_equations(J, rng.normal(size=(B, 16)))
     lam = 10.0 ** rng.uniform(-12, 2, B)
-    M, T = np.empty((6, 7, B)), np.empty((6, 7, B))
-    h = lsq._solve_damped_blocks(np.ascontiguousarray(A.transpose(1, 2, 0)), np.ascontiguousarray(g.T), lam, M, T).T
-    for i in range(B):
-        assert h[i].tolist() == lsq._SOLVE_DAMPED_LISTS[6](A[i].tolist(), g[i].tolist(), float(lam[i]))
-    np.testing.assert_allclose(h, lsq.solve_damped(A, g, lam), rtol=1e-7, atol=1e-12 * np.abs(h).max())
+    h = lsq.solve_damped(A, g, lam)
+    one = np.stack([lsq.solve_damped(A[i], g[i], lam[i]) for i in range(B)])
+    np.testing.assert_allclose(h, one, rtol=1e-7, atol=1e-12 * np.abs(one).max())
+    assert np.all(np.isfinite(h[0])) and h[0, 4] == 0.0
 
 
 def test_weights_enter_as_row_scaling():

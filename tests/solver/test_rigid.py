@@ -349,31 +349,6 @@ def test_batch_agrees_with_single_fits(settings):
     assert worst <= 1e-9
 
 
-def test_a_batch_of_the_same_size_leaves_the_last_result_alone():
-    """The plain batch keeps its work arrays for the next call of the same size: no result may
-    share them."""
-    rng = np.random.default_rng(43)
-    B = 50
-    parts = [random_part(rng, 8) for _ in range(B)]
-    R = np.stack([p[0] for p in parts])
-    t = np.stack([p[1] for p in parts])
-    X = np.stack([p[2] for p in parts])
-    uv = np.stack([project(Rb, tb, Xb) for Rb, tb, Xb in zip(R, t, X)]) + rng.normal(0.0, 1.0, (B, 8, 2))
-    start = Pose(R, t + [0.05, -0.02, 0.3])
-    first = fit_pose_batch(CAMERA, start, points=(X, uv))
-    kept = {name: np.copy(getattr(first, name)) for name in ("rms_px", "residuals_px", "covariance", "condition_number")}
-    kept_R, kept_t = first.pose.R.copy(), first.pose.t.copy()
-    second = fit_pose_batch(CAMERA, Pose(R[::-1].copy(), t[::-1] + 0.1), points=(X[::-1].copy(), uv[::-1] + 3.0))
-    for name, value in kept.items():
-        np.testing.assert_array_equal(getattr(first, name), value, err_msg=name)
-    np.testing.assert_array_equal(first.pose.R, kept_R)
-    np.testing.assert_array_equal(first.pose.t, kept_t)
-    assert not np.allclose(second.residuals_px, first.residuals_px)
-    # And the second call is the fit it would be on its own.
-    alone = fit_pose(CAMERA, Pose(R[-1], t[-1] + 0.1), points=(X[-1], uv[-1] + 3.0))
-    np.testing.assert_allclose(second[0].pose.t, alone.pose.t, atol=1e-9)
-
-
 def test_covariance_predicts_the_spread_of_the_fits():
     rng = np.random.default_rng(37)
     B = 400
