@@ -158,8 +158,8 @@ def normal_equations_last(J, r, weights=None):
     Jw = J if weights is None else J * weights
     if J.ndim == 2:
         return Jw @ J.T, Jw @ r
-    # One fused multiply-and-sum per entry (einsum makes no temporary): twice as fast as the
-    # product followed by the sum, and faster than one einsum over all entries.
+    # One fused multiply-and-sum per entry: einsum makes no temporary, where the product followed
+    # by the sum makes one, and one einsum over all entries is slower (docs/decisions/rigid.md).
     P = len(J)
     A = np.empty((P, P) + J.shape[2:])
     for i in range(P):
@@ -279,8 +279,7 @@ def next_lambda(lam, accepted):
     return np.where(accepted, lowered(lam), raised(lam))
 
 
-# From this many systems on, elimination vectorised over the batch beats LAPACK's per-matrix calls
-# (for 6 x 6 systems about twice as fast at a thousand).
+# From this many systems on, elimination vectorised over the batch beats LAPACK's per-matrix calls.
 _MANY_SYSTEMS = 16
 
 

@@ -28,11 +28,16 @@ segment may be any visible stretch of the model segment.
 
 The iteration: Levenberg-Marquardt (``lsq``) with lambda starting at 1e-3, divided by ten after
 an accepted step and multiplied by ten after a rejected one. It stops, "converged", when a lightly
-damped step falls below 1e-10 (relative) or promises less than 1e-10 of the objective; "diverged"
+damped step falls below 1e-10 (relative) or promises less than 1e-6 of the objective; "diverged"
 when no step lowers the objective (lambda above 1e10), when the part runs off beyond 1000 times its
 starting distance, or when the start already puts it behind the camera; "ill_conditioned" when the
 features leave a combination of parameters free (condition number of the Jacobi-scaled normal
 matrix above 1e12; the covariance is then inf); "max_iterations" otherwise.
+
+Files: ``fit`` (the three calls), ``results`` (what they return, statuses, covariance),
+``projection`` (the models, residuals, Jacobians), ``inputs`` (checks and layout), ``prior``,
+``robust``, ``iteration`` (Levenberg-Marquardt), ``fast_path`` (points-only fits without options);
+the decisions behind them and their evidence: ``docs/decisions/rigid.md``.
 """
 from .fit import feature_residuals, fit_pose, fit_pose_batch
 from .prior import PosePrior

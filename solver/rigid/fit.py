@@ -1,5 +1,6 @@
-"""The rigid fit's interface: ``fit_pose``, ``fit_pose_batch`` and ``feature_residuals`` (the
-package docstring says what they compute), with the vocabularies and types they take and give."""
+"""The rigid fit's three calls: ``fit_pose``, ``fit_pose_batch`` and ``feature_residuals`` (the
+package docstring says what they compute). Each checks its input once, then fits (the fast path
+or the general one) or evaluates, and returns its result."""
 from __future__ import annotations
 
 import numpy as np

@@ -18,13 +18,13 @@ CONVERGED, MAX_ITERATIONS, DIVERGED, ILL_CONDITIONED, BAD_START, RAN_AWAY = rang
 
 
 # A step below this (radians; translation relative to the part's distance; focal relative) ends
-# the iteration: noise-free fits then land within ~1e-12 of the truth.
+# the iteration: small enough that noise-free fits land on the truth to roundoff.
 STEP_TOLERANCE = 1e-10
 # A lightly damped step that promises less than this relative decrease of the objective ends the
 # fit without being taken: the pose is then within sqrt(tolerance * degrees of freedom) standard
-# deviations of the minimum (3e-3 for 8 points), far below the noise. Noisy points get there in
-# three or four steps from 15 degrees off (the steps' decreases fall about a thousandfold each);
-# noise-free fits, whose every step promises about the whole objective, stop on the step size.
+# deviations of the minimum, far below the noise, a few steps sooner on noisy features (evidence:
+# docs/decisions/rigid.md); noise-free fits, whose every step promises about the whole objective,
+# stop on the step size.
 DECREASE_TOLERANCE = 1e-6
 # A part whose depth grows past this many times its starting distance has run off to infinity
 # (features that a vanishing part fits best, such as image points that coincide).

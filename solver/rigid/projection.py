@@ -52,7 +52,7 @@ def _rotate(R, X):
     """R (3, 3, ...) applied to X (3, N, ...): (3, N, ...)."""
     if R.ndim == 2:
         return R @ X
-    # One pass without temporaries (the broadcast products are three times slower at B = 2000).
+    # One pass without temporaries (the broadcast products make three).
     return np.einsum("ij...,jn...->in...", R, X)
 
 
