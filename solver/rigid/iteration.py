@@ -39,6 +39,7 @@ def _compose(A, R):
 
 
 def _objective(setup, data, r, threshold, prior_residual):
+    """(...) the features' weighted robust costs plus the prior's ``0.5 sum(P rp^2)``."""
     if setup.robust is None and data["w"] is None:
         cost = 0.5 * dot(r, r)
     else:
@@ -50,6 +51,8 @@ def _objective(setup, data, r, threshold, prior_residual):
 
 
 def retract(R, p, f, h):
+    """The state after step h (P, ...): ``R <- rotation_from_vector(phi) @ R`` (the paper's Table 1),
+    the position and the focal length plus their corrections."""
     if R.ndim == 2:
         R = rotation_from_vector(h[3:6]) @ R
     else:
