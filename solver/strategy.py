@@ -97,8 +97,9 @@ def _heading_starts(frame, base: SkeletonPose):
     return starts
 
 
-
 def _solve(frame, priors, start, choose_flips):
+    """The frame solved against ``priors`` from ``start`` (None: the prior, or cold starts), its
+    depth flips chosen when ``choose_flips``."""
     skeleton, view, fs, settings, mode, number = frame.skeleton, frame.view, frame.features, frame.settings, frame.mode, frame.number
     base = start if start is not None else priors.target if priors.target is not None else skeleton.rest_pose()
     if not np.any(fs.weight > 0.0):
@@ -144,6 +145,7 @@ def _solve(frame, priors, start, choose_flips):
     pose, focal, objective, flipped, mirrors = best_branch(frame, problem, pose, focal, objective, choose_flips)
     return report_frame(frame, problem, pose, focal, iterations + flipped, method, mirrors=mirrors, objective=objective,
                         recovered=recovered)
+
 
 def _recovered(frame, problem, best):
     """Lost track: when the image no longer fits (rms above recover_factor noise sigmas) the prior
