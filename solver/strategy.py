@@ -177,7 +177,6 @@ def _recovered(frame, problem, best):
     return problem, best, iterations
 
 
-
 @single_threaded
 def solve_frame(
     skeleton: Skeleton,
