@@ -112,7 +112,6 @@ class FrameResult:
         return self.status == "solved"
 
 
-
 def unsolved(frame, pose, status, message) -> FrameResult:
     """The FrameResult of a frame left at ``pose`` unsolved (status "no_features" or "failed")."""
     skeleton, view, fs, settings = frame.skeleton, frame.view, frame.features, frame.settings
@@ -130,7 +129,6 @@ def unsolved(frame, pose, status, message) -> FrameResult:
         iterations=0, objective=float("inf"), heads=heads, tails=tails,
         flip_angle_deg=np.zeros(n), flip_cost=np.full(n, np.inf), root=int(skeleton.roots[0]),
     )
-
 
 
 def image_rms(rows, pose, focal) -> float:
