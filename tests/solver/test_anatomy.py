@@ -1,0 +1,114 @@
+"""The body model: anatomical frames from the rest geometry alone, whatever the rolls, and limits
+in anatomical terms (a knee bends one way, the arms of a T-pose start abducted)."""
+import numpy as np
+import pytest
+
+from video_animation_studio.sample_rigs import humanoid
+from video_animation_studio.solver import Skeleton, SkeletonPose
+from video_animation_studio.solver.anatomy import body_model
+from video_animation_studio.solver.geometry import rotation_from_vector
+from video_animation_studio.solver.skeleton import rest_matrices_from_bones
+
+ROLE = {"Hips": "pelvis", "Spine": "spine", "Chest": "chest", "Neck": "neck", "Head": "head", "Shoulder": "clavicle",
+        "UpperArm": "upper_arm", "LowerArm": "forearm", "Hand": "hand", "Thigh": "thigh", "Shin": "shin", "Foot": "foot", "Toe": "toe"}
+
+
+def walker_roles(names):
+    role = tuple(ROLE[name.split(".")[0]] for name in names)
+    side = tuple(name.split(".")[1] if "." in name else None for name in names)
+    return role, side
+
+
+def walker(rolls=None, arms_deg=0.0):
+    """The sample walker with its own bone rolls replaced (``rolls``, radians) and its arms raised
+    ``arms_deg`` sideways from hanging (90: a T-pose) about the shoulder joints."""
+    names, parents, heads, tails, _ = humanoid.rest_arrays()
+    heads, tails = heads.copy(), tails.copy()
+    for side, sign in (("L", 1.0), ("R", -1.0)):
+        pivot = heads[names.index(f"UpperArm.{side}")]
+        turn = rotation_from_vector(np.array([0.0, -sign * np.radians(arms_deg), 0.0]))  # the left arm out to +X
+        for part in ("UpperArm", "LowerArm", "Hand"):
+            i = names.index(f"{part}.{side}")
+            heads[i], tails[i] = pivot + turn @ (heads[i] - pivot), pivot + turn @ (tails[i] - pivot)
+    rest = rest_matrices_from_bones(heads, tails, rolls)
+    return Skeleton(names, parents, heads, tails, rest_matrices=rest)
+
+
+def test_the_body_model_does_not_depend_on_the_rigs_rolls():
+    rng = np.random.default_rng(3)
+    plain = walker()
+    rolled = walker(rng.uniform(-np.pi, np.pi, len(plain)))
+    a = body_model(plain, *walker_roles(plain.names))
+    b = body_model(rolled, *walker_roles(rolled.names))
+    np.testing.assert_allclose(a.skeleton.rest_matrices, b.skeleton.rest_matrices, atol=1e-9)
+    for x, y in zip(a.skeleton.limits, b.skeleton.limits):
+        np.testing.assert_allclose(x, y, atol=1e-9)
+    # A pose keyed on the rolled rig and the same pose on the plain rig are one solver pose.
+    pose = SkeletonPose(rotation_from_vector(rng.normal(0.0, 0.4, (len(plain), 3))), np.zeros((len(plain), 3)))
+    in_rolled = b.to_rig(a.from_rig(pose))
+    np.testing.assert_allclose(np.concatenate(rolled.joints(in_rolled)), np.concatenate(plain.joints(pose)), atol=1e-9)
+    np.testing.assert_allclose(b.from_rig(b.to_rig(pose)).rotations, pose.rotations, atol=1e-12)
+
+
+def test_a_poses_joints_are_the_rigs_in_the_models_frames():
+    rng = np.random.default_rng(4)
+    rig = walker(rng.uniform(-np.pi, np.pi, 21))
+    model = body_model(rig, *walker_roles(rig.names))
+    pose = SkeletonPose(rotation_from_vector(rng.normal(0.0, 0.5, (21, 3))), rng.normal(0.0, 0.1, (21, 3)))
+    np.testing.assert_allclose(np.concatenate(model.skeleton.joints(model.from_rig(pose))), np.concatenate(rig.joints(pose)), atol=1e-9)
+
+
+def _bend(model, name, axis, degrees):
+    i = model.skeleton.index[name]
+    lower, upper = model.skeleton.limits
+    return lower[i, axis] <= np.radians(degrees) <= upper[i, axis]
+
+
+@pytest.mark.parametrize("arms_deg", [0.0, 45.0, 90.0], ids=["arms down", "A-pose", "T-pose"])
+def test_knees_and_elbows_bend_one_way_and_the_arms_range_starts_from_hanging(arms_deg):
+    rng = np.random.default_rng(5)
+    rig = walker(rng.uniform(-np.pi, np.pi, 21), arms_deg)
+    model = body_model(rig, *walker_roles(rig.names))
+    sk = model.skeleton
+    for side in "LR":
+        # The knee bends backwards (its tail goes back: positive about the flexion axis), the elbow forwards.
+        assert _bend(model, f"Shin.{side}", 0, 90.0) and not _bend(model, f"Shin.{side}", 0, -30.0)
+        assert _bend(model, f"LowerArm.{side}", 0, -90.0) and not _bend(model, f"LowerArm.{side}", 0, 30.0)
+        # Bending the knee 90 degrees moves the ankle backwards, whatever the rig's roll.
+        pose = sk.rest_pose()
+        i = sk.index[f"Shin.{side}"]
+        rotations = pose.rotations.copy()
+        rotations[i] = rotation_from_vector(np.array([np.radians(90.0), 0.0, 0.0]))
+        _, tails = sk.joints(SkeletonPose(rotations, pose.locations))
+        assert tails[i, 1] - sk.tails[i, 1] > 0.3, "the walker faces -Y: backwards is +Y"
+        # The arm may come down by its rest abduction (90 degrees from a T-pose), then 30 degrees across.
+        up = sk.index[f"UpperArm.{side}"]
+        lower, upper = sk.limits
+        towards_body = upper[up, 2] if side == "L" else -lower[up, 2]
+        direction = (sk.tails[up] - sk.heads[up]) / sk.lengths[up]
+        assert np.sign(direction[0]) == (1.0 if side == "L" else -1.0) or arms_deg == 0.0, "the arm is raised outwards"
+        abducted = np.arccos(-direction[2])
+        assert abducted == pytest.approx(np.radians(arms_deg), abs=np.radians(5.0))
+        assert towards_body == pytest.approx(abducted + np.radians(30.0), abs=np.radians(0.5))
+
+
+def test_bones_with_the_users_limits_keep_them_and_their_frame():
+    rig = walker(np.full(21, 0.7))
+    n = len(rig)
+    lower, upper = np.full((n, 3), -np.inf), np.full((n, 3), np.inf)
+    knee = rig.index["Shin.L"]
+    lower[knee], upper[knee] = [-0.1, 0.0, 0.0], [2.0, 0.0, 0.0]
+    model = body_model(rig, *walker_roles(rig.names), user_limits=(lower, upper))
+    np.testing.assert_array_equal(model.skeleton.rest_matrices[knee], rig.rest_matrices[knee])
+    np.testing.assert_array_equal(model.skeleton.limits[0][knee], lower[knee])
+    np.testing.assert_allclose(model.rolls[knee], np.eye(3), atol=1e-12)
+    assert not np.allclose(model.skeleton.rest_matrices[rig.index["Shin.R"]], rig.rest_matrices[rig.index["Shin.R"]])
+
+
+def test_a_rig_without_hips_or_a_head_is_refused_with_the_reason():
+    rig = walker()
+    role, side = walker_roles(rig.names)
+    with pytest.raises(ValueError, match="pelvis, a head"):
+        body_model(rig, tuple(None if r == "head" else r for r in role), side)
+    with pytest.raises(ValueError, match="unknown body roles"):
+        body_model(rig, ("tail",) + role[1:], side)
