@@ -20,7 +20,8 @@ Not part of ``make bench`` (a survey, not a speed target; about 2 minutes with t
 Columns: frame 1 alone (frame 1 solved by itself: the mean main-joint error, the worst main
 joint over the draws, in how many draws a main joint is over 100 mm), 60 frames (mean main, the
 share of frames with a main joint over 100 mm, mean of all joints), 300 frames (mean main), and
-the mean CPU seconds of one run of each length; then each row over row (a).
+the mean CPU seconds of one run of each length, and the main joint worst on average over the
+60-frame runs; then each row over row (a).
 
 Needs the CMU walk in ``../shared/data`` (exits with a message when it is absent).
 """
@@ -36,7 +37,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "solver"))
 from video_animation_studio.solver.sequence import solve_sequence  # noqa: E402
 from video_animation_studio.solver.skeleton import SkeletonPose  # noqa: E402
 from skeleton_scenes import WALK_BVH, load_walk, walk_camera, walk_features  # noqa: E402
-from user_rigs import cmu_user_rig, joint_errors  # noqa: E402
+from user_rigs import MAIN_JOINTS, cmu_user_rig, joint_errors  # noqa: E402
 
 VIEWS = ("three_quarter", "side")
 FRAME_COUNTS = (1, 60, 300)
@@ -145,6 +146,8 @@ def main(argv=None):
             out.update(s60_mean=np.mean([m.mean() for m, _, _ in got[60]]),
                        s60_over=100.0 * np.mean([np.mean(m.max(axis=1) > OVER_MM) for m, _, _ in got[60]]),
                        s60_all=np.mean([a.mean() for _, a, _ in got[60]]))
+            per_joint = np.mean([m.mean(axis=0) for m, _, _ in got[60]], axis=0)  # (15,) mean mm of each main joint
+            out["worst"] = f"{MAIN_JOINTS[int(per_joint.argmax())][0]} {per_joint.max():.0f}"
         if 300 in got:
             out["s300_mean"] = np.mean([m.mean() for m, _, _ in got[300]])
         for count in counts:
@@ -152,9 +155,9 @@ def main(argv=None):
         return out
 
     print()
-    print(f"{'':14s} {'':32s} {'frame 1 alone':^24s} {'60 frames':^26s} {'300 f':>7s}  {'CPU s per run':^22s}")
+    print(f"{'':14s} {'':32s} {'frame 1 alone':^24s} {'60 frames':^26s} {'300 f':>7s}  {'CPU s per run':^20s}  {'worst main joint':s}")
     print(f"{'view':14s} {'row':32s} {'mean':>7s} {'max':>7s} {'>100':>8s} {'mean':>7s} {'>100':>8s} {'all':>9s} {'mean':>7s}  "
-          + " ".join(f"{f'{c} f':>6s}" for c in FRAME_COUNTS))
+          + " ".join(f"{f'{c} f':>6s}" for c in FRAME_COUNTS) + "  (60 f, mean mm)")
     table = {}
     for view in args.views:
         for key, label, *_ in rows:
@@ -163,7 +166,7 @@ def main(argv=None):
             print(f"{view:14s} ({key}) {label:28s} {cell(f.get('f1_mean'), 7)} {cell(f.get('f1_max'), 7)} "
                   f"{over if over else '-':>8s} {cell(f.get('s60_mean'), 7)} {cell(f.get('s60_over'), 8, 0, '%')} "
                   f"{cell(f.get('s60_all'), 9)} {cell(f.get('s300_mean'), 7)}  "
-                  + " ".join(cell(f.get(f"cpu{c}"), 6, 2) for c in FRAME_COUNTS))
+                  + " ".join(cell(f.get(f"cpu{c}"), 6, 3) for c in FRAME_COUNTS) + f"  {f.get('worst', '-')}")
         if missing:
             print(f"{view:14s} (d) {missing}")
     print()

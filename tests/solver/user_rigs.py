@@ -12,9 +12,11 @@ what ``user_rig`` copies (tests/addon/test_bvh_scenes.py checks it against the r
   the object's matrix to the axis conversion (forward -Z, up Y) and applies it
   (``transform_apply(rotation=True)``), which turns every bone frame with it. So each bone's
   ``matrix_local`` is ``BLENDER_FROM_BVH @`` its zero-roll frame in BVH axes, not the zero-roll
-  frame in Blender's Z-up axes: the rolls are those of that rotation (0 on the spine and head,
-  160-164 degrees on the thighs, shins and hip joints, 44-45 on the feet, 62-64 on the collars,
-  180 on the toes, arms and hands).
+  frame in Blender's Z-up axes: the rolls are those of that rotation (in size: under 1 degree on
+  the spine, neck and head, 0 on the wrists and thumbs, 160-164 on the hip joints, thighs and
+  shins, 44-45 on the feet, 62-64 on the collars, 180 on the upper arms, forearms, hands and
+  fingers, which hang straight down the file's -Y, and on the toes, which point straight along
+  Blender's -Y: on -Y the zero-roll frame is a half turn about Z).
 - A bone's tail is its one child's head, the mean of its children's heads, or its end site; a
   tail within 1 mm of its head is moved 0.1 (the file's units) up the file's Y axis (Blender's
   Z). That differs from ``skeleton_scenes.walk_rig`` on Hips, Chest2 and the wrists (walk_rig
