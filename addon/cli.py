@@ -71,6 +71,9 @@ def _add_commands(subparsers):
                        help="when the solve loses track, solve the range again at other motion damping, up to this many "
                        "times in all, and keep the solve that fits and moves best (default: the armature's Restarts "
                        "setting; the choice is saved with --output)")
+    solve.add_argument("--body-model", choices=("scene", "auto", "off"), default="scene",
+                       help="solve with the anatomy recognised from the rig (auto) or with its own limits only (off); "
+                            "default: the armature's Body Model setting")
     solve.add_argument("--output", required=True, help="the .blend file to save the keyed result to")
     solve.add_argument("--report", help="write per-frame residuals and statuses to this JSON file")
 

@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
-from . import coords, feature_store, keying, rig
+from . import body, coords, feature_store, keying, rig
 from .errors import UserError, reports_user_errors
 from .properties import SOLVE_MODE_ITEMS, active_armature, actor_clip, solver_mode
 
@@ -40,6 +40,16 @@ class SolveJob:
     initial: object
     smooth: bool = False
     restarts: int = 1
+    # The body model the skeleton comes from (``body.RigBody``): poses convert through it to the rig's bone frames.
+    body: object = None
+
+    def to_solver(self, pose):
+        """A pose in the rig's own bone frames -> the solver's (the body model's frames)."""
+        return pose if self.body.model is None else self.body.model.from_rig(pose)
+
+    def to_rig(self, pose):
+        """A solved pose -> the rig's own bone frames, to key."""
+        return pose if self.body.model is None else self.body.model.to_rig(pose)
 
 
 @dataclass
@@ -51,6 +61,7 @@ class SolveSummary:
     no_features: list
     failed: list
     bone_names: tuple
+    body: str = ""  # the body model's one line (``body.RigBody.summary``)
 
     @property
     def recovered(self):
@@ -136,8 +147,9 @@ def pose_at(scene, armature, frame, skel, scale):
         scene.frame_set(current)
 
 
-def prepare(context, armature, frame_start, frame_end, mode=None):
-    """Read the armature, camera and features into a SolveJob. Raises UserError on anything unusable."""
+def prepare(context, armature, frame_start, frame_end, mode=None, body_model=None):
+    """Read the armature, camera and features into a SolveJob. Raises UserError on anything
+    unusable. body_model: 'AUTO' / 'OFF' instead of the armature's Body Model setting."""
     if frame_end < frame_start:
         raise UserError(f"Frame range {frame_start}-{frame_end} ends before it starts: swap the frames")
     settings = armature.vas
@@ -148,22 +160,26 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     size = tuple(clip.size)
     camera = coords.solver_camera(settings.camera.data, context.scene.render, size)
     cam_pose, scale = coords.camera_from_armature(settings.camera, armature)
-    skel = rig.skeleton(armature, scale)
-    features = feature_store.solver_features(armature, skel, size, scale)
+    rig_skeleton = rig.skeleton(armature, scale)
+    features = feature_store.solver_features(armature, rig_skeleton, size, scale)
     if features is None:
         if len(settings.features):
             raise UserError(f"Armature '{armature.name}' has {len(settings.features)} feature lines, but none is enabled with a "
                             "weight above 0: enable some or raise their weight before solving")
         raise UserError(f"Armature '{armature.name}' has no feature lines: draw, track or import some before solving")
     mode = solver_mode(mode or settings.solve_mode)
+    rig_body = body.rig_body(armature, rig_skeleton, body_model)
+    skel = rig_skeleton if rig_body.model is None else rig_body.model.skeleton
+    job = SolveJob(
+        armature.name, skel, camera, cam_pose, scale, features,
+        np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale), None,
+        smooth=settings.use_smoothing, restarts=settings.solve_restarts, body=rig_body,
+    )
     # A solved frame just before the range carries its pose (and the choice of depth flips) on.
     before = frame_start - 1
-    initial = pose_at(context.scene, armature, before, skel, scale) if _was_solved(armature, before) else None
-    return SolveJob(
-        armature.name, skel, camera, cam_pose, scale, features,
-        np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale), initial,
-        smooth=settings.use_smoothing, restarts=settings.solve_restarts,
-    )
+    if _was_solved(armature, before):
+        job.initial = job.to_solver(pose_at(context.scene, armature, before, skel, scale))
+    return job
 
 
 def run(job, progress=None):
@@ -183,15 +199,17 @@ def apply(armature, job, results):
     skel = job.skeleton
     feature_store.set_residuals(armature, solved)
     if solved:
+        keyed = [job.to_rig(r.pose) for r in solved]
         keying.key_pose(
-            armature, [r.frame for r in solved], skel.names, np.stack([r.pose.rotations for r in solved]),
-            rig.unscaled_locations(np.stack([r.pose.locations for r in solved]), job.scale),
+            armature, [r.frame for r in solved], skel.names, np.stack([p.rotations for p in keyed]),
+            rig.unscaled_locations(np.stack([p.locations for p in keyed]), job.scale),
             {skel.names[r] for r in skel.roots}, np.array([r.rms_px for r in solved]),
             # A bone no feature sees keeps its own animation rather than the prior's guess.
             np.isin(np.stack([r.bone_status for r in solved]), _KEYED_BONE_STATUSES),
         )
     by_status = {status: [r.frame for r in results if r.status == status] for status in ("solved", "no_features", "failed")}
-    return SolveSummary(list(results), by_status["solved"], by_status["no_features"], by_status["failed"], skel.names)
+    return SolveSummary(list(results), by_status["solved"], by_status["no_features"], by_status["failed"], skel.names,
+                        job.body.summary)
 
 
 def solve(context, armature, frame_start, frame_end, mode=None, progress=None):
@@ -295,7 +313,7 @@ def flip(context, armature, bone, frame_start, frame_end):
     if bone not in armature.data.bones:
         raise UserError(f"Choose the bone to flip: armature '{armature.name}' has no bone '{bone}'")
     job = prepare(context, armature, frame_start, frame_end)
-    current = pose_at(context.scene, armature, frame_start, job.skeleton, job.scale)
+    current = job.to_solver(pose_at(context.scene, armature, frame_start, job.skeleton, job.scale))
     args = (job.skeleton, job.camera, job.camera_from_armature, job.features.at_frame(frame_start))
     here = solve_frame(*args, current, frame=frame_start, start=current, mode=job.mode, settings=job.settings)
     if not here.solved:

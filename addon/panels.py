@@ -9,7 +9,7 @@ import textwrap
 
 import bpy
 
-from . import feature_store
+from . import body, feature_store
 from .keying import RESIDUAL_PROPERTY
 from .ops_track import tracking_frame_range, tracking_unavailable_reason
 from .properties import active_armature
@@ -97,6 +97,12 @@ class _SolvePanel(_ArmaturePanel):
         settings = armature.vas
         scene = context.scene
         layout.prop(settings, "solve_mode")
+        col = layout.column(align=True)
+        col.prop(settings, "body_model")
+        if settings.body_model == 'AUTO':
+            col.prop(settings, "body_map")
+        for n, line in enumerate(textwrap.wrap(body.summary_of(armature), 44)):
+            col.label(text=line, icon='OUTLINER_OB_ARMATURE' if n == 0 else 'BLANK1')
         col = layout.column(align=True)
         col.prop(settings, "prior_strength")
         col.prop(settings, "robust_loss")

@@ -17,6 +17,7 @@ from bpy.props import (
     StringProperty,
 )
 
+from ..sample_rigs.maps import available_maps, load_map
 from ..solver import MODES, RESTARTS
 from .errors import UserError
 
@@ -26,6 +27,12 @@ _SOLVE_MODE_TEXT = {
     "articulated": ("Whole Body", "One fit over the whole skeleton (recommended)"),
     "per_bone": ("Per Bone", "Fit each bone alone, then join them to the skeleton (the paper's method)"),
 }
+
+
+# The Bone Map choices: the names and the rig's shape decide, or one of the shipped maps (its
+# identifier is the map's name in capitals, ``body.recognised`` reads it back).
+BODY_MAP_ITEMS = (('AUTO', "Automatic", "Recognise the bones from their names (any known naming) or the rig's shape"),) + tuple(
+    (name.upper(), load_map(name).rig.split(" (")[0], load_map(name).rig) for name in available_maps())
 
 
 def mode_identifier(mode):
@@ -133,6 +140,21 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         "that fits the video and moves most smoothly: over a long range which limb lands on its "
         "mirror pose changes from one solve to the next. Takes up to as many times as long",
         default=1, min=RESTARTS[0], soft_max=5, max=RESTARTS[1],
+    )
+    body_model: EnumProperty(
+        name="Body Model",
+        items=(
+            ('AUTO', "Automatic", "Recognise the rig's body parts from its bone names and rest pose, and solve with "
+             "their anatomy: joint ranges of motion, knees and elbows that bend one way, how far joints usually turn"),
+            ('OFF', "Off", "Solve with the rig's own joint limits (IK limits and locks) only"),
+        ),
+        default='AUTO',
+    )
+    body_map: EnumProperty(
+        name="Bone Map",
+        description="Which naming the body model reads the rig's bones by",
+        items=BODY_MAP_ITEMS,
+        default='AUTO',
     )
     use_ground: BoolProperty(
         name="Feet on Floor",

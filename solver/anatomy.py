@@ -42,7 +42,9 @@ _SIDEWAYS_AXIS = ("foot", "toe")
 # (low, high) in this module's signs: X positive moves the tail backwards (feet, toes: down); on
 # the left side Z positive is adduction and Y positive internal rotation, mirrored on the right.
 # Hip: flexion 120, extension 30, abduction 45, adduction 30, rotation 45/45. Knee: flexion 135
-# (a little hyperextension). Ankle: plantar flexion 50, dorsiflexion 20, inversion/eversion.
+# (a little hyperextension). Ankle: plantar flexion 50, dorsiflexion 20 from a foot square to the
+# shin (a rig's foot bone, ankle to ball or toe tip, slopes down at rest by a rig-dependent angle,
+# so both ways get 50 from rest), inversion/eversion.
 # Toe (MTP): flexion 40, extension 70. Shoulder: flexion 180, extension 60, abduction 180,
 # adduction 30, internal 70, external 90. Elbow: flexion 150, pronation/supination 80 (the
 # forearm's twist). Wrist: flexion 80, extension 70, ulnar 30, radial 20. Thoracolumbar spine:
@@ -50,7 +52,7 @@ _SIDEWAYS_AXIS = ("foot", "toe")
 _RANGES = {
     "thigh": ((-120.0, 30.0), (-45.0, 45.0), (-45.0, 30.0)),
     "shin": ((-5.0, 135.0), (-15.0, 15.0), (-3.0, 3.0)),
-    "foot": ((-20.0, 50.0), (-35.0, 35.0), (-60.0, 60.0)),
+    "foot": ((-50.0, 50.0), (-35.0, 35.0), (-60.0, 60.0)),
     "toe": ((-70.0, 40.0), (-10.0, 10.0), (-20.0, 20.0)),
     "upper_arm": ((-180.0, 60.0), (-90.0, 90.0), (-180.0, 30.0)),
     "forearm": ((-150.0, 5.0), (-80.0, 80.0), (-60.0, 60.0)),

@@ -47,6 +47,7 @@ def report(summary):
         "no_features": summary.no_features,
         "failed": summary.failed,
         "recovered": summary.recovered,
+        "body_model": summary.body,
         "frames": [
             {
                 "frame": r.frame,
@@ -90,9 +91,12 @@ def run(args):
         armature.vas.use_smoothing = args.smooth == "on"
     if args.restarts is not None:
         armature.vas.solve_restarts = args.restarts
+    if args.body_model != "scene":
+        armature.vas.body_model = args.body_model.upper()
     mode = mode_identifier(args.mode)
     progress = _progress(args.frames[1] - args.frames[0] + 1, armature.vas.solve_restarts, armature.vas.use_smoothing)
     summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
+    print(f"solve: {summary.body}", file=sys.stderr)
     print(f"solve: {summary.message()}", file=sys.stderr)
     if not summary.keyed:
         # The report still says why each frame failed.

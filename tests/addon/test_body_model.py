@@ -1,0 +1,118 @@
+"""The body model in Blender: recognised from the rig alone, solved in its anatomical frames, keyed
+back in the rig's own bone frames, shown in the Solve panel and switchable (Body Model, --body-model)."""
+import json
+
+import numpy as np
+import pytest
+
+from scene_helpers import MODULE, add_rig, add_video_rig, filmed_features, installed
+
+FRAMES = range(1, 9)
+
+
+def _walker_bones(rolls):
+    """The sample walker's bones for ``add_rig``, with each bone's roll (radians)."""
+    import importlib
+
+    humanoid = importlib.import_module(f"{MODULE}.sample_rigs.humanoid")
+    names, parents, heads, tails, _ = humanoid.rest_arrays()
+    return [(n, tuple(h), tuple(t), names[p] if p >= 0 else None, r) for n, p, h, t, r in zip(names, parents, heads, tails, rolls)]
+
+
+def _rolled_walker(bpy, movie_file, rolls):
+    """The walker as a rig whose maker chose other bone rolls, filmed walking: returns (rig, truth lines)."""
+    import importlib
+
+    walk = importlib.import_module(f"{MODULE}.sample_rigs.walk").walk_cycle(len(FRAMES) + 1)
+    geometry = importlib.import_module(f"{MODULE}.solver.geometry")
+    bones = _walker_bones(rolls)
+    rig = add_video_rig(bpy, movie_file, [b[:4] for b in bones])
+    bpy.ops.object.mode_set(mode='EDIT')
+    for name, *_, roll in bones:
+        rig.data.edit_bones[name].roll = roll
+    bpy.ops.object.mode_set(mode='OBJECT')
+    # The walk's rotations are in the walker's own frames: the same motion in this rig's (rig = walker @ Q).
+    own = installed("rig").skeleton(rig).rest_matrices[:, :3, :3]
+    walker_frames = importlib.import_module(f"{MODULE}.sample_rigs.humanoid").rest_matrices()[:, :3, :3]
+    Q = np.swapaxes(walker_frames, -1, -2) @ own
+    local = np.swapaxes(Q, -1, -2)[None] @ walk.rotations @ Q[None]
+    motion = {f: {n: tuple(geometry.vector_from_rotation(local[k, i])) for i, n in enumerate(walk.names)}
+              for k, f in enumerate(FRAMES)}
+    truth = filmed_features(bpy, rig, FRAMES, lambda frame: motion[frame])
+    return rig, truth
+
+
+def _reprojection(bpy, rig, frame):
+    coords = installed("coords")
+    bpy.context.scene.frame_set(frame)
+    camera = coords.solver_camera(rig.vas.camera.data, bpy.context.scene.render, tuple(rig.vas.clip.size))
+    pose, scale = coords.camera_from_armature(rig.vas.camera, rig)
+    return {b.name: coords.project(camera, pose, scale, np.array([tuple(b.head), tuple(b.tail)])) for b in rig.pose.bones}
+
+
+def test_a_rolled_humanoid_is_recognised_solved_in_its_anatomy_and_keyed_in_its_own_frames(blender, movie_file):
+    bpy = blender
+    rolls = np.random.default_rng(7).uniform(-np.pi, np.pi, 21)
+    rig, truth = _rolled_walker(bpy, movie_file, rolls)
+    body = installed("body")
+    summary = body.summary_of(rig)
+    assert summary.startswith("Humanoid") and "21 of 21" in summary, summary
+    job = installed("ops_solve").prepare(bpy.context, rig, 1, 8)
+    assert job.body.model is not None and job.skeleton is job.body.model.skeleton
+    # The solver's frames are the body model's, not the rig's rolls.
+    assert not np.allclose(job.skeleton.rest_matrices, installed("rig").skeleton(rig).rest_matrices)
+    result = installed("ops_solve").solve(bpy.context, rig, 1, 8)
+    assert result.keyed == list(FRAMES) and result.body == summary, result.message()
+    # The keys, read back by Blender in the rig's own bone frames, put every joint on its line.
+    for frame in FRAMES:
+        projected = _reprojection(bpy, rig, frame)
+        worst = max(np.abs(projected[b] - truth[frame][b]).max() for b in truth[frame])
+        assert worst < 3.0, (frame, worst)
+
+
+def test_a_rig_that_is_not_a_humanoid_solves_as_with_the_body_model_off(blender, movie_file):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)  # a five-bone chain with one leg
+    filmed_features(bpy, rig, FRAMES, lambda frame: {"Hips": (0.0, 0.0, 0.2 + 0.1 * frame), "Shin.L": (-0.3, 0.0, 0.0)})
+    summary = installed("body").summary_of(rig)
+    assert summary.startswith("Not a humanoid") and "body model is off" in summary, summary
+    ops_solve = installed("ops_solve")
+    auto = ops_solve.solve(bpy.context, rig, 1, 8)
+    rig.vas.body_model = 'OFF'
+    assert installed("body").summary_of(rig).startswith("Body model: off")
+    off = ops_solve.solve(bpy.context, rig, 1, 8)
+    for a, b in zip(auto.results, off.results):
+        np.testing.assert_array_equal(a.pose.rotations, b.pose.rotations)
+
+
+def test_the_users_limits_win_over_the_body_models(blender, movie_file):
+    bpy = blender
+    rig = add_rig(bpy, [b[:4] for b in _walker_bones(np.zeros(21))])
+    knee = rig.pose.bones["Shin.L"]
+    knee.use_ik_limit_x, knee.ik_min_x, knee.ik_max_x = True, -0.1, 1.5
+    knee.lock_ik_y = knee.lock_ik_z = True
+    skeleton = installed("rig").skeleton(rig)
+    model = installed("body").rig_body(rig, skeleton).model
+    i = skeleton.index["Shin.L"]
+    np.testing.assert_allclose([model.skeleton.limits[0][i], model.skeleton.limits[1][i]], [[-0.1, 0.0, 0.0], [1.5, 0.0, 0.0]], atol=1e-6)
+    np.testing.assert_array_equal(model.skeleton.rest_matrices[i], skeleton.rest_matrices[i])
+
+
+def test_the_command_line_switches_the_body_model_and_reports_it(blender, movie_file, tmp_path):
+    import subprocess
+    import sys
+
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    filmed_features(bpy, rig, [1, 2, 3], lambda frame: {"Hips": (0.0, 0.0, 0.1 * frame)})
+    path, out, report = tmp_path / "scene.blend", tmp_path / "out.blend", tmp_path / "report.json"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    run = subprocess.run([sys.executable, "-m", "video_animation_studio", "solve", str(path), "--armature", "Rig", "--camera", "Camera",
+                          "--frames", "1-3", "--body-model", "off", "--output", str(out), "--report", str(report)],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert "solve: Body model: off" in run.stderr
+    assert json.loads(report.read_text())["body_model"].startswith("Body model: off")
+    bad = subprocess.run([sys.executable, "-m", "video_animation_studio", "solve", str(path), "--armature", "Rig", "--camera", "Camera",
+                          "--frames", "1-3", "--body-model", "maybe", "--output", str(out)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--body-model" in bad.stderr
