@@ -4,21 +4,26 @@ A map is a JSON file (``sample_rigs/maps/<name>.json``)::
 
     {"format": "video_animation_studio.bone_map", "version": 1,
      "rig": "what the other rig is", "notes": "optional: what has no counterpart and why",
-     "bones": {"Thigh.L": "LeftHip", ...}}
+     "bones": {"Thigh.L": "LeftHip", ...},
+     "roles": {"LHipJoint": "offset", ...}}
 
 ``bones`` maps walker bone names (``humanoid.NAMES``) one-to-one onto the other rig's names; a
 walker bone may be left out where the other rig has nothing like it. Each walker bone maps onto
 the other rig's bone that spans the same part of the body, and where one rig has more bones along
 a chain (spines, necks) the ones in between stay unmapped, so a mapped bone's mapped parent is
 always one of its ancestors in the other rig (``hierarchy_errors`` checks this).
+
+``roles`` (optional) gives the body role (``body_roles.ROLES``) of other-rig bones that no walker
+bone maps onto but that the body has all the same, such as CMU's pelvis-to-hip offsets.
 """
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import humanoid
+from .body_rig import ROLES
 
 __all__ = ["BoneMap", "BoneMapError", "MAPS_DIR", "available_maps", "load_map", "hierarchy_errors"]
 
@@ -34,11 +39,13 @@ class BoneMapError(ValueError):
 @dataclass(frozen=True)
 class BoneMap:
     """name: the map's name (its file's stem); rig: what the other rig is; bones: source bone
-    name -> target bone name (the walker's names on the source side unless inverted)."""
+    name -> target bone name (the walker's names on the source side unless inverted); roles:
+    other-rig bone name -> body role, for its bones that no walker bone maps onto."""
 
     name: str
     rig: str
     bones: dict
+    roles: dict = field(default_factory=dict)
 
     def translate(self, bone: str) -> str | None:
         """The target rig's name for ``bone``, None when the map leaves it out."""
@@ -46,7 +53,7 @@ class BoneMap:
 
     def inverse(self) -> "BoneMap":
         """The same map read the other way: target names -> source names."""
-        return BoneMap(self.name, self.rig, {target: source for source, target in self.bones.items()})
+        return BoneMap(self.name, self.rig, {target: source for source, target in self.bones.items()}, self.roles)
 
 
 def available_maps() -> tuple[str, ...]:
@@ -94,7 +101,18 @@ def _parse(path, document):
         if target in seen:
             fail(f"bones[{source!r}]: {target!r} is already the bone of {seen[target]!r}; a map is one-to-one")
         seen[target] = source
-    return rig, dict(bones)
+    return rig, dict(bones), _parse_roles(document.get("roles", {}), seen, fail)
+
+
+def _parse_roles(roles, mapped, fail):
+    if not isinstance(roles, dict):
+        fail("'roles' must be an object of rig bone name -> body role")
+    for bone, role in roles.items():
+        if role not in ROLES:
+            fail(f"roles[{bone!r}]: {role!r} is not a body role (those are {', '.join(ROLES)})")
+        if bone in mapped:
+            fail(f"roles[{bone!r}]: the bone of {mapped[bone]!r} takes that walker bone's role")
+    return dict(roles)
 
 
 def hierarchy_errors(bone_map: BoneMap, parents: dict) -> list[str]:
