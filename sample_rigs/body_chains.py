@@ -1,9 +1,9 @@
 """The body's key bones from the shape of the hierarchy and the rest geometry alone, for rigs whose
 names say nothing (``Bone``, ``Bone.001``, ...).
 
-A body is a bone (the pelvis) carrying a pair of like chains (the legs, hanging down) and a chain
-rising to a bone (the chest) that carries another pair (the arms) and a chain going on up (the
-neck, ending in the head). Along a leg, the thigh and the shin are the two longest joint-to-joint
+A body is a bone (the pelvis) carrying a pair of mirror-image chains (the legs, hanging down) and
+a chain rising to a bone (the chest) that carries another pair (the arms) and a chain going on up
+(the neck, up to the head: the bone reaching highest, before any face bones). Along a leg, the thigh and the shin are the two longest joint-to-joint
 spans in a row that point down, then come the foot and a toe. Along an arm, the upper arm and
 the forearm are the two longest spans in a row that start out from the midline (a collar bone
 starts near it), then comes the hand; the bone before the upper arm is the collar bone.
@@ -18,8 +18,12 @@ from .body_rig import UPRIGHT, Anchors, NotHumanoid
 
 __all__ = ["topology_hypotheses"]
 
-# Two chains are a pair of limbs when the shorter reaches this fraction of the longer's length.
+# Two chains are a pair of limbs when the shorter reaches this fraction of the longer's length,
+# the smaller holds this fraction of the other's bones (a prop in one hand aside), and their first
+# joints lie as far from the bone they hang from, to this fraction.
 _PAIR = 0.85
+_PAIR_BONES = 0.6
+_PAIR_JOINTS = 0.2
 # The pairs tried per bone, longest first, so a bone with many children stays quick.
 _PAIRS_TRIED = 3
 # A thigh or shin points down the body: the cosine of its span with down is at least this.
@@ -47,8 +51,8 @@ def topology_hypotheses(rig):
 
 
 def _body(rig, pelvis, legs, spine) -> Anchors:
-    chest, arms, neck = _chest(rig, pelvis, spine)
-    head = rig.chain(neck)[-1]
+    chest, arms, neck, rising = _chest(rig, pelvis, spine)
+    head = max(rig.chain(neck), key=lambda b: rig.tails[b] @ rising)
     up = rig.up(pelvis, head)
     leg_parts = [_leg(rig, rig.chain(c), up) for c in legs]
     left, _ = rig.left(up, [(parts["foot"], parts.get("toe")) for parts in leg_parts])
@@ -65,19 +69,32 @@ def _body(rig, pelvis, legs, spine) -> Anchors:
 
 
 def _pairs(rig, bones) -> list:
-    """Pairs of ``bones`` whose subtrees reach alike, the longest first."""
+    """Pairs of ``bones`` (children of one bone) whose subtrees look like mirror images, the
+    longest first."""
     pairs = []
     for a, b in combinations(bones, 2):
         short, long = sorted((rig.reach[a], rig.reach[b]))
-        if long > rig.tolerance and short >= _PAIR * long:
+        few, many = sorted((rig.bones_below[a], rig.bones_below[b]))
+        if long > rig.tolerance and short >= _PAIR * long and few >= _PAIR_BONES * many and _alike_joints(rig, a, b):
             pairs.append((short, (a, b)))
     pairs.sort(key=lambda p: -p[0])
     return [pair for _, pair in pairs[:_PAIRS_TRIED]]
 
 
+def _alike_joints(rig, a, b) -> bool:
+    """Whether the first joints of a's and b's chains lie as far from their parent's head: a
+    mirror keeps distances to the midline's points."""
+    hub = rig.heads[rig.parents[a]]
+    for i, j in zip(rig.chain(a)[:4], rig.chain(b)[:4]):
+        near, far = sorted((np.linalg.norm(rig.heads[i] - hub), np.linalg.norm(rig.heads[j] - hub)))
+        if far - near > _PAIR_JOINTS * far + rig.tolerance:
+            return False
+    return True
+
+
 def _chest(rig, pelvis, spine):
-    """(chest, the two arm bones, the neck bone): the first bone up the chain from ``spine``
-    that carries a pair of chains and one more that rises."""
+    """(chest, the two arm bones, the neck bone, the way up from the pelvis to the chest): the
+    first bone up the chain from ``spine`` that carries a pair of chains and one more that rises."""
     bone = spine
     while bone >= 0:
         kids = rig.children[bone]
@@ -90,7 +107,7 @@ def _chest(rig, pelvis, spine):
                 others = [c for c in kids if c not in arms]
                 neck = max(others, key=lambda c: (rig.tails[rig.chain(c)[-1]] - rig.heads[bone]) @ rising)
                 if (rig.tails[rig.chain(neck)[-1]] - rig.heads[bone]) @ rising > 0.0:
-                    return bone, arms, neck
+                    return bone, arms, neck, rising
             raise NotHumanoid("nothing rises above the chest to a neck and a head", 2)
         bone = rig.next[bone]
     raise NotHumanoid("no two leg chains below the root with a spine rising between them to a chest that carries two arms", 1)

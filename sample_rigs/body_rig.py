@@ -74,10 +74,13 @@ class Rig:
         self.size = float(np.linalg.norm(np.ptp(np.concatenate([heads, tails]), axis=0))) or 1.0
         self.tolerance = _SAME_PLACE * self.size
         # reach: the longest run of joints from a bone's head down its subtree; next: the child that
-        # run goes through (-1 at a leaf), so following it gives the bone's main chain.
+        # run goes through (-1 at a leaf), so following it gives the bone's main chain; bones_below:
+        # the bone and its descendants.
         self.reach = np.zeros(n)
         self.next = np.full(n, -1)
+        self.bones_below = np.ones(n, dtype=int)
         for i in reversed(order):
+            self.bones_below[i] += sum(self.bones_below[c] for c in self.children[i])
             if not self.children[i]:
                 self.reach[i] = np.linalg.norm(tails[i] - heads[i])
                 continue

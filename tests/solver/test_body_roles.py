@@ -1,7 +1,11 @@
 """Which bone plays which part of the body, on real rigs: the CMU walk's skeleton in its own names,
 in other rigs' names and nameless, mirrored; the sample walker in other names, rest poses, axes
 and units; and rigs that are no body. Nothing but names, parents and rest geometry goes in."""
+import glob
 import json
+import os
+import re
+import sys
 
 import numpy as np
 import pytest
@@ -358,3 +362,52 @@ def test_cgspeed_map_covers_the_walker_and_fits_the_cmu_skeleton(cmu):
     assert maps.hierarchy_errors(bone_map, hierarchy) == []
     assert set(bone_map.roles) <= set(renamed)
     assert set(maps.load_map("cmu_bvh").roles) <= set(names)
+
+
+def _rigify_metarig(relative):
+    """(names, parents, heads, tails) of one of the metarigs Rigify ships inside the bpy wheel, read
+    from its script's edit_bones lines (the solver tests never import bpy)."""
+    found = [path for entry in sys.path for path in glob.glob(
+        os.path.join(entry, "bpy", "*", "scripts", "addons_core", "rigify", "metarigs", relative))]
+    if not found:
+        pytest.skip(f"Rigify's metarigs/{relative} not found: it ships in the bpy wheel (make venvs)")
+    names, parent_names, heads, tails = [], [], [], []
+    for line in open(found[0], encoding="utf-8"):
+        if created := re.search(r"arm\.edit_bones\.new\('([^']+)'\)", line):
+            names.append(created.group(1))
+            parent_names.append(None)
+        elif point := re.search(r"bone\.(head|tail) = (.*)", line):
+            (heads if point.group(1) == "head" else tails).append([float(v) for v in point.group(2).split(",")])
+        elif parent := re.search(r"bone\.parent = arm\.edit_bones\[bones\['([^']+)'\]\]", line):
+            parent_names[-1] = parent.group(1)
+    return names, [names.index(p) if p else -1 for p in parent_names], np.array(heads), np.array(tails)
+
+
+@pytest.mark.parametrize("metarig", ["human.py", "Basic/basic_human.py"])
+def test_rigify_human_metarigs_by_their_names_and_nameless_alike(metarig):
+    """Blender's own metarigs, face, fingers, heels, breasts and pelvis bones included: the names
+    and the chain topology give the same 23 bones of the body."""
+    names, parents, heads, tails = _rigify_metarig(metarig)
+    by_names = recognise(names, parents, heads, tails)
+    nameless = recognise([f"Bone.{i:03d}" for i in range(len(names))], parents, heads, tails)
+    assert by_names.source == "Rigify metarig names" and nameless.source == "chain topology"
+    expected = {"spine": ("pelvis", None), "spine.001": ("spine", None), "spine.002": ("spine", None),
+                "spine.003": ("chest", None), "spine.004": ("neck", None), "spine.005": ("neck", None),
+                "spine.006": ("head", None)}
+    for s in "LR":
+        expected.update({f"{bone}.{s}": (part, s) for bone, part in (
+            ("shoulder", "clavicle"), ("upper_arm", "upper_arm"), ("forearm", "forearm"), ("hand", "hand"),
+            ("thigh", "thigh"), ("shin", "shin"), ("foot", "foot"), ("toe", "toe"))})
+    for result in (by_names, nameless):
+        got = _by_name(result, names)
+        assert {name: got[name] for name in expected} == expected
+        assert sum(role is not None for role in result.role) == len(expected)
+
+
+@pytest.mark.parametrize("metarig", ["Basic/basic_quadruped.py", "Animals/cat.py", "Animals/horse.py",
+                                     "Animals/wolf.py", "Animals/bird.py", "Animals/shark.py"])
+def test_rigify_animal_metarigs_are_no_humanoids(metarig):
+    names, parents, heads, tails = _rigify_metarig(metarig)
+    for named in (names, [f"Bone.{i:03d}" for i in range(len(names))]):
+        result = recognise(named, parents, heads, tails)
+        assert not result.humanoid and result.reason, metarig
