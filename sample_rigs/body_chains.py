@@ -3,10 +3,11 @@ names say nothing (``Bone``, ``Bone.001``, ...).
 
 A body is a bone (the pelvis) carrying a pair of mirror-image chains (the legs, hanging down) and
 a chain rising to a bone (the chest) that carries another pair (the arms) and a chain going on up
-(the neck, up to the head: the bone reaching highest, before any face bones). Along a leg, the thigh and the shin are the two longest joint-to-joint
-spans in a row that point down, then come the foot and a toe. Along an arm, the upper arm and
-the forearm are the two longest spans in a row that start out from the midline (a collar bone
-starts near it), then comes the hand; the bone before the upper arm is the collar bone.
+(the neck, up to the head: the bone reaching highest, before any face bones). Along a leg, the
+thigh and the shin are the two longest joint-to-joint spans in a row that point down, then come
+the foot and a toe. Along an arm, the upper arm and the forearm are the two longest spans in a
+row that start out from the midline (a collar bone starts near it), then comes the hand; the bone
+before the upper arm is the collar bone.
 """
 from __future__ import annotations
 

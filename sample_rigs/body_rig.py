@@ -30,7 +30,9 @@ def part_words(side: str, part: str) -> str:
 
 class NotHumanoid(Exception):
     """Bones that do not make a body; the message is the reason a user reads. ``stage`` says how far
-    the search got, so that of the attempts the one that came closest gives the reason."""
+    the search got, so that of the attempts the one that came closest gives the reason: 0 no legs,
+    1 no chest with arms, 2 nothing above the chest, 3 limbs too short, 4 the key bones do not fit
+    together, 5 the body is not upright."""
 
     def __init__(self, reason: str, stage: int = 0):
         super().__init__(reason)

@@ -73,7 +73,7 @@ def recognise(names, parents, heads, tails, bone_map=None) -> BodyRoles:
     names = tuple(str(name) for name in names)
     if not names:
         raise ValueError("recognise needs at least one bone")
-    rig = _rig(names, parents, heads, tails)
+    rig = _checked_rig(names, parents, heads, tails)
     if isinstance(rig, str):
         return _not_humanoid(names, rig)
     if bone_map is not None:
@@ -115,30 +115,18 @@ def assemble(rig: Rig, anchors: Anchors):
     if chest is None or not rig.is_below(chest, pelvis) or not rig.is_below(head, chest):
         raise NotHumanoid("the arms do not hang from a chest between the hips and the head", 4)
     role, side = [None] * len(rig), [None] * len(rig)
-    role[pelvis], role[chest], role[head] = "pelvis", "chest", "head"
-    for bone in rig.between(pelvis, chest):
-        role[bone] = "offset" if rig.zero_length(bone) else "spine"
-    for bone in rig.between(chest, head):
-        role[bone] = "offset" if rig.zero_length(bone) else "neck"
-    if "neck" not in role:
-        raise NotHumanoid("no neck between the chest and the head", 4)
+    _place_torso(rig, role, pelvis, chest, head)
     up = rig.up(pelvis, head)
     _check_upright(rig, pelvis, chest, head, [limbs[s]["foot"] for s in SIDES], up)
     left, guessed = rig.left(up, [(limbs[s]["foot"], limbs[s].get("toe")) for s in SIDES])
     swapped = False
     for parts, top in ((ARM, chest), (LEG, pelvis)):
         # A mirrored rig keeps its names: the geometry says which limb is the left one.
-        mirrored = not guessed and _lateral(rig, limbs["L"], parts, left) < _lateral(rig, limbs["R"], parts, left) - rig.tolerance
+        left_of = [_lateral(rig, limbs[s], parts, left) for s in SIDES]
+        mirrored = not guessed and left_of[0] < left_of[1] - rig.tolerance
         swapped |= mirrored
         for named in SIDES:
-            placed = ("R" if named == "L" else "L") if mirrored else named
-            above = top
-            for part in (p for p in parts if p in limbs[named]):
-                bone = limbs[named][part]
-                for offset in rig.between(above, bone):
-                    _claim(rig, role, side, offset, "offset", placed)
-                _claim(rig, role, side, bone, part, placed)
-                above = bone
+            _place_limb(rig, role, side, top, limbs[named], parts, ("R" if named == "L" else "L") if mirrored else named)
     for bone, extra in anchors.extra.items():
         if role[bone] is None:
             role[bone] = extra
@@ -153,6 +141,30 @@ def assemble(rig: Rig, anchors: Anchors):
 def _body(rig, anchors, source) -> BodyRoles:
     role, side, note = assemble(rig, anchors)
     return BodyRoles(tuple(role), tuple(side), source + note, True, "", rig.names)
+
+
+def _place_torso(rig, role, pelvis, chest, head):
+    """The pelvis, chest and head, the spine between the first two and the neck between the last
+    two: bones there without length are offsets, as long as one with length is left."""
+    role[pelvis], role[chest], role[head] = "pelvis", "chest", "head"
+    for bottom, top, part in ((pelvis, chest, "spine"), (chest, head, "neck")):
+        bones = rig.between(bottom, top)
+        moving = [bone for bone in bones if not rig.zero_length(bone)] or bones
+        for bone in bones:
+            role[bone] = part if bone in moving else "offset"
+    if "neck" not in role:
+        raise NotHumanoid("no neck between the chest and the head", 4)
+
+
+def _place_limb(rig, role, side, top, limb, parts, placed):
+    """One limb's bones on side ``placed``, and offsets for any bone between them or between the
+    limb and ``top``, the bone it hangs from."""
+    above = top
+    for part in (p for p in parts if p in limb):
+        for offset in rig.between(above, limb[part]):
+            _claim(rig, role, side, offset, "offset", placed)
+        _claim(rig, role, side, limb[part], part, placed)
+        above = limb[part]
 
 
 def _claim(rig, role, side, bone, part, placed):
@@ -188,7 +200,7 @@ def _lateral(rig, limb, parts, left) -> float:
     return float(np.mean([rig.heads[limb[part]] @ left for part in parts if part in limb]))
 
 
-def _rig(names, parents, heads, tails):
+def _checked_rig(names, parents, heads, tails):
     """A Rig, or why the arrays cannot be one."""
     n = len(names)
     try:

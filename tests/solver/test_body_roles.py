@@ -176,6 +176,31 @@ def test_sample_walker_in_a_and_t_poses_other_axes_and_units(pose, axes, scale, 
     assert _by_name(result, humanoid.NAMES) == _walker_expected()
 
 
+def test_a_single_torso_bone_is_the_chest():
+    names, parents, heads, tails = walker()
+    keep = [i for i, n in enumerate(names) if n != "Spine"]
+    new = {old: k for k, old in enumerate(keep)}
+    parents = [new.get(parents[i], 0) if parents[i] >= 0 else -1 for i in keep]
+    names = [names[i] for i in keep]
+    result = recognise(names, parents, heads[keep], tails[keep])
+    assert result.source == "sample walker names" and "spine" not in result.role
+    assert _by_name(result, names) == {n: v for n, v in _walker_expected().items() if n != "Spine"}
+
+
+def test_feet_pointing_down_leave_the_names_sides_and_the_topology_guessing():
+    names, parents, heads, tails = walker()
+    for side in "LR":
+        foot, toe = humanoid.NAMES.index(f"Foot.{side}"), humanoid.NAMES.index(f"Toe.{side}")
+        tails[foot] = heads[toe] = heads[foot] - (0.0, 0.0, 0.05)
+        tails[toe] = heads[toe] - (0.0, 0.0, 0.02)
+    named = recognise(names, parents, heads, tails)
+    assert named.source == "sample walker names" and _by_name(named, names) == _walker_expected()
+    nameless = recognise([f"Bone.{i:03d}" for i in range(21)], parents, heads, tails)
+    assert nameless.source == "chain topology, sides guessed (the feet do not show which way the body faces)"
+    # The guess is Blender's and BVH's convention, +X the character's left, which is the walker's.
+    assert _by_name(nameless, names) == _walker_expected()
+
+
 def test_mixamo_rig_with_fingers_and_end_bones_names_what_it_leaves_out():
     mixamo = maps.load_map("mixamo").bones
     names, parents, heads, tails = walker(mixamo)
