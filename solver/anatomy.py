@@ -191,6 +191,24 @@ def _range_key(r):
     return r
 
 
+def _segment_roles(skeleton, role):
+    """``role`` with each limb role moved off a bone that carries no segment of its own (all its
+    children start at its head, as a BVH joint with zero length whose tail an importer made up)
+    onto its child that does: that bone's direction is the body part's, not the made-up tail's."""
+    role = list(role)
+    for i in np.argsort(skeleton.depth):
+        if role[i] in (None, "offset", "pelvis"):
+            continue
+        children = np.flatnonzero(skeleton.parents == i)
+        if not len(children):
+            continue
+        near = np.linalg.norm(skeleton.heads[children] - skeleton.heads[i], axis=-1) < 1e-3 * skeleton.lengths[i]
+        heirs = [c for c in children if role[c] in (None, "offset")]
+        if near.all() and heirs:
+            role[heirs[0]], role[i] = role[i], None
+    return tuple(role)
+
+
 def body_model(skeleton: Skeleton, role, side, user_limits=None) -> BodyModel:
     """The body model of ``skeleton`` whose bones play ``role`` (per bone, one of ROLES or None) on
     ``side`` ("L", "R" or None). user_limits: the rig's own (lower, upper) (N, 3) radians, -inf/inf
@@ -204,6 +222,7 @@ def body_model(skeleton: Skeleton, role, side, user_limits=None) -> BodyModel:
     unknown = sorted({r for r in role if r is not None and r not in ROLES})
     if unknown:
         raise ValueError(f"unknown body roles {unknown}; the roles are {ROLES}")
+    role = _segment_roles(skeleton, role)
     axes = _body_axes(skeleton, role, side)
     if axes is None:
         raise ValueError("the body model needs a pelvis, a head and a left and right hip or shoulder to find the body's axes")

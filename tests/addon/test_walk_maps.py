@@ -288,6 +288,6 @@ def test_bad_map_files_are_refused_naming_the_file_and_entry(tmp_path, change, m
 def test_unreadable_or_missing_map_files_are_refused(tmp_path):
     with pytest.raises(maps.BoneMapError, match=r"bad\.json: not a readable JSON file"):
         maps.load_map(_write(tmp_path, "{not json"))
-    with pytest.raises(maps.BoneMapError, match=r"no_such_rig\.json: no such bone map \(shipped maps: cmu_bvh, mixamo, rigify_metarig\)"):
+    with pytest.raises(maps.BoneMapError, match=r"no_such_rig\.json: no such bone map \(shipped maps: cmu_bvh, cmu_cgspeed, mixamo, rigify_metarig\)"):
         maps.load_map("no_such_rig")
     assert maps.load_map(_write(tmp_path, _GOOD, "good.json")).translate("Hips") == "pelvis"
