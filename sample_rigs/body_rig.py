@@ -6,10 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..solver.anatomy import ROLES  # the body model's vocabulary, which these roles feed
+
 __all__ = ["ROLES", "ARM", "LEG", "REQUIRED", "SIDES", "UPRIGHT", "NotHumanoid", "Anchors", "Rig", "part_words"]
 
-ROLES = ("pelvis", "spine", "chest", "neck", "head", "clavicle", "upper_arm", "forearm", "hand",
-         "thigh", "shin", "foot", "toe", "offset")
 ARM = ("clavicle", "upper_arm", "forearm", "hand")
 LEG = ("thigh", "shin", "foot", "toe")
 # Every limb needs these; a clavicle and a toe are optional.
