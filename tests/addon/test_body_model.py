@@ -116,3 +116,45 @@ def test_the_command_line_switches_the_body_model_and_reports_it(blender, movie_
     bad = subprocess.run([sys.executable, "-m", "video_animation_studio", "solve", str(path), "--armature", "Rig", "--camera", "Camera",
                           "--frames", "1-3", "--body-model", "maybe", "--output", str(out)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--body-model" in bad.stderr
+
+
+@pytest.fixture(scope="module")
+def hd_movie(tmp_path_factory):
+    from bvh_scenes import write_movie
+
+    return write_movie(tmp_path_factory.mktemp("bvh_video") / "walk_1080p.mp4", 24)
+
+
+def test_the_cmu_walk_through_blenders_importer_solves_from_rest_with_its_anatomy(blender, hd_movie):
+    """A user's rig: the BVH through Blender's own importer, a rest-pose copy as the actor, joint
+    lines on 24 frames: recognised by its names, and solved from rest with the body model far
+    closer to the capture than with the rig's own (no) limits; nothing taken from the capture."""
+    import os
+
+    from bvh_scenes import bvh_scene
+    from skeleton_scenes import WALK_BVH
+
+    if not os.path.exists(WALK_BVH):
+        pytest.skip("the CMU walk is not in ../shared/data")
+    bpy = blender
+    scene = bvh_scene(bpy, hd_movie, frames=24, noise_px=1.0, seed=2)
+    actor = scene.actor
+    summary = installed("body").summary_of(actor)
+    assert summary.startswith("Humanoid (CMU BVH names): 27 of 31 bones mapped"), summary
+    ops_solve = installed("ops_solve")
+    errors = {}
+    for setting in ('OFF', 'AUTO'):
+        actor.animation_data_clear()
+        actor.vas.body_model = setting
+        summary = ops_solve.solve(bpy.context, actor, 1, 24)
+        assert summary.keyed == list(range(1, 25)), summary.message()
+        solved = []
+        for frame in scene.frames:
+            bpy.context.scene.frame_set(int(frame))
+            heads = np.array([tuple(b.head) for b in actor.pose.bones])
+            leaves = [b for b in actor.pose.bones if not b.children]
+            solved.append(np.concatenate([heads, np.array([tuple(b.tail) for b in leaves])]))
+        errors[setting] = 1000 * np.linalg.norm(np.array(solved) - scene.joints, axis=-1).mean()
+    print(f"\nCMU walk, 24 frames from rest, mean joint error: body model off {errors['OFF']:.1f} mm, on {errors['AUTO']:.1f} mm")
+    # Measured 661.3 mm off, 67.1 mm on (Blender 5.2 and 4.5 alike, seed 2); held with a margin.
+    assert errors['AUTO'] < 0.6 * errors['OFF'] and errors['AUTO'] < 120.0, errors
