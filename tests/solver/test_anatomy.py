@@ -112,3 +112,41 @@ def test_a_rig_without_hips_or_a_head_is_refused_with_the_reason():
         body_model(rig, tuple(None if r == "head" else r for r in role), side)
     with pytest.raises(ValueError, match="unknown body roles"):
         body_model(rig, ("tail",) + role[1:], side)
+
+
+def test_the_walker_renamed_and_rerolled_solves_as_in_its_own_names_and_rolls():
+    """The sample walker's walk, filmed, solved from rest through recognition and the body model:
+    in Mixamo's names with random rolls, as a Rigify metarig and as itself, the same joints within
+    a fraction of a millimetre (the body model sees the rig, not its names' source or rolls)."""
+    from skeleton_scenes import pose_features, stick_camera
+    from video_animation_studio.sample_rigs import maps
+    from video_animation_studio.sample_rigs.body_roles import recognise
+    from video_animation_studio.sample_rigs.walk import walk_cycle
+    from video_animation_studio.solver import solve_sequence
+    from video_animation_studio.solver.features import FeatureSet
+
+    walk = walk_cycle(12)
+    camera, cfa = stick_camera(5.0)
+    rng = np.random.default_rng(11)
+    own = walker()
+    truth = SkeletonPose(walk.rotations, np.zeros(walk.rotations.shape[:2] + (3,)))
+    features = [pose_features(own, truth[k], camera, cfa, "joints", noise_px=1.0, seed=k, frame=k) for k in range(12)]
+    fs = FeatureSet(*(np.concatenate([getattr(f, name) for f in features]) for name in FeatureSet.__dataclass_fields__))
+    joints = {}
+    for label, bone_map, rolls in (("own", None, None), ("mixamo", "mixamo", rng.uniform(-np.pi, np.pi, 21)),
+                                    ("rigify", "rigify_metarig", rng.uniform(-np.pi, np.pi, 21))):
+        names = own.names if bone_map is None else tuple(maps.load_map(bone_map).bones[n] for n in own.names)
+        rig = Skeleton(names, own.parents, own.heads, own.tails, rest_matrices=rest_matrices_from_bones(own.heads, own.tails, rolls))
+        roles = recognise(rig.names, rig.parents, rig.heads, rig.tails)
+        assert roles.humanoid and roles.source.startswith({"own": "sample walker", "mixamo": "Mixamo", "rigify": "Rigify"}[label]), roles.source
+        model = body_model(rig, roles.role, roles.side)
+        result = solve_sequence(model.skeleton, camera, cfa, fs, smooth=True)
+        assert result.solved.all()
+        joints[label] = np.concatenate(model.skeleton.joints(SkeletonPose(
+            np.stack([r.pose.rotations for r in result.results]), np.stack([r.pose.locations for r in result.results]))), axis=-2)
+    true_joints = np.concatenate(own.joints(truth), axis=-2)
+    error = {k: 1000 * np.linalg.norm(v - true_joints, axis=-1).mean() for k, v in joints.items()}
+    print(f"\nwalker, 12 frames from rest, mean joint error (mm): {error}")
+    for label in ("mixamo", "rigify"):
+        assert abs(error[label] - error["own"]) <= 0.1 * error["own"], error
+        assert 1000 * np.abs(joints[label] - joints["own"]).max() < 1.0, label
