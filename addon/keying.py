@@ -101,6 +101,14 @@ def write_keys(bag, data_path, index, frames, values, group=None):
     return fcurve
 
 
+def bone_path(name):
+    """The data path prefix of pose bone ``name``'s channels: the name escaped, so a bone called
+    'Arm "L"' or 'Back\\Up' keys its own channels and not a path that resolves to nothing."""
+    import bpy
+
+    return f'pose.bones["{bpy.utils.escape_identifier(name)}"].'
+
+
 def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=(), residual_px=None, mask=None):
     """Key a pose sequence on armature ``obj``.
 
@@ -121,7 +129,7 @@ def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=
         if not keyed.any():
             continue
         pose_bone = obj.pose.bones[name]
-        prefix = f'pose.bones["{name}"].'
+        prefix = bone_path(name)
         # Continuity runs over the keyed frames only: they are the ones that interpolate into each other.
         channel, values = rotation_channels(rotations[keyed, b], pose_bone.rotation_mode)
         for c in range(values.shape[1]):
@@ -143,7 +151,7 @@ def remove_keys(obj, frames, bone_names):
     bag = channelbag(obj, create=False)
     if bag is None:
         return 0
-    prefixes = tuple(f'pose.bones["{name}"].' for name in bone_names)
+    prefixes = tuple(bone_path(name) for name in bone_names)
     frames = np.asarray(frames, dtype=np.float32)
     removed = 0
     for fcurve in list(bag.fcurves):

@@ -98,3 +98,25 @@ def test_remove_keys_deletes_only_those_frames(blender):
     assert removed == (5 * 4 + 3 + 1) * 2
     fcurve = keying.channelbag(rig).fcurves.find(keying.RESIDUAL_PATH)
     assert [k.co[0] for k in fcurve.keyframe_points] == [1.0, 4.0]
+
+
+def test_bone_names_with_quotes_backslashes_dots_spaces_and_accents_key_their_own_channels(blender):
+    """A name is escaped in every data path: unescaped, 'Arm "L"' keyed a path that resolves to
+    nothing, and the bone stayed at rest while the solve reported its residual."""
+    bpy = blender
+    keying = installed("keying")
+    names = ['Hip "root"', 'Back\\Up', "Thigh.L.001", "Left Shin", "Épaule_ß"]
+    chain = [(names[0], (0.0, 0.0, 1.0), (0.0, 0.0, 1.2), None), (names[1], (0.0, 0.0, 1.2), (0.0, 0.0, 1.5), names[0]),
+             (names[2], (0.1, 0.0, 1.0), (0.1, 0.0, 0.55), names[0]), (names[3], (0.1, 0.0, 0.55), (0.1, 0.0, 0.1), names[2]),
+             (names[4], (0.0, 0.0, 1.5), (0.2, 0.0, 1.5), names[1])]
+    rig = add_rig(bpy, chain)
+    frames = np.array([1, 4])
+    R = _rotations(np.random.default_rng(3), (len(frames), len(names)))
+    keying.key_pose(rig, frames, names, R, np.zeros((2, len(names), 3)), location_bones={names[0]})
+    for f, frame in enumerate(frames):
+        for b, name in enumerate(names):
+            np.testing.assert_allclose(_basis(bpy, rig, int(frame), name)[:3, :3], R[f, b], atol=2e-6, err_msg=name)
+    bag = keying.channelbag(rig)
+    assert all(fcurve.is_valid for fcurve in bag.fcurves)
+    assert keying.remove_keys(rig, frames, names) == 2 * sum(4 for _ in names) + 2 * 3
+    assert len(bag.fcurves) == 0
