@@ -20,8 +20,9 @@ def test_demo_fits_the_video(demo):
     # What the pipeline reaches today, as a guard against regressions (figures in the closing note).
     _, summary = demo
     assert summary["frames"] == FRAMES
-    # Measured 0.85 / 0.85 px, IoU 0.919 / 0.917, 58.7 / 59.2 mm (Blender 5.2 / 4.5; 73.3 / 78.1 mm
-    # before the hinge-aware mirrors), 95 % of it along the line of sight; which limb lands on its
+    # Measured 0.84 / 0.88 px, IoU 0.923 / 0.920, 54.6 / 55.1 mm (Blender 5.2 / 4.5, with the body
+    # model; 58.7 / 59.2 mm without it, 73.3 / 78.1 mm before the hinge-aware mirrors), 95 % of it
+    # along the line of sight; which limb lands on its
     # mirror branch is chaotic (six noise draws on 5.2 before them: 61-192 mm), hence the margin.
     assert summary["reprojection_rms_px"] <= 2.0, summary
     assert summary["silhouette_iou"] >= 0.85, summary
@@ -31,7 +32,7 @@ def test_demo_fits_the_video(demo):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 6 target not reached: single-view depth and limb flips drift "
-                   "(about 59 mm mean joint error, nearly all of it in depth; IoU 0.92 on 24 frames)")
+                   "(about 55 mm mean joint error, nearly all of it in depth; IoU 0.92 on 24 frames)")
 def test_demo_meets_the_issue_accuracy_target(demo):
     _, summary = demo
     assert summary["silhouette_iou"] >= 0.9 and summary["mpjpe_mm"] <= 30.0, summary
