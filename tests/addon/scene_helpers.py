@@ -100,3 +100,14 @@ def filmed_features(bpy, rig, frames, pose_at_frame):
         bone.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
     bpy.context.view_layer.update()
     return truth
+
+
+def projected_bones(bpy, rig, frame):
+    """{bone: (2, 2) pixels} of each posed bone's head and tail on ``frame``, through the rig's camera."""
+    import numpy as np
+
+    coords = installed("coords")
+    bpy.context.scene.frame_set(frame)
+    camera = coords.solver_camera(rig.vas.camera.data, bpy.context.scene.render, tuple(rig.vas.clip.size))
+    pose, scale = coords.camera_from_armature(rig.vas.camera, rig)
+    return {b.name: coords.project(camera, pose, scale, np.array([tuple(b.head), tuple(b.tail)])) for b in rig.pose.bones}

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from scene_helpers import MODULE, add_rig, add_video_rig, filmed_features, installed
+from scene_helpers import MODULE, add_rig, add_video_rig, filmed_features, installed, projected_bones
 
 FRAMES = range(1, 9)
 
@@ -42,14 +42,6 @@ def _rolled_walker(bpy, movie_file, rolls):
     return rig, truth
 
 
-def _reprojection(bpy, rig, frame):
-    coords = installed("coords")
-    bpy.context.scene.frame_set(frame)
-    camera = coords.solver_camera(rig.vas.camera.data, bpy.context.scene.render, tuple(rig.vas.clip.size))
-    pose, scale = coords.camera_from_armature(rig.vas.camera, rig)
-    return {b.name: coords.project(camera, pose, scale, np.array([tuple(b.head), tuple(b.tail)])) for b in rig.pose.bones}
-
-
 def test_a_rolled_humanoid_is_recognised_solved_in_its_anatomy_and_keyed_in_its_own_frames(blender, movie_file):
     bpy = blender
     rolls = np.random.default_rng(7).uniform(-np.pi, np.pi, 21)
@@ -65,7 +57,7 @@ def test_a_rolled_humanoid_is_recognised_solved_in_its_anatomy_and_keyed_in_its_
     assert result.keyed == list(FRAMES) and result.body == summary, result.message()
     # The keys, read back by Blender in the rig's own bone frames, put every joint on its line.
     for frame in FRAMES:
-        projected = _reprojection(bpy, rig, frame)
+        projected = projected_bones(bpy, rig, frame)
         worst = max(np.abs(projected[b] - truth[frame][b]).max() for b in truth[frame])
         assert worst < 3.0, (frame, worst)
 

@@ -5,7 +5,7 @@ import importlib
 import numpy as np
 import pytest
 
-from scene_helpers import MODULE, add_feature, add_video_rig, filmed_features, installed, walk_with_a_cut
+from scene_helpers import MODULE, add_feature, add_video_rig, filmed_features, installed, projected_bones, walk_with_a_cut
 from scene_helpers import swinging_walk as _walk
 
 FILMED = [1, 2, 3, 6, 7, 8]  # frames 4 and 5 have no features
@@ -25,14 +25,6 @@ def _residual_keys(rig):
     return {int(k.co[0]): k.co[1] for k in fcurve.keyframe_points}
 
 
-def _projected(bpy, rig, frame):
-    coords = installed("coords")
-    bpy.context.scene.frame_set(frame)
-    camera = coords.solver_camera(rig.vas.camera.data, bpy.context.scene.render, tuple(rig.vas.clip.size))
-    pose, scale = coords.camera_from_armature(rig.vas.camera, rig)
-    return {b.name: coords.project(camera, pose, scale, np.array([tuple(b.head), tuple(b.tail)])) for b in rig.pose.bones}
-
-
 def test_solve_keys_filmed_frames_and_leaves_the_others_untouched(filmed):
     bpy, rig, truth = filmed
     result = bpy.ops.vas.solve(frame_start=1, frame_end=8)
@@ -43,7 +35,7 @@ def test_solve_keys_filmed_frames_and_leaves_the_others_untouched(filmed):
     for fcurve in bag.fcurves:
         assert not {4.0, 5.0} & {k.co[0] for k in fcurve.keyframe_points}, fcurve.data_path
     for frame in FILMED:
-        projected = _projected(bpy, rig, frame)
+        projected = projected_bones(bpy, rig, frame)
         # The keyed pose reproduces the features within the solver's residual (plus float32 keys).
         worst = max(np.abs(projected[b] - truth[frame][b]).max() for b in truth[frame])
         assert worst <= max(3 * residuals[frame], 0.05), (frame, worst, residuals[frame])
@@ -91,7 +83,7 @@ def test_a_frame_where_the_solve_lost_track_and_found_it_again_is_reported(blend
     summary = installed("ops_solve").solve(bpy.context, rig, 1, 8)
     assert summary.keyed == list(range(1, 9)) and summary.recovered == [5], [r.message for r in summary.results]
     assert "lost track and found it again on frames 5 (check the pose there)" in summary.message()
-    projected = _projected(bpy, rig, 5)
+    projected = projected_bones(bpy, rig, 5)
     assert max(np.abs(projected[b] - truth[5][b]).max() for b in truth[5]) < 2.0
 
 
@@ -146,7 +138,7 @@ def test_flip_bone_keys_the_mirrored_pose(filmed):
     bpy.context.scene.frame_set(2)
     after = np.array(rig.pose.bones["Shin.L"].matrix)
     assert not np.allclose(before[:3, 1], after[:3, 1], atol=1e-3), "the shin points the other way in depth"
-    projected = _projected(bpy, rig, 2)
+    projected = projected_bones(bpy, rig, 2)
     assert np.abs(projected["Shin.L"] - truth[2]["Shin.L"]).max() < 1.0, "and still projects onto its line"
 
 
