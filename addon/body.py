@@ -51,11 +51,10 @@ def summary_of(armature) -> str:
     return _summaries[key]
 
 
-def rig_body(armature, skeleton, setting=None) -> RigBody:
+def rig_body(armature, skeleton) -> RigBody:
     """The body model of ``armature`` (its solver ``skeleton``, ``rig.skeleton``) under its Body
-    Model setting, or ``setting`` ('AUTO' / 'OFF') when given (the command line's)."""
-    setting = armature.vas.body_model if setting is None else setting
-    if setting == 'OFF':
+    Model setting."""
+    if armature.vas.body_model == 'OFF':
         return RigBody(None, None, "Body model: off (the rig's own limits only)")
     roles = recognised(armature, skeleton)
     if not roles.humanoid:

@@ -45,11 +45,11 @@ class SolveJob:
 
     def to_solver(self, pose):
         """A pose in the rig's own bone frames -> the solver's (the body model's frames)."""
-        return pose if self.body.model is None else self.body.model.from_rig(pose)
+        return pose if self.body is None or self.body.model is None else self.body.model.from_rig(pose)
 
     def to_rig(self, pose):
         """A solved pose -> the rig's own bone frames, to key."""
-        return pose if self.body.model is None else self.body.model.to_rig(pose)
+        return pose if self.body is None or self.body.model is None else self.body.model.to_rig(pose)
 
 
 @dataclass
@@ -147,9 +147,8 @@ def pose_at(scene, armature, frame, skel, scale):
         scene.frame_set(current)
 
 
-def prepare(context, armature, frame_start, frame_end, mode=None, body_model=None):
-    """Read the armature, camera and features into a SolveJob. Raises UserError on anything
-    unusable. body_model: 'AUTO' / 'OFF' instead of the armature's Body Model setting."""
+def prepare(context, armature, frame_start, frame_end, mode=None):
+    """Read the armature, camera and features into a SolveJob. Raises UserError on anything unusable."""
     if frame_end < frame_start:
         raise UserError(f"Frame range {frame_start}-{frame_end} ends before it starts: swap the frames")
     settings = armature.vas
@@ -168,7 +167,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None, body_model=Non
                             "weight above 0: enable some or raise their weight before solving")
         raise UserError(f"Armature '{armature.name}' has no feature lines: draw, track or import some before solving")
     mode = solver_mode(mode or settings.solve_mode)
-    rig_body = body.rig_body(armature, rig_skeleton, body_model)
+    rig_body = body.rig_body(armature, rig_skeleton)
     skel = rig_skeleton if rig_body.model is None else rig_body.model.skeleton
     job = SolveJob(
         armature.name, skel, camera, cam_pose, scale, features,
@@ -209,7 +208,7 @@ def apply(armature, job, results):
         )
     by_status = {status: [r.frame for r in results if r.status == status] for status in ("solved", "no_features", "failed")}
     return SolveSummary(list(results), by_status["solved"], by_status["no_features"], by_status["failed"], skel.names,
-                        job.body.summary)
+                        "" if job.body is None else job.body.summary)
 
 
 def solve(context, armature, frame_start, frame_end, mode=None, progress=None):
