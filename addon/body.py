@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 from ..sample_rigs.body_roles import BodyRoles, recognise
 from ..solver.anatomy import BodyModel, body_model
+from . import rig
+from .errors import UserError
 
 # The Bone Map setting's choice of no forced map: the names, then the rig's shape decide.
 AUTOMATIC_MAP = 'AUTO'
@@ -36,9 +38,6 @@ _summaries = {}
 
 def summary_of(armature) -> str:
     """The body model's line for the panel, kept until the rig's bones or the settings change."""
-    from . import rig
-    from .errors import UserError
-
     bones = armature.data.bones
     key = (armature.vas.body_model, armature.vas.body_map,
            tuple((b.name, b.parent.name if b.parent else "", tuple(b.head_local), tuple(b.tail_local)) for b in bones))
