@@ -71,6 +71,9 @@ def _add_commands(subparsers):
                        help="when the solve loses track, solve the range again at other motion damping, up to this many "
                        "times in all, and keep the solve that fits and moves best (default: the armature's Restarts "
                        "setting; the choice is saved with --output)")
+    solve.add_argument("--both-ways", choices=("scene", "on", "off"), default="scene",
+                       help="from a cold start, also solve from the last frame and keep the better solve (on), or not (off); "
+                            "default: the armature's Solve Both Ways setting")
     solve.add_argument("--body-model", choices=("scene", "auto", "off"), default="scene",
                        help="solve with the anatomy recognised from the rig (auto) or with its own limits only (off); "
                             "default: the armature's Body Model setting")

@@ -40,6 +40,7 @@ class SolveJob:
     initial: object
     smooth: bool = False
     restarts: int = 1
+    both_ways: bool = False
     # The body model the skeleton comes from (``body.RigBody``): poses convert through it to the rig's bone frames.
     body: object = None
 
@@ -130,7 +131,7 @@ def ground_contact(armature, skel, scale):
     return GroundContact(tuple(bones), plane=(M[2, :3] / scale, settings.ground_height - M[2, 3]))
 
 
-def _was_solved(armature, frame):
+def was_solved(armature, frame):
     """True when a solve keyed ``frame`` (its residual has a key there)."""
     bag = keying.channelbag(armature, create=False)
     fcurve = bag.fcurves.find(keying.RESIDUAL_PATH) if bag else None
@@ -172,11 +173,11 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     job = SolveJob(
         armature.name, skel, camera, cam_pose, scale, features,
         np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale), None,
-        smooth=settings.use_smoothing, restarts=settings.solve_restarts, body=rig_body,
+        smooth=settings.use_smoothing, restarts=settings.solve_restarts, both_ways=settings.solve_both_ways, body=rig_body,
     )
     # A solved frame just before the range carries its pose (and the choice of depth flips) on.
     before = frame_start - 1
-    if _was_solved(armature, before):
+    if was_solved(armature, before):
         job.initial = job.to_solver(pose_at(context.scene, armature, before, skel, scale))
     return job
 
@@ -187,7 +188,8 @@ def run(job, progress=None):
 
     return solve_sequence(
         job.skeleton, job.camera, job.camera_from_armature, job.features, job.frames,
-        mode=job.mode, settings=job.settings, initial=job.initial, smooth=job.smooth, restarts=job.restarts, progress=progress,
+        mode=job.mode, settings=job.settings, initial=job.initial, smooth=job.smooth, restarts=job.restarts,
+        both_ways=job.both_ways, progress=progress,
     )
 
 

@@ -109,6 +109,7 @@ class _SolvePanel(_ArmaturePanel):
         if settings.robust_loss != 'NONE':
             col.prop(settings, "robust_scale_px")
         layout.prop(settings, "use_smoothing")
+        layout.prop(settings, "solve_both_ways")
         layout.prop(settings, "solve_restarts")
         col = layout.column(align=True)
         col.prop(settings, "use_ground")

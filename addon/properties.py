@@ -133,6 +133,13 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         "image fit and some more time",
         default=True,
     )
+    solve_both_ways: BoolProperty(
+        name="Solve Both Ways",
+        description="When nothing is solved just before the range, solve it from its last frame too and keep "
+        "the solve that fits the video and moves most smoothly: a limb's depth taken wrong where the "
+        "solve starts is otherwise carried through the range. Takes twice as long",
+        default=True,
+    )
     solve_restarts: IntProperty(
         name="Restarts",
         description="When the solve loses track somewhere, solve the range again, up to this many "

@@ -96,7 +96,8 @@ class SequenceResult:
     restarts: [(velocity_damping, objective)] of each forward pass run (``solve_sequence``'s
     ``restarts``; one entry, objective None, without restarts or when the first pass never lost
     track; empty when stopped in the first pass); the pass kept is the one with the fewest
-    unsolved frames and then the lowest objective.
+    unsolved frames and then the lowest objective. backward: the frames were solved from the last
+    to the first (a cold start solved both ways, ``solve_sequence``'s ``both_ways``).
     """
 
     frames: np.ndarray
@@ -110,6 +111,7 @@ class SequenceResult:
     tails: np.ndarray
     corrections: list = field(default_factory=list)
     restarts: list = field(default_factory=list)
+    backward: bool = False
 
     @property
     def solved(self) -> np.ndarray:
@@ -185,6 +187,7 @@ def solve_sequence(
     initial_sigma_scale: float = 1.0,
     restarts: int = 1,
     track_recover_factor: float | None = None,
+    both_ways: bool = False,
     progress=None,
 ) -> SequenceResult:
     """Solve frames in order with warm starts and the velocity prior.
@@ -202,7 +205,12 @@ def solve_sequence(
     ``SequenceResult.restarts``), for up to K times the time; track_recover_factor: recover a
     frame (re-solve it without its prior) from this many sigmas of image rms when below
     ``settings.recover_factor``, which still marks it lost (None: from recover_factor; about 1.6
-    suits long runs of clean lines, not tracked ones: module docstring, Drift); progress: called as
+    suits long runs of clean lines, not tracked ones: module docstring, Drift); both_ways: when the
+    first frame starts cold (no ``initial``), solve the frames from the last to the first too, and
+    keep the direction the smoothing objective ranks first (fewest unsolved frames, then the lowest
+    objective), for twice the time: a limb's depth branch taken wrong at a cold start is carried on
+    by continuity, and the other end's cold start may take it right (``SequenceResult.backward``;
+    progress then counts both); progress: called as
     progress(done, total) after each frame, and may return True to stop (the frames solved so
     far are returned, without the smoothing pass; during a restart, the best complete pass so
     far); each pass counts as many steps as the frames, and with ``smooth`` the smoothing pass
@@ -242,6 +250,12 @@ def solve_sequence(
     # The smoothing pass and the restarts' scores hold the focal length as each frame solved it.
     fixed_focal = View.of(camera, camera_from_armature, False)
     still = [Frame(skeleton, settings, mode, (fixed_focal.with_features(by_frame[int(k)]),), int(k)) for k in frames]
+    if both_ways and initial is None and len(frames) >= 3:
+        options = dict(mode=mode, settings=settings, velocity_damping=velocity_damping, smooth=smooth, smooth_sigma_rad=smooth_sigma_rad,
+                       smooth_sigma_m=smooth_sigma_m, backtrack=backtrack, initial_sigma_scale=initial_sigma_scale, restarts=restarts,
+                       track_recover_factor=track_recover_factor, both_ways=False)
+        return _either_way(skeleton, camera, camera_from_armature, fs, frames, still, Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m),
+                           progress, options)
 
     def solve(k, history, settings=settings, looser=1.0, damping=velocity_damping):
         prior, scale = extrapolate(history, k, damping)
@@ -339,6 +353,48 @@ def solve_sequence(
         if refined is not None:
             results = refined
     return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections, restarts=scored)
+
+
+def _either_way(skeleton, camera, camera_from_armature, fs, frames, still, acceleration, progress, options):
+    """``solve_sequence`` from the first frame and, on the frames' numbers negated (which runs them
+    from the last), from the last; the pass with the fewer unsolved frames, then the lower
+    smoothing objective. Stopped (``progress``) in either, the forward pass as it stands."""
+    stopped = []
+
+    def half(k):
+        def report(done, total):
+            stop = bool(progress(k * total + done, 2 * total))
+            if stop:
+                stopped.append(k)
+            return stop
+        return None if progress is None else report
+
+    forward = solve_sequence(skeleton, camera, camera_from_armature, fs, frames, progress=half(0), **options)
+    if stopped:
+        return forward
+    backward = solve_sequence(skeleton, camera, camera_from_armature, dataclasses.replace(fs, frame=-fs.frame), -frames[::-1],
+                              progress=half(1), **options)
+    if stopped:
+        return forward
+    backward = _reversed(backward, len(skeleton))
+
+    def rank(sequence):
+        return int(np.sum(~sequence.solved)), run_objective(still, sequence.results, acceleration)
+
+    return forward if rank(forward) <= rank(backward) else backward
+
+
+def _reversed(sequence, n):
+    """A pass solved on negated frame numbers, back in the frames' own numbers and order."""
+    def renumbered(r):
+        # Every frame message starts "frame <number>"; the lazily computed information is passed on as it is.
+        return dataclasses.replace(r, frame=-r.frame, message=f"frame {-r.frame}" + r.message[len(f"frame {r.frame}"):],
+                                   information=r.__dict__["_information"])
+
+    results = [renumbered(r) for r in reversed(sequence.results)]
+    corrections = [(-frame, bone, -last, -first) for frame, bone, first, last in sequence.corrections]
+    return dataclasses.replace(_stacked(-sequence.frames[::-1], results, n), corrections=corrections, restarts=sequence.restarts,
+                               backward=True)
 
 
 def _restart_dampings(velocity_damping, restarts):

@@ -9,19 +9,25 @@ from ._scene import check_output, find_object, open_scene, read_feature_file, sa
 PROGRESS_CHUNK = 10
 
 
-def _progress(frames, restarts=1, smooth=False):
+def _progress(frames, restarts=1, smooth=False, directions=1):
     """A progress callback for ``frames`` frames: lines per PROGRESS_CHUNK solved frames of each
     pass (up to ``restarts`` of them, each reported by the solver as a stretch as long as the
     frames; the solver's total shrinks when no restart is needed), then the smoothing pass in
-    quarters."""
+    quarters; with two ``directions`` (Solve Both Ways from a cold start) all of that once from
+    the first frame and once from the last, the solver reporting them as the two halves."""
     said = set()
-    last = [0]
+    last = {}  # per direction, the last step reported
 
     def progress(done, total):
+        half = max(total // directions, 1)
+        direction = min((done - 1) // half, directions - 1)
+        done, total = done - direction * half, half
         # The smoothing pass ticks per iteration; a tick that has not moved on says nothing new.
-        if done <= last[0]:
+        if done <= last.get(direction, 0):
             return False
-        last[0] = done
+        if direction and direction not in last:
+            print("solve: again from the last frame", file=sys.stderr, flush=True)
+        last[direction] = done
         passes = frames * (total // max(frames, 1) - (1 if smooth else 0))
         if done <= passes:
             step = (done - 1) % frames + 1
@@ -30,8 +36,8 @@ def _progress(frames, restarts=1, smooth=False):
                 print(f"solve: {step}/{frames} frames{which}", file=sys.stderr, flush=True)
         else:
             quarter = 4 * (done - passes) // max(total - passes, 1)
-            if quarter >= 1 and quarter not in said:
-                said.add(quarter)
+            if quarter >= 1 and (direction, quarter) not in said:
+                said.add((direction, quarter))
                 print(f"solve: smoothing {25 * quarter}%", file=sys.stderr, flush=True)
         return False
 
@@ -93,8 +99,12 @@ def run(args):
         armature.vas.solve_restarts = args.restarts
     if args.body_model != "scene":
         armature.vas.body_model = args.body_model.upper()
+    if args.both_ways != "scene":
+        armature.vas.solve_both_ways = args.both_ways == "on"
     mode = mode_identifier(args.mode)
-    progress = _progress(args.frames[1] - args.frames[0] + 1, armature.vas.solve_restarts, armature.vas.use_smoothing)
+    cold = not ops_solve.was_solved(armature, args.frames[0] - 1)
+    progress = _progress(args.frames[1] - args.frames[0] + 1, armature.vas.solve_restarts, armature.vas.use_smoothing,
+                         2 if armature.vas.solve_both_ways and cold else 1)
     summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
     print(f"solve: {summary.body}", file=sys.stderr)
     print(f"solve: {summary.message()}", file=sys.stderr)

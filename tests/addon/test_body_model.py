@@ -148,5 +148,5 @@ def test_the_cmu_walk_through_blenders_importer_solves_from_rest_with_its_anatom
             solved.append(np.concatenate([heads, np.array([tuple(b.tail) for b in leaves])]))
         errors[setting] = 1000 * np.linalg.norm(np.array(solved) - scene.joints, axis=-1).mean()
     print(f"\nCMU walk, 24 frames from rest, mean joint error: body model off {errors['OFF']:.1f} mm, on {errors['AUTO']:.1f} mm")
-    # Measured 661.3 mm off, 67.1 mm on (Blender 5.2 and 4.5 alike, seed 2); held with a margin.
+    # Measured 661.3 mm off, 72.7 mm on (67.1 mm solved one way only; Blender 5.2 and 4.5 alike, seed 2); held with a margin.
     assert errors['AUTO'] < 0.6 * errors['OFF'] and errors['AUTO'] < 120.0, errors

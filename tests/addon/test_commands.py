@@ -75,8 +75,9 @@ def test_the_report_lists_the_frames_where_the_solve_lost_track(blender, movie_f
     filmed_features(bpy, rig, range(1, 9), walk_with_a_cut)
     path, out, report = tmp_path / "cut.blend", tmp_path / "solved.blend", tmp_path / "report.json"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    # Solved from the first frame only: from the last, the same cut is met between frames 5 and 4.
     result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--frames", "1-8", "--smooth", "off",
-                  "--output", str(out), "--report", str(report), cwd=tmp_path)
+                  "--both-ways", "off", "--output", str(out), "--report", str(report), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "lost track and found it again on frames 5 (check the pose there)" in result.stderr, result.stderr
     data = json.loads(report.read_text())
@@ -118,9 +119,11 @@ def test_solve_command_sets_restarts_and_saves_the_choice(scene, tmp_path):
                   "--frames", "1-3", "--restarts", "2", "--output", str(out), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     # These lines fit on every frame, so the first pass never loses track and no restart runs:
-    # one pass over the frames, then the smoothing pass.
-    lines = [line for line in result.stderr.splitlines() if line.startswith(("solve: 3/3 frames", "solve: smoothing 100%"))]
-    assert lines == ["solve: 3/3 frames (pass 1 of up to 2)", "solve: smoothing 100%"], result.stderr
+    # one pass over the frames, then the smoothing pass; from a cold start (Solve Both Ways, the
+    # default), all of it again from the last frame.
+    lines = [line for line in result.stderr.splitlines() if line.startswith(("solve: 3/3 frames", "solve: smoothing 100%", "solve: again"))]
+    assert lines == ["solve: 3/3 frames (pass 1 of up to 2)", "solve: smoothing 100%", "solve: again from the last frame",
+                     "solve: 3/3 frames (pass 1 of up to 2)", "solve: smoothing 100%"], result.stderr
     import bpy
 
     bpy.ops.wm.open_mainfile(filepath=str(out))

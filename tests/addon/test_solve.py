@@ -78,8 +78,10 @@ def test_a_frame_where_the_solve_lost_track_and_found_it_again_is_reported(blend
     bpy = blender
     rig = add_video_rig(bpy, movie_file)
     truth = filmed_features(bpy, rig, range(1, 9), walk_with_a_cut)
-    # Smooth Motion would smooth across the cut (README: solve either side of a cut on its own).
+    # Smooth Motion would smooth across the cut (README: solve either side of a cut on its own);
+    # from the last frame the same cut is met between frames 5 and 4: solved from the first only.
     rig.vas.use_smoothing = False
+    rig.vas.solve_both_ways = False
     summary = installed("ops_solve").solve(bpy.context, rig, 1, 8)
     assert summary.keyed == list(range(1, 9)) and summary.recovered == [5], [r.message for r in summary.results]
     assert "lost track and found it again on frames 5 (check the pose there)" in summary.message()
@@ -184,6 +186,7 @@ def test_restarts_reach_the_solver_and_vas_solve_keys_the_kept_pass(filmed):
     bpy, rig, _ = filmed
     ops_solve = installed("ops_solve")
     assert rig.vas.solve_restarts == 1
+    rig.vas.solve_both_ways = False  # the passes of one direction (Solve Both Ways: test_solve_both_ways_...)
     assert ops_solve.run(ops_solve.prepare(bpy.context, rig, 1, 8)).restarts == [(0.7, None)]
     rig.vas.solve_restarts = 3
     job = ops_solve.prepare(bpy.context, rig, 1, 8)
@@ -237,3 +240,22 @@ def test_smooth_motion_takes_the_jitter_out_of_noisy_lines(blender, movie_file):
         jitters[smooth] = jitter(keyed_joints())
     print(f"jitter of the keyed joints: {jitters[False]:.4f} frame by frame, {jitters[True]:.4f} smoothed")
     assert jitters[True] < 0.5 * jitters[False], jitters
+
+
+def test_solve_both_ways_reaches_the_solver_from_a_cold_start_only(filmed):
+    """Solve Both Ways (on by default): a range with nothing solved before it is solved from its
+    last frame too, and the solve keeps the better; a range after a solved frame runs forward."""
+    bpy, rig, _ = filmed
+    ops_solve = installed("ops_solve")
+    assert rig.vas.solve_both_ways
+    job = ops_solve.prepare(bpy.context, rig, 1, 8)
+    assert job.both_ways and job.initial is None
+    sequence = importlib.import_module(f"{MODULE}.solver.sequence")
+    args = (job.skeleton, job.camera, job.camera_from_armature, job.features, job.frames)
+    options = dict(mode=job.mode, settings=job.settings, smooth=job.smooth)
+    both = ops_solve.run(job)
+    np.testing.assert_array_equal(both.quaternions, sequence.solve_sequence(*args, **options, both_ways=True).quaternions)
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    warm = ops_solve.prepare(bpy.context, rig, 2, 8)
+    assert warm.initial is not None
+    np.testing.assert_array_equal(ops_solve.run(warm).quaternions, ops_solve.run(dataclasses.replace(warm, both_ways=False)).quaternions)

@@ -552,3 +552,35 @@ def test_a_pass_that_leaves_a_frame_unsolved_ranks_after_one_that_solves_them_al
     assert min(objective, key=objective.get) == 0.8, result.restarts
     assert result.status[8] == "solved"
     np.testing.assert_array_equal(result.quaternions, plain.quaternions)
+
+
+def test_a_cold_start_is_solved_both_ways_and_the_better_direction_kept():
+    """No initial pose: the frames are solved from the first and from the last, and the pass the
+    smoothing objective ranks first is kept, in the frames' own numbers and order."""
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 10)
+    fs = motion_features(sk, motion, camera, cfa, "lines", 3.0)  # a draw where the backward pass wins
+    seen = []
+    both = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, progress=lambda done, total: seen.append((done, total)))
+    forward = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=False)
+    negated = dataclasses.replace(fs, frame=-fs.frame)
+    backward = solve_sequence(sk, camera, cfa, negated, -fs.frames[::-1], smooth=True, both_ways=False)
+    view = View.of(camera, cfa, False)
+    frames = [Frame(sk, SolveSettings(), "articulated", (view.with_features(fs.at_frame(int(k))),), int(k)) for k in fs.frames]
+    acceleration = smoothing.Acceleration(sk, 0.05, 0.01)
+    cost_forward = smoothing.run_objective(frames, forward.results, acceleration)
+    flipped_back = [dataclasses.replace(r, frame=-r.frame) for r in reversed(backward.results)]
+    cost_backward = smoothing.run_objective(frames, flipped_back, acceleration)
+    kept = backward if cost_backward < cost_forward else forward
+    assert both.backward and cost_backward < cost_forward
+    np.testing.assert_array_equal(both.frames, fs.frames)
+    np.testing.assert_array_equal(both.locations, kept.locations[::-1] if both.backward else kept.locations)
+    assert [r.frame for r in both.results] == list(fs.frames)
+    assert all(r.message.startswith(f"frame {r.frame}") for r in both.results)
+    # Progress runs once through both passes.
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen) and seen[-1][0] == seen[-1][1]
+    # A warm start (initial given) runs one way only.
+    warm = solve_sequence(sk, camera, cfa, fs, initial=motion[0], both_ways=True)
+    np.testing.assert_array_equal(warm.quaternions, solve_sequence(sk, camera, cfa, fs, initial=motion[0], both_ways=False).quaternions)
+    assert not warm.backward
