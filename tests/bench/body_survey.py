@@ -6,7 +6,7 @@ knee and elbow rolls read from the capture) started from its true first pose.
 Rows: (a) the hand-tuned rig from its true first pose (the reference), (b) the hand-tuned rig
 from rest, (c) the user rig (``user_rigs.cmu_user_rig``) from rest, (d) the user rig from rest
 with the body model (``solver.anatomy.body_model`` on ``sample_rigs.body_roles.recognise``'s
-roles), when those exist. "From rest" is ``solve_sequence(..., initial=None)``: the first frame
+roles), when those exist, and (e) that solved both ways (``solve_sequence(both_ways=True)``). "From rest" is ``solve_sequence(..., initial=None)``: the first frame
 starts cold. Every run: one joint line per bone (``walk_features(..., "joints")``), 1 px noise,
 seeds 0..N-1, both test views, the smoothing pass on; every third capture frame (40 fps).
 Errors are joint positions (``user_rigs.joint_errors``), never rotations: the main joints are the
@@ -77,11 +77,11 @@ def stacked(results):
     return SkeletonPose(np.stack([r.pose.rotations for r in results]), np.stack([r.pose.locations for r in results]))
 
 
-def run(truth, solve_with, initial, camera, cfa, fs, count):
+def run(truth, solve_with, initial, camera, cfa, fs, count, both_ways=False):
     """One solve of the first ``count`` frames: (main (F, 15) mm, all (F, J) mm, CPU s)."""
     frames = fs.frames[:count]
     started = time.process_time()
-    result = solve_sequence(solve_with, camera, cfa, fs, frames, initial=initial, smooth=True)
+    result = solve_sequence(solve_with, camera, cfa, fs, frames, initial=initial, smooth=True, both_ways=both_ways)
     seconds = time.process_time() - started
     main, every = joint_errors(truth.skeleton, truth.poses[frames], solve_with, stacked(result.results))
     return main, every, seconds
@@ -105,12 +105,13 @@ def main(argv=None):
         return 1
     tuned, user = load_walk(step=3), cmu_user_rig(step=3)
     model, missing = body_model_row(user)
-    # (key, label, truth rig, skeleton solved with, initial pose)
-    rows = [("a", "hand-tuned, true first pose", tuned, tuned.skeleton, tuned.poses[0]),
-            ("b", "hand-tuned, from rest", tuned, tuned.skeleton, None),
-            ("c", "user rig, from rest", user, user.skeleton, None)]
+    # (key, label, truth rig, skeleton solved with, initial pose, solved both ways)
+    rows = [("a", "hand-tuned, true first pose", tuned, tuned.skeleton, tuned.poses[0], False),
+            ("b", "hand-tuned, from rest", tuned, tuned.skeleton, None, False),
+            ("c", "user rig, from rest", user, user.skeleton, None, False)]
     if model is not None:
-        rows.append(("d", "user rig + body model, rest", user, model, None))
+        rows.append(("d", "user rig + body model, rest", user, model, None, False))
+        rows.append(("e", "(d) solved both ways", user, model, None, True))
     counts = sorted(args.frames)
     seeds = list(range(args.draws))
     print(f"{len(user.skeleton)} bones, every third frame of the CMU walk ({user.fps:.0f} fps), one joint line per bone, "
@@ -125,12 +126,12 @@ def main(argv=None):
         for seed in seeds:
             features = {id(rig): walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=seed) for rig in (tuned, user)}
             assert np.abs(features[id(tuned)].image - features[id(user)].image).max() < 1e-6
-            for key, _, truth, solve_with, initial in rows:
+            for key, _, truth, solve_with, initial, both_ways in rows:
                 # Row (d) solves the user rig's lines on the model's skeleton: a joint line runs
                 # along the bone's Y from head to tail in any rest frame, so the lines stand.
                 fs = features[id(truth)]
                 for count in counts:
-                    main_mm, all_mm, seconds = run(truth, solve_with, initial, camera, cfa, fs, count)
+                    main_mm, all_mm, seconds = run(truth, solve_with, initial, camera, cfa, fs, count, both_ways)
                     stats.setdefault((view, key), {}).setdefault(count, []).append((main_mm, all_mm, seconds))
                     print(f"{view:14s} ({key}) {seed:4d} {count:6d} {main_mm.mean():8.1f} {all_mm.mean():7.1f} "
                           f"{100.0 * np.mean(main_mm.max(axis=1) > OVER_MM):8.0f}% {seconds:6.2f}", flush=True)
