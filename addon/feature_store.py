@@ -19,10 +19,8 @@ from .errors import UserError
 # The data model's enum items of a feature's kind, and the solver's (and the feature file's) kinds.
 KINDS = {'LINE': "line", 'POINT': "point"}
 ITEMS = {kind: item for item, kind in KINDS.items()}
-# ID properties of a feature: the tracker's confidence in a tracked line (0..1), and the residual
-# of the last solve of its frame (pixels).
+# An ID property of a tracked line: the tracker's confidence in it (0..1).
 CONFIDENCE_KEY = "confidence"
-RESIDUAL_KEY = "residual_px"
 # Tracked lines below this confidence are the doubted ones (listed for redrawing, and left out
 # with Leave Doubted Lines Out).
 LOW_CONFIDENCE = 0.5
@@ -183,14 +181,18 @@ def set_residuals(armature, results):
     """Store each solved frame's per-feature residuals (``FrameResult.residuals_px`` by
     ``feature_index``, the collection indices) on the features, for the overlay and the report."""
     features = features_of(armature)
+    if not results:
+        return
+    residuals = np.empty(len(features), dtype=np.float32)
+    features.foreach_get("residual_px", residuals)  # in bulk: a long solve writes thousands
     for result in results:
-        for index, residual in zip(result.feature_index, result.residuals_px):
-            features[int(index)][RESIDUAL_KEY] = float(residual)
+        residuals[result.feature_index] = result.residuals_px
+    features.foreach_set("residual_px", residuals)
 
 
 def residual(item):
     """The residual (px) of the last solve of the feature's frame, or None."""
-    return item.get(RESIDUAL_KEY)
+    return None if item.residual_px < 0.0 else item.residual_px
 
 
 def doubted_lines(armature, threshold=LOW_CONFIDENCE):

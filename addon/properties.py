@@ -89,6 +89,10 @@ class VAS_PG_feature(bpy.types.PropertyGroup):
     weight: FloatProperty(name="Weight", default=1.0, min=0.0, soft_max=10.0)
     enabled: BoolProperty(name="Enabled", default=True)
     source: EnumProperty(name="Source", items=FEATURE_SOURCES, default='DRAWN')
+    residual_px: FloatProperty(
+        name="Residual", description="How far the line lies from the solved bone on its frame (pixels); "
+        "below zero: its frame was not solved since the line was made", default=-1.0, subtype='PIXEL',
+    )
 
 
 def _choose_listed_bone(settings, _context):
