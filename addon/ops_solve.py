@@ -41,6 +41,8 @@ class SolveJob:
     smooth: bool = False
     restarts: int = 1
     both_ways: bool = False
+    # The range asked for, when it was cut to the frames with lines (first, last), else None.
+    asked: tuple = None
     # The body model the skeleton comes from (``body.RigBody``): poses convert through it to the rig's bone frames.
     body: object = None
 
@@ -63,6 +65,7 @@ class SolveSummary:
     failed: list
     bone_names: tuple
     body: str = ""  # the body model's one line (``body.RigBody.summary``)
+    asked: tuple = None  # the range asked for, when it was cut to the frames with lines (``SolveJob.asked``)
 
     @property
     def recovered(self):
@@ -72,6 +75,9 @@ class SolveSummary:
 
     def message(self):
         parts = [f"Solved and keyed {len(self.keyed)} of {len(self.results)} frames"]
+        if self.asked is not None and self.results:
+            parts[0] += (f" (frames {self.asked[0]}-{self.asked[1]} cut to {self.results[0].frame}-{self.results[-1].frame}, "
+                         "the frames with lines)")
         if self.keyed:
             rms = [r.rms_px for r in self.results if r.solved]
             parts[0] += f" (median residual {np.median(rms):.2f} px)"
@@ -148,6 +154,20 @@ def pose_at(scene, armature, frame, skel, scale):
         scene.frame_set(current)
 
 
+def lined_range(armature, frame_start, frame_end, frames=None):
+    """(first, last): frame_start..frame_end cut to the frames with lines the solve uses (``frames``,
+    their frame numbers, when known): only those frames get any work, so a range far past them costs
+    nothing. UserError when none lies in the range."""
+    frames = np.unique([f.frame for f in feature_store.features_of(armature) if f.enabled and f.weight > 0.0]
+                       if frames is None else frames)
+    inside = frames[(frames >= frame_start) & (frames <= frame_end)]
+    if not len(inside):
+        where = f"has lines on frames {int(frames[0])}-{int(frames[-1])}" if len(frames) else "has no lines to solve"
+        raise UserError(f"No feature lines on frames {frame_start}-{frame_end}: armature '{armature.name}' {where}; "
+                        "solve within them or add lines")
+    return int(inside[0]), int(inside[-1])
+
+
 def prepare(context, armature, frame_start, frame_end, mode=None):
     """Read the armature, camera and features into a SolveJob. Raises UserError on anything unusable."""
     if frame_end < frame_start:
@@ -167,6 +187,9 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
             raise UserError(f"Armature '{armature.name}' has {len(settings.features)} feature lines, but none is enabled with a "
                             "weight above 0: enable some or raise their weight before solving")
         raise UserError(f"Armature '{armature.name}' has no feature lines: draw, track or import some before solving")
+    asked = (frame_start, frame_end)
+    frame_start, frame_end = lined_range(armature, frame_start, frame_end, features.frame)
+    asked = None if asked == (frame_start, frame_end) else asked
     mode = solver_mode(mode or settings.solve_mode)
     rig_body = body.rig_body(armature, rig_skeleton)
     skel = rig_skeleton if rig_body.model is None else rig_body.model.skeleton
@@ -174,6 +197,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
         armature.name, skel, camera, cam_pose, scale, features,
         np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale), None,
         smooth=settings.use_smoothing, restarts=settings.solve_restarts, both_ways=settings.solve_both_ways, body=rig_body,
+        asked=asked,
     )
     # A solved frame just before the range carries its pose (and the choice of depth flips) on.
     before = frame_start - 1
@@ -210,7 +234,7 @@ def apply(armature, job, results):
         )
     by_status = {status: [r.frame for r in results if r.status == status] for status in ("solved", "no_features", "failed")}
     return SolveSummary(list(results), by_status["solved"], by_status["no_features"], by_status["failed"], skel.names,
-                        "" if job.body is None else job.body.summary)
+                        "" if job.body is None else job.body.summary, job.asked)
 
 
 def solve(context, armature, frame_start, frame_end, mode=None, progress=None):
@@ -314,6 +338,8 @@ def flip(context, armature, bone, frame_start, frame_end):
     if bone not in armature.data.bones:
         raise UserError(f"Choose the bone to flip: armature '{armature.name}' has no bone '{bone}'")
     job = prepare(context, armature, frame_start, frame_end)
+    if job.frames[0] != frame_start:
+        raise UserError(f"Frame {frame_start} has no feature lines: add lines there before flipping")
     current = job.to_solver(pose_at(context.scene, armature, frame_start, job.skeleton, job.scale))
     args = (job.skeleton, job.camera, job.camera_from_armature, job.features.at_frame(frame_start))
     here = solve_frame(*args, current, frame=frame_start, start=current, mode=job.mode, settings=job.settings)

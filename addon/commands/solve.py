@@ -102,8 +102,9 @@ def run(args):
     if args.both_ways != "scene":
         armature.vas.solve_both_ways = args.both_ways == "on"
     mode = mode_identifier(args.mode)
-    cold = not ops_solve.was_solved(armature, args.frames[0] - 1)
-    progress = _progress(args.frames[1] - args.frames[0] + 1, armature.vas.solve_restarts, armature.vas.use_smoothing,
+    first, last = ops_solve.lined_range(armature, *args.frames)
+    cold = not ops_solve.was_solved(armature, first - 1)
+    progress = _progress(last - first + 1, armature.vas.solve_restarts, armature.vas.use_smoothing,
                          2 if armature.vas.solve_both_ways and cold else 1)
     summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
     print(f"solve: {summary.body}", file=sys.stderr)

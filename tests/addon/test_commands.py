@@ -257,3 +257,22 @@ def test_render_command_writes_a_video(scene, tmp_path):
     capture = cv2.VideoCapture(str(video))
     frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
     assert frames == 2 and int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)) == 64
+
+
+def test_a_range_far_past_the_lines_is_cut_to_them_and_costs_nothing_more(scene, tmp_path):
+    """--frames 1-100000000 on lines on frames 1-6: the work is the frames with lines (it ran 177 s
+    and was killed at 24 GB before), said in one line; a range with no line at all is refused."""
+    import time
+
+    path, features = scene
+    out, report = tmp_path / "solved.blend", tmp_path / "report.json"
+    started = time.perf_counter()
+    result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
+                  "--frames", "1-100000000", "--output", str(out), "--report", str(report), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert time.perf_counter() - started < 60.0
+    assert "(frames 1-100000000 cut to 1-6, the frames with lines)" in result.stderr, result.stderr
+    assert json.loads(report.read_text())["keyed"] == FILMED
+    none = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
+                "--frames", "7-100000000", "--output", str(out), cwd=tmp_path)
+    assert none.returncode == 1 and "No feature lines on frames 7-100000000" in none.stderr and "frames 1-6" in none.stderr, none.stderr
