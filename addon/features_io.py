@@ -21,6 +21,7 @@ VERSION = 1
 _DECIMALS = 3
 _KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled"}
 _FAR_IMAGES = 10  # image and principal point coordinates this many image sizes off the image are refused
+_FAR_MODEL_M = 100.0  # bone-local model coordinates beyond this (metres) are refused: no body part is that far off its bone
 
 
 @dataclass(frozen=True)
@@ -148,6 +149,10 @@ def _feature(index, entry, bones, frames, image_size):
             _fail(where, "a point needs explicit 'model' coordinates [x, y, z] on the bone, not \"bone\"")
     else:
         model = _points(where, "model", model, count, 3)
+        far = [v for point in model for v in point if abs(v) > _FAR_MODEL_M]
+        if far:
+            _fail(where, f"'model' coordinate {far[0]:g} m is farther than {_FAR_MODEL_M:g} m from its bone; "
+                  "give bone-local rest coordinates in metres")
         model = model if count == 2 else model[0]
     flags = {}
     for key, default in (("endpoints_are_joints", False), ("enabled", True)):

@@ -48,6 +48,9 @@ BAD = [
     ("an integer too large", _with(2, image=[[10**400, 100.0], [101.5, 250.0]]), "'image' must be a finite number, got an integer too large"),
     # Accepted, these were stored clamped to single precision, and the overlay's cv2.line refused them.
     ("far off the image", _with(2, image=[[1e15, 100.0], [101.5, 250.0]]), "'image' x = 1e+15 px is far outside the 640x480 image"),
+    # Accepted, this was stored as 3.4e38 and the solve ended in a ValueError traceback (issue 25).
+    ("model far off its bone", _with(0, model=[[0.0, 0.0, 0.0], [0.0, 1e39, 0.0]]),
+     "Feature 1 (frame 1, bone 'Shin.L'): 'model' coordinate 1e+39 m is farther than 100 m from its bone"),
     # Accepted, this became an infinite camera shift, and every later solve and render failed on it.
     ("principal point far off", _with(camera={"focal_px": 888.0, "principal_px": [1e300, 1e300]}),
      "'principal_px' x = 1e+300 px is far outside the 640x480 image"),
