@@ -10,7 +10,7 @@ import importlib
 import sys
 
 from ..solver import MODES, RESTARTS
-from .errors import UserError
+from .errors import UserError, logged
 
 PROG = "video_animation_studio"
 COMMANDS = {
@@ -142,6 +142,9 @@ def main(argv=None):
         # moves its finished video into place), so a file that was there before is still there.
         print(f"{PROG} {args.command}: interrupted before it finished", file=sys.stderr)
         return 130
+    except Exception:  # noqa: BLE001 - a bug: one line here, the traceback in a log file
+        print(f"{PROG} {args.command}: {logged(args.command)}", file=sys.stderr)
+        return 1
 
 
 _cli_handle = None

@@ -36,6 +36,20 @@ def features_of(armature):
     return armature.vas.features
 
 
+def writable(armature):
+    """The armature's feature collection, to change; UserError when Blender cannot change it here:
+    a linked armature (read-only), or a library override (its feature lines live in the library)."""
+    if armature.library is not None:
+        raise UserError(f"Armature '{armature.name}' is linked from {armature.library.filepath}: nothing can be written to it here. "
+                        "Make a library override (Object > Library Override > Make) or work in its own file")
+    if armature.override_library is not None:
+        source = armature.override_library.reference
+        where = source.library.filepath if source is not None and source.library is not None else "its library"
+        raise UserError(f"Armature '{armature.name}' is a library override: its feature lines live in {where}. "
+                        "Add or import them there, or make it local (Object > Library Override > Make Local)")
+    return features_of(armature)
+
+
 def read(item, image_size) -> Feature:
     """The ``Feature`` (pixels of ``image_size``) of a VAS_PG_feature."""
     kind = KINDS[item.kind]

@@ -29,6 +29,7 @@ def import_features(context, armature, text, replace=False):
     Nothing changes unless the whole file is valid. A camera in the file sets the armature's
     camera lens and shift to match it.
     """
+    features = feature_store.writable(armature)
     clip = actor_clip(armature)
     parsed = features_io.parse(text, armature.data.bones.keys(), coords.clip_frame_range(clip))
     file_w, file_h = parsed.image_size
@@ -47,7 +48,6 @@ def import_features(context, armature, text, replace=False):
             lens, shift_x, shift_y = coords.lens_for(_rescaled(parsed.camera, clip.size), camera_obj.data, context.scene.render)
             camera_obj.data.lens, camera_obj.data.shift_x, camera_obj.data.shift_y = lens, shift_x, shift_y
             note = f"; camera '{camera_obj.name}' set to the file's lens ({lens:.2f} mm)"
-    features = feature_store.features_of(armature)
     if replace:
         features.clear()
     for feature in parsed.features:
@@ -117,7 +117,7 @@ def features_from_tracks(armature):
     lines = [(f, im) for f, im in lines_from_tracks(clip, first, second) if np.hypot(im[2] - im[0], im[3] - im[1]) > 0]
     if not lines:
         raise UserError(f"Tracks '{first.name}' and '{second.name}' share no frame with both markers enabled: track them further")
-    features = feature_store.features_of(armature)
+    features = feature_store.writable(armature)
     added = 0
     for frame, image in lines:
         # Running the operator again on the same tracks adds nothing twice.
@@ -189,7 +189,7 @@ def features_from_annotations(armature):
             f"None of the {len(strokes)} annotation strokes became a line: draw straight strokes, on layers named after bones "
             "or with the bone chosen in the Video & Animation panel"
         )
-    features = feature_store.features_of(armature)
+    features = feature_store.writable(armature)
     feature_store.remove(features, [i for i, item in enumerate(features) if item.source == 'ANNOTATION'])
     for frame, bone, image in lines:
         feature_store.add_line(features, frame, bone, image, 'ANNOTATION')
@@ -246,6 +246,7 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
     @reports_user_errors
     def invoke(self, context, _event):
         armature = active_armature(context)
+        feature_store.writable(armature)
         _bone_for_new_lines(armature)
         self._drag = None  # (feature index, end 0 or 1) while dragging
         self._changed = False

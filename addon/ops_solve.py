@@ -173,6 +173,9 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     if frame_end < frame_start:
         raise UserError(f"Frame range {frame_start}-{frame_end} ends before it starts: swap the frames")
     settings = armature.vas
+    if armature.library is not None:
+        raise UserError(f"Armature '{armature.name}' is linked from {armature.library.filepath}: its keys could not be saved. "
+                        "Make a library override (Object > Library Override > Make) and solve that")
     clip = actor_clip(armature)
     if settings.camera is None:
         raise UserError(f"Armature '{armature.name}' has no camera: choose the camera that filmed the video in the Video panel")

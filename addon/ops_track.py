@@ -149,7 +149,7 @@ class TrackingJob:
                             "track within them")
         self.armature_name = armature.name
         self.first, self.last = first, last
-        features = feature_store.features_of(armature)
+        features = feature_store.writable(armature)
         self.tracks, drawn = feature_store.drawn_lines(features, first, last)
         if not self.tracks:
             raise UserError(f"No feature lines are drawn on frames {first}-{last}: draw the lines on at least one frame of the range first")

@@ -46,6 +46,9 @@ def run(args):
     import cv2
 
     scene = bpy.context.scene
+    if scene.camera is None:
+        raise UserError(f"Scene '{scene.name}' of {args.scene} has no camera to render through: set the scene camera "
+                        "(Scene Properties > Camera) and save the scene")
     width, height = _size(args.size, scene)
     scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = width, height, 100
     engine = use_engine(scene, args.engine)
