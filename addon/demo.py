@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from . import coords, feature_store
+from . import coords, feature_store, files
 from .errors import UserError
 from .rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
 
@@ -318,8 +318,8 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         "solve_s": round(solve_s, 3),
         "total_s": round(time.perf_counter() - started, 3),
     }
-    with open(os.path.join(output_dir, "report.json"), "w") as handle:
-        json.dump({"summary": summary, "frames": per_frame}, handle, indent=2)
+    files.write_text(os.path.join(output_dir, "report.json"), json.dumps({"summary": summary, "frames": per_frame}, indent=2),
+                     "the demo's report")
     _log(f"6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm "
          f"(along the line of sight {summary['depth_error_mm']:.1f} mm, root {summary['root_error_mm']:.1f} mm), "
          f"reprojection {summary['reprojection_rms_px']:.2f} px, silhouette IoU {summary['silhouette_iou']:.3f}, "

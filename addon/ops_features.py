@@ -6,7 +6,7 @@ from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..solver import Camera
-from . import coords, feature_store, features_io, overlay
+from . import coords, feature_store, features_io, files, overlay
 from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
@@ -352,13 +352,7 @@ class VAS_OT_export_features(_ArmatureOperator, bpy.types.Operator, ExportHelper
     @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
-        try:
-            text = export_features(context, armature)
-            with open(self.filepath, "w", encoding="utf-8") as f:
-                f.write(text)
-        except OSError as exc:
-            self.report({'ERROR'}, f"Cannot write '{self.filepath}' ({exc}): choose a folder you can write to")
-            return {'CANCELLED'}
+        files.write_text(self.filepath, export_features(context, armature), "the feature file")
         self.report({'INFO'}, f"Exported {len(armature.vas.features)} features to '{self.filepath}'")
         return {'FINISHED'}
 

@@ -1,7 +1,7 @@
 """``features export|import SCENE.blend --armature A --file F.json [--output OUT.blend]``."""
 import sys
 
-from ..errors import UserError
+from .. import files
 from ._scene import check_output, find_object, open_scene, read_feature_file, save_scene
 
 
@@ -15,12 +15,7 @@ def run(args):
 
     armature = find_object(bpy, args.armature, 'ARMATURE')
     if args.action == "export":
-        text = ops_features.export_features(bpy.context, armature)
-        try:
-            with open(args.file, "w", encoding="utf-8") as f:
-                f.write(text)
-        except OSError as exc:
-            raise UserError(f"Cannot write '{args.file}' ({exc}): choose a folder you can write to") from None
+        files.write_text(args.file, ops_features.export_features(bpy.context, armature), "the feature file")
         print(f"features: exported {len(armature.vas.features)} features to {args.file}", file=sys.stderr)
         return 0
     text = read_feature_file(args.file)

@@ -2,6 +2,7 @@
 import json
 import sys
 
+from .. import files
 from ..errors import UserError
 from ._scene import check_output, find_object, open_scene, read_feature_file, save_scene
 
@@ -72,9 +73,8 @@ def report(summary):
 def _write_report(path, summary):
     """Write the --report file; the reason it could not be written, or None."""
     try:
-        with open(path, "w", encoding="utf-8") as f:
-            json.dump(report(summary), f, indent=1)
-    except OSError as exc:
+        files.write_text(path, json.dumps(report(summary), indent=1), "the report")
+    except UserError as exc:
         return str(exc)
     return None
 

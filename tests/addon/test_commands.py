@@ -276,3 +276,46 @@ def test_a_range_far_past_the_lines_is_cut_to_them_and_costs_nothing_more(scene,
     none = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
                 "--frames", "7-100000000", "--output", str(out), cwd=tmp_path)
     assert none.returncode == 1 and "No feature lines on frames 7-100000000" in none.stderr and "frames 1-6" in none.stderr, none.stderr
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 64 KiB file system, nearly full: a folder where a write runs out of space."""
+    mount = tmp_path / "small"
+    mount.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mount)], capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root): the full-disk case is not run")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", str(mount)], capture_output=True)
+
+
+def test_an_export_that_runs_out_of_space_leaves_the_previous_file_whole(blender, movie_file, full_disk, tmp_path):
+    """features export over an existing feature file on a full disk: before, the file was
+    truncated and then half-written; now it is untouched, nothing half-written stays beside it,
+    and the error says so."""
+    import hashlib
+    import os
+
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    filmed_features(bpy, rig, range(1, 41), _walk)  # 200 lines: an export of some 30 KB
+    path = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    target = full_disk / "lines.json"
+    target.write_text('{"previous": "feature file"}')
+    before = hashlib.md5(target.read_bytes()).hexdigest()
+    filler = os.open(full_disk / "filler", os.O_WRONLY | os.O_CREAT)
+    try:
+        while True:  # fill the disk, unbuffered
+            os.write(filler, b"\0" * 1024)
+    except OSError:
+        pass
+    finally:
+        os.close(filler)
+    result = _cli("features", "export", str(path), "--armature", "Rig", "--file", str(target), cwd=tmp_path)
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    assert "Cannot write the feature file" in result.stderr and "the file already there is unchanged" in result.stderr, result.stderr
+    assert hashlib.md5(target.read_bytes()).hexdigest() == before
+    assert sorted(p.name for p in full_disk.iterdir()) == ["filler", "lines.json"]

@@ -13,7 +13,7 @@ PACKAGE = "video_animation_studio"
 LAYERS = (
     ("solver",),
     ("sample_rigs",),
-    ("addon.errors",),
+    ("addon.errors", "addon.files"),
     ("addon.coords", "addon.features_io", "addon.feature_store", "addon.keying", "addon.rig", "addon.body", "addon.tracker",
      "addon.properties"),
     ("addon.overlay", "addon.rendering", "addon.sample_rig"),
