@@ -160,11 +160,13 @@ def lined_range(armature, frame_start, frame_end, frames=None):
     nothing. UserError when none lies in the range."""
     frames = np.unique([f.frame for f in feature_store.features_of(armature) if f.enabled and f.weight > 0.0]
                        if frames is None else frames)
+    if not len(frames):
+        raise UserError(f"Armature '{armature.name}' has no feature lines enabled with a weight above 0: draw, track or import "
+                        "some (or enable them) before solving")
     inside = frames[(frames >= frame_start) & (frames <= frame_end)]
     if not len(inside):
-        where = f"has lines on frames {int(frames[0])}-{int(frames[-1])}" if len(frames) else "has no lines to solve"
-        raise UserError(f"No feature lines on frames {frame_start}-{frame_end}: armature '{armature.name}' {where}; "
-                        "solve within them or add lines")
+        raise UserError(f"No feature lines on frames {frame_start}-{frame_end}: armature '{armature.name}' has lines on frames "
+                        f"{int(frames[0])}-{int(frames[-1])}; solve within them or add lines")
     return int(inside[0]), int(inside[-1])
 
 
