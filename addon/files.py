@@ -19,6 +19,10 @@ def write_text(path, text, what="the file"):
     temporary = None
     try:
         handle, temporary = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".part", dir=folder)
+        # mkstemp makes the file private; the result gets the mode a plain open would have given it.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)
         with os.fdopen(handle, "wb") as f:
             f.write(data)
             f.flush()

@@ -111,6 +111,11 @@ def test_export_reproduces_imported_coordinates(blender, movie_file, tmp_path):
     bpy.ops.vas.import_features(filepath=_write(tmp_path, json.dumps(data)))
     out = tmp_path / "out.json"
     assert bpy.ops.vas.export_features(filepath=str(out)) == {"FINISHED"}
+    import os
+
+    umask = os.umask(0)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~umask, "written whole, with the mode a plain write gives"
     exported = json.loads(out.read_text())
     assert exported["image_size"] == [320, 240]
     assert exported["features"][0] == data["features"][0]
