@@ -154,12 +154,22 @@ def counts_on_frame(armature, frame) -> dict:
     return dict(collections.Counter(f.bone for f in features_of(armature) if f.frame == frame))
 
 
+def _solved_items(armature):
+    """[(collection index, item)] of the features the solve uses: enabled, with weight above 0."""
+    return [(i, f) for i, f in enumerate(features_of(armature)) if f.enabled and f.weight > 0.0]
+
+
+def solved_frames(armature) -> np.ndarray:
+    """Sorted frame numbers of the features the solve uses (``solver_features``')."""
+    return np.unique(np.array([f.frame for _, f in _solved_items(armature)], dtype=np.int64))
+
+
 def solver_features(armature, skeleton, image_size, scale=1.0) -> FeatureSet | None:
     """The enabled features with weight above 0 as a FeatureSet in pixels of ``image_size`` (model
     points in the solver's metres: ``scale`` per armature unit), numbered by their collection
     indices (``FeatureSet.index``); None when there are none. UserError naming a feature whose
     bone the armature does not have, or that the solver cannot use."""
-    items = [(i, f) for i, f in enumerate(features_of(armature)) if f.enabled and f.weight > 0.0]
+    items = _solved_items(armature)
     for i, f in items:
         if f.bone not in skeleton.index:
             raise UserError(

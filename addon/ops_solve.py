@@ -158,8 +158,7 @@ def lined_range(armature, frame_start, frame_end, frames=None):
     """(first, last): frame_start..frame_end cut to the frames with lines the solve uses (``frames``,
     their frame numbers, when known): only those frames get any work, so a range far past them costs
     nothing. UserError when none lies in the range."""
-    frames = np.unique([f.frame for f in feature_store.features_of(armature) if f.enabled and f.weight > 0.0]
-                       if frames is None else frames)
+    frames = feature_store.solved_frames(armature) if frames is None else np.unique(frames)
     if not len(frames):
         raise UserError(f"Armature '{armature.name}' has no feature lines enabled with a weight above 0: draw, track or import "
                         "some (or enable them) before solving")
