@@ -37,7 +37,7 @@ def logged(where) -> str:
     return f"internal error in {where} ({kind.__name__}: {text}); {told}. Please report it with that file"
 
 
-def _cancelled_on_user_error(operator, method, *args):
+def _cancelled_on_error(operator, method, *args):
     try:
         return method(operator, *args)
     except UserError as exc:
@@ -56,8 +56,8 @@ def reports_user_errors(method):
     # (self, context, event), so the wrapper takes the method's own arguments, not *args.
     if method.__code__.co_argcount == 2:
         def operator_method(self, context):
-            return _cancelled_on_user_error(self, method, context)
+            return _cancelled_on_error(self, method, context)
     else:
         def operator_method(self, context, event):
-            return _cancelled_on_user_error(self, method, context, event)
+            return _cancelled_on_error(self, method, context, event)
     return functools.wraps(method)(operator_method)
