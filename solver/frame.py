@@ -17,7 +17,7 @@ from .features import FeatureSet, frame_features
 from .geometry import Camera, Pose
 from .objective import GroundRows, ImageRows, Priors, Problem
 from .per_bone import per_bone_problem
-from .settings import MODES, SolveSettings
+from .settings import SolveSettings, checked_mode
 from .skeleton import Skeleton
 
 __all__ = ["View", "Frame", "frame_rows", "frame_problem"]
@@ -74,8 +74,7 @@ class Frame:
         problem): ``features`` a FeatureSet or a list of Feature, narrowed to ``frame`` (None: the
         only frame they have); solve_focal: default ``settings.solve_focal``."""
         settings = SolveSettings() if settings is None else settings
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        checked_mode(mode)
         view = View.of(camera, camera_from_armature, settings.solve_focal if solve_focal is None else solve_focal)
         fs, number = frame_features(skeleton, features, frame)
         return cls(skeleton, settings, mode, (view.with_features(fs),), number)

@@ -58,7 +58,7 @@ from .flips import mirror_angles, mirror_poses
 from .frame import Frame, View, frame_problem
 from .geometry import Camera, Pose, rotation_from_vector, vector_from_rotation
 from .result import FrameResult, report_frame
-from .settings import MODES, SolveSettings
+from .settings import SolveSettings, checked_mode
 from .skeleton import Skeleton, SkeletonPose, quaternion_from_matrix
 from .smoothing import Acceleration, run_objective, smoothed
 from .strategy import solve as solve_one
@@ -220,8 +220,7 @@ def solve_sequence(
     Returns a SequenceResult.
     """
     settings = SolveSettings() if settings is None else settings
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    checked_mode(mode)
     fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
     frames = fs.frames if frames is None else np.asarray(frames, dtype=np.int64)
     if frames.ndim != 1 or np.any(np.diff(frames) <= 0):

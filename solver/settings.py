@@ -8,7 +8,7 @@ import numpy as np
 from .rigid import DEFAULT_ROBUST_SCALE_PX
 from .validation import as_finite_array
 
-__all__ = ["MODES", "SIGMA_RANGE", "GroundContact", "SolveSettings", "robust_phases"]
+__all__ = ["MODES", "SIGMA_RANGE", "GroundContact", "SolveSettings", "checked_mode", "robust_phases"]
 
 # "articulated": every bone at once (Lowe 1991); "per_bone": the paper's, bones fitted alone, then joined.
 MODES = ("articulated", "per_bone")
@@ -115,6 +115,13 @@ class SolveSettings:
         robust_phases(self)
         if self.ground is not None and not isinstance(self.ground, GroundContact):
             raise ValueError(f"SolveSettings ground must be a GroundContact or None, got {type(self.ground).__name__}")
+
+
+def checked_mode(mode) -> str:
+    """``mode`` when it is one of MODES, else ValueError naming them."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    return mode
 
 
 def robust_phases(settings: SolveSettings):

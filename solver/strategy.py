@@ -45,7 +45,7 @@ from .geometry import Camera, Pose, rotation_from_vector
 from .objective import ImageRows, Problem
 from .per_bone import per_bone_problem
 from .result import FrameResult, image_rms, report_frame, unsolved
-from .settings import MODES, SIGMA_RANGE, SolveSettings
+from .settings import SIGMA_RANGE, SolveSettings
 from .skeleton import SkeletonPose, Skeleton
 from .validation import as_finite_array
 
@@ -206,8 +206,6 @@ def solve_frame(
     "per_bone". Raises ValueError for invalid input (unknown bones, bad arrays); anything the
     solve finds is the result's status.
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if not (np.isfinite(prior_scale) and SIGMA_RANGE[0] <= prior_scale <= SIGMA_RANGE[1]):
         raise ValueError(f"prior_scale must be a positive number between {SIGMA_RANGE[0]:g} and {SIGMA_RANGE[1]:g}, got {prior_scale!r}")
     here = Frame.of(skeleton, camera, camera_from_armature, features, frame, mode=mode, settings=settings)
@@ -246,8 +244,6 @@ def flip_bone(
     after it with this result as their prior (``sequence.solve_sequence(initial=...)``) to carry
     the flip through a range.
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     i = skeleton.bone_index(bone)
     here = Frame.of(skeleton, camera, camera_from_armature, features, result.frame, mode=mode, settings=settings)
     if np.any(here.features.weight > 0.0):
