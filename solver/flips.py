@@ -21,6 +21,9 @@ import numpy as np
 from .geometry import Pose, vector_from_rotation
 from .skeleton import Skeleton, SkeletonPose, rotation_from_y
 
+# A hinge's side axis (the one of X, Z it does not bend about) turns at most this far (radians).
+_HINGE_SIDE_SPAN_RAD = np.radians(10.0)
+
 __all__ = ["mirror_poses", "mirror_frames", "mirror_angles", "branch_signs", "plausibility", "hinge_axes"]
 
 
@@ -40,16 +43,19 @@ def plausibility(skeleton: Skeleton, rotation_vectors, bones, limit_sigma_rad: f
 
 def hinge_axes(skeleton: Skeleton) -> np.ndarray:
     """(N,) the axis (0: X, 2: Z) each hinge bends about, -1 for every other bone. A hinge is a
-    non-root bone whose limits lock two of its axes at zero (a knee's or an elbow's Y and Z, as
-    Blender's IK locks do) and leave free one other than its own Y (about which it only twists)."""
+    non-root bone whose limits hold one of X and Z within ``_HINGE_SIDE_SPAN_RAD`` (locked, as
+    Blender's IK locks do, or a body model's few degrees) and let it bend further about the other;
+    its twist (Y) does not matter: a shin or a forearm turning about itself still bends in one
+    plane."""
     n = len(skeleton)
     if skeleton.limits is None:
         return np.full(n, -1)
     lower, upper = skeleton.limits
-    free = (lower != 0.0) | (upper != 0.0)
-    axis = np.argmax(free, axis=-1)
-    hinge = (free.sum(axis=-1) == 1) & (axis != 1) & (skeleton.parents >= 0)
-    return np.where(hinge, axis, -1)
+    span = (upper - lower)[:, [0, 2]]
+    bend = np.argmax(span, axis=-1)
+    side = span[np.arange(n), 1 - bend]
+    hinge = (side <= _HINGE_SIDE_SPAN_RAD) & (span[np.arange(n), bend] > side) & (skeleton.parents >= 0)
+    return np.where(hinge, 2 * bend, -1)
 
 
 def mirror_angles(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: Pose, frames=None) -> np.ndarray:

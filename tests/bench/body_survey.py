@@ -97,6 +97,7 @@ def main(argv=None):
                         help="which columns: runs of these many frames, from 1, 60, 300 (default all three)")
     parser.add_argument("--draws", type=int, default=4, help="noise draws, seeds 0..N-1 (default 4)")
     parser.add_argument("--views", type=view_list, default=list(VIEWS), help="three_quarter, side or both (default both)")
+    parser.add_argument("--rows", default="abcde", help="which rows, e.g. 'ade' (default all; row (a) is the reference of the ratios)")
     args = parser.parse_args(argv)
     if set(args.frames) - set(FRAME_COUNTS) or args.draws < 1:
         parser.error(f"--frames takes some of {FRAME_COUNTS}; --draws at least 1")
@@ -112,6 +113,7 @@ def main(argv=None):
     if model is not None:
         rows.append(("d", "user rig + body model, rest", user, model, None, False))
         rows.append(("e", "(d) solved both ways", user, model, None, True))
+    rows = [row for row in rows if row[0] in args.rows or row[0] == "a"]
     counts = sorted(args.frames)
     seeds = list(range(args.draws))
     print(f"{len(user.skeleton)} bones, every third frame of the CMU walk ({user.fps:.0f} fps), one joint line per bone, "

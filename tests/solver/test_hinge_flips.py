@@ -49,6 +49,13 @@ def test_hinge_axes_are_the_bones_bending_about_one_axis():
     lower[1], upper[1] = [0.0, -1.0, 0.0], [0.0, 1.0, 0.0]
     twister = Skeleton(["a", "b"], [-1, 0], [[0, 0, 0], [0, 0, 1]], [[0, 0, 1], [0, 0, 2]], limits=(lower, upper))
     assert np.all(hinge_axes(twister) == -1)
+    # A body model's knee: bends about X, turns a little about itself and a few degrees sideways;
+    # a bone free about both X and Z (a hip) is no hinge, nor is the root.
+    knee, hip = np.radians([[-5.0, -15.0, -3.0], [135.0, 15.0, 3.0]]), np.radians([[-120.0, -45.0, -45.0], [30.0, 45.0, 30.0]])
+    lower, upper = np.stack([hip[0], hip[0], knee[0]]), np.stack([hip[1], hip[1], knee[1]])
+    leg = Skeleton(["hips", "thigh", "shin"], [-1, 0, 1], [[0, 0, 1], [0, 0, 1], [0, 0, 0.5]], [[0, 0, 1.1], [0, 0, 0.5], [0, 0, 0]],
+                   limits=(lower, upper))
+    assert hinge_axes(leg).tolist() == [-1, -1, 0]
 
 
 def test_a_hinge_mirror_turns_the_parent_and_bends_the_hinge_in_its_plane(knee):
