@@ -19,6 +19,7 @@ from video_animation_studio.solver.frame import View  # noqa: E402
 from video_animation_studio.solver.objective import ImageRows, Priors, Problem  # noqa: E402
 from video_animation_studio.solver.sequence import solve_sequence  # noqa: E402
 from skeleton_scenes import load_walk, walk_camera, walk_features  # noqa: E402
+from user_rigs import cmu_user_rig  # noqa: E402
 
 FRAMES = 300
 ROUNDS = 3
@@ -94,6 +95,19 @@ def main():
         ours = Problem(sk, view, [ImageRows(sk, view, dragged, 1.0)], Priors(sk, SolveSettings(), prior, 1.0, view), SolveSettings())
         peer_cost = float(ours.objective(sk.apply_step(prior, peer[0].x), camera.focal_px))
 
+    # A user's rig (the importer's bones, the body model's anatomy) from its rest pose: a cold
+    # frame (no prior: four headings and the flip search) and the sequence from a cold start.
+    from video_animation_studio.sample_rigs.body_roles import recognise
+    from video_animation_studio.solver.anatomy import body_model
+    user = cmu_user_rig(step=3)
+    roles = recognise(user.skeleton.names, user.skeleton.parents, user.skeleton.heads, user.skeleton.tails)
+    model = body_model(user.skeleton, roles.role, roles.side).skeleton
+    user_fs = walk_features(user, camera, cfa, "joints", noise_px=1.0, seed=4)
+    first = user_fs.at_frame(int(frames[0]))
+    t_body_cold, body_cold = best_cpu(lambda: [solve_frame(model, camera, cfa, first) for _ in range(5)])
+    t_body_seq, _ = best_cpu(lambda: solve_sequence(model, camera, cfa, user_fs, frames), rounds=1)
+    t_body_both, _ = best_cpu(lambda: solve_sequence(model, camera, cfa, user_fs, frames, both_ways=True, smooth=True), rounds=1)
+
     print(f"{len(sk)} bones, {len(frames)} frames ({rig.fps:.0f} fps), one line per bone through its joints, 1 px noise")
     print(f"{'case':52s} {'CPU s':>8s} {'per frame ms':>13s}  notes")
     print(f"{'solve_sequence (articulated, velocity prior)':52s} {t_seq:8.2f} {1000 * t_seq / len(frames):13.1f}  "
@@ -105,6 +119,10 @@ def main():
     print(f"{'one frame after a 3 px drag, warm (start = last)':52s} {t_drag / 20:8.4f} {1000 * t_drag / 20:13.1f}  "
           f"{drag[0].iterations} iterations, objective {drag[0].objective:.2f}, target <= 16 ms")
     print(f"{'same frame from the prior only':52s} {t_cold / 5:8.4f} {1000 * t_cold / 5:13.1f}  {cold[0].iterations} iterations")
+    print(f"{'user rig + body model: frame 1 cold (no prior)':52s} {t_body_cold / 5:8.4f} {1000 * t_body_cold / 5:13.1f}  "
+          f"{body_cold[0].iterations} iterations, target <= 150 ms")
+    print(f"{'user rig + body model: sequence from rest':52s} {t_body_seq:8.2f} {1000 * t_body_seq / len(frames):13.1f}  target <= 3 s")
+    print(f"{'same, both ways + smoothing (the add-on default)':52s} {t_body_both:8.2f} {1000 * t_body_both / len(frames):13.1f}")
     if peer is None:
         print(f"{'scipy least_squares trf, same objective, 2-point jac':52s} {'-':>8s} {'-':>13s}  scipy not installed")
     else:
