@@ -25,7 +25,9 @@ def logged(where) -> str:
     kind, exc, _ = sys.exc_info()
     text = str(exc)
     text = text if len(text) <= _MESSAGE_CHARS else text[:_MESSAGE_CHARS] + " ..."
-    folder = os.path.join(tempfile.gettempdir(), "video_animation_studio")
+    # Not the package's own name: a folder of that name in the working directory would shadow the
+    # package for 'python -m video_animation_studio' run from the temporary directory.
+    folder = os.path.join(tempfile.gettempdir(), "video-animation-studio-logs")
     path = os.path.join(folder, f"{where.replace(' ', '-')}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log")
     try:
         os.makedirs(folder, exist_ok=True)

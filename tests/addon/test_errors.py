@@ -1,5 +1,6 @@
 """The error boundaries: a user's mistake is one sentence; a bug is one sentence too, naming the
 log file its traceback went to (no traceback on the terminal or in the report)."""
+import os
 import subprocess
 import sys
 
@@ -8,7 +9,7 @@ import pytest
 from scene_helpers import installed
 
 
-def test_a_bug_in_an_operator_is_reported_in_one_line_with_its_log(blender):
+def test_a_bug_in_an_operator_is_reported_in_one_line_with_its_log(blender, tmp_path):
     bpy = blender
     errors = installed("errors")
 
@@ -33,6 +34,13 @@ def test_a_bug_in_an_operator_is_reported_in_one_line_with_its_log(blender):
     with open(log, encoding="utf-8") as f:
         text = f.read()
     assert text.startswith("Traceback") and "KeyError" in text
+    # The log folder must not shadow the package: 'python -m video_animation_studio' run in the
+    # temporary directory imported a folder named like it instead (a helper's review found it).
+    shadow = tmp_path / os.path.basename(os.path.dirname(log))
+    shadow.mkdir()
+    run = subprocess.run([sys.executable, "-c", "import video_animation_studio as v; print(v.__file__)"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and run.stdout.strip().endswith("__init__.py"), (run.stdout, run.stderr[-500:])
 
 
 def test_render_of_a_scene_without_a_camera_says_so_in_one_line(blender, tmp_path):
