@@ -94,6 +94,18 @@ def _joints(armature):
     return ends @ world[:3, :3].T + world[:3, 3]
 
 
+def _foot_slides(armature, truth_joints, solved_joints):
+    """Per frame from the second, the mean mm the solved rig's foot and toe ends moved since the
+    frame before, over the ends the truth holds planted (within 2 cm of the floor, z = 0, and
+    moving under 5 mm a frame); None on frames with none planted."""
+    feet = [i for i, bone in enumerate(armature.pose.bones) if any(word in bone.name.lower() for word in ("foot", "toe"))]
+    ends = np.array([[2 * i, 2 * i + 1] for i in feet]).ravel()
+    truth, solved = np.asarray(truth_joints)[:, ends], np.asarray(solved_joints)[:, ends]
+    planted = (truth[1:, :, 2] < 0.02) & (truth[:-1, :, 2] < 0.02) & (np.linalg.norm(truth[1:] - truth[:-1], axis=-1) < 0.005)
+    moved = np.linalg.norm(solved[1:] - solved[:-1], axis=-1) * 1000.0
+    return [float(m[p].mean()) if p.any() else None for m, p in zip(moved, planted)]
+
+
 def _truth_lines(bpy, scene, truth, camera_obj, frames):
     """{frame: (B, 2, 2) normalised endpoints}: Truth's bones (head, tail) projected exactly."""
     camera = coords.solver_camera(camera_obj.data, scene.render, IMAGE_SIZE)
@@ -272,14 +284,15 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         # The camera's viewing direction in world space (Blender cameras look down their -Z).
         view_axis = -np.array(camera_obj.matrix_world)[:3, 2]
         view_axis /= np.linalg.norm(view_axis)
-        results, per_frame = [], []
+        results, per_frame, solved_joints = [], [], []
         for f, frame in enumerate(frame_numbers):
             rgba = render_frame(bpy, scene, frame, tmp)
             alpha = rgba[..., 3:4].astype(np.float32) / 255.0 * 0.75
             result = (rgba[..., :3] * alpha + inputs[f] * (1.0 - alpha)).astype(np.uint8)
             draw_lines(result, overlay_lines(bpy, scene, frame, IMAGE_SIZE))
             results.append(result)
-            error = _joints(actor) - truth_joints[f]
+            solved_joints.append(_joints(actor))
+            error = solved_joints[-1] - truth_joints[f]
             joint_error_mm = np.linalg.norm(error, axis=1) * 1000.0
             per_frame.append({
                 "frame": frame,
@@ -289,6 +302,9 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
                 "reprojection_rms_px": float(actor.get("vas_residual_px", float("nan"))),
                 "silhouette_iou": _iou(truth_masks[f], _mask(rgba)),
             })
+    slides = [None] + _foot_slides(actor, truth_joints, solved_joints)
+    for entry, slide in zip(per_frame, slides):
+        entry["foot_slide_mm"] = slide
     _write_video(os.path.join(output_dir, "result.mp4"), results)
     _contact_sheet(inputs, results, truth_masks, os.path.join(output_dir, "contact_sheet.png"))
     _log("5/6 result.mp4 and contact_sheet.png written")
@@ -303,6 +319,8 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         **{key: float(np.mean([p[key] for p in per_frame])) for key in ERROR_PARTS},
         "reprojection_rms_px": float(np.sqrt(np.nanmean([p["reprojection_rms_px"] ** 2 for p in per_frame]))),
         "silhouette_iou": float(np.mean([p["silhouette_iou"] for p in per_frame])),
+        # How far a planted foot slides a frame (``_foot_slides``), over the frames with one planted.
+        "foot_slide_mm": float(np.mean([s for s in slides if s is not None])) if any(s is not None for s in slides) else None,
         "frames": frames,
         "tracked_lines": int(tracking_error_px.size // 2),
         "tracking_median_px": float(np.median(tracking_error_px)) if tracking_error_px.size else None,

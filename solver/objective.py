@@ -26,7 +26,7 @@ from .skeleton import Skeleton, SkeletonPose
 if TYPE_CHECKING:
     from .frame import View
 
-__all__ = ["MIN_DEPTH", "Priors", "GroundRows", "ImageRows", "Problem"]
+__all__ = ["MIN_DEPTH", "Priors", "contact_points", "GroundRows", "ImageRows", "Problem"]
 
 # Nearer than this (metres in front of the camera centre) a model point counts as behind it.
 MIN_DEPTH = 1e-6
@@ -276,6 +276,21 @@ def _chain_points(skeleton: Skeleton, pose: SkeletonPose, bones, local, R=None, 
     return W, H, skeleton.bone_points(W, H, bones, local)
 
 
+def contact_points(skeleton: Skeleton, ground: GroundContact):
+    """``ground``'s contact points and floor: (bones (K,), bone-local points (K, 3), the floor's
+    unit normal (3,), its offset along it)."""
+    bones = [skeleton.bone_index(b) for b in ground.bones]
+    points = [None] * len(bones) if ground.points is None else ground.points
+    local = [np.array([[0.0, 0.0, 0.0], [0.0, skeleton.lengths[b], 0.0]]) if p is None else np.asarray(p, dtype=float).reshape(-1, 3)
+             for b, p in zip(bones, points)]
+    if not all(np.all(np.isfinite(p)) for p in local):
+        raise ValueError("GroundContact points must be finite")
+    normal, offset = ground.plane
+    length = np.linalg.norm(normal)
+    return (np.concatenate([np.full(len(p), b, dtype=np.intp) for b, p in zip(bones, local)]), np.concatenate(local),
+            np.asarray(normal, dtype=float) / length, float(offset) / length)
+
+
 class GroundRows:
     """``GroundContact`` rows of one frame: one per contact point, its depth below the floor
     (zero above it), weighted by penetration_sigma_m; and one for the lowest point's height
@@ -286,18 +301,7 @@ class GroundRows:
     def __init__(self, skeleton: Skeleton, view: View, ground: GroundContact):
         self.skeleton = skeleton
         self.view = view
-        bones = [skeleton.bone_index(b) for b in ground.bones]
-        points = [None] * len(bones) if ground.points is None else ground.points
-        local = [np.array([[0.0, 0.0, 0.0], [0.0, skeleton.lengths[b], 0.0]]) if p is None else np.asarray(p, dtype=float).reshape(-1, 3)
-                 for b, p in zip(bones, points)]
-        if not all(np.all(np.isfinite(p)) for p in local):
-            raise ValueError("GroundContact points must be finite")
-        self.point_bone = np.concatenate([np.full(len(p), b, dtype=np.intp) for b, p in zip(bones, local)])
-        self.point_local = np.concatenate(local)
-        normal, offset = ground.plane
-        length = np.linalg.norm(normal)
-        self.normal = np.asarray(normal, dtype=float) / length
-        self.offset = float(offset) / length
+        self.point_bone, self.point_local, self.normal, self.offset = contact_points(skeleton, ground)
         K = len(self.point_bone)
         self.weights = np.append(np.full(K, ground.penetration_sigma_m**-2), ground.sigma_m**-2)
         self.n_rows = K + 1

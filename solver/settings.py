@@ -28,6 +28,11 @@ class GroundContact:
     below the floor). Per frame, no contact point goes below the floor (a one-sided row per point,
     ``penetration_sigma_m``) and the lowest one touches it (``sigma_m``): something is always on
     the ground when walking. Which point is lowest is re-chosen at every evaluation.
+
+    Foot lock (the smoothing pass, ``foot_lock``): a contact point within ``lock_height_m`` of the
+    floor on two consecutive frames, having moved less than ``lock_speed_m`` between them in the
+    poses the pass starts from, is planted there and held still (``lock_sigma_m`` per frame; None
+    turns the lock off).
     """
 
     bones: tuple
@@ -35,6 +40,9 @@ class GroundContact:
     plane: tuple = ((0.0, 0.0, 1.0), 0.0)
     sigma_m: float = 0.01
     penetration_sigma_m: float = 0.005
+    lock_sigma_m: float | None = 0.005
+    lock_height_m: float = 0.02
+    lock_speed_m: float = 0.15
 
     def __post_init__(self):
         if len(self.bones) == 0:
@@ -45,7 +53,7 @@ class GroundContact:
         normal = as_finite_array("GroundContact plane normal", normal, (3,))
         if not np.linalg.norm(normal) > 0.0 or not np.isfinite(float(offset)):
             raise ValueError(f"GroundContact plane must be a non-zero normal and a finite offset, got {self.plane!r}")
-        for name in ("sigma_m", "penetration_sigma_m"):
+        for name in ("sigma_m", "penetration_sigma_m", "lock_height_m", "lock_speed_m") + (("lock_sigma_m",) if self.lock_sigma_m is not None else ()):
             value = float(getattr(self, name))
             if not value > 0.0:
                 raise ValueError(f"GroundContact {name} must be positive, got {value!r}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import lsq
+from .foot_lock import FootLock
 from .frame import frame_problem
 from .geometry import inverse_right_jacobian, rotation_from_vector, vector_from_rotation
 from .result import report_frame
@@ -103,12 +104,12 @@ class Acceleration:
             g[p : p + F - 2, 3 * n :] += self.loc_precision * coeff[p] * la.reshape(F - 2, -1)
 
 
-def smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, tolerance, anchor=None, tick=None):
+def smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, tolerance, anchor=None, tick=None, lock=None):
     """Gauss-Newton / Levenberg-Marquardt over consecutive frames jointly: every frame's objective
     (image rows, rest pull, limits) plus the acceleration prior. anchor: the pose of the frame just
     before the run, held fixed (a solve continued from a solved or flipped frame), so the run joins
-    it smoothly. tick: called after each iteration; True stops the pass. Returns the smoothed
-    poses, or None when stopped."""
+    it smoothly. tick: called after each iteration; True stops the pass. lock: a ``FootLock`` of
+    the run's frames, or None. Returns the smoothed poses, or None when stopped."""
     P = skeleton.parameter_count
     F = len(poses)
     fixed = 0 if anchor is None else 1
@@ -117,7 +118,8 @@ def smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, 
 
     def total(R, loc):
         frames = sum(float(pr.objective(SkeletonPose(R[fixed + k], loc[fixed + k]), focals[k])) for k, pr in enumerate(problems))
-        return frames + acceleration.cost(R, loc)
+        held = 0.0 if lock is None else lock.cost(R[fixed:], loc[fixed:])
+        return frames + acceleration.cost(R, loc) + held
 
     n = len(skeleton)
 
@@ -131,6 +133,8 @@ def smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, 
         U1 = np.zeros((fixed + F - 1, P, P))
         U2 = np.zeros((fixed + F - 2, P, P))
         acceleration.add(D, U1, U2, g, R, loc)
+        if lock is not None:
+            lock.add(D[fixed:], U1[fixed:], g[fixed:], R[fixed:], loc[fixed:])
         # The anchor does not move: its rows and columns leave the system (its acceleration terms
         # stay in the other frames' blocks and gradients).
         D, U1, U2, g = D[fixed:], U1[fixed:], U2[fixed:], g[fixed:]
@@ -226,8 +230,11 @@ def smoothed(frames, results, acceleration, anchor=None, tick=None):
         problems = [frame_problem(frames[i], results[i].pose) for i in run]
         focals = [results[i].camera.focal_px for i in run]
         held = anchor[1] if anchor is not None and numbers[run[0]] == anchor[0] + 1 else None
-        poses = smooth_run(acceleration.skeleton, problems, [results[i].pose for i in run], focals, acceleration,
-                           SMOOTH_ITERATIONS, frames[run[0]].settings.cost_tolerance, held, iteration)
+        start = [results[i].pose for i in run]
+        lock = FootLock.of(acceleration.skeleton, frames[run[0]].settings.ground, np.stack([p.rotations for p in start]),
+                           np.stack([p.locations for p in start]))
+        poses = smooth_run(acceleration.skeleton, problems, start, focals, acceleration,
+                           SMOOTH_ITERATIONS, frames[run[0]].settings.cost_tolerance, held, iteration, lock)
         # A run that converged early still counts its iterations in full.
         if poses is None or step((SMOOTH_ITERATIONS - iterated) * per_iteration):
             return None

@@ -1,0 +1,90 @@
+"""Foot lock (``solver.foot_lock``): planted contact points held still in the smoothing pass."""
+import numpy as np
+
+from video_animation_studio.solver import GroundContact, SolveSettings
+from video_animation_studio.solver.foot_lock import FootLock, _points
+from video_animation_studio.solver.objective import contact_points
+from video_animation_studio.solver.sequence import solve_sequence
+from video_animation_studio.solver.skeleton import SkeletonPose
+
+from test_ground import FEET, FLOOR_SEEDS, joint_lines, mpjpe_mm, walker  # noqa: F401 (walker: the fixture)
+
+
+def _stacked(poses):
+    return np.stack([p.rotations for p in poses]), np.stack([p.locations for p in poses])
+
+
+def test_lock_rows_match_finite_differences(walker):
+    """The gradient and the Gauss-Newton blocks ``FootLock.add`` writes are the cost's (its rows'
+    Jacobians against central differences, on three frames with every point held)."""
+    sk, truth, _, _ = walker
+    rng = np.random.default_rng(7)
+    poses = [sk.apply_step(truth[10 + k], rng.normal(0.0, 0.05, sk.parameter_count)) for k in range(3)]
+    ground = GroundContact(FEET)
+    K = len(contact_points(sk, ground)[0])
+    lock = FootLock(sk, ground, np.array([(k, j) for k in range(2) for j in range(K)]))
+    P = sk.parameter_count
+    R, loc = _stacked(poses)
+
+    def residuals(steps):
+        moved = [sk.apply_step(p, h) for p, h in zip(poses, steps)]
+        X = _points(sk, lock.point_bone, lock.point_local, *_stacked(moved))
+        return np.sqrt(lock.precision) * (X[1:] - X[:-1]).ravel()
+
+    zero = np.zeros((3, P))
+    J = np.zeros((len(residuals(zero)), 3 * P))
+    for c in range(3 * P):
+        h = np.zeros(3 * P)
+        h[c] = 1e-6
+        J[:, c] = (residuals((zero.ravel() + h).reshape(3, P)) - residuals((zero.ravel() - h).reshape(3, P))) / 2e-6
+    r = residuals(zero)
+    D, U1, g = np.zeros((3, P, P)), np.zeros((2, P, P)), np.zeros((3, P))
+    lock.add(D, U1, g, R, loc)
+    JtJ, Jtr = J.T @ J, J.T @ r
+    scale = np.abs(JtJ).max()
+    for k in range(3):
+        assert np.abs(D[k] - JtJ[k * P:(k + 1) * P, k * P:(k + 1) * P]).max() < 1e-5 * scale
+        assert np.abs(g[k] - Jtr[k * P:(k + 1) * P]).max() < 1e-5 * np.abs(Jtr).max()
+    for k in range(2):
+        assert np.abs(U1[k] - JtJ[k * P:(k + 1) * P, (k + 1) * P:(k + 2) * P]).max() < 1e-5 * scale
+    assert np.isclose(lock.cost(R, loc), 0.5 * r @ r)
+
+
+def test_planted_feet_stop_sliding(walker):
+    """The sample walk from 7.5 m with the floor (``test_ground``'s scene), four draws: where the
+    true foot is planted (a contact point within 2 cm of the floor moving under 5 mm a frame) the
+    solved one slid 20.9 mm a frame without the lock (mean of the draws) and 6.6 with it, at the
+    same joint error (48.0 and 47.6 mm)."""
+    sk, truth, camera, cfa = walker
+    F = len(truth.rotations)
+    bones, local, normal, offset = contact_points(sk, GroundContact(FEET))
+    X = _points(sk, bones, local, truth.rotations, truth.locations)
+    height = X @ normal - offset
+    planted = (height[1:] < 0.02) & (height[:-1] < 0.02) & (np.linalg.norm(X[1:] - X[:-1], axis=-1) < 0.005)
+    assert planted.sum() > 40
+    slides, errors = {}, {}
+    for label, sigma in (("off", None), ("on", GroundContact(FEET).lock_sigma_m)):
+        for seed in FLOOR_SEEDS:
+            fs = joint_lines(sk, truth, camera, cfa, np.arange(F), 1.0, seed=seed)
+            settings = SolveSettings(ground=GroundContact(FEET, lock_sigma_m=sigma))
+            result = solve_sequence(sk, camera, cfa, fs, np.arange(1, F + 1), settings=settings, initial=truth[0], smooth=True)
+            solved = _points(sk, bones, local, *_stacked([r.pose for r in result.results]))
+            slides.setdefault(label, []).append(1000.0 * np.linalg.norm(solved[1:] - solved[:-1], axis=-1)[planted].mean())
+            errors.setdefault(label, []).append(mpjpe_mm(sk, result, truth))
+    for label in slides:
+        print(f"foot lock {label}: planted feet slide {np.mean(slides[label]):.1f} mm a frame, MPJPE {np.mean(errors[label]):.1f} mm")
+    assert np.mean(slides["on"]) < 0.4 * np.mean(slides["off"])
+    assert np.mean(slides["on"]) < 8.0
+    assert np.mean(errors["on"]) < 1.05 * np.mean(errors["off"])
+
+
+def test_no_floor_or_no_planted_pair_means_no_lock(walker):
+    sk, truth, _, _ = walker
+    R, loc = truth.rotations, truth.locations
+    assert FootLock.of(sk, None, R, loc) is None
+    assert FootLock.of(sk, GroundContact(FEET, lock_sigma_m=None), R, loc) is None
+    lifted = loc.copy()
+    # Half a metre above the floor (a root's location is in its rest frame): nothing planted.
+    lifted[:, sk.roots] += np.einsum("rji,j->ri", sk.offset_rotations[sk.roots], [0.0, 0.0, 0.5])
+    assert FootLock.of(sk, GroundContact(FEET), R, lifted) is None
+    assert FootLock.of(sk, GroundContact(FEET), R, loc) is not None
