@@ -106,6 +106,9 @@ def _add_commands(subparsers):
         sub.add_argument("--file", required=True, help="the feature file (JSON)")
         if action == "import":
             sub.add_argument("--output", required=True, help="the .blend file to save the imported features to")
+            sub.add_argument("--append", action="store_true",
+                             help="add the file's lines to the armature's (default: replace the armature's lines on the "
+                             "frames and bones the file has lines for)")
 
 
 def build_parser():

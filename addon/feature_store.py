@@ -68,11 +68,30 @@ def read(item, image_size) -> Feature:
     )
 
 
-def add(features, feature: Feature, image_size, source):
-    """Append ``feature`` (pixels of ``image_size``) to the collection ``features``."""
+def add(features, feature: Feature, image_size, source, confidence=None):
+    """Append ``feature`` (pixels of ``image_size``) to the collection ``features``, made by
+    ``source`` (an item of ``properties.FEATURE_SOURCES``), with the tracker's ``confidence`` when given."""
     item = features.add()
     write(item, feature, image_size, source)
+    if confidence is not None:
+        item[CONFIDENCE_KEY] = float(confidence)
     return item
+
+
+def source_name(item) -> str:
+    """Where the feature came from, as the feature file names it ("drawn", "tracked", ...)."""
+    return item.source.lower()
+
+
+def source_item(name) -> str:
+    """The data model's source item ('DRAWN') of a feature file's source name ("drawn")."""
+    return name.upper()
+
+
+def confidence(item):
+    """The tracker's confidence in a line (0..1), or None for a line nobody doubted."""
+    value = item.get(CONFIDENCE_KEY)
+    return None if value is None else float(value)
 
 
 def write(item, feature: Feature, image_size, source):
@@ -92,10 +111,11 @@ def write(item, feature: Feature, image_size, source):
     item.source = source
 
 
-def add_line(features, frame, bone, image, source):
+def add_line(features, frame, bone, image, source, endpoints_are_joints=False):
     """Append a feature line on ``frame`` for ``bone``: image (4,) normalised clip coordinates."""
     item = features.add()
     item.frame, item.bone, item.kind, item.image, item.source = frame, bone, ITEMS["line"], tuple(image), source
+    item.endpoints_are_joints = endpoints_are_joints
     return item
 
 
@@ -116,11 +136,44 @@ def add_tracked(features, frame, template: LineTemplate, image, confidence, enab
     return item
 
 
+def take_over(item) -> bool:
+    """Make a tracked line the user changed the user's: drawn, at full confidence and at the weight
+    of the drawn line it followed, so the tracker takes it as drawn and no Track replaces it.
+    False when the line was the user's already."""
+    if item.source != 'TRACKED':
+        return False
+    tracked_confidence = confidence(item)
+    # A tracked line's weight is its drawn line's times the confidence (``add_tracked``).
+    if tracked_confidence is not None:
+        item.weight = item.weight / tracked_confidence if tracked_confidence > 1e-6 else 1.0
+        del item[CONFIDENCE_KEY]
+    item.source = 'DRAWN'
+    return True
+
+
 def set_end(item, end, uv):
-    """Move endpoint ``end`` (0 or 1) of a line to normalised ``uv`` (the draw tool's drag)."""
+    """Move endpoint ``end`` (0 or 1) of a line to normalised ``uv`` (the draw tool's drag); a
+    tracked line becomes the user's (``take_over``), and used."""
     image = list(item.image)
     image[2 * end : 2 * end + 2] = uv
     item.image = image
+    if take_over(item):
+        item.enabled = True  # moved into place: the user's line, used (Leave Doubted Lines Out may have left it out)
+
+
+def set_enabled(item, enabled):
+    """Use the feature in the solve or leave it out, as the user chose; a tracked line becomes
+    the user's (``take_over``), so the next Track keeps the choice."""
+    item.enabled = enabled
+    take_over(item)
+
+
+def remove_on(features, frame_bones):
+    """Remove the features on the (frame, bone) pairs ``frame_bones``; return how many went."""
+    frame_bones = set(frame_bones)
+    indices = [i for i, item in enumerate(features) if (item.frame, item.bone) in frame_bones]
+    remove(features, indices)
+    return len(indices)
 
 
 def has_no_length(item, image_size) -> bool:
@@ -244,6 +297,13 @@ def tracked_on(features, first, last):
 def _line_key(item):
     model = () if item.use_bone_axis else tuple(round(v, 6) for v in item.model)
     return item.bone, model, item.endpoints_are_joints
+
+
+def left_out_by_user(features, first, last) -> set:
+    """{(frame, line key)} of the lines the user left out (disabled) on frames first..last: a
+    track writes no line there (``drawn_lines``' track keys, without their number)."""
+    return {(item.frame,) + _line_key(item) for item in features
+            if item.source != 'TRACKED' and not item.enabled and first <= item.frame <= last}
 
 
 def drawn_lines(features, first, last):

@@ -2,7 +2,10 @@
 
 No ``bpy`` here: ``parse`` turns text into the solver's ``Feature`` records in pixels (top-left
 origin) and refuses the whole file at the first problem, naming the entry, so an import never
-half-happens; ``dump`` writes records back. Coordinates are written to a thousandth of a pixel: the data model
+half-happens; ``dump`` writes records back. Each feature may say where it came from
+(``"source"``, one of ``SOURCES``) and how sure the tracker was of it (``"confidence"``, 0..1):
+optional keys of version 1, which ``FeatureFile.origins`` carries beside the features (a file
+without them reads as before). Coordinates are written to a thousandth of a pixel: the data model
 stores normalised single-precision floats (about 1e-4 px at 1280 px), so rounding there gives
 back exactly what was imported.
 """
@@ -19,16 +22,35 @@ from .errors import UserError
 FORMAT = "video_animation_studio.features"
 VERSION = 1
 _DECIMALS = 3
-_KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled"}
+_KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled", "source", "confidence"}
+# Where a feature came from: the data model's sources (``properties.FEATURE_SOURCES``) in lower case.
+SOURCES = ("drawn", "tracks", "annotation", "imported", "tracked")
 _FAR_IMAGES = 10  # image and principal point coordinates this many image sizes off the image are refused
 _FAR_MODEL_M = 100.0  # bone-local model coordinates beyond this (metres) are refused: no body part is that far off its bone
 
 
 @dataclass(frozen=True)
+class Origin:
+    """Where a feature came from (one of ``SOURCES``, or None: not said) and the tracker's
+    confidence in it (0..1, or None: not doubted)."""
+
+    source: str | None = None
+    confidence: float | None = None
+
+
+@dataclass(frozen=True)
 class FeatureFile:
+    """image_size: (W, H) pixels; camera: the file's camera or None; features: ``Feature``s;
+    origins: one ``Origin`` per feature, or None when no feature says where it came from."""
+
     image_size: tuple
     camera: Camera | None
     features: tuple
+    origins: tuple | None = None
+
+    def origin(self, index) -> Origin:
+        """The ``Origin`` of feature ``index``."""
+        return Origin() if self.origins is None else self.origins[index]
 
 
 class FeatureFileError(UserError):
@@ -162,7 +184,20 @@ def _feature(index, entry, bones, frames, image_size):
     weight = _number(where, "weight", entry.get("weight", 1.0))
     if weight < 0:
         _fail(where, f"'weight' must not be negative, got {weight}")
-    return Feature(frame, bone, kind, image if count == 2 else image[0], model, flags["endpoints_are_joints"], weight, flags["enabled"])
+    feature = Feature(frame, bone, kind, image if count == 2 else image[0], model, flags["endpoints_are_joints"], weight, flags["enabled"])
+    return feature, _origin(where, entry)
+
+
+def _origin(where, entry):
+    source = entry.get("source")
+    if source is not None and source not in SOURCES:
+        _fail(where, f"'source' must be one of {', '.join(json.dumps(s) for s in SOURCES)}, got {json.dumps(source)}")
+    confidence = entry.get("confidence")
+    if confidence is not None:
+        confidence = _number(where, "confidence", confidence)
+        if not 0.0 <= confidence <= 1.0:
+            _fail(where, f"'confidence' must be between 0 and 1, got {confidence:g}")
+    return Origin(source, confidence)
 
 
 def parse(text, bones, frames):
@@ -185,8 +220,9 @@ def parse(text, bones, frames):
     if not isinstance(entries, list):
         _fail("Feature file", f"'features' must be a list, got {json.dumps(entries)}")
     bones = set(bones)
-    features = tuple(_feature(i, entry, bones, frames, image_size) for i, entry in enumerate(entries))
-    return FeatureFile(image_size, camera, features)
+    read = [_feature(i, entry, bones, frames, image_size) for i, entry in enumerate(entries)]
+    origins = tuple(origin for _, origin in read)
+    return FeatureFile(image_size, camera, tuple(f for f, _ in read), origins if any(o != Origin() for o in origins) else None)
 
 
 def _rounded(points, decimals):
@@ -203,7 +239,7 @@ def dump(feature_file):
     if camera is not None:
         data["camera"] = {"focal_px": round(camera.focal_px, 6), "principal_px": [round(v, 6) for v in camera.principal_px]}
     entries = []
-    for f in feature_file.features:
+    for index, f in enumerate(feature_file.features):
         entry = {"frame": f.frame, "bone": f.bone, "kind": f.kind, "image": _rounded(f.image, _DECIMALS)}
         entry["model"] = "bone" if isinstance(f.model, str) else _rounded(f.model, 6)
         if f.kind == "line":
@@ -212,6 +248,11 @@ def dump(feature_file):
             entry["weight"] = round(f.weight, 6)
         if not f.enabled:
             entry["enabled"] = False
+        origin = feature_file.origin(index)
+        if origin.source is not None:
+            entry["source"] = origin.source
+        if origin.confidence is not None:
+            entry["confidence"] = round(float(origin.confidence), 6)
         entries.append(entry)
     data["features"] = entries
     return json.dumps(data, indent=1)

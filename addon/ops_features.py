@@ -2,15 +2,24 @@
 strokes, importing and exporting them, and converting between the file and the data model."""
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, StringProperty
+from bpy.app.handlers import persistent
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..solver import Camera
-from . import coords, feature_store, features_io, files, overlay
+from . import coords, draw_tool, feature_store, features_io, files, overlay, rig
 from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
 _ASPECT_TOLERANCE = 1e-3
+
+# How an import meets the armature's lines: the operator's choices (Replace first, the default),
+# and ALL for the solve command's --features (the file's lines are the only ones).
+IMPORT_MODES = (
+    ('REPLACE', "Replace", "Replace the armature's lines on the frames and bones the file has lines for"),
+    ('APPEND', "Append", "Add the file's lines to the armature's"),
+)
+REPLACE_ALL = 'ALL'
 
 
 def _rescaled(camera, image_size):
@@ -23,12 +32,17 @@ def _rescaled(camera, image_size):
     )
 
 
-def import_features(context, armature, text, replace=False):
+def import_features(context, armature, text, mode='REPLACE'):
     """Validate ``text`` as a feature file and add its features to ``armature``; return (count, note).
 
-    Nothing changes unless the whole file is valid. A camera in the file sets the armature's
-    camera lens and shift to match it.
+    mode: 'REPLACE' removes the armature's features on the (frame, bone) pairs the file has
+    features for first, so importing a file again changes nothing; 'APPEND' keeps them all;
+    REPLACE_ALL removes every feature. Each feature keeps the source and confidence the file
+    gives it (else it is 'IMPORTED'). Nothing changes unless the whole file is valid. A camera in
+    the file sets the armature's camera lens and shift to match it.
     """
+    if mode not in {item[0] for item in IMPORT_MODES} | {REPLACE_ALL}:
+        raise ValueError(f"unknown import mode {mode!r}")
     features = feature_store.writable(armature)
     clip = actor_clip(armature)
     parsed = features_io.parse(text, armature.data.bones.keys(), coords.clip_frame_range(clip))
@@ -48,10 +62,16 @@ def import_features(context, armature, text, replace=False):
             lens, shift_x, shift_y = coords.lens_for(_rescaled(parsed.camera, clip.size), camera_obj.data, context.scene.render)
             camera_obj.data.lens, camera_obj.data.shift_x, camera_obj.data.shift_y = lens, shift_x, shift_y
             note = f"; camera '{camera_obj.name}' set to the file's lens ({lens:.2f} mm)"
-    if replace:
+    if mode == REPLACE_ALL:
         features.clear()
-    for feature in parsed.features:
-        feature_store.add(features, feature, parsed.image_size, 'IMPORTED')
+    elif mode == 'REPLACE':
+        replaced = feature_store.remove_on(features, {(f.frame, f.bone) for f in parsed.features})
+        if replaced:
+            note += f"; {replaced} features on the file's frames and bones were replaced"
+    for index, feature in enumerate(parsed.features):
+        origin = parsed.origin(index)
+        source = 'IMPORTED' if origin.source is None else feature_store.source_item(origin.source)
+        feature_store.add(features, feature, parsed.image_size, source, origin.confidence)
     return len(parsed.features), note
 
 
@@ -61,8 +81,10 @@ def export_features(context, armature):
     size = tuple(clip.size)
     camera_obj = armature.vas.camera
     camera = None if camera_obj is None else coords.solver_camera(camera_obj.data, context.scene.render, size)
-    features = tuple(feature_store.read(item, size) for item in feature_store.features_of(armature))
-    return features_io.dump(features_io.FeatureFile(size, camera, features))
+    items = feature_store.features_of(armature)
+    features = tuple(feature_store.read(item, size) for item in items)
+    origins = tuple(features_io.Origin(feature_store.source_name(item), feature_store.confidence(item)) for item in items)
+    return features_io.dump(features_io.FeatureFile(size, camera, features, origins))
 
 
 class _ArmatureOperator:
@@ -227,12 +249,62 @@ class VAS_OT_features_from_annotations(_ArmatureOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
+_DRAW_MODES = (
+    (draw_tool.DRAG_LINES, "Drag Lines", "Drag along the limb from the joint at the bone's head to the joint at its tail"),
+    (draw_tool.CLICK_JOINTS, "Click Joints", "Click a chain's joints one after another (hip, knee, ankle, toe: "
+     "thigh, shin and foot lines), from the bone under Draw For along its chain"),
+)
+
+# Draw For follows the active bone when it changes: {armature's session_uid: the active bone seen last}.
+_active_seen = {}
+
+
+def follow_active_bone(armature):
+    """Set Draw For to the armature's active bone when that changed since last seen (a bone picked
+    in Pose Mode or the Outliner), or when Draw For is empty; return whether Draw For changed."""
+    bone = armature.data.bones.active
+    name = None if bone is None else bone.name
+    changed = _active_seen.get(armature.session_uid, name) != name
+    _active_seen[armature.session_uid] = name
+    if name is None or name == armature.vas.active_bone:
+        return False
+    if armature.vas.active_bone and not changed:
+        return False  # Draw For chosen in the panel since: kept
+    if armature.library is not None or armature.override_library is not None:
+        return False  # Blender cannot change a linked armature's settings here
+    armature.vas.active_bone = name
+    return True
+
+
+@persistent
+def _follow_active_bone(_scene, _depsgraph=None):
+    obj = getattr(bpy.context, "active_object", None)
+    if obj is not None and obj.type == 'ARMATURE':
+        follow_active_bone(obj)
+
+
+def apply_edit(features, frame, edit):
+    """Make the change a draw tool press asked for (``draw_tool.press``) on ``frame``: return the
+    index of the line an ``AddLine`` added, or None."""
+    if not isinstance(edit, draw_tool.AddLine):
+        return None
+    feature_store.add_line(features, frame, edit.bone, (*edit.start, *edit.end), 'DRAWN', endpoints_are_joints=edit.joints)
+    return len(features) - 1
+
+
+def _region_to_normalised(context, region_xy):
+    view = context.region.view2d.region_to_view(*region_xy)
+    return tuple(overlay.view_to_normalised(view, overlay.view_size(context.space_data.clip)))
+
+
 class VAS_OT_draw_feature_line(bpy.types.Operator):
-    """Draw feature lines for the chosen bone on the current frame: drag to draw, drag an end to move it, X or Delete removes the line under the cursor, Esc leaves"""
+    """Draw feature lines for the bone under Draw For on the current frame: drag from joint to joint (Drag Lines) or click the joints of a chain in turn (Click Joints); Ctrl+drag an end to move it, X or Delete removes the line under the cursor, Esc leaves"""
 
     bl_idname = "vas.draw_feature_line"
     bl_label = "Draw Feature Lines"
     bl_options = {'REGISTER', 'UNDO'}
+
+    mode: EnumProperty(name="Mode", items=_DRAW_MODES, default=draw_tool.DRAG_LINES)
 
     @classmethod
     def poll(cls, context):
@@ -247,61 +319,77 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
     def invoke(self, context, _event):
         armature = active_armature(context)
         feature_store.writable(armature)
-        _bone_for_new_lines(armature)
-        self._drag = None  # (feature index, end 0 or 1) while dragging
+        follow_active_bone(armature)
+        bone = _bone_for_new_lines(armature)
+        self._chains = draw_tool.chains_of(rig.children_at_tail(armature))
+        self._state = draw_tool.begin(self.mode, bone, context.scene.frame_current, armature.vas.draw_joint_lines)
         self._changed = False
         context.window_manager.modal_handler_add(self)
-        context.workspace.status_text_set("Drag: draw line  |  Drag an end: move it  |  X / Delete: remove line  |  Esc: done")
+        context.workspace.status_text_set(draw_tool.status(self._state))
         return {'RUNNING_MODAL'}
 
-    def _mouse(self, context, event):
-        """The mouse in normalised clip coordinates and in region pixels."""
-        region_xy = (event.mouse_region_x, event.mouse_region_y)
-        view = context.region.view2d.region_to_view(*region_xy)
-        return overlay.view_to_normalised(view, overlay.view_size(context.space_data.clip)), np.array(region_xy, dtype=float)
-
-    def _frame_lines_in_region(self, context, armature):
+    def _frame_lines(self, context, armature):
+        """Indices, (K, 2, 2) normalised ends and (K, 2, 2) region pixels of the lines on the frame."""
         indices, image = feature_store.on_frame(armature, context.scene.frame_current)
         size = overlay.view_size(context.space_data.clip)
         view2d = context.region.view2d
         region = [[view2d.view_to_region(*p, clip=False) for p in overlay.normalised_to_view(line, size)] for line in image]
-        return indices, np.array(region, dtype=float).reshape(-1, 2, 2)
+        return indices, image, np.array(region, dtype=float).reshape(-1, 2, 2)
+
+    def _hit(self, context, armature, region_xy):
+        """(feature index, end, its normalised (x, y)) of the endpoint near the mouse, or None."""
+        indices, image, region = self._frame_lines(context, armature)
+        hit = overlay.nearest_endpoint(region_xy, region[:, 0], region[:, 1])
+        return None if hit is None else (indices[hit[0]], hit[1], tuple(image[hit]))
 
     def modal(self, context, event):
         armature = active_armature(context)
         if armature is None or context.space_data is None or context.space_data.type != 'CLIP_EDITOR':
             return self._finish(context)
         context.area.tag_redraw()
+        follow_active_bone(armature)
+        self._state = draw_tool.sync(self._state, armature.vas.active_bone, context.scene.frame_current, armature.vas.draw_joint_lines)
+        result = self._handle(context, armature, event)
+        if armature.vas.active_bone != self._state.bone:
+            armature.vas.active_bone = self._state.bone  # the chain moved on: Draw For shows the next bone
+        if result == {'RUNNING_MODAL'}:
+            context.workspace.status_text_set(draw_tool.status(self._state))
+            overlay.show_pending_joint(self._state.joint)
+        return result
+
+    def _handle(self, context, armature, event):
         features = feature_store.features_of(armature)
+        region_xy = np.array((event.mouse_region_x, event.mouse_region_y), dtype=float)
         if event.type in {'ESC', 'RIGHTMOUSE'} and event.value == 'PRESS':
-            return self._finish(context)
-        if event.type == 'MOUSEMOVE' and self._drag is not None:
-            index, end = self._drag
-            uv, _ = self._mouse(context, event)
-            feature_store.set_end(features[index], end, uv)
+            self._state, leave = draw_tool.cancel(self._state) if event.type == 'RIGHTMOUSE' else (self._state, True)
+            return self._finish(context) if leave else {'RUNNING_MODAL'}
+        drag = self._state.drag
+        if event.type == 'MOUSEMOVE' and drag is not None:
+            feature_store.set_end(features[drag.index], drag.end, _region_to_normalised(context, region_xy))
             return {'RUNNING_MODAL'}
         if event.type == 'LEFTMOUSE' and event.value == 'PRESS':
-            uv, xy = self._mouse(context, event)
-            indices, lines = self._frame_lines_in_region(context, armature)
-            hit = overlay.nearest_endpoint(xy, lines[:, 0], lines[:, 1])
-            if hit is not None:
-                self._drag = (indices[hit[0]], hit[1])
-            else:
-                feature_store.add_line(features, context.scene.frame_current, armature.vas.active_bone, (*uv, *uv), 'DRAWN')
-                self._drag = (len(features) - 1, 1)
-            self._changed = True
+            hit = self._hit(context, armature, region_xy)
+            uv = _region_to_normalised(context, region_xy)
+            drawn = feature_store.counts_on_frame(armature, context.scene.frame_current)
+            self._state, edit = draw_tool.press(self._state, uv, hit, event.ctrl, self._chains, drawn)
+            index = apply_edit(features, context.scene.frame_current, edit)
+            if index is not None and edit.drag:
+                self._state = draw_tool.dragging(self._state, index)
+            elif index is not None and feature_store.has_no_length(features[index], context.space_data.clip.size):
+                feature_store.remove(features, [index])  # two clicks on one joint, a pixel apart
+            self._changed = self._changed or edit is not None
             return {'RUNNING_MODAL'}
-        if event.type == 'LEFTMOUSE' and event.value == 'RELEASE' and self._drag is not None:
-            index, _ = self._drag
-            self._drag = None
+        if event.type == 'LEFTMOUSE' and event.value == 'RELEASE' and drag is not None:
+            kept = True
             # A click without a drag leaves no zero-length line behind.
-            if feature_store.has_no_length(features[index], context.space_data.clip.size):
-                feature_store.remove(features, [index])
+            if drag.new and feature_store.has_no_length(features[drag.index], context.space_data.clip.size):
+                feature_store.remove(features, [drag.index])
+                kept = False
+            self._state = draw_tool.release(self._state, kept, self._chains, feature_store.counts_on_frame(armature, context.scene.frame_current))
             return {'RUNNING_MODAL'}
         if event.type in {'X', 'DEL'} and event.value == 'PRESS':
-            _, xy = self._mouse(context, event)
-            indices, lines = self._frame_lines_in_region(context, armature)
-            hit = overlay.nearest_segment(xy, lines[:, 0], lines[:, 1])
+            indices, _, region = self._frame_lines(context, armature)
+            hit = overlay.nearest_segment(region_xy, region[:, 0], region[:, 1])
             if hit is not None:
                 feature_store.remove(features, [indices[hit]])
                 self._changed = True
@@ -310,9 +398,59 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
 
     def _finish(self, context):
         context.workspace.status_text_set(None)
+        overlay.show_pending_joint(None)
         if context.area is not None:
             context.area.tag_redraw()
         return {'FINISHED'} if self._changed else {'CANCELLED'}
+
+
+def _feature_at(armature, index):
+    """The feature at ``index`` of the armature's collection; UserError when there is none."""
+    features = feature_store.features_of(armature)
+    if not 0 <= index < len(features):
+        raise UserError(f"Armature '{armature.name}' has no feature line {index + 1} (it has {len(features)}): "
+                        "the list changed, choose the line again")
+    return features[index]
+
+
+class VAS_OT_enable_feature_line(_ArmatureOperator, bpy.types.Operator):
+    """Use a feature line in the solve, or leave it out; a tracked line becomes yours, so the next Track keeps the choice"""
+
+    bl_idname = "vas.enable_feature_line"
+    bl_label = "Use Feature Line"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    index: IntProperty(name="Index", description="The line's number in the armature's feature lines, from 0", min=0)
+    enable: BoolProperty(name="Use", description="Use the line in the solve (off: leave it out)", default=True)
+
+    @reports_user_errors
+    def execute(self, context):
+        armature = active_armature(context)
+        feature_store.writable(armature)
+        item = _feature_at(armature, self.index)
+        feature_store.set_enabled(item, self.enable)
+        self.report({'INFO'}, f"Frame {item.frame}, '{item.bone}': line {'used' if self.enable else 'left out'}")
+        return {'FINISHED'}
+
+
+class VAS_OT_go_to_feature_line(_ArmatureOperator, bpy.types.Operator):
+    """Go to a feature line's frame and draw for its bone"""
+
+    bl_idname = "vas.go_to_feature_line"
+    bl_label = "Go to Feature Line"
+    bl_options = {'REGISTER'}
+
+    index: IntProperty(name="Index", description="The line's number in the armature's feature lines, from 0", min=0)
+
+    @reports_user_errors
+    def execute(self, context):
+        armature = active_armature(context)
+        item = _feature_at(armature, self.index)
+        context.scene.frame_set(item.frame)
+        if armature.library is None and armature.override_library is None:
+            armature.vas.active_bone = item.bone
+            armature.vas.active_feature_index = self.index
+        return {'FINISHED'}
 
 
 class VAS_OT_import_features(_ArmatureOperator, bpy.types.Operator, ImportHelper):
@@ -324,7 +462,7 @@ class VAS_OT_import_features(_ArmatureOperator, bpy.types.Operator, ImportHelper
 
     filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
-    replace: BoolProperty(name="Replace", description="Remove the armature's features before importing", default=False)
+    mode: EnumProperty(name="Mode", items=IMPORT_MODES, default='REPLACE')
 
     @reports_user_errors
     def execute(self, context):
@@ -335,7 +473,7 @@ class VAS_OT_import_features(_ArmatureOperator, bpy.types.Operator, ImportHelper
         except (OSError, UnicodeDecodeError) as exc:
             self.report({'ERROR'}, f"Cannot read feature file '{self.filepath}' ({exc}): choose a readable .json file")
             return {'CANCELLED'}
-        count, note = import_features(context, armature, text, self.replace)
+        count, note = import_features(context, armature, text, self.mode)
         self.report({'INFO'}, f"Imported {count} features for '{armature.name}'{note}")
         return {'FINISHED'}
 
@@ -359,9 +497,22 @@ class VAS_OT_export_features(_ArmatureOperator, bpy.types.Operator, ExportHelper
 
 classes = (
     VAS_OT_draw_feature_line,
+    VAS_OT_enable_feature_line,
+    VAS_OT_go_to_feature_line,
     VAS_OT_features_from_tracks,
     VAS_OT_features_from_annotations,
     VAS_OT_import_features,
     VAS_OT_export_features,
 )
-register, unregister = bpy.utils.register_classes_factory(classes)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register_classes()
+    bpy.app.handlers.depsgraph_update_post.append(_follow_active_bone)
+
+
+def unregister():
+    if _follow_active_bone in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.remove(_follow_active_bone)
+    _unregister_classes()

@@ -13,7 +13,9 @@ and a ``confidence`` custom property (0..1); their weight is the drawn line's we
 confidence, so the solve trusts an uncertain line less, and with the armature's Leave Doubted
 Lines Out those below ``feature_store.LOW_CONFIDENCE`` (the doubted lines the panel lists for redrawing) are written
 disabled, so the solve leaves them out. Lines the user made (drawn, from markers,
-annotations or a file) are never changed.
+annotations or a file) are never changed, and a tracked line the user moved, enabled or
+disabled is the user's (``feature_store.take_over``): a drawn line the next Track starts from, or
+for a line left out, a frame and bone where it writes none.
 """
 import collections
 import time
@@ -22,7 +24,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty
 
-from . import coords, feature_store
+from . import coords, feature_store, rig
 from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
@@ -74,11 +76,8 @@ def joint_groups(armature, tracks, features):
     bones = armature.data.bones
     joints = JointSets()
     for bone in bones:
-        up = bone.parent
-        if up is not None:
-            tolerance = 1e-4 * max(up.length, 1e-3)
-            if bone.use_connect or (bone.head_local - up.tail_local).length < tolerance:
-                joints.join((bone.name, "head"), (up.name, "tail"))
+        if rig.on_parent_tail(bone):
+            joints.join((bone.name, "head"), (bone.parent.name, "tail"))
     members = collections.defaultdict(list)
     for number, (_key, index) in enumerate(tracks):
         item = features[index]
@@ -183,9 +182,13 @@ class TrackingJob:
         leave_out = armature.vas.track_leave_doubted_out
         # Read before the old tracked lines go: removing items moves the ones after them.
         templates = [feature_store.line_template(features[index]) for _key, index in self.tracks]
+        users_left_out = feature_store.left_out_by_user(features, self.first, self.last)
         new = []
         size = self.source.size
         for f, number in zip(*np.nonzero(result.tracked_mask())):
+            # A line the user left out on a frame says the bone is not to be had there.
+            if (int(result.frames[f]),) + self.tracks[number][0][:-1] in users_left_out:
+                continue
             confidence = float(result.confidence[f, number])
             image = coords.pixels_to_normalised(result.endpoints_px[f, number], size).ravel()
             new.append((int(result.frames[f]), number, tuple(image), confidence))

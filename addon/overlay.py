@@ -80,6 +80,19 @@ def nearest_segment(point, starts, ends, radius=HIT_RADIUS_PX):
 
 FeatureLabel = collections.namedtuple("FeatureLabel", "index image is_point colour text")
 
+# The joint the draw tool's Click Joints clicked last (normalised), which the next click ends a line at.
+_pending_joint = []
+
+
+def show_pending_joint(uv):
+    """Mark the joint the next line starts from (normalised (x, y)), or none (None)."""
+    _pending_joint[:] = [] if uv is None else [tuple(uv)]
+
+
+def pending_joint():
+    """The joint ``show_pending_joint`` marks, or None."""
+    return _pending_joint[0] if _pending_joint else None
+
 
 def feature_labels(armature, frame):
     """What the overlay draws of each feature on ``frame``: its (2, 2) normalised ends, whether it
@@ -162,6 +175,10 @@ def _draw():
         blf.position(0, ends[0, 0] + 6, ends[0, 1] + 6, 0)
         blf.size(0, 12)
         blf.draw(0, label.text)
+    joint = pending_joint()
+    if joint is not None:
+        centre = region_points(np.array(joint))[0]
+        lines(centre + np.array([[-7, 0], [7, 0], [0, -7], [0, 7]]), (1.0, 1.0, 1.0, 1.0), 2.0)
     gpu.state.blend_set('NONE')
 
 

@@ -9,7 +9,7 @@ import textwrap
 
 import bpy
 
-from . import body, feature_store
+from . import body, feature_store, line_list
 from .keying import RESIDUAL_PROPERTY
 from .ops_track import tracking_frame_range, tracking_unavailable_reason
 from .properties import active_armature
@@ -78,13 +78,16 @@ class _FeaturesPanel(_ArmaturePanel):
         layout.label(text=f"Bones (features on frame {context.scene.frame_current})")
         layout.template_list("VAS_UL_bones", "", armature.data, "bones", settings, "active_bone_index", rows=5)
         layout.prop_search(settings, "active_bone", armature.data, "bones", text="Draw For")
+        layout.prop(settings, "draw_joint_lines")
         col = layout.column(align=True)
-        col.operator("vas.draw_feature_line", icon='GREASEPENCIL')
+        col.operator("vas.draw_feature_line", icon='GREASEPENCIL').mode = 'DRAG'
+        col.operator("vas.draw_feature_line", text="Click Joints", icon='BONE_DATA').mode = 'CLICK'
         col.operator("vas.features_from_tracks", icon='TRACKER')
         col.operator("vas.features_from_annotations", icon='STROKE')
         row = layout.row(align=True)
         row.operator("vas.import_features", icon='IMPORT')
         row.operator("vas.export_features", icon='EXPORT')
+        line_list.draw(layout, armature, context.scene.frame_current)
         layout.label(text=f"{len(settings.features)} features in all")
 
 
@@ -157,7 +160,8 @@ class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
         features = feature_store.features_of(armature)
         for mark in marks[: self._MAX_LISTED]:
             left_out = "" if features[mark.index].enabled else ", left out"
-            col.label(text=f"Frame {mark.frame}: {mark.bone} ({mark.confidence:.2f}{left_out})")
+            text = f"Frame {mark.frame}: {mark.bone} ({mark.confidence:.2f}{left_out})"
+            col.operator("vas.go_to_feature_line", text=text, emboss=False).index = mark.index
         if len(marks) > self._MAX_LISTED:
             col.label(text=f"... and {len(marks) - self._MAX_LISTED} more")
 
@@ -172,6 +176,7 @@ def _in_both_editors(panel, name):
 
 classes = (
     VAS_UL_bones,
+    *line_list.classes,
     *_in_both_editors(_VideoPanel, "video"),
     *_in_both_editors(_FeaturesPanel, "features"),
     *_in_both_editors(_SolvePanel, "solve"),

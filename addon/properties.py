@@ -188,6 +188,12 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         default=False,
     )
     active_bone: StringProperty(name="Bone", description="Bone that new feature lines are drawn for")
+    draw_joint_lines: BoolProperty(
+        name="Lines End at Joints",
+        description="New lines are drawn from the bone's head joint to its tail joint, and Draw For moves on "
+        "along the chain after each; off: a stretch of the limb, anywhere along the bone",
+        default=True,
+    )
     active_bone_index: IntProperty(
         name="Active Bone Index", description="Row of the bone list; choosing a row chooses the bone to draw for",
         default=-1, update=_choose_listed_bone,

@@ -64,3 +64,16 @@ def current_pose(armature_obj, skel, scale=1.0):
 def unscaled_locations(locations, scale):
     """Solved locations back in the armature's own units."""
     return np.asarray(locations) / scale
+
+
+def on_parent_tail(bone) -> bool:
+    """The bone's head is its parent's tail: connected, or on it in the rest pose (one joint)."""
+    up = bone.parent
+    if up is None:
+        return False
+    return bone.use_connect or (bone.head_local - up.tail_local).length < 1e-4 * max(up.length, 1e-3)
+
+
+def children_at_tail(armature_obj) -> dict:
+    """{bone name: [names of its children whose head is its tail]}, the joints a chain runs through."""
+    return {bone.name: [child.name for child in bone.children if on_parent_tail(child)] for bone in armature_obj.data.bones}

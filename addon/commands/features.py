@@ -1,4 +1,4 @@
-"""``features export|import SCENE.blend --armature A --file F.json [--output OUT.blend]``."""
+"""``features export|import SCENE.blend --armature A --file F.json [--output OUT.blend] [--append]``."""
 import sys
 
 from .. import files
@@ -19,7 +19,7 @@ def run(args):
         print(f"features: exported {len(armature.vas.features)} features to {args.file}", file=sys.stderr)
         return 0
     text = read_feature_file(args.file)
-    count, note = ops_features.import_features(bpy.context, armature, text)
+    count, note = ops_features.import_features(bpy.context, armature, text, 'APPEND' if args.append else 'REPLACE')
     save_scene(bpy, args.output)
     print(f"features: imported {count} features{note}", file=sys.stderr)
     return 0

@@ -91,7 +91,7 @@ def run(args):
     armature = find_object(bpy, args.armature, 'ARMATURE')
     armature.vas.camera = find_object(bpy, args.camera, 'CAMERA')
     if args.features:
-        count, _ = ops_features.import_features(bpy.context, armature, read_feature_file(args.features), replace=True)
+        count, _ = ops_features.import_features(bpy.context, armature, read_feature_file(args.features), ops_features.REPLACE_ALL)
         print(f"solve: imported {count} features from {args.features}", file=sys.stderr)
     if args.smooth != "scene":
         armature.vas.use_smoothing = args.smooth == "on"

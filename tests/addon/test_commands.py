@@ -188,6 +188,27 @@ def test_features_import_then_export_round_trip(scene, tmp_path):
     assert json.loads(again.read_text())["features"] == json.loads(features.read_text())["features"]
 
 
+def test_features_import_replaces_the_files_frames_and_bones_unless_appended(scene, tmp_path):
+    path, features = scene
+    once, twice, appended = (tmp_path / f"{name}.blend" for name in ("once", "twice", "appended"))
+
+    def imported(scene_file, output, *flags):
+        result = _cli("features", "import", str(scene_file), "--armature", "Rig", "--file", str(features), "--output", str(output),
+                      *flags, cwd=tmp_path)
+        assert result.returncode == 0, result.stderr
+        return result.stderr
+
+    lines = len(json.loads(features.read_text())["features"])
+    imported(path, once)
+    note = imported(once, twice)
+    assert f"{lines} features on the file's frames and bones were replaced" in note
+    imported(twice, appended, "--append")
+    again = tmp_path / "again.json"
+    for output, count in ((twice, lines), (appended, 2 * lines)):
+        assert _cli("features", "export", str(output), "--armature", "Rig", "--file", str(again), cwd=tmp_path).returncode == 0
+        assert len(json.loads(again.read_text())["features"]) == count
+
+
 def _digest(path):
     import hashlib
 

@@ -54,6 +54,9 @@ BAD = [
     # Accepted, this became an infinite camera shift, and every later solve and render failed on it.
     ("principal point far off", _with(camera={"focal_px": 888.0, "principal_px": [1e300, 1e300]}),
      "'principal_px' x = 1e+300 px is far outside the 640x480 image"),
+    ("unknown source", _with(0, source="guessed"), "Feature 1 (frame 1, bone 'Shin.L'): 'source' must be one of \"drawn\""),
+    ("confidence above 1", _with(0, confidence=1.5), "'confidence' must be between 0 and 1, got 1.5"),
+    ("confidence not a number", _with(0, confidence="high"), "'confidence' must be a number"),
 ]
 
 
@@ -74,7 +77,7 @@ def test_bad_file_is_refused_naming_the_entry_and_changes_nothing(blender, movie
     add_feature(rig, 3, "Thigh.L", (0.4, 0.6, 0.45, 0.3))
     before = _snapshot(rig)
     with pytest.raises(RuntimeError) as info:
-        bpy.ops.vas.import_features(filepath=_write(tmp_path, text), replace=True)
+        bpy.ops.vas.import_features(filepath=_write(tmp_path, text), mode="REPLACE")
     assert message in str(info.value)
     assert _snapshot(rig) == before
 
@@ -98,6 +101,7 @@ def test_import_converts_pixels_to_clip_coordinates(blender, movie_file, tmp_pat
     # The file is at 640x480, the clip 320x240: normalised coordinates do not depend on the size.
     np.testing.assert_allclose(tuple(shin.image), (312.4 / 640, 1 - 201.1 / 480, 318.9 / 640, 1 - 420.2 / 480), rtol=1e-6)
     assert (shin.kind, shin.use_bone_axis, shin.endpoints_are_joints, shin.source) == ("LINE", True, True, "IMPORTED")
+    assert not any("confidence" in f for f in rig.vas.features), "a file without the optional keys imports as it did"
     assert (head.kind, head.use_bone_axis) == ("POINT", False)
     np.testing.assert_allclose(tuple(head.model)[:3], (0.0, 0.12, 0.0), atol=1e-7)
     assert (spine.weight, spine.enabled, spine.endpoints_are_joints) == (0.5, False, False)
@@ -118,9 +122,10 @@ def test_export_reproduces_imported_coordinates(blender, movie_file, tmp_path):
     assert out.stat().st_mode & 0o777 == 0o666 & ~umask, "written whole, with the mode a plain write gives"
     exported = json.loads(out.read_text())
     assert exported["image_size"] == [320, 240]
-    assert exported["features"][0] == data["features"][0]
-    assert exported["features"][1] == data["features"][1]
-    spine = dict(data["features"][2], endpoints_are_joints=False)
+    # A feature the file said nothing of the origin of goes out as imported.
+    assert exported["features"][0] == dict(data["features"][0], source="imported")
+    assert exported["features"][1] == dict(data["features"][1], source="imported")
+    spine = dict(data["features"][2], endpoints_are_joints=False, source="imported")
     assert exported["features"][2] == spine
     # The scene camera goes out with the features, and reading the file back gives the same lens.
     camera = installed("coords").solver_camera(rig.vas.camera.data, bpy.context.scene.render, (320, 240))
@@ -168,3 +173,27 @@ def test_operators_need_an_active_armature(blender):
     assert bpy.context.active_object.type != "ARMATURE"
     assert not bpy.ops.vas.import_features.poll()
     assert not bpy.ops.vas.export_features.poll()
+
+
+def test_source_and_confidence_go_out_and_come_back(blender, movie_file, tmp_path):
+    bpy = blender
+    feature_store = installed("feature_store")
+    rig = add_video_rig(bpy, movie_file)
+    add_feature(rig, 2, "Thigh.L", (0.4, 0.6, 0.45, 0.3)).source = 'ANNOTATION'
+    template = feature_store.line_template(add_feature(rig, 3, "Shin.L", (0.45, 0.3, 0.5, 0.1)))
+    feature_store.add_tracked(rig.vas.features, 4, template, (0.46, 0.31, 0.5, 0.12), 0.37, enabled=False)
+    path = tmp_path / "features.json"
+    bpy.ops.vas.export_features(filepath=str(path))
+    entries = json.loads(path.read_text())["features"]
+    assert [(e["source"], e.get("confidence")) for e in entries] == [("annotation", None), ("drawn", None), ("tracked", 0.37)]
+    rig.vas.features.clear()
+    bpy.ops.vas.import_features(filepath=str(path))
+    assert [(f.source, f.get("confidence")) for f in rig.vas.features] == [
+        ('ANNOTATION', None), ('DRAWN', None), ('TRACKED', pytest.approx(0.37))]
+    assert [(m.frame, m.bone) for m in feature_store.doubted_lines(rig)] == [(4, "Shin.L")]
+    assert rig.vas.features[2].weight == pytest.approx(0.37) and not rig.vas.features[2].enabled
+
+
+def test_the_file_knows_every_source_the_data_model_has(installed_extension):
+    properties, features_io = installed("properties"), installed("features_io")
+    assert features_io.SOURCES == tuple(item[0].lower() for item in properties.FEATURE_SOURCES)

@@ -14,11 +14,11 @@ LAYERS = (
     ("solver",),
     ("sample_rigs",),
     ("addon.errors", "addon.files"),
-    ("addon.coords", "addon.features_io", "addon.feature_store", "addon.keying", "addon.rig", "addon.body", "addon.tracker",
+    ("addon.coords", "addon.draw_tool", "addon.features_io", "addon.feature_store", "addon.keying", "addon.rig", "addon.body", "addon.tracker",
      "addon.properties"),
     ("addon.overlay", "addon.rendering", "addon.sample_rig"),
     ("addon.ops_video", "addon.ops_features", "addon.ops_solve", "addon.ops_track", "addon.ops_sample_rig"),
-    ("addon.panels",),
+    ("addon.panels", "addon.line_list"),
     ("addon.demo",),
     ("addon.cli", "addon.commands", "addon", ""),
 )

@@ -1,5 +1,6 @@
 """vas.track_features and the ``track`` command on the installed extension, with a real clip."""
 import importlib
+import json
 import subprocess
 import sys
 
@@ -35,6 +36,15 @@ def _scene_with_lines(bpy, figure, drawn_frames=(1, 13, 25)):
             item.frame, item.bone, item.weight = frame, bone, 2.0
             item.image = tuple(coords.pixels_to_normalised(truth[frame - 1, line], SIZE).ravel())
     return rig
+
+
+def _add_bones(bpy, rig):
+    """A bone per limb of the figure, so the solve and the feature file know the lines' bones."""
+    bpy.ops.object.mode_set(mode='EDIT')
+    for n, name in enumerate(tracking_video.NAMES):
+        bone = rig.data.edit_bones.new(name)
+        bone.head, bone.tail = (0.1 * n, 0.0, 0.0), (0.1 * n, 0.0, 0.3)
+    bpy.ops.object.mode_set(mode='OBJECT')
 
 
 def _lines(rig, source):
@@ -128,11 +138,7 @@ def test_doubted_lines_can_be_left_out_of_the_solve(blender, figure):
     assert all(item.enabled for item in rig.vas.features if item.source == 'DRAWN')
     # Still listed for redrawing, and left out of what the solve reads.
     assert {(m.frame, m.bone) for m in feature_store.doubted_lines(rig)} == doubted
-    bpy.ops.object.mode_set(mode='EDIT')
-    for n, name in enumerate(tracking_video.NAMES):
-        bone = rig.data.edit_bones.new(name)
-        bone.head, bone.tail = (0.1 * n, 0.0, 0.0), (0.1 * n, 0.0, 0.3)
-    bpy.ops.object.mode_set(mode='OBJECT')
+    _add_bones(bpy, rig)
     rig_module = _installed("rig")
     used = feature_store.solver_features(rig, rig_module.skeleton(rig), SIZE).index
     features = rig.vas.features
@@ -232,3 +238,127 @@ def test_lines_share_the_joints_the_armature_connects(blender):
     # Upper's tail is Lower's and Touching's head; Apart's head is off Upper's tail; a line that only
     # lies along its bone, or whose bone the armature lacks, shares nothing.
     assert [sorted(group) for group in groups] == [sorted([(number["Upper"], 1), (number["Lower"], 0), (number["Touching"], 0)])]
+
+
+def _line_px(item):
+    return _installed("coords").normalised_to_pixels(np.reshape(item.image, (2, 2)), SIZE)
+
+
+def _only(rig, frame, bone):
+    """The one feature on ``frame`` for ``bone`` (the test fails when there are more)."""
+    (item,) = [f for f in rig.vas.features if (f.frame, f.bone) == (frame, bone)]
+    return item
+
+
+def test_a_tracked_line_the_user_moves_is_theirs_and_survives_tracking_again(blender, figure):
+    bpy = blender
+    _, truth = figure
+    coords, feature_store = _installed("coords"), _installed("feature_store")
+    rig = _scene_with_lines(bpy, figure, drawn_frames=(1, 25))
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    shin = tracking_video.NAMES.index("Shin.L")
+    before = {frame: _line_px(_only(rig, frame, "Shin.L")) for frame in (12, 14)}
+    item = _only(rig, 13, "Shin.L")
+    assert item.source == 'TRACKED' and item["confidence"] < 1.0
+    # Moved 8 px across the limb, end by end, as the draw tool's Ctrl+drag does.
+    moved = truth[12, shin] + (8.0, 0.0)
+    for end in (0, 1):
+        feature_store.set_end(item, end, coords.pixels_to_normalised(moved[end], SIZE))
+    assert (item.source, "confidence" in item, item.enabled) == ('DRAWN', False, True)
+    assert item.weight == pytest.approx(2.0, rel=1e-5), "the weight of the drawn line it followed, at full confidence"
+    assert (13, "Shin.L") not in {(m.frame, m.bone) for m in feature_store.doubted_lines(rig)}
+    tracks, drawn = feature_store.drawn_lines(rig.vas.features, 1, FRAMES)
+    assert {frame for frame, number in drawn if tracks[number][0][0] == "Shin.L"} == {1, 13, 25}, "a frame the tracker starts from"
+
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    kept = _only(rig, 13, "Shin.L")
+    assert kept.source == 'DRAWN'
+    np.testing.assert_allclose(_line_px(kept), moved, atol=1e-3)
+    # The frames beside it are tracked from it now: they moved with it.
+    shifts = {frame: float(np.mean(_line_px(_only(rig, frame, "Shin.L"))[:, 0] - before[frame][:, 0])) for frame in (12, 14)}
+    print("shift of the tracked Shin.L lines beside the moved one (px):", shifts)
+    assert all(shift > 4.0 for shift in shifts.values()), shifts
+
+
+def test_a_line_is_used_or_left_out_from_the_operator_and_tracking_again_keeps_the_choice(blender, figure):
+    bpy = blender
+    feature_store = _installed("feature_store")
+    rig = _scene_with_lines(bpy, figure, drawn_frames=(1, 25))
+    rig.vas.track_leave_doubted_out = True
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    features = rig.vas.features
+    doubted = next(m for m in feature_store.doubted_lines(rig) if not features[m.index].enabled)
+    used = next(i for i, f in enumerate(features) if f.source == 'TRACKED' and f.enabled and f.frame != doubted.frame)
+    left_out = (features[used].frame, features[used].bone)
+
+    assert bpy.ops.vas.enable_feature_line(index=doubted.index, enable=True) == {"FINISHED"}
+    assert bpy.ops.vas.enable_feature_line(index=used, enable=False) == {"FINISHED"}
+    item = _only(rig, doubted.frame, doubted.bone)
+    assert (item.enabled, item.source, "confidence" in item) == (True, 'DRAWN', False)
+    assert item.weight == pytest.approx(2.0, rel=1e-4)
+    image = tuple(item.image)
+    assert (_only(rig, *left_out).enabled, _only(rig, *left_out).source) == (False, 'DRAWN')
+
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    item = _only(rig, doubted.frame, doubted.bone)
+    assert item.enabled and item.source == 'DRAWN' and tuple(item.image) == image
+    assert not _only(rig, *left_out).enabled, "no tracked line comes back where the user left one out"
+    with pytest.raises(RuntimeError, match="has no feature line 100001"):
+        bpy.ops.vas.enable_feature_line(index=100000, enable=True)
+
+
+def test_a_doubted_line_takes_the_scene_to_its_frame_and_bone(blender, figure):
+    bpy = blender
+    feature_store = _installed("feature_store")
+    rig = _scene_with_lines(bpy, figure, drawn_frames=(1,))
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    mark = feature_store.doubted_lines(rig)[-1]
+    assert bpy.context.scene.frame_current != mark.frame
+    assert bpy.ops.vas.go_to_feature_line(index=mark.index) == {"FINISHED"}
+    assert bpy.context.scene.frame_current == mark.frame
+    assert (rig.vas.active_bone, rig.vas.active_feature_index) == (mark.bone, mark.index)
+
+
+class _Exported:
+    """What an export keeps of each feature, sorted by frame and bone: equal when the same to a
+    thousandth of a pixel (the file's precision) and single precision."""
+
+    def __init__(self, rig):
+        items = sorted(rig.vas.features, key=lambda f: (f.frame, f.bone, f.source))
+        self.keys = [(f.frame, f.bone, f.source, f.enabled, "confidence" in f) for f in items]
+        self.values = np.array([(*_line_px(f).ravel(), f.get("confidence", -1.0), f.weight) for f in items]).reshape(-1, 6)
+
+    def __eq__(self, other):
+        return self.keys == other.keys and np.allclose(self.values, other.values, rtol=1e-6, atol=1e-3)
+
+    def __len__(self):
+        return len(self.keys)
+
+
+def test_importing_a_tracked_scenes_export_replaces_its_lines_or_appends_them(blender, figure, tmp_path):
+    bpy = blender
+    rig = _scene_with_lines(bpy, figure, drawn_frames=(1, 13, 25))
+    _add_bones(bpy, rig)
+    rig.vas.track_leave_doubted_out = True
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    path = tmp_path / "features.json"
+    assert bpy.ops.vas.export_features(filepath=str(path)) == {"FINISHED"}
+    entries = json.loads(path.read_text())["features"]
+    tracked = [e for e in entries if e["source"] == "tracked"]
+    assert len(tracked) == 10 * (FRAMES - 3) and all(0.0 <= e["confidence"] <= 1.0 for e in tracked)
+    assert {e["source"] for e in entries} == {"drawn", "tracked"} and not any("confidence" in e for e in entries if e["source"] == "drawn")
+    before = _Exported(rig)
+
+    for _ in range(2):
+        assert bpy.ops.vas.import_features(filepath=str(path)) == {"FINISHED"}
+        assert _Exported(rig) == before, "Replace (the default) puts the file's lines in place of those on its frames and bones"
+    assert bpy.ops.vas.import_features(filepath=str(path), mode='APPEND') == {"FINISHED"}
+    assert len(rig.vas.features) == 2 * len(before)
+    # The imported tracked lines are tracked lines again: listed as doubted, and replaced by the next Track.
+    rig.vas.features.clear()
+    bpy.ops.vas.import_features(filepath=str(path))
+    assert _Exported(rig) == before
+    doubted = _installed("feature_store").doubted_lines(rig)
+    assert doubted and all(not rig.vas.features[m.index].enabled for m in doubted)
+    bpy.ops.vas.track_features(frame_start=1, frame_end=FRAMES)
+    assert len(rig.vas.features) == len(before)
