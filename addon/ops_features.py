@@ -364,6 +364,8 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
             self._state, leave = draw_tool.cancel(self._state) if event.type == 'RIGHTMOUSE' else (self._state, True)
             return self._finish(context) if leave else {'RUNNING_MODAL'}
         drag = self._state.drag
+        if drag is None and not overlay.in_region(region_xy, (context.region.width, context.region.height)):
+            return {'PASS_THROUGH'}  # the sidebar, header or another editor: Draw For can be changed there
         if event.type == 'MOUSEMOVE' and drag is not None:
             feature_store.set_end(features[drag.index], drag.end, _region_to_normalised(context, region_xy))
             return {'RUNNING_MODAL'}

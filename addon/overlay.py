@@ -69,6 +69,11 @@ def nearest_endpoint(point, starts, ends, radius=HIT_RADIUS_PX):
     return (int(k), int(end)) if dist[k, end] <= radius else None
 
 
+def in_region(point, size) -> bool:
+    """``point`` (region pixels) lies in a region of ``size`` (width, height)."""
+    return bool(0 <= point[0] < size[0] and 0 <= point[1] < size[1])
+
+
 def nearest_segment(point, starts, ends, radius=HIT_RADIUS_PX):
     """Index of the segment nearest ``point`` within ``radius``, or None."""
     if len(starts) == 0:

@@ -147,6 +147,9 @@ def test_hit_testing_for_the_draw_tool(installed_extension):
     assert overlay.nearest_segment((25.0, 5.0), starts, ends) == 0
     assert overlay.nearest_segment((300.0, 300.0), starts, ends) is None
     assert overlay.nearest_endpoint((0.0, 0.0), np.zeros((0, 2)), np.zeros((0, 2))) is None
+    # A press outside the editor's main region (its sidebar, where Draw For is chosen) draws nothing.
+    assert overlay.in_region((10.0, 10.0), (400, 300)) and not overlay.in_region((410.0, 10.0), (400, 300))
+    assert not overlay.in_region((10.0, -1.0), (400, 300))
 
 
 def test_overlay_colours(installed_extension):
