@@ -69,6 +69,11 @@ def nearest_endpoint(point, starts, ends, radius=HIT_RADIUS_PX):
     return (int(k), int(end)) if dist[k, end] <= radius else None
 
 
+def in_region(point, size) -> bool:
+    """``point`` (region pixels) lies in a region of ``size`` (width, height)."""
+    return bool(0 <= point[0] < size[0] and 0 <= point[1] < size[1])
+
+
 def nearest_segment(point, starts, ends, radius=HIT_RADIUS_PX):
     """Index of the segment nearest ``point`` within ``radius``, or None."""
     if len(starts) == 0:
@@ -79,6 +84,19 @@ def nearest_segment(point, starts, ends, radius=HIT_RADIUS_PX):
 
 
 FeatureLabel = collections.namedtuple("FeatureLabel", "index image is_point colour text")
+
+# The joint the draw tool's Click Joints clicked last (normalised), which the next click ends a line at.
+_pending_joint = []
+
+
+def show_pending_joint(uv):
+    """Mark the joint the next line starts from (normalised (x, y)), or none (None)."""
+    _pending_joint[:] = [] if uv is None else [tuple(uv)]
+
+
+def pending_joint():
+    """The joint ``show_pending_joint`` marks, or None."""
+    return _pending_joint[0] if _pending_joint else None
 
 
 def feature_labels(armature, frame):
@@ -162,6 +180,10 @@ def _draw():
         blf.position(0, ends[0, 0] + 6, ends[0, 1] + 6, 0)
         blf.size(0, 12)
         blf.draw(0, label.text)
+    joint = pending_joint()
+    if joint is not None:
+        centre = region_points(np.array(joint))[0]
+        lines(centre + np.array([[-7, 0], [7, 0], [0, -7], [0, 7]]), (1.0, 1.0, 1.0, 1.0), 2.0)
     gpu.state.blend_set('NONE')
 
 
