@@ -10,6 +10,7 @@ import importlib
 import sys
 
 from ..solver import MODES, RESTARTS
+from . import files
 from .errors import UserError, logged
 
 PROG = "video_animation_studio"
@@ -138,9 +139,10 @@ def main(argv=None):
         print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        # Ctrl-C. solve, track, features and render write their output whole at the end (render
-        # moves its finished video into place), so a file that was there before is still there.
-        print(f"{PROG} {args.command}: interrupted before it finished", file=sys.stderr)
+        # Ctrl-C. Every output is written whole or not at all (``files.replacing``): the ones not
+        # yet written are as they were, and those already written are named.
+        done = f"; already written: {', '.join(files.written)}" if files.written else "; no output was written"
+        print(f"{PROG} {args.command}: interrupted before it finished{done}", file=sys.stderr)
         return 130
     except Exception:  # noqa: BLE001 - a bug: one line here, the traceback in a log file
         print(f"{PROG} {args.command}: {logged(args.command)}", file=sys.stderr)

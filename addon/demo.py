@@ -182,13 +182,16 @@ def _contact_sheet(inputs, results, masks, path, crop=(200, 320)):
     for i in picks:
         rows, cols = _crop_around(masks[i], inputs[i].shape, crop)
         columns.append(np.vstack([inputs[i][rows, cols], results[i][rows, cols]]))
-    cv2.imwrite(path, np.hstack(columns))
+    with files.replacing(path, "the contact sheet") as temporary:
+        if not cv2.imwrite(temporary, np.hstack(columns)):
+            raise OSError("OpenCV could not write it")
 
 
 def _write_video(path, images):
-    with mp4_writer(path, FPS, IMAGE_SIZE, f"Cannot write the video '{path}': check that the output folder is writable") as writer:
-        for image in images:
-            writer.write(image)
+    with files.replacing(path, "the video", files.check_video(len(images))) as temporary:
+        with mp4_writer(temporary, FPS, IMAGE_SIZE, "OpenCV cannot start an MP4 video there") as writer:
+            for image in images:
+                writer.write(image)
 
 
 def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False):
@@ -296,7 +299,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
     for obj in scene.objects:
         obj.hide_render = False
     scene.frame_set(1)
-    bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(os.path.join(output_dir, "walk.blend")))
+    files.save_blend(bpy, os.path.join(output_dir, "walk.blend"), "the demo's scene")
     summary = {
         "mpjpe_mm": float(np.mean([p["mpjpe_mm"] for p in per_frame])),
         # Where the joint error lies (see _error_parts): a single view loses depth first.

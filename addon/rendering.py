@@ -12,8 +12,6 @@ import sys
 
 import numpy as np
 
-from .errors import UserError
-
 _PROBE = (
     "import bpy; s = bpy.context.scene; s.render.engine = 'BLENDER_WORKBENCH'; "
     "s.render.resolution_x = s.render.resolution_y = 8; bpy.ops.render.render()"
@@ -94,12 +92,13 @@ def render_frame(bpy, scene, frame, directory):
 @contextlib.contextmanager
 def mp4_writer(path, fps, size, unwritable):
     """An OpenCV writer of the MP4 video ``path`` ((width, height) pixels at ``fps``), released on
-    leaving the block; UserError with the message ``unwritable`` when it cannot be opened."""
+    leaving the block; OSError with the message ``unwritable`` when it cannot be opened (inside
+    ``files.replacing``, which says so naming the video)."""
     import cv2
 
     writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), tuple(size))
     if not writer.isOpened():
-        raise UserError(unwritable)
+        raise OSError(unwritable)
     try:
         yield writer
     finally:

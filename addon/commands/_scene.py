@@ -2,6 +2,7 @@
 import atexit
 import os
 
+from .. import files
 from ..errors import UserError
 
 
@@ -67,12 +68,8 @@ def check_output(path, option="--output", keep=()):
 
 
 def save_scene(bpy, path):
-    check_output(path)
-    try:
-        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(path))
-    except RuntimeError as exc:
-        message = " ".join(str(exc).split())
-        raise UserError(f"Blender cannot save '{path}' ({message}): choose another --output") from None
+    """Save the open file as ``path``, whole or not at all (``files.save_blend``)."""
+    files.save_blend(bpy, path, "the scene")
 
 
 def read_feature_file(path):

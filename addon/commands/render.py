@@ -3,11 +3,11 @@
 How frames are rendered and written, and how the engine is chosen: ``addon.rendering``.
 """
 import os
-import shutil
 import signal
 import sys
 import tempfile
 
+from .. import files
 from ..errors import UserError
 from ..rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
 from ._scene import check_output, open_scene
@@ -43,8 +43,6 @@ def _sources(bpy):
 def run(args):
     bpy = open_scene(args.scene)
     check_output(args.output, keep=[("input scene", args.scene)] + _sources(bpy))
-    import cv2
-
     scene = bpy.context.scene
     if scene.camera is None:
         raise UserError(f"Scene '{scene.name}' of {args.scene} has no camera to render through: set the scene camera "
@@ -56,11 +54,12 @@ def run(args):
     scene.render.image_settings.color_mode = 'RGB'
     fps = scene.render.fps / scene.render.fps_base
     first, last = args.frames
-    # The video is written beside the frames and moved over --output only when it is whole: a
-    # render that fails or is stopped leaves a video that was there before as it was.
-    with tempfile.TemporaryDirectory(prefix="vas-render-") as tmp:
-        video = os.path.join(tmp, "video" + os.path.splitext(args.output)[1])
-        with mp4_writer(video, fps, (width, height), f"Cannot write the video '{args.output}': give it a .mp4 name") as writer:
+    # The frames go to a temporary folder, the video to a temporary file beside --output, renamed
+    # over it only when it holds every frame: a render that fails or is stopped leaves a video that
+    # was there before as it was.
+    with tempfile.TemporaryDirectory(prefix="vas-render-") as tmp, \
+            files.replacing(args.output, "the video", files.check_video(last - first + 1)) as video:
+        with mp4_writer(video, fps, (width, height), "OpenCV cannot start an MP4 video there: give it a .mp4 name, or free some space") as writer:
             # Ctrl-C is taken between frames: raised inside Blender's render (in the engine's
             # Python code) it was printed and swallowed, and the render went on.
             stop = []
@@ -78,14 +77,4 @@ def run(args):
                     raise KeyboardInterrupt
             finally:
                 signal.signal(signal.SIGINT, interrupt)
-        written = cv2.VideoCapture(video)
-        count = int(written.get(cv2.CAP_PROP_FRAME_COUNT)) if written.isOpened() else 0
-        written.release()
-        if count != last - first + 1:
-            raise UserError(f"The video encoder wrote {count} of {last - first + 1} frames, so '{args.output}' was not written: "
-                            "try another --size")
-        try:
-            shutil.move(video, args.output)
-        except OSError as exc:
-            raise UserError(f"Cannot write the video '{args.output}' ({exc}): choose another --output") from None
     return 0
