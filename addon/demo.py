@@ -39,6 +39,8 @@ CAMERA_AZIMUTH_DEG = 45.0
 CAMERA_DISTANCE_M = 7.5
 CAMERA_HEIGHT_M = 1.3
 LENS_MM = 50.0
+# What the demo writes into its folder.
+OUTPUTS = ("input.mp4", "result.mp4", "contact_sheet.png", "walk.blend", "report.json")
 
 
 def _log(message):
@@ -67,6 +69,23 @@ def _camera(bpy, scene, path_start, path_end):
     _look_at(obj, tuple(middle))
     scene.camera = obj
     return obj
+
+
+def _check_folder(output_dir):
+    """Refuse a folder that holds files other than an earlier demo's: the demo would overwrite them."""
+    files.check_outputs([(f"demo output {name}", os.path.join(output_dir, name)) for name in OUTPUTS])
+    held = sorted(os.listdir(output_dir))
+    if not held:
+        return
+    try:
+        with open(os.path.join(output_dir, "report.json"), encoding="utf-8") as f:
+            earlier = "summary" in json.load(f)
+    except (OSError, ValueError, TypeError):
+        earlier = False
+    if not earlier:
+        shown = ", ".join(held[:5]) + (f" and {len(held) - 5} more" if len(held) > 5 else "")
+        raise UserError(f"The demo's folder '{output_dir}' holds files that are not an earlier demo's ({shown}), which the demo "
+                        "would overwrite: give an empty or new folder with --output")
 
 
 def _clean_scene(bpy, frames):
@@ -211,6 +230,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         raise UserError(f"Cannot make the demo's folder '{output_dir}' ({exc}): choose another --output") from None
     if not os.access(output_dir, os.W_OK):
         raise UserError(f"The demo's folder '{output_dir}' cannot be written to: choose another --output")
+    _check_folder(output_dir)
     started = time.perf_counter()
     rng = np.random.default_rng(SEED)
     frame_numbers = list(range(1, frames + 1))

@@ -213,3 +213,45 @@ def check_video(frames):
         if count != frames:
             raise _Unfinished(f"the video encoder wrote {count} of {frames} frames")
     return check
+
+
+def scene_files(bpy, scene_path=None):
+    """(role, path) of the files the open scene reads: the .blend itself (``scene_path``, default
+    the open file), each movie clip, image, sound and linked library with a file."""
+    found = [("input scene", scene_path or bpy.data.filepath)]
+    for kind, items in (("movie of clip", bpy.data.movieclips), ("image", bpy.data.images), ("sound", bpy.data.sounds),
+                        ("library", bpy.data.libraries)):
+        for item in items:
+            if getattr(item, "source", 'FILE') in {'FILE', 'SEQUENCE', 'MOVIE'} and item.filepath and not getattr(item, "packed_file", None):
+                found.append((f"{kind} '{item.name}'", bpy.path.abspath(item.filepath, library=item.library)))
+    return found
+
+
+def _same_file(a, b):
+    try:
+        return os.path.samefile(a, b)  # hard links and case-insensitive names too
+    except OSError:  # one of them does not exist yet
+        return os.path.realpath(os.path.abspath(a)) == os.path.realpath(os.path.abspath(b))
+
+
+def check_outputs(outputs, inputs=()):
+    """Refuse, before any work, outputs that cannot be written or would destroy a file in use.
+
+    outputs, inputs: (role, path), e.g. ("--output", "solved.blend"), ("movie of clip 'walk'",
+    path); a None or empty path is left out. An output is refused when its folder does not exist or
+    cannot be written, when it is a folder, when it is one of the inputs, or another output; the
+    message names both."""
+    outputs = [(role, path) for role, path in outputs if path]
+    inputs = [(role, path) for role, path in inputs if path]
+    for i, (role, path) in enumerate(outputs):
+        directory = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(directory):
+            raise UserError(f"Folder '{directory}' does not exist: create it or choose another {role}")
+        if os.path.isdir(path):
+            raise UserError(f"{role} '{path}' is a folder: give a file name in it")
+        if not os.access(directory, os.W_OK):
+            raise UserError(f"Folder '{directory}' cannot be written to: choose another {role}")
+        for other_role, other in inputs + outputs[:i]:
+            if _same_file(path, other):
+                raise UserError(f"{role} '{path}' is also the {other_role} ('{other}'), which writing it would destroy: "
+                                f"choose another {role}")

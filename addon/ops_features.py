@@ -352,6 +352,7 @@ class VAS_OT_export_features(_ArmatureOperator, bpy.types.Operator, ExportHelper
     @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
+        files.check_outputs([("feature file", self.filepath)], files.scene_files(bpy))
         files.write_text(self.filepath, export_features(context, armature), "the feature file")
         self.report({'INFO'}, f"Exported {len(armature.vas.features)} features to '{self.filepath}'")
         return {'FINISHED'}

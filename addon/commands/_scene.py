@@ -47,24 +47,14 @@ def find_object(bpy, name, kind):
     return obj
 
 
-def _same_file(a, b):
-    return os.path.realpath(os.path.abspath(a)) == os.path.realpath(os.path.abspath(b))
-
-
-def check_output(path, option="--output", keep=()):
-    """Refuse an output before any long work is done: its folder does not exist or cannot be
-    written, it is a folder, or it is one of the files in ``keep`` ((option or role, path): the
-    input scene, another output), which writing it would destroy."""
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise UserError(f"Folder '{directory}' does not exist: create it or choose another {option}")
-    if os.path.isdir(path):
-        raise UserError(f"{option} '{path}' is a folder: give a file name in it")
-    if not os.access(directory, os.W_OK):
-        raise UserError(f"Folder '{directory}' cannot be written to: choose another {option}")
-    for role, other in keep:
-        if other and _same_file(path, other):
-            raise UserError(f"{option} '{path}' is also the {role}, which writing it would destroy: choose another {option}")
+def open_checked(path, outputs, inputs=()):
+    """Open the scene ``path`` (``open_scene``) and check, before any work, every output
+    ((option, path)) against every input: the scene, the files it reads, ``inputs`` and each other
+    (``files.check_outputs``). Returns ``bpy``."""
+    files.check_outputs(outputs, [("input scene", path), *inputs])  # before opening: no need to read a scene to refuse
+    bpy = open_scene(path)
+    files.check_outputs(outputs, [*files.scene_files(bpy, path), *inputs])
+    return bpy
 
 
 def save_scene(bpy, path):

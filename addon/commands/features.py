@@ -2,15 +2,14 @@
 import sys
 
 from .. import files
-from ._scene import check_output, find_object, open_scene, read_feature_file, save_scene
+from ._scene import find_object, open_checked, read_feature_file, save_scene
 
 
 def run(args):
     if args.action == "export":
-        check_output(args.file, "--file", keep=[("input scene", args.scene)])
-    elif args.output:
-        check_output(args.output, keep=[("input scene", args.scene), ("--file", args.file)])
-    bpy = open_scene(args.scene)
+        bpy = open_checked(args.scene, [("--file", args.file)])
+    else:
+        bpy = open_checked(args.scene, [("--output", args.output)], [("--file", args.file)])
     from .. import ops_features
 
     armature = find_object(bpy, args.armature, 'ARMATURE')

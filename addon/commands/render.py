@@ -10,7 +10,7 @@ import tempfile
 from .. import files
 from ..errors import UserError
 from ..rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
-from ._scene import check_output, open_scene
+from ._scene import open_checked
 
 # What the MP4 writer takes: even sizes (an odd one came out a pixel smaller, without a word) of at
 # least this many pixels (a 3x3 video was written empty), up to Blender's largest resolution.
@@ -35,14 +35,8 @@ def _size(text, scene):
     return w, h
 
 
-def _sources(bpy):
-    """(role, path) of the files the scene reads: its movie clips."""
-    return [(f"movie of clip '{clip.name}'", bpy.path.abspath(clip.filepath)) for clip in bpy.data.movieclips if clip.filepath]
-
-
 def run(args):
-    bpy = open_scene(args.scene)
-    check_output(args.output, keep=[("input scene", args.scene)] + _sources(bpy))
+    bpy = open_checked(args.scene, [("--output", args.output)])
     scene = bpy.context.scene
     if scene.camera is None:
         raise UserError(f"Scene '{scene.name}' of {args.scene} has no camera to render through: set the scene camera "

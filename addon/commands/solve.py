@@ -4,7 +4,7 @@ import sys
 
 from .. import files
 from ..errors import UserError
-from ._scene import check_output, find_object, open_scene, read_feature_file, save_scene
+from ._scene import find_object, open_checked, read_feature_file, save_scene
 
 # A progress line on stderr after every this many frames (and after the last).
 PROGRESS_CHUNK = 10
@@ -80,11 +80,7 @@ def _write_report(path, summary):
 
 
 def run(args):
-    inputs = [("input scene", args.scene), ("--features file", args.features)]
-    check_output(args.output, keep=inputs + [("--report file", args.report)])
-    if args.report:
-        check_output(args.report, "--report", keep=inputs + [("--output scene", args.output)])
-    bpy = open_scene(args.scene)
+    bpy = open_checked(args.scene, [("--output", args.output), ("--report", args.report)], [("--features file", args.features)])
     from .. import ops_features, ops_solve
     from ..properties import mode_identifier
 

@@ -7,8 +7,7 @@ from . import _scene
 def run(args):
     from .. import ops_track
 
-    _scene.check_output(args.output, keep=[("input scene", args.scene)])
-    bpy = _scene.open_scene(args.scene)
+    bpy = _scene.open_checked(args.scene, [("--output", args.output)])
     armature = _scene.find_object(bpy, args.armature, 'ARMATURE')
     reason = ops_track.tracking_unavailable_reason()
     if reason is not None:

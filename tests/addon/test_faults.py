@@ -186,3 +186,60 @@ def test_a_cut_blend_is_told_from_a_whole_one(blender, tmp_path):
             (tmp_path / "cut.blend").write_bytes(data[:cut])
             with pytest.raises(OSError, match="cut short"):
                 files.check_blend(str(tmp_path / "cut.blend"))
+
+
+SOLVE = ("solve", "{scene}", "--armature", "Rig", "--camera", "Camera", "--frames", "1-3")
+# (command line, the message's two roles): each of the first five wrote over the scene's own video
+# and exited 0.
+OVERWRITES = {
+    "solve --output the movie": ((*SOLVE, "--output", "{movie}"), "--output", "is also the movie of clip"),
+    "solve --report the movie": ((*SOLVE, "--output", "{new}", "--report", "{movie}"), "--report", "is also the movie of clip"),
+    "track --output the movie": (("track", "{scene}", "--armature", "Rig", "--frames", "1-3", "--output", "{movie}"),
+                                 "--output", "is also the movie of clip"),
+    "features export --file the movie": (("features", "export", "{scene}", "--armature", "Rig", "--file", "{movie}"),
+                                         "--file", "is also the movie of clip"),
+    "features import --output the movie": (("features", "import", "{scene}", "--armature", "Rig", "--file", "{features}",
+                                            "--output", "{movie}"), "--output", "is also the movie of clip"),
+    "features import --output the feature file": (("features", "import", "{scene}", "--armature", "Rig", "--file", "{features}",
+                                                   "--output", "{features}"), "--output", "is also the --file"),
+    "solve --report the --features file": ((*SOLVE, "--features", "{features}", "--output", "{new}", "--report", "{features}"),
+                                           "--report", "is also the --features file"),
+    "solve --report the --output": ((*SOLVE, "--output", "{new}", "--report", "{new}"), "--report", "is also the --output"),
+    "solve --output a hard link to the scene": ((*SOLVE, "--output", "{link}"), "--output", "is also the input scene"),
+    "render --output the scene": (("render", "{scene}", "--frames", "1-2", "--output", "{scene}"), "--output",
+                                  "is also the input scene"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OVERWRITES))
+def test_no_output_may_be_an_input_or_another_output(scene, movie_file, tmp_path, case):
+    path, features = scene
+    link = tmp_path / "link.blend"
+    os.link(path, link)
+    args, role, message = OVERWRITES[case]
+    names = dict(scene=path, movie=movie_file, features=features, new=tmp_path / "new.blend", link=link)
+    inputs = {p: _md5(p) for p in (path, movie_file, features)}
+    before = sorted(os.listdir(tmp_path))
+    result = _cli(*(a.format(**names) for a in args), cwd=tmp_path)
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    assert f"{role} '" in result.stderr and message in result.stderr and "which writing it would destroy" in result.stderr, result.stderr
+    assert {p: _md5(p) for p in inputs} == inputs and sorted(os.listdir(tmp_path)) == before
+
+
+def test_export_operator_refuses_the_clips_movie(blender, movie_file):
+    bpy = blender
+    add_video_rig(bpy, movie_file)
+    before = _md5(movie_file)
+    with pytest.raises(RuntimeError, match="is also the movie of clip"):
+        bpy.ops.vas.export_features(filepath=str(movie_file))
+    assert _md5(movie_file) == before
+
+
+def test_the_demo_refuses_a_folder_of_other_files(tmp_path):
+    """The demo wrote its five files into any folder given, over what was there."""
+    folder = tmp_path / "shots"
+    folder.mkdir()
+    (folder / "input.mp4").write_bytes(b"the user's own video")
+    result = _cli("demo", "--output", folder, "--frames", "24", cwd=tmp_path)
+    assert result.returncode == 1 and "holds files that are not an earlier demo's (input.mp4)" in result.stderr, result.stderr
+    assert (folder / "input.mp4").read_bytes() == b"the user's own video" and os.listdir(folder) == ["input.mp4"]
