@@ -30,6 +30,7 @@ class SolveJob:
 
     armature_name: str
     skeleton: object
+    # One Camera and one Pose, or {frame: ...} of each when the camera or the armature moves (``transforms``).
     camera: object
     camera_from_armature: object
     scale: float
@@ -45,6 +46,12 @@ class SolveJob:
     asked: tuple = None
     # The body model the skeleton comes from (``body.RigBody``): poses convert through it to the rig's bone frames.
     body: object = None
+    # Said before solving: the bone constraints that override the solve's keys (``overriding_constraints``).
+    warning: str = ""
+
+    def view_at(self, frame):
+        """(Camera, camera_from_armature) on ``frame``."""
+        return tuple(v[frame] if isinstance(v, dict) else v for v in (self.camera, self.camera_from_armature))
 
     def to_solver(self, pose):
         """A pose in the rig's own bone frames -> the solver's (the body model's frames)."""
@@ -66,6 +73,7 @@ class SolveSummary:
     bone_names: tuple
     body: str = ""  # the body model's one line (``body.RigBody.summary``)
     asked: tuple = None  # the range asked for, when it was cut to the frames with lines (``SolveJob.asked``)
+    warning: str = ""  # ``SolveJob.warning``
 
     @property
     def recovered(self):
@@ -87,6 +95,8 @@ class SolveSummary:
             parts.append(f"failed on frames {frame_ranges(self.failed)} (left untouched)")
         if self.recovered:
             parts.append(f"lost track and found it again on frames {frame_ranges(self.recovered)} (check the pose there)")
+        if self.warning:
+            parts.append(self.warning)
         return "; ".join(parts)
 
 
@@ -102,9 +112,10 @@ def frame_ranges(frames):
     return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
 
 
-def solve_settings(armature, skel, scale):
+def solve_settings(armature, skel, scale, worlds=None):
     """SolveSettings from the armature's panel settings; prior strength 0 switches the prior off.
-    skel, scale: the solver's skeleton of the armature and its metres per armature unit."""
+    skel, scale: the solver's skeleton of the armature and its metres per armature unit; worlds:
+    the armature's world matrices on the frames to solve (default: the current one)."""
     from ..solver import SolveSettings
 
     settings = armature.vas
@@ -115,12 +126,14 @@ def solve_settings(armature, skel, scale):
         rotation_sigma_rad=base.rotation_sigma_rad / strength if strength > 0 else np.inf,
         location_sigma_m=base.location_sigma_m / strength if strength > 0 else np.inf,
         robust=robust,
-        ground=ground_contact(armature, skel, scale) if settings.use_ground else None,
+        ground=ground_contact(armature, skel, scale, worlds) if settings.use_ground else None,
     )
 
 
-def ground_contact(armature, skel, scale):
-    """The panel's floor (world Z = ground_height) as a GroundContact in the solver's armature space."""
+def ground_contact(armature, skel, scale, worlds=None):
+    """The panel's floor (world Z = ground_height) as a GroundContact in the solver's armature space;
+    ``worlds``: the armature's world matrices on the frames to solve (default: the current one),
+    over which the floor must stay put in armature space (UserError when it does not)."""
     from ..solver import GroundContact
 
     settings = armature.vas
@@ -133,8 +146,11 @@ def ground_contact(armature, skel, scale):
         raise UserError(f"Floor Bones names {', '.join(repr(n) for n in unknown)}, not bones of armature '{armature.name}'")
     # World z = h with X_world = L X_armature + T and solver points X = scale X_armature:
     # (L^T e_z / scale) . X = h - T_z, and L / scale is a rotation, so that normal is a unit vector.
-    M = np.array(armature.matrix_world)
-    return GroundContact(tuple(bones), plane=(M[2, :3] / scale, settings.ground_height - M[2, 3]))
+    planes = [np.array([*(M[2, :3] / scale), settings.ground_height - M[2, 3]]) for M in worlds or [np.array(armature.matrix_world)]]
+    if np.abs(np.array(planes) - planes[0]).max() > 1e-4:
+        raise UserError(f"Armature '{armature.name}' tilts or rises against the floor over the frames (its parent or animation "
+                        "moves it): the floor would move under the feet; turn Feet on Floor off to solve it")
+    return GroundContact(tuple(bones), plane=(planes[0][:3], planes[0][3]))
 
 
 def was_solved(armature, frame):
@@ -152,6 +168,77 @@ def pose_at(scene, armature, frame, skel, scale):
         return rig.current_pose(armature, skel, scale)
     finally:
         scene.frame_set(current)
+
+
+def _animated(id_data, transform_only=False):
+    """True when ``id_data`` has drivers, NLA strips or an action; with ``transform_only``, an
+    action moving the object itself (not only its bones or the solve's residual)."""
+    anim = id_data.animation_data
+    if anim is None:
+        return False
+    if len(anim.drivers) or len(anim.nla_tracks):
+        return True
+    if anim.action is None:
+        return False
+    if not transform_only:
+        return True
+    bag = keying.channelbag(id_data, create=False)
+    if bag is None:
+        return True
+    return any(not (c.data_path.startswith("pose.bones[") or c.data_path == keying.RESIDUAL_PATH) for c in bag.fcurves)
+
+
+def _moves(obj, own_transform_only=False):
+    """True when ``obj``'s world matrix may change from frame to frame: it, or a parent, is
+    animated or constrained."""
+    first = True
+    while obj is not None:
+        if _animated(obj, own_transform_only and first) or any(c.enabled and c.influence > 0.0 for c in obj.constraints):
+            return True
+        obj, first = obj.parent, False
+    return False
+
+
+def transforms(scene, camera_obj, armature, size, frames):
+    """(camera, camera_from_armature, scale, worlds) for the solver: one Camera and one Pose when neither
+    the camera (its object or its lens) nor the armature moves, else {frame: ...} of each on
+    ``frames`` (the frames with lines), evaluated frame by frame (the scene's frame restored);
+    worlds: the armature's world matrices on those frames ((4, 4) each; one when it is still).
+    UserError when the armature's scale changes over the frames."""
+    camera_moves = _moves(camera_obj) or _animated(camera_obj.data)
+    if not (camera_moves or _moves(armature, own_transform_only=True)):
+        pose, scale = coords.camera_from_armature(camera_obj, armature)
+        return coords.solver_camera(camera_obj.data, scene.render, size), pose, scale, [np.array(armature.matrix_world)]
+    cameras, poses, scales, worlds = {}, {}, {}, []
+    current = scene.frame_current
+    try:
+        for frame in (int(f) for f in frames):
+            scene.frame_set(frame)
+            cameras[frame] = coords.solver_camera(camera_obj.data, scene.render, size)
+            poses[frame], scales[frame] = coords.camera_from_armature(camera_obj, armature)
+            worlds.append(np.array(armature.matrix_world))
+    finally:
+        scene.frame_set(current)
+    values = np.array(list(scales.values()))
+    if np.ptp(values) > 1e-6 * values.max():
+        low, high = min(scales, key=scales.get), max(scales, key=scales.get)
+        raise UserError(f"Armature '{armature.name}' changes scale over the frames ({scales[low]:g} on frame {low}, "
+                        f"{scales[high]:g} on frame {high}; a parent or a constraint scales it): keep its scale constant to solve")
+    return cameras, poses, float(values[0]), worlds
+
+
+# Bone constraints that leave a bone's keyed rotation in place (they only limit or add a little) are warned of too:
+# any constraint with an influence changes the pose the keys give.
+def overriding_constraints(armature, bones):
+    """A warning naming the enabled bone constraints (influence above 0) on ``bones``, which make
+    the evaluated pose differ from the solve's keys; "" when there are none."""
+    found = [f"'{c.name}' ({c.type.replace('_', ' ').title()}) on '{b.name}'" for b in armature.pose.bones if b.name in bones
+             for c in b.constraints if c.enabled and c.influence > 0.0]
+    if not found:
+        return ""
+    shown = ", ".join(found[:5]) + (f" and {len(found) - 5} more" if len(found) > 5 else "")
+    return (f"warning: bone constraints override the solve's keys ({shown}): the rig will not follow the lines where they act; "
+            "mute them or set their influence to 0 to see the solve")
 
 
 def lined_range(armature, frame_start, frame_end, frames=None):
@@ -182,8 +269,8 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
         raise UserError(f"Armature '{armature.name}' has no camera: choose the camera that filmed the video in the Video panel")
     context.view_layer.update()
     size = tuple(clip.size)
-    camera = coords.solver_camera(settings.camera.data, context.scene.render, size)
-    cam_pose, scale = coords.camera_from_armature(settings.camera, armature)
+    # The scale before the lines (they are read in the armature's units); checked per frame below.
+    scale = coords.camera_from_armature(settings.camera, armature)[1]
     rig_skeleton = rig.skeleton(armature, scale)
     features = feature_store.solver_features(armature, rig_skeleton, size, scale)
     if features is None:
@@ -194,14 +281,19 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     asked = (frame_start, frame_end)
     frame_start, frame_end = lined_range(armature, frame_start, frame_end, features.frame)
     asked = None if asked == (frame_start, frame_end) else asked
+    lined = np.unique(features.frame[(features.frame >= frame_start) & (features.frame <= frame_end)])
+    camera, cam_pose, moved_scale, worlds = transforms(context.scene, settings.camera, armature, size, lined)
+    if abs(moved_scale - scale) > 1e-6 * scale:
+        raise UserError(f"Armature '{armature.name}' has scale {moved_scale:g} on the frames with lines and {scale:g} on the "
+                        "current frame (a parent or a constraint scales it): keep its scale constant to solve")
     mode = solver_mode(mode or settings.solve_mode)
     rig_body = body.rig_body(armature, rig_skeleton)
     skel = rig_skeleton if rig_body.model is None else rig_body.model.skeleton
     job = SolveJob(
         armature.name, skel, camera, cam_pose, scale, features,
-        np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale), None,
+        np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale, worlds), None,
         smooth=settings.use_smoothing, restarts=settings.solve_restarts, both_ways=settings.solve_both_ways, body=rig_body,
-        asked=asked,
+        asked=asked, warning=overriding_constraints(armature, set(rig_skeleton.names[b] for b in np.unique(features.bone))),
     )
     # A solved frame just before the range carries its pose (and the choice of depth flips) on.
     before = frame_start - 1
@@ -238,7 +330,7 @@ def apply(armature, job, results):
         )
     by_status = {status: [r.frame for r in results if r.status == status] for status in ("solved", "no_features", "failed")}
     return SolveSummary(list(results), by_status["solved"], by_status["no_features"], by_status["failed"], skel.names,
-                        "" if job.body is None else job.body.summary, job.asked)
+                        "" if job.body is None else job.body.summary, job.asked, job.warning)
 
 
 def solve(context, armature, frame_start, frame_end, mode=None, progress=None):
@@ -345,7 +437,7 @@ def flip(context, armature, bone, frame_start, frame_end):
     if job.frames[0] != frame_start:
         raise UserError(f"Frame {frame_start} has no feature lines: add lines there before flipping")
     current = job.to_solver(pose_at(context.scene, armature, frame_start, job.skeleton, job.scale))
-    args = (job.skeleton, job.camera, job.camera_from_armature, job.features.at_frame(frame_start))
+    args = (job.skeleton, *job.view_at(frame_start), job.features.at_frame(frame_start))
     here = solve_frame(*args, current, frame=frame_start, start=current, mode=job.mode, settings=job.settings)
     if not here.solved:
         raise UserError(f"Frame {frame_start} does not solve ({here.message}): add feature lines there before flipping")

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -171,8 +172,8 @@ def jitter_mm(joints: np.ndarray, frames=None, valid=None) -> float:
 @single_threaded
 def solve_sequence(
     skeleton: Skeleton,
-    camera: Camera,
-    camera_from_armature: Pose,
+    camera,
+    camera_from_armature,
     features,
     frames=None,
     *,
@@ -192,6 +193,9 @@ def solve_sequence(
 ) -> SequenceResult:
     """Solve frames in order with warm starts and the velocity prior.
 
+    camera, camera_from_armature: one Camera and one Pose for every frame, or, for a camera or an
+    armature that moves (a parent, animation, constraints, an animated lens), each a mapping
+    {frame: Camera} / {frame: Pose} with an entry for every frame with features (``by_frame``);
     features: FeatureSet or list of Feature over any frames; frames: the frame numbers to solve
     (default: every frame with features), increasing; initial: a pose taken as solved on the frame
     before the first (the armature's current pose, or a frame the user flipped), else the first
@@ -241,14 +245,18 @@ def solve_sequence(
     # Frames are recovered from track_recover_factor; lost (backtracking, restarts) from recover_factor.
     tracking = settings if track_recover_factor is None else dataclasses.replace(
         settings, recover_factor=min(settings.recover_factor, float(track_recover_factor)))
-    view = View.of(camera, camera_from_armature, settings.solve_focal)
+    fs = fs.select(np.isin(fs.frame, frames))
+    cameras = by_frame(camera, Camera, "camera", np.unique(fs.frame))
+    poses = by_frame(camera_from_armature, Pose, "camera_from_armature", np.unique(fs.frame))
+    views = _views(cameras, poses, settings.solve_focal)
+    views(int(frames[0]) if len(frames) else None)  # the camera checked before the features
     # Checked once here, each solved frame's features, not again per frame and pass.
-    fs = checked_features(skeleton, fs.select(np.isin(fs.frame, frames)))
-    by_frame = {int(k): fs.select(fs.frame == k) for k in frames}
-    at = {k: Frame(skeleton, settings, mode, (view.with_features(sub),), k) for k, sub in by_frame.items()}
+    fs = checked_features(skeleton, fs)
+    by_frame_features = {int(k): fs.select(fs.frame == k) for k in frames}
+    at = {k: Frame(skeleton, settings, mode, (views(k).with_features(sub),), k) for k, sub in by_frame_features.items()}
     # The smoothing pass and the restarts' scores hold the focal length as each frame solved it.
-    fixed_focal = View.of(camera, camera_from_armature, False)
-    still = [Frame(skeleton, settings, mode, (fixed_focal.with_features(by_frame[int(k)]),), int(k)) for k in frames]
+    fixed_focal = _views(cameras, poses, False)
+    still = [Frame(skeleton, settings, mode, (fixed_focal(int(k)).with_features(by_frame_features[int(k)]),), int(k)) for k in frames]
     if both_ways and initial is None and len(frames) >= 3:
         options = dict(mode=mode, settings=settings, velocity_damping=velocity_damping, smooth=smooth, smooth_sigma_rad=smooth_sigma_rad,
                        smooth_sigma_m=smooth_sigma_m, backtrack=backtrack, initial_sigma_scale=initial_sigma_scale, restarts=restarts,
@@ -262,7 +270,7 @@ def solve_sequence(
 
     def flipped(result, bone):
         """``result`` with ``bone`` on its other depth branch, every joint's image kept."""
-        pose = _flipped_pose(skeleton, result.pose, camera_from_armature, bone, settings)
+        pose = _flipped_pose(skeleton, result.pose, poses(result.frame), bone, settings)
         here = at[result.frame]
         problem = frame_problem(here, pose)
         return report_frame(here, problem, pose, result.camera.focal_px, result.iterations, result.bone_method,
@@ -298,8 +306,8 @@ def solve_sequence(
                 # (and their velocity would come back into the trials' priors).
                 jumps = [j for j, i in enumerate(past) if results[i].recovered]
                 past = past[jumps[-1]:] if jumps else past
-                features = by_frame[k]
-                fix = _backtracked(skeleton, camera_from_armature, [results[i] for i in past], result, features, solve_damped,
+                features = by_frame_features[k]
+                fix = _backtracked(skeleton, poses, [results[i] for i in past], result, features, solve_damped,
                                    flipped, settings, tracking)
                 searched = fix is None
                 if fix is not None:
@@ -371,8 +379,8 @@ def _either_way(skeleton, camera, camera_from_armature, fs, frames, still, accel
     forward = solve_sequence(skeleton, camera, camera_from_armature, fs, frames, progress=half(0), **options)
     if stopped:
         return forward
-    backward = solve_sequence(skeleton, camera, camera_from_armature, dataclasses.replace(fs, frame=-fs.frame), -frames[::-1],
-                              progress=half(1), **options)
+    backward = solve_sequence(skeleton, _negated(camera), _negated(camera_from_armature), dataclasses.replace(fs, frame=-fs.frame),
+                              -frames[::-1], progress=half(1), **options)
     if stopped:
         return forward
     backward = _reversed(backward, len(skeleton))
@@ -381,6 +389,42 @@ def _either_way(skeleton, camera, camera_from_armature, fs, frames, still, accel
         return int(np.sum(~sequence.solved)), run_objective(still, sequence.results, acceleration)
 
     return forward if rank(forward) <= rank(backward) else backward
+
+
+def by_frame(value, kind, name, frames):
+    """``value`` (one ``kind``, or a mapping {frame: kind} covering ``frames``, the frames with
+    features) as a function of the frame number; frames outside the mapping, which have no
+    features and so use no camera, take its first entry. ValueError naming what is missing."""
+    if not isinstance(value, Mapping):
+        return lambda frame: value  # one for every frame (``View.of`` checks it)
+    if not value:
+        raise ValueError(f"{name} is an empty mapping: give a {kind.__name__} or one per frame with features")
+    wrong = [k for k, v in value.items() if not isinstance(v, kind)]
+    if wrong:
+        raise ValueError(f"{name} of frame {wrong[0]} must be a {kind.__name__}, got {type(value[wrong[0]]).__name__}")
+    missing = [int(k) for k in frames if int(k) not in value]
+    if missing:
+        raise ValueError(f"{name} has no entry for frame {missing[0]} (of {len(missing)} frames with features without one)")
+    first = value[min(value)]
+    return lambda frame: value.get(frame, first)
+
+
+def _views(cameras, poses, solve_focal):
+    """frame -> View, each distinct (camera, pose) checked once."""
+    made = {}
+
+    def view(frame):
+        camera, pose = cameras(frame), poses(frame)
+        key = (id(camera), id(pose))
+        if key not in made:
+            made[key] = View.of(camera, pose, solve_focal)
+        return made[key]
+    return view
+
+
+def _negated(value):
+    """A per-frame mapping on the frames' numbers negated (the backward pass), or one value as it is."""
+    return {-k: v for k, v in value.items()} if isinstance(value, Mapping) else value
 
 
 def _reversed(sequence, n):
@@ -424,12 +468,12 @@ def _lost(result: FrameResult, settings: SolveSettings) -> bool:
     return result.solved and result.rms_px > settings.recover_factor * settings.feature_sigma_px
 
 
-def _backtracked(skeleton, camera_from_armature, past, lost, features, solve, flipped, settings, tracking=None):
+def _backtracked(skeleton, poses, past, lost, features, solve, flipped, settings, tracking=None):
     """A lost frame after a wrong depth branch: a limb that swung through the plane parallel to the
     image (its branch point, where its two mirror poses meet) was carried on the wrong side, and
     frames later its joint limits or its children no longer let the image fit.
 
-    past: the last solved FrameResults before ``lost``; features: the lost frame's FeatureSet
+    poses: frame -> camera_from_armature (``by_frame``); past: the last solved FrameResults before ``lost``; features: the lost frame's FeatureSet
     (``lost.residuals_px`` is in its order). Each bone that came within
     _SUSPECT_ANGLE_DEG of its branch point there, and carries some of the misfit, is flipped from
     that frame on (its mirror pose, which keeps the image of every joint) and the lost frame
@@ -438,7 +482,7 @@ def _backtracked(skeleton, camera_from_armature, past, lost, features, solve, fl
     lost frame is re-solved with once a flip is chosen, as the pass solves its frames
     (``solve_sequence``'s, with track_recover_factor; None: ``settings``). Returns (result, the
     flipped past frames, bone) or None."""
-    angles = np.degrees(np.stack([mirror_angles(skeleton, r.pose, camera_from_armature) for r in past]))
+    angles = np.degrees(np.stack([mirror_angles(skeleton, r.pose, poses(r.frame)) for r in past]))
     observed = np.stack([r.bone_status != "prior" for r in past])
     angles = np.where(observed, angles, np.inf)
     trial_settings = dataclasses.replace(settings, recover_factor=np.inf, max_iterations=_TRIAL_ITERATIONS)
@@ -452,7 +496,7 @@ def _backtracked(skeleton, camera_from_armature, past, lost, features, solve, fl
     for bone in suspects[:_MAX_TRIALS]:
         first = int(np.argmin(angles[:, bone]))
         # The prior needs the last two frames only: mirror just those (when they lie past ``first``).
-        history = [(r.frame, _flipped_pose(skeleton, r.pose, camera_from_armature, bone, settings) if i >= first else r.pose)
+        history = [(r.frame, _flipped_pose(skeleton, r.pose, poses(r.frame), bone, settings) if i >= first else r.pose)
                    for i, r in list(enumerate(past))[-2:]]
         trial = solve(lost.frame, history, trial_settings)
         if trial.solved and trial.rms_px < best_rms:

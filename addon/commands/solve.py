@@ -97,12 +97,11 @@ def run(args):
         armature.vas.body_model = args.body_model.upper()
     if args.both_ways != "scene":
         armature.vas.solve_both_ways = args.both_ways == "on"
-    mode = mode_identifier(args.mode)
-    first, last = ops_solve.lined_range(armature, *args.frames)
-    cold = not ops_solve.was_solved(armature, first - 1)
-    progress = _progress(last - first + 1, armature.vas.solve_restarts, armature.vas.use_smoothing,
-                         2 if armature.vas.solve_both_ways and cold else 1)
-    summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
+    job = ops_solve.prepare(bpy.context, armature, *args.frames, mode_identifier(args.mode))
+    if job.warning:
+        print(f"solve: {job.warning}", file=sys.stderr, flush=True)
+    progress = _progress(len(job.frames), job.restarts, job.smooth, 2 if job.both_ways and job.initial is None else 1)
+    summary = ops_solve.apply(armature, job, ops_solve.run(job, progress).results)
     print(f"solve: {summary.body}", file=sys.stderr)
     print(f"solve: {summary.message()}", file=sys.stderr)
     if not summary.keyed:

@@ -69,9 +69,10 @@ def add_feature(rig, frame, bone, image, kind="LINE"):
     return item
 
 
-def filmed_features(bpy, rig, frames, pose_at_frame):
+def filmed_features(bpy, rig, frames, pose_at_frame, moving=False):
     """Film the rig: pose it with ``pose_at_frame(frame) -> {bone: (x, y, z) rotation vector}``, project
     every bone through the rig's camera into joint lines on each frame, and return the rig to rest.
+    moving: go to each frame first (the scene's animation: a moving parent or camera, a lens).
 
     Returns {frame: {bone: (head_px, tail_px)}} for checking solves against.
     """
@@ -83,6 +84,8 @@ def filmed_features(bpy, rig, frames, pose_at_frame):
     size = tuple(rig.vas.clip.size)
     truth = {}
     for frame in frames:
+        if moving:
+            scene.frame_set(frame)
         for bone in rig.pose.bones:
             bone.rotation_mode = "QUATERNION"
             w = Vector(pose_at_frame(frame).get(bone.name, (0.0, 0.0, 0.0)))

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from scene_helpers import add_video_rig, filmed_features, installed
@@ -243,3 +244,83 @@ def test_the_demo_refuses_a_folder_of_other_files(tmp_path):
     result = _cli("demo", "--output", folder, "--frames", "24", cwd=tmp_path)
     assert result.returncode == 1 and "holds files that are not an earlier demo's (input.mp4)" in result.stderr, result.stderr
     assert (folder / "input.mp4").read_bytes() == b"the user's own video" and os.listdir(folder) == ["input.mp4"]
+
+
+MOVING_FRAMES = range(1, 9)
+
+
+def _key(obj, frame, **values):
+    for name, value in values.items():
+        setattr(obj, name, value)
+        obj.keyframe_insert(name, frame=frame)
+
+
+def _moved_solve_error_px(bpy, rig, truth):
+    """Solve the filmed frames with the operator; the largest distance in pixels, over every frame,
+    bone and end, between the keyed rig reprojected in Blender and the lines it was filmed into."""
+    from scene_helpers import projected_bones
+
+    assert bpy.ops.vas.solve(frame_start=MOVING_FRAMES[0], frame_end=MOVING_FRAMES[-1]) == {"FINISHED"}
+    return max(float(np.linalg.norm(projected_bones(bpy, rig, frame)[bone] - ends, axis=-1).max())
+               for frame, bones in truth.items() for bone, ends in bones.items())
+
+
+def test_a_rig_parented_to_a_moving_empty_is_solved_on_every_frame(blender, movie_file):
+    """The solve used the parent's matrix of the current frame for every frame: the report said
+    about 1 px while the rig drifted 139 px off the lines by frame 72. Now camera-from-armature is
+    evaluated on each frame with lines."""
+    from scene_helpers import swinging_walk
+
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    dolly = bpy.data.objects.new("Dolly", None)
+    bpy.context.scene.collection.objects.link(dolly)
+    rig.parent = dolly
+    _key(dolly, 1, location=(0.0, 0.0, 0.0), rotation_euler=(0.0, 0.0, 0.0))
+    _key(dolly, 8, location=(1.2, 0.6, 0.1), rotation_euler=(0.0, 0.0, 0.6))
+    truth = filmed_features(bpy, rig, MOVING_FRAMES, swinging_walk, moving=True)
+    bpy.context.scene.frame_set(1)
+    error = _moved_solve_error_px(bpy, rig, truth)
+    print(f"rig on a moving parent: {error:.3f} px at most off the lines")
+    assert error < 1.5
+
+
+def test_an_animated_camera_and_lens_are_solved_on_every_frame(blender, movie_file):
+    """An animated camera (Blender's own camera solve of a handheld shot is one) was 7-72 px off
+    while the residual said 1 px. Its position, rotation and lens are now read on each frame."""
+    from scene_helpers import swinging_walk
+
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    camera = rig.vas.camera
+    start, turn = tuple(camera.location), tuple(camera.rotation_euler)
+    _key(camera, 1, location=start, rotation_euler=turn)
+    _key(camera, 8, location=(start[0] - 1.0, start[1] + 1.5, start[2] - 0.5), rotation_euler=(turn[0], turn[1], turn[2] + 0.25))
+    _key(camera.data, 1, lens=50.0)
+    _key(camera.data, 8, lens=38.0)
+    truth = filmed_features(bpy, rig, MOVING_FRAMES, swinging_walk, moving=True)
+    bpy.context.scene.frame_set(4)
+    error = _moved_solve_error_px(bpy, rig, truth)
+    print(f"animated camera and lens: {error:.3f} px at most off the lines")
+    assert error < 1.5
+
+
+def test_bone_constraints_that_override_the_keys_are_named_before_solving(scene, tmp_path):
+    """A Copy Rotation on a solved bone: the keyed residual said 1 px while the rig did not follow;
+    the solve now names the constraint, before solving."""
+    import bpy
+
+    path, features = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    rig = bpy.data.objects["Rig"]
+    constraint = rig.pose.bones["Shin.L"].constraints.new('COPY_ROTATION')
+    constraint.target = rig.vas.camera
+    rig.pose.bones["Spine"].constraints.new('DAMPED_TRACK').influence = 0.0  # no influence: not named
+    constrained = tmp_path / "constrained.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(constrained))
+    result = _cli("solve", constrained, "--armature", "Rig", "--camera", "Camera", "--frames", "1-3", "--output",
+                  tmp_path / "out.blend", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    warning = "solve: warning: bone constraints override the solve's keys ('Copy Rotation' (Copy Rotation) on 'Shin.L')"
+    assert warning in result.stderr and "Spine" not in result.stderr.split("warning:")[1].split("\n")[0], result.stderr
+    assert result.stderr.index(warning) < result.stderr.index("solve: 3/3 frames"), result.stderr

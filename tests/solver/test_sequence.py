@@ -584,3 +584,59 @@ def test_a_cold_start_is_solved_both_ways_and_the_better_direction_kept():
     warm = solve_sequence(sk, camera, cfa, fs, initial=motion[0], both_ways=True)
     np.testing.assert_array_equal(warm.quaternions, solve_sequence(sk, camera, cfa, fs, initial=motion[0], both_ways=False).quaternions)
     assert not warm.backward
+
+
+def _orbit(frames, distance=4.0):
+    """{frame: Pose}: a handheld camera circling the figure by 0.8 rad and rising 0.6 m over the frames."""
+    from skeleton_scenes import look_at_camera
+
+    out = {}
+    for k in range(frames):
+        a = -2.2 + 0.8 * k / frames
+        out[k] = look_at_camera([distance * np.cos(a), distance * np.sin(a), 1.3 + 0.6 * k / frames], [0.0, 0.0, 1.0])
+    return out
+
+
+@pytest.mark.parametrize("both_ways", [False, True])
+def test_a_moving_camera_is_solved_with_its_pose_on_each_frame(both_ways):
+    """A camera that moves (an animated camera, or an armature parented to a moving object): the
+    solve takes camera_from_armature per frame and finds the motion; given the first frame's pose
+    for every frame, as the add-on did, the root takes the camera's motion: the image fits, the
+    body is far off in space."""
+    sk = stick_figure()
+    camera, _ = stick_camera()
+    motion = stick_motion(sk, 24)
+    poses = _orbit(24)
+    sets = [pose_features(sk, motion[k], camera, poses[k], "joints", noise_px=0.5, seed=k, frame=k) for k in range(24)]
+    fs = FeatureSet(*(np.concatenate([getattr(s, f) for s in sets]) for f in FeatureSet.__dataclass_fields__))
+    moving = solve_sequence(sk, camera, poses, fs, initial=None if both_ways else motion[0], both_ways=both_ways)
+    still = solve_sequence(sk, camera, poses[0], fs, initial=None if both_ways else motion[0], both_ways=both_ways)
+    e_moving, e_still = errors(sk, moving, motion, moving.frames), errors(sk, still, motion, still.frames)
+    print(f"moving camera: rms {np.max(moving.rms_px):.2f} px max, joints {1000 * e_moving.mean():.1f} mm mean; "
+          f"with the first frame's camera {np.max(still.rms_px):.2f} px max, joints {1000 * e_still.max():.0f} mm max")
+    assert np.all(moving.solved) and np.max(moving.rms_px) < 1.5 and e_moving.mean() < 0.05
+    # The root takes the camera's motion and the image still fits: right in the image, wrong in space.
+    assert e_still.max() > 0.5
+
+
+def test_one_pose_per_frame_alike_is_the_one_pose_bit_for_bit():
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 12)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 1.0)
+    one = solve_sequence(sk, camera, cfa, fs, initial=motion[0], smooth=True, restarts=2)
+    each = solve_sequence(sk, {k: camera for k in range(12)}, {k: cfa for k in range(12)}, fs, initial=motion[0], smooth=True,
+                          restarts=2)
+    assert np.array_equal(one.quaternions, each.quaternions) and np.array_equal(one.rms_px, each.rms_px)
+    assert np.array_equal(one.locations, each.locations)
+
+
+def test_a_per_frame_camera_must_cover_every_frame_with_features():
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, 4)
+    fs = motion_features(sk, motion, camera, cfa, "joints", 0.0)
+    with pytest.raises(ValueError, match="camera_from_armature has no entry for frame 3"):
+        solve_sequence(sk, camera, {0: cfa, 1: cfa, 2: cfa}, fs)
+    with pytest.raises(ValueError, match="camera of frame 1 must be a Camera"):
+        solve_sequence(sk, {0: camera, 1: cfa}, cfa, fs)
