@@ -20,6 +20,9 @@ R_CV_FROM_BLENDER_CAMERA = np.diag([1.0, -1.0, -1.0])
 # Relative focal difference between x and y beyond which the clip's pixels are not square in the
 # camera's frame (the solver's pinhole has square pixels).
 _SQUARE_PIXEL_TOLERANCE = 1e-3
+# A camera or armature farther than this from the origin (metres) is a mistake, and single precision
+# there leaves millimetres (at 1e5 m, steps of 8 mm).
+_FAR_M = 1e5
 
 
 def normalised_to_pixels(uv, image_size):
@@ -37,8 +40,11 @@ def pixels_to_normalised(px, image_size):
 
 
 def clip_frame_range(clip):
-    """(first, last) scene frames the clip covers."""
-    return clip.frame_start, clip.frame_start + clip.frame_duration - 1
+    """(first, last) scene frames the clip covers: its file's frames (``frame_duration`` is the
+    file's whatever the offset) moved by ``frame_offset``, as Blender reads them (file frame =
+    scene frame - frame_start + 1 + frame_offset)."""
+    first = clip.frame_start - clip.frame_offset
+    return first, first + clip.frame_duration - 1
 
 
 def effective_sensor_fit(sensor_fit, frame_width, frame_height):
@@ -126,8 +132,12 @@ def camera_from_armature(camera_obj, armature_obj):
     projection ignores it. Raises UserError for a non-uniformly scaled armature.
     """
     cam = _matrix(camera_obj.matrix_world)
-    cam[:3, :3] /= np.linalg.norm(cam[:3, :3], axis=0)
     arm = _matrix(armature_obj.matrix_world)
+    for obj, m in ((camera_obj, cam), (armature_obj, arm)):
+        if not (np.all(np.isfinite(m)) and np.abs(m[:3, 3]).max() <= _FAR_M):
+            raise UserError(f"Object '{obj.name}' is placed beyond {_FAR_M:g} m or not at a finite place "
+                            f"({', '.join(f'{v:g}' for v in m[:3, 3])}): move it nearer the scene's origin before solving")
+    cam[:3, :3] /= np.linalg.norm(cam[:3, :3], axis=0)
     relative = np.linalg.solve(cam, arm)
     linear = R_CV_FROM_BLENDER_CAMERA @ relative[:3, :3]
     scales = np.linalg.norm(linear, axis=0)

@@ -4,7 +4,9 @@ No ``bpy`` here: ``parse`` turns text into the solver's ``Feature`` records in p
 origin) and refuses the whole file at the first problem, naming the entry, so an import never
 half-happens; ``dump`` writes records back. Coordinates are written to a thousandth of a pixel: the data model
 stores normalised single-precision floats (about 1e-4 px at 1280 px), so rounding there gives
-back exactly what was imported.
+back exactly what was imported. Every number read is held to a plausible range (pixels near the
+image, model points near their bone, a focal length for the image's width, a weight up to 1,000),
+which single precision, the scene's, holds; a message quotes at most a few values of what it refuses.
 """
 import json
 import math
@@ -22,6 +24,12 @@ _DECIMALS = 3
 _KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled"}
 _FAR_IMAGES = 10  # image and principal point coordinates this many image sizes off the image are refused
 _FAR_MODEL_M = 100.0  # bone-local model coordinates beyond this (metres) are refused: no body part is that far off its bone
+_MAX_IMAGE_PX = 65536  # Blender's largest resolution: a larger image_size is a unit or export mistake
+# focal_px from this fraction to this multiple of the image width (a 1 mm to 5,000 mm lens on a 36 mm sensor spans 0.03-140).
+_FOCAL_RANGE = (0.01, 1000.0)
+_MAX_WEIGHT = 1000.0  # a weight beyond this drowns every other line (the panel's soft maximum is 10)
+_QUOTED_ITEMS, _QUOTED_CHARS = 4, 120
+_FLOAT32_MAX = float(np.finfo(np.float32).max)  # an error message quotes a value's first items, at most this long
 
 
 @dataclass(frozen=True)
@@ -35,13 +43,36 @@ class FeatureFileError(UserError):
     """The file is not a valid feature file; nothing was imported."""
 
 
+def _quoted(value):
+    """``value`` as JSON for a message: lists and objects cut to their first few items, the text to
+    a line, so a five-million-number array gives a short message."""
+    def cut(v, depth=0):
+        if isinstance(v, list):
+            items = [cut(x, depth + 1) for x in v[:_QUOTED_ITEMS]] if depth < 3 else ["..."]
+            return items + ([f"... {len(v)} items"] if len(v) > _QUOTED_ITEMS else [])
+        if isinstance(v, dict):
+            keys = list(v)[:_QUOTED_ITEMS]
+            return {**{str(k): cut(v[k], depth + 1) for k in keys}, **({"...": f"{len(v)} keys"} if len(v) > len(keys) else {})}
+        if isinstance(v, str) and len(v) > _QUOTED_CHARS:
+            return v[:_QUOTED_CHARS] + "..."
+        return v
+
+    text = json.dumps(cut(value))
+    return text if len(text) <= _QUOTED_CHARS else text[:_QUOTED_CHARS] + " ..."
+
+
+def _named(name):
+    """A name in quotes for a message, cut to a line."""
+    return f"'{name}'" if len(name) <= _QUOTED_CHARS else f"'{name[:_QUOTED_CHARS]}...'"
+
+
 def _fail(where, problem):
     raise FeatureFileError(f"{where}: {problem}. Nothing was imported; fix the file and import it again")
 
 
 def _number(where, name, value):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        _fail(where, f"'{name}' must be a number, got {json.dumps(value)}")
+        _fail(where, f"'{name}' must be a number, got {_quoted(value)}")
     try:
         number = float(value)
     except OverflowError:  # an integer with hundreds of digits
@@ -64,7 +95,7 @@ def _near_image(where, name, points, image_size, far=None):
 
 def _vector(where, name, value, size):
     if not isinstance(value, list) or len(value) != size:
-        _fail(where, f"'{name}' must be a list of {size} numbers, got {json.dumps(value)}")
+        _fail(where, f"'{name}' must be a list of {size} numbers, got {_quoted(value)}")
     return tuple(_number(where, name, v) for v in value)
 
 
@@ -73,7 +104,7 @@ def _points(where, name, value, count, size):
     if count == 1:
         return (_vector(where, name, value, size),)
     if not isinstance(value, list) or len(value) != count:
-        _fail(where, f"'{name}' must be a list of {count} points of {size} numbers, got {json.dumps(value)}")
+        _fail(where, f"'{name}' must be a list of {count} points of {size} numbers, got {_quoted(value)}")
     points = tuple(_vector(where, name, v, size) for v in value)
     if too_short(*points):
         _fail(where, f"'{name}' is a zero-length line (both ends at {list(points[0])}); draw it between two different points")
@@ -84,10 +115,10 @@ def _header(data):
     if not isinstance(data, dict):
         _fail("Feature file", "the top level must be a JSON object")
     if data.get("format") != FORMAT:
-        _fail("Feature file", f"'format' is {json.dumps(data.get('format'))}, expected \"{FORMAT}\"; this is not a feature file")
+        _fail("Feature file", f"'format' is {_quoted(data.get('format'))}, expected \"{FORMAT}\"; this is not a feature file")
     version = data.get("version")
     if isinstance(version, bool) or not isinstance(version, int):
-        _fail("Feature file", f"'version' must be an integer, got {json.dumps(version)}")
+        _fail("Feature file", f"'version' must be an integer, got {_quoted(version)}")
     if version > VERSION:
         raise FeatureFileError(
             f"Feature file: version {version} is newer than this add-on reads (version {VERSION}). "
@@ -96,8 +127,10 @@ def _header(data):
     if version < 1:
         _fail("Feature file", f"'version' {version} does not exist; versions start at 1")
     size = data.get("image_size")
-    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
-        _fail("Feature file", f"'image_size' must be two positive integers [width, height], got {json.dumps(size)}")
+    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and not isinstance(v, bool) and 0 < v <= _MAX_IMAGE_PX
+                                                              for v in size)):
+        _fail("Feature file", f"'image_size' must be two whole numbers of pixels from 1 to {_MAX_IMAGE_PX} [width, height], "
+              f"got {_quoted(size)}")
     return tuple(size)
 
 
@@ -108,8 +141,10 @@ def _camera(data, image_size):
     if not isinstance(camera, dict) or "focal_px" not in camera:
         _fail("Feature file camera", "must be an object with 'focal_px' and optionally 'principal_px'")
     focal = _number("Feature file camera", "focal_px", camera["focal_px"])
-    if focal <= 0:
-        _fail("Feature file camera", f"'focal_px' must be positive, got {focal}")
+    low, high = (f * image_size[0] for f in _FOCAL_RANGE)
+    if not low <= focal <= high:
+        _fail("Feature file camera", f"'focal_px' {focal:g} is not a focal length for a {image_size[0]} px wide image "
+              f"(from {low:g} to {high:g} px)")
     principal = _vector("Feature file camera", "principal_px", camera["principal_px"], 2) if "principal_px" in camera else None
     if principal is not None:
         # Within one image size of the image: the camera's shift (Blender's lens shift) stays in range.
@@ -120,24 +155,25 @@ def _camera(data, image_size):
 def _feature(index, entry, bones, frames, image_size):
     where = f"Feature {index + 1}"
     if not isinstance(entry, dict):
-        _fail(where, f"must be a JSON object, got {json.dumps(entry)}")
+        _fail(where, f"must be a JSON object, got {_quoted(entry)}")
     frame, bone = entry.get("frame"), entry.get("bone")
     if isinstance(frame, int) and not isinstance(frame, bool) and isinstance(bone, str):
-        where = f"Feature {index + 1} (frame {frame}, bone '{bone}')"
+        where = f"Feature {index + 1} (frame {frame}, bone {_named(bone)})"
     unknown = sorted(set(entry) - _KEYS)
     if unknown:
-        _fail(where, f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)}")
+        more = f" and {len(unknown) - _QUOTED_ITEMS} more" if len(unknown) > _QUOTED_ITEMS else ""
+        _fail(where, f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(_named(k) for k in unknown[:_QUOTED_ITEMS])}{more}")
     if isinstance(frame, bool) or not isinstance(frame, int):
-        _fail(where, f"'frame' must be an integer scene frame, got {json.dumps(frame)}")
+        _fail(where, f"'frame' must be an integer scene frame, got {_quoted(frame)}")
     if not frames[0] <= frame <= frames[1]:
         _fail(where, f"frame {frame} is outside the clip's frames {frames[0]}-{frames[1]}")
     if not isinstance(bone, str):
-        _fail(where, f"'bone' must be a bone name, got {json.dumps(bone)}")
+        _fail(where, f"'bone' must be a bone name, got {_quoted(bone)}")
     if bone not in bones:
-        _fail(where, f"the armature has no bone '{bone}'; rename the bone in the file or in the armature")
+        _fail(where, f"the armature has no bone {_named(bone)}; rename the bone in the file or in the armature")
     kind = entry.get("kind")
     if kind not in FEATURE_KINDS:
-        _fail(where, f"'kind' must be \"line\" or \"point\", got {json.dumps(kind)}")
+        _fail(where, f"'kind' must be \"line\" or \"point\", got {_quoted(kind)}")
     count = 2 if kind == "line" else 1
     if "image" not in entry:
         _fail(where, "'image' is missing: give the feature's pixel coordinates")
@@ -158,10 +194,10 @@ def _feature(index, entry, bones, frames, image_size):
     for key, default in (("endpoints_are_joints", False), ("enabled", True)):
         flags[key] = entry.get(key, default)
         if not isinstance(flags[key], bool):
-            _fail(where, f"'{key}' must be true or false, got {json.dumps(flags[key])}")
+            _fail(where, f"'{key}' must be true or false, got {_quoted(flags[key])}")
     weight = _number(where, "weight", entry.get("weight", 1.0))
-    if weight < 0:
-        _fail(where, f"'weight' must not be negative, got {weight}")
+    if not 0.0 <= weight <= _MAX_WEIGHT:
+        _fail(where, f"'weight' must be from 0 to {_MAX_WEIGHT:g}, got {weight:g}")
     return Feature(frame, bone, kind, image if count == 2 else image[0], model, flags["endpoints_are_joints"], weight, flags["enabled"])
 
 
@@ -183,7 +219,7 @@ def parse(text, bones, frames):
     camera = _camera(data, image_size)
     entries = data.get("features")
     if not isinstance(entries, list):
-        _fail("Feature file", f"'features' must be a list, got {json.dumps(entries)}")
+        _fail("Feature file", f"'features' must be a list, got {_quoted(entries)}")
     bones = set(bones)
     features = tuple(_feature(i, entry, bones, frames, image_size) for i, entry in enumerate(entries))
     return FeatureFile(image_size, camera, features)

@@ -23,6 +23,17 @@ def _rescaled(camera, image_size):
     )
 
 
+def _check_in_range(camera_data, **values):
+    """UserError when a value is outside the camera's property range: Blender would clamp it and
+    the lines would no longer fit the camera the file describes."""
+    for name, value in values.items():
+        prop = camera_data.bl_rna.properties[name]
+        if not prop.hard_min <= value <= prop.hard_max:
+            raise UserError(f"The feature file's camera needs {prop.name.lower()} {value:g} on camera '{camera_data.name}' "
+                            f"(its sensor and the render size), outside Blender's {prop.hard_min:g} to {prop.hard_max:g}: "
+                            "check the file's focal_px and principal_px. Nothing was imported")
+
+
 def import_features(context, armature, text, replace=False):
     """Validate ``text`` as a feature file and add its features to ``armature``; return (count, note).
 
@@ -46,6 +57,7 @@ def import_features(context, armature, text, replace=False):
             note = "; the file's camera was ignored because the armature has no camera set"
         else:
             lens, shift_x, shift_y = coords.lens_for(_rescaled(parsed.camera, clip.size), camera_obj.data, context.scene.render)
+            _check_in_range(camera_obj.data, lens=lens, shift_x=shift_x, shift_y=shift_y)
             camera_obj.data.lens, camera_obj.data.shift_x, camera_obj.data.shift_y = lens, shift_x, shift_y
             note = f"; camera '{camera_obj.name}' set to the file's lens ({lens:.2f} mm)"
     if replace:

@@ -140,10 +140,8 @@ class TrackingJob:
             raise UserError(f"The frame range {first}-{last} ends before it starts")
         clip = actor_clip(armature)
         # Checked before any work: the solved pose of every frame of a range far past the clip
-        # is slow to compute before the video says it has ended (docs/decisions/addon.md). The
-        # clip's frames, moved by the offset the tracker reads the file with
-        # (``tracker.FrameSource``; the clip's duration is its file's whatever the offset).
-        start, end = (frame - clip.frame_offset for frame in coords.clip_frame_range(clip))
+        # is slow to compute before the video says it has ended (docs/decisions/addon.md).
+        start, end = coords.clip_frame_range(clip)
         if first < start or last > end:
             raise UserError(f"Frames {first}-{last} run outside the clip, which covers scene frames {start}-{end}: "
                             "track within them")

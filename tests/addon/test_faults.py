@@ -324,3 +324,74 @@ def test_bone_constraints_that_override_the_keys_are_named_before_solving(scene,
     warning = "solve: warning: bone constraints override the solve's keys ('Copy Rotation' (Copy Rotation) on 'Shin.L')"
     assert warning in result.stderr and "Spine" not in result.stderr.split("warning:")[1].split("\n")[0], result.stderr
     assert result.stderr.index(warning) < result.stderr.index("solve: 3/3 frames"), result.stderr
+
+
+def _feature_file(**changes):
+    import json
+
+    data = {"format": "video_animation_studio.features", "version": 1, "image_size": [320, 240],
+            "features": [{"frame": 1, "bone": "Shin.L", "kind": "line", "image": [[100, 100], [110, 150]]}]}
+    data.update({k: v for k, v in changes.items() if k != "feature"})
+    data["features"][0].update(changes.get("feature", {}))
+    return json.dumps(data)
+
+
+NUMBERS = {
+    "focal length too large for single precision": (dict(camera={"focal_px": 1e39}), "Feature file camera: 'focal_px' 1e+39 is not"),
+    "focal length of a thousandth of a pixel": (dict(camera={"focal_px": 1e-3}), "Feature file camera: 'focal_px' 0.001 is not"),
+    "weight beyond single precision": (dict(feature={"weight": 1e39}), "Feature 1 (frame 1, bone 'Shin.L'): 'weight' must be from 0"),
+    "image size beyond Blender's": (dict(image_size=[10**6, 240]), "'image_size' must be two whole numbers of pixels from 1 to 65536"),
+    "image far off": (dict(feature={"image": [[1e38, 100], [110, 150]]}), "Feature 1 (frame 1, bone 'Shin.L'): 'image' x = 1e+38 px"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(NUMBERS))
+def test_numbers_that_single_precision_or_the_scene_cannot_hold_are_refused_naming_the_entry(blender, case):
+    changes, message = NUMBERS[case]
+    features_io, errors = installed("features_io"), installed("errors")
+    with pytest.raises(errors.UserError) as refused:
+        features_io.parse(_feature_file(**changes), ["Shin.L"], (1, 48))
+    assert message in str(refused.value) and "Nothing was imported" in str(refused.value), str(refused.value)
+
+
+def test_a_huge_array_is_refused_in_a_short_message(scene, tmp_path):
+    """A 5-million-number array where a point belongs gave a 44 MB error message."""
+    path, features = scene
+    huge = tmp_path / "huge.json"
+    huge.write_text(_feature_file(feature={"image": [[float(i), 1.0] for i in range(2_500_000)]}))
+    inputs = {p: _md5(p) for p in (path, huge)}
+    result = _cli("features", "import", path, "--armature", "Rig", "--file", huge, "--output", tmp_path / "out.blend", cwd=tmp_path)
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr[:2000]
+    assert "'image' must be a list of 2 points of 2 numbers, got [[0.0, 1.0], [1.0, 1.0]" in result.stderr
+    assert "2500000 items" in result.stderr and len(result.stderr) < 600, result.stderr[:2000]
+    assert {p: _md5(p) for p in inputs} == inputs and not (tmp_path / "out.blend").exists()
+
+
+def test_a_lens_blender_would_clamp_is_refused(blender, movie_file, tmp_path):
+    """focal_px 4 on a 320 px image wants a 0.45 mm lens on the default 36 mm sensor; Blender clamps
+    the lens to 1 mm, and the lines would no longer fit the camera the file describes."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    lens = rig.vas.camera.data.lens
+    with pytest.raises(installed("errors").UserError, match="needs focal length 0.45 on camera .*outside Blender's 1 to"):
+        installed("ops_features").import_features(bpy.context, rig, _feature_file(camera={"focal_px": 4.0}))
+    assert rig.vas.camera.data.lens == lens and len(rig.vas.features) == 0
+
+
+def test_with_a_clip_frame_offset_the_exported_file_imports_again(blender, movie_file, tmp_path):
+    """A clip with frame_offset 3 shows its 48 frames on scene frames -2 to 45 (the tracker reads
+    them there); the import's range check ignored the offset and refused the extension's own
+    export of lines on those frames."""
+    from scene_helpers import add_feature
+
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    rig.vas.clip.frame_offset = 3
+    assert installed("coords").clip_frame_range(rig.vas.clip) == (-2, 45)
+    for frame in (-2, 45):
+        add_feature(rig, frame, "Shin.L", (0.3, 0.4, 0.35, 0.6))
+    exported = tmp_path / "lines.json"
+    assert bpy.ops.vas.export_features(filepath=str(exported)) == {"FINISHED"}
+    rig.vas.features.clear()
+    assert bpy.ops.vas.import_features(filepath=str(exported)) == {"FINISHED"}
+    assert sorted(f.frame for f in rig.vas.features) == [-2, 45]
