@@ -1,23 +1,34 @@
 """``solve SCENE.blend --armature A --camera C [--features F.json] --frames A-B [--mode] [--smooth scene|on|off] --output OUT.blend [--report R.json]``."""
 import json
 import sys
+import time
 
 from .. import files
 from ..errors import UserError
 from ._scene import find_object, open_checked, read_feature_file, save_scene
 
-# A progress line on stderr after every this many frames (and after the last).
-PROGRESS_CHUNK = 10
+# Progress lines on stderr at most once in this many seconds, besides the end of each pass.
+PROGRESS_EVERY_S = 1.0
 
 
-def _progress(frames, restarts=1, smooth=False, directions=1):
-    """A progress callback for ``frames`` frames: lines per PROGRESS_CHUNK solved frames of each
-    pass (up to ``restarts`` of them, each reported by the solver as a stretch as long as the
-    frames; the solver's total shrinks when no restart is needed), then the smoothing pass in
-    quarters; with two ``directions`` (Solve Both Ways from a cold start) all of that once from
-    the first frame and once from the last, the solver reporting them as the two halves."""
+def _progress(frames, restarts=1, smooth=False, directions=1, clock=time.monotonic):
+    """A progress callback for ``frames`` frames: a line at the end of each pass (up to
+    ``restarts`` of them, each reported by the solver as a stretch as long as the frames; the
+    solver's total shrinks when no restart is needed) and of the smoothing pass, and between them
+    the frames or the smoothing's quarter reached, at most once per PROGRESS_EVERY_S of ``clock``;
+    with two ``directions`` (Solve Both Ways from a cold start) all of that once from the first
+    frame and once from the last, the solver reporting them as the two halves."""
     said = set()
     last = {}  # per direction, the last step reported
+    printed = [clock()]
+
+    def say(line, end):
+        now = clock()
+        if end or now - printed[0] >= PROGRESS_EVERY_S:
+            printed[0] = now
+            print(line, file=sys.stderr, flush=True)
+            return True
+        return False
 
     def progress(done, total):
         half = max(total // directions, 1)
@@ -32,14 +43,12 @@ def _progress(frames, restarts=1, smooth=False, directions=1):
         passes = frames * (total // max(frames, 1) - (1 if smooth else 0))
         if done <= passes:
             step = (done - 1) % frames + 1
-            if step % PROGRESS_CHUNK == 0 or step == frames:
-                which = f" (pass {(done - 1) // frames + 1} of up to {restarts})" if restarts > 1 else ""
-                print(f"solve: {step}/{frames} frames{which}", file=sys.stderr, flush=True)
+            which = f" (pass {(done - 1) // frames + 1} of up to {restarts})" if restarts > 1 else ""
+            say(f"solve: {step}/{frames} frames{which}", step == frames)
         else:
             quarter = 4 * (done - passes) // max(total - passes, 1)
-            if quarter >= 1 and (direction, quarter) not in said:
+            if quarter >= 1 and (direction, quarter) not in said and say(f"solve: smoothing {25 * quarter}%", quarter >= 4):
                 said.add((direction, quarter))
-                print(f"solve: smoothing {25 * quarter}%", file=sys.stderr, flush=True)
         return False
 
     return progress

@@ -130,21 +130,34 @@ def test_solve_command_sets_restarts_and_saves_the_choice(scene, tmp_path):
     assert bpy.data.objects["Rig"].vas.solve_restarts == 2
 
 
-def test_solve_progress_names_each_pass_and_follows_a_shrinking_total(capsys):
+def test_solve_progress_names_each_pass_and_follows_a_shrinking_total(installed_extension, capsys):
     """The command's progress lines, driven as the solver calls them: 4 frames, up to 2 passes and
     the smoothing pass. When the first pass lost track both passes run (total 12); when it did not,
     the total shrinks to 8 after it and the smoothing follows."""
     progress_for = installed("commands.solve")._progress
-    both = progress_for(4, 2, True)
+    seconds = iter(range(1000))  # a second between calls: every line is due
+    both = progress_for(4, 2, True, clock=lambda: next(seconds))
     for done in list(range(1, 9)) + [8, 9, 10, 12]:
         both(done, 12)
-    one = progress_for(4, 2, True)
+    one = progress_for(4, 2, True, clock=lambda: next(seconds))
     for done, total in [(1, 12), (2, 12), (3, 12), (4, 12), (4, 8), (6, 8), (8, 8)]:
         one(done, total)
     lines = capsys.readouterr().err.splitlines()
-    assert lines == ["solve: 4/4 frames (pass 1 of up to 2)", "solve: 4/4 frames (pass 2 of up to 2)", "solve: smoothing 25%",
-                     "solve: smoothing 50%", "solve: smoothing 100%",
-                     "solve: 4/4 frames (pass 1 of up to 2)", "solve: smoothing 50%", "solve: smoothing 100%"], lines
+    frames = [f"solve: {k}/4 frames (pass {p} of up to 2)" for p in (1, 2) for k in range(1, 5)]
+    assert lines == [*frames, "solve: smoothing 25%", "solve: smoothing 50%", "solve: smoothing 100%",
+                     *frames[:4], "solve: smoothing 50%", "solve: smoothing 100%"], lines
+
+
+def test_solve_progress_says_at_most_a_line_a_second(installed_extension, capsys):
+    """--frames 1-1000000 printed 79,450 progress lines. Now a line is printed at most once a second
+    (besides each pass's end): 10,000 frames in 10 s of the clock and their smoothing in 10 more give ten
+    lines and four."""
+    ticks = iter(range(100_000))
+    progress = installed("commands.solve")._progress(10_000, 1, True, clock=lambda: next(ticks) / 1000.0)
+    for done in range(1, 20_001):
+        progress(done, 20_000)
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 14 and lines[-1] == "solve: smoothing 100%" and "solve: 10000/10000 frames" in lines, lines
 
 
 @pytest.mark.parametrize("value", ["0", "10", "two"])
