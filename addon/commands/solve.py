@@ -1,23 +1,34 @@
 """``solve SCENE.blend --armature A --camera C [--features F.json] --frames A-B [--mode] [--smooth scene|on|off] --output OUT.blend [--report R.json]``."""
 import json
 import sys
+import time
 
 from .. import files
 from ..errors import UserError
-from ._scene import check_output, find_object, open_scene, read_feature_file, save_scene
+from ._scene import find_object, open_checked, read_feature_file, save_scene
 
-# A progress line on stderr after every this many frames (and after the last).
-PROGRESS_CHUNK = 10
+# Progress lines on stderr at most once in this many seconds, besides the end of each pass.
+PROGRESS_EVERY_S = 1.0
 
 
-def _progress(frames, restarts=1, smooth=False, directions=1):
-    """A progress callback for ``frames`` frames: lines per PROGRESS_CHUNK solved frames of each
-    pass (up to ``restarts`` of them, each reported by the solver as a stretch as long as the
-    frames; the solver's total shrinks when no restart is needed), then the smoothing pass in
-    quarters; with two ``directions`` (Solve Both Ways from a cold start) all of that once from
-    the first frame and once from the last, the solver reporting them as the two halves."""
+def _progress(frames, restarts=1, smooth=False, directions=1, clock=time.monotonic):
+    """A progress callback for ``frames`` frames: a line at the end of each pass (up to
+    ``restarts`` of them, each reported by the solver as a stretch as long as the frames; the
+    solver's total shrinks when no restart is needed) and of the smoothing pass, and between them
+    the frames or the smoothing's quarter reached, at most once per PROGRESS_EVERY_S of ``clock``;
+    with two ``directions`` (Solve Both Ways from a cold start) all of that once from the first
+    frame and once from the last, the solver reporting them as the two halves."""
     said = set()
     last = {}  # per direction, the last step reported
+    printed = [clock()]
+
+    def say(line, end):
+        now = clock()
+        if end or now - printed[0] >= PROGRESS_EVERY_S:
+            printed[0] = now
+            print(line, file=sys.stderr, flush=True)
+            return True
+        return False
 
     def progress(done, total):
         half = max(total // directions, 1)
@@ -32,14 +43,12 @@ def _progress(frames, restarts=1, smooth=False, directions=1):
         passes = frames * (total // max(frames, 1) - (1 if smooth else 0))
         if done <= passes:
             step = (done - 1) % frames + 1
-            if step % PROGRESS_CHUNK == 0 or step == frames:
-                which = f" (pass {(done - 1) // frames + 1} of up to {restarts})" if restarts > 1 else ""
-                print(f"solve: {step}/{frames} frames{which}", file=sys.stderr, flush=True)
+            which = f" (pass {(done - 1) // frames + 1} of up to {restarts})" if restarts > 1 else ""
+            say(f"solve: {step}/{frames} frames{which}", step == frames)
         else:
             quarter = 4 * (done - passes) // max(total - passes, 1)
-            if quarter >= 1 and (direction, quarter) not in said:
+            if quarter >= 1 and (direction, quarter) not in said and say(f"solve: smoothing {25 * quarter}%", quarter >= 4):
                 said.add((direction, quarter))
-                print(f"solve: smoothing {25 * quarter}%", file=sys.stderr, flush=True)
         return False
 
     return progress
@@ -80,11 +89,7 @@ def _write_report(path, summary):
 
 
 def run(args):
-    inputs = [("input scene", args.scene), ("--features file", args.features)]
-    check_output(args.output, keep=inputs + [("--report file", args.report)])
-    if args.report:
-        check_output(args.report, "--report", keep=inputs + [("--output scene", args.output)])
-    bpy = open_scene(args.scene)
+    bpy = open_checked(args.scene, [("--output", args.output), ("--report", args.report)], [("--features file", args.features)])
     from .. import ops_features, ops_solve
     from ..properties import mode_identifier
 
@@ -101,12 +106,11 @@ def run(args):
         armature.vas.body_model = args.body_model.upper()
     if args.both_ways != "scene":
         armature.vas.solve_both_ways = args.both_ways == "on"
-    mode = mode_identifier(args.mode)
-    first, last = ops_solve.lined_range(armature, *args.frames)
-    cold = not ops_solve.was_solved(armature, first - 1)
-    progress = _progress(last - first + 1, armature.vas.solve_restarts, armature.vas.use_smoothing,
-                         2 if armature.vas.solve_both_ways and cold else 1)
-    summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
+    job = ops_solve.prepare(bpy.context, armature, *args.frames, mode_identifier(args.mode))
+    if job.warning:
+        print(f"solve: {job.warning}", file=sys.stderr, flush=True)
+    progress = _progress(len(job.frames), job.restarts, job.smooth, 2 if job.both_ways and job.initial is None else 1)
+    summary = ops_solve.apply(armature, job, ops_solve.run(job, progress).results)
     print(f"solve: {summary.body}", file=sys.stderr)
     print(f"solve: {summary.message()}", file=sys.stderr)
     if not summary.keyed:
