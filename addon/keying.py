@@ -1,10 +1,16 @@
-"""Writing a solved pose sequence as keyframes, in bulk.
+"""Writing a solved pose sequence as keyframes, in bulk, into the solve's own action.
 
 One solve keys thousands of values, so all keys of an F-curve are added at once
 (``keyframe_points.add`` + ``foreach_set``) instead of by ``keyframe_insert`` per bone per frame,
-which is far slower (docs/decisions/addon.md). F-curves live in the channelbag of the action's slot: ``Action.fcurves`` is
-gone in Blender 5.x, and 4.5 already has slotted actions. Each pose bone is keyed in its own
-rotation mode, so the animator's rig settings are kept.
+which is far slower (docs/decisions/addon.md). Each pose bone is keyed in its own rotation mode, so
+the animator's rig settings are kept.
+
+The solve never writes into the animator's action: it keys an action of its own ("<Armature>
+Solve", marked ``vas_solve``) played by an NLA strip on the top track, and the animator's active
+action, when there is one, is pushed down to a track under it, unchanged (an action holds one layer
+on 4.5 and 5.2, so the solve cannot be a layer of the animator's action: docs/decisions/addon.md).
+Where the solve's strip runs, its pose is what Blender evaluates; elsewhere the animator's shows.
+Clearing deletes keys from the solve's action only, and when it is empty, puts everything back.
 """
 import numpy as np
 
@@ -18,30 +24,106 @@ EULER_ORDERS = ('XYZ', 'XZY', 'YXZ', 'YZX', 'ZXY', 'ZYX')
 _KEYED_CHANNELS = ("rotation_euler", "rotation_axis_angle", "rotation_quaternion", "location")
 
 
-def channelbag(obj, create=True):
-    """The channelbag of ``obj``'s action slot, making the action, slot, layer and strip when missing.
+# The custom property that marks an action as a solve's, and the NLA track names the solve makes.
+SOLVE_MARK = "vas_solve"
+SOLVE_TRACK = "Solve"
+PUSHED_TRACK = "Animation"
 
-    Returns None when ``create`` is False and there is none.
-    """
+
+def solve_strip(obj):
+    """The NLA strip that plays ``obj``'s solve action, or None."""
     anim = obj.animation_data
-    if anim is None or anim.action is None:
+    if anim is None:
+        return None
+    return next((strip for track in anim.nla_tracks for strip in track.strips
+                 if strip.action is not None and strip.action.get(SOLVE_MARK)), None)
+
+
+def channelbag(obj, create=True):
+    """The channelbag the solve keys ``obj`` in (its solve action's), making the action, its slot,
+    layer and strip when missing. Returns None when ``create`` is False and there is none."""
+    strip = solve_strip(obj)
+    if strip is None:
         if not create:
             return None
         import bpy
 
-        anim = anim or obj.animation_data_create()
-        anim.action = bpy.data.actions.new(f"{obj.name}Action")
-    action = anim.action
-    if anim.action_slot is None:
-        if not create:
-            return None
-        suitable = list(anim.action_suitable_slots)
-        anim.action_slot = suitable[0] if suitable else action.slots.new(id_type='OBJECT', name=obj.name)
-    if not create and not (action.layers and action.layers[0].strips):
-        return None
-    layer = action.layers[0] if action.layers else action.layers.new("Layer")
-    strip = layer.strips[0] if layer.strips else layer.strips.new(type='KEYFRAME')
-    return strip.channelbag(anim.action_slot, ensure=create)
+        action = bpy.data.actions.new(f"{obj.name} Solve")
+        action[SOLVE_MARK] = True
+        slot = action.slots.new(id_type='OBJECT', name=obj.name)
+    else:
+        action, slot = strip.action, strip.action_slot
+    layer = action.layers[0] if action.layers else action.layers.new(SOLVE_TRACK)
+    keys = layer.strips[0] if layer.strips else layer.strips.new(type='KEYFRAME')
+    bag = keys.channelbag(slot, ensure=create)
+    if create:
+        _play_on_top(obj, action, slot)
+    return bag
+
+
+def is_animated(obj):
+    """True when ``obj`` has an active action or NLA strips."""
+    anim = obj.animation_data
+    return anim is not None and (anim.action is not None or any(track.strips for track in anim.nla_tracks))
+
+
+def _play_on_top(obj, action, slot):
+    """Put ``action``'s strip on the top NLA track, the active action (the animator's) pushed down under it."""
+    anim = obj.animation_data or obj.animation_data_create()
+    if anim.action is not None:
+        _push_down(obj, anim)
+    strip = solve_strip(obj)
+    if strip is not None and anim.nla_tracks[-1].strips[:] == [strip]:
+        return
+    track = anim.nla_tracks.new()
+    track.name = SOLVE_TRACK
+    # A new strip needs a length: the range is fitted to the keys once they are written (``fit_strip``).
+    start = int(action.frame_range[0])
+    new = track.strips.new(action.name, start, action)
+    new.action_slot = slot
+    if strip is not None:
+        # A track pushed above the solve's since it was made: the solve goes back on top, as it was.
+        new.blend_type, new.influence, new.mute = strip.blend_type, strip.influence, strip.mute
+        anim.nla_tracks.remove(next(t for t in anim.nla_tracks if strip in t.strips[:]))
+    # Outside the solve's frames the animation under it shows.
+    new.extrapolation = 'NOTHING'
+
+
+def _push_down(obj, anim):
+    """Move the active action to a new top NLA track, as Blender's Push Down does, playing it over
+    at least the scene's range, so every scene frame evaluates as the active action did."""
+    action, scene = anim.action, obj.users_scene[0] if obj.users_scene else None
+    first, last = action.frame_range
+    if scene is not None:
+        first, last = min(first, scene.frame_start), max(last, scene.frame_end)
+    track = anim.nla_tracks.new()
+    track.name = PUSHED_TRACK
+    strip = track.strips.new(action.name, int(action.frame_range[0]), action)
+    strip.action_slot = anim.action_slot
+    strip.blend_type, strip.influence = anim.action_blend_type, anim.action_influence
+    strip.extrapolation = anim.action_extrapolation
+    _fit_strip(strip, first, last)
+    anim.action = None
+
+
+def _fit_strip(strip, first, last):
+    """Play frames first..last of the strip's action at the same scene frames (scale 1, no repeat)."""
+    strip.scale, strip.repeat = 1.0, 1.0
+    # Blender keeps each range's start before its end while one value is set: widen, then narrow.
+    strip.action_frame_end = max(last, strip.action_frame_end)
+    strip.action_frame_start = first
+    strip.action_frame_end = last
+    strip.frame_end_raw = max(last, strip.frame_end_raw)
+    strip.frame_start_raw = first
+    strip.frame_end_raw = last
+
+
+def fit_strip(obj):
+    """Fit the solve's strip to its action's keys."""
+    strip = solve_strip(obj)
+    if strip is not None:
+        first, last = strip.action.frame_range
+        _fit_strip(strip, first, last)
 
 
 def _euler(R, order):
@@ -144,10 +226,13 @@ def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=
                 min=0.0, description="Solve residual of this frame (RMS, pixels): high values show where the solve is weak"
             )
         write_keys(bag, RESIDUAL_PATH, 0, frames, residual_px)
+    fit_strip(obj)
 
 
 def remove_keys(obj, frames, bone_names):
-    """Delete the keys ``key_pose`` wrote on ``frames`` for ``bone_names`` (and the residual); return how many."""
+    """Delete the keys ``key_pose`` wrote on ``frames`` for ``bone_names`` (and the residual) from
+    the solve's action; return how many. An emptied solve action goes with its strip, and the
+    animation pushed down under it is the active action again."""
     bag = channelbag(obj, create=False)
     if bag is None:
         return 0
@@ -169,5 +254,29 @@ def remove_keys(obj, frames, bone_names):
             bag.fcurves.remove(fcurve)
         else:
             fcurve.update()
+    if len(bag.fcurves):
+        fit_strip(obj)
+    else:
+        _remove_solve(obj)
     return removed
 
+
+def _remove_solve(obj):
+    """Remove the empty solve action, its track and the residual property, and make the animation
+    the solve pushed down the active action again (when nothing took its place)."""
+    import bpy
+
+    anim = obj.animation_data
+    strip = solve_strip(obj)
+    action = strip.action
+    anim.nla_tracks.remove(next(t for t in anim.nla_tracks if strip in t.strips[:]))
+    bpy.data.actions.remove(action)
+    if RESIDUAL_PROPERTY in obj:
+        del obj[RESIDUAL_PROPERTY]
+    top = anim.nla_tracks[-1] if len(anim.nla_tracks) else None
+    if anim.action is None and top is not None and top.name == PUSHED_TRACK and len(top.strips) == 1:
+        pushed = top.strips[0]
+        anim.action, anim.action_slot = pushed.action, pushed.action_slot
+        anim.action_blend_type, anim.action_influence = pushed.blend_type, pushed.influence
+        anim.action_extrapolation = pushed.extrapolation
+        anim.nla_tracks.remove(top)

@@ -378,7 +378,7 @@ class VAS_OT_flip_bone(_RangeOperator, bpy.types.Operator):
 
 
 class VAS_OT_clear_solve(_RangeOperator, bpy.types.Operator):
-    """Delete the keys a solve wrote (bone rotations, root location, residual) on the frames (default: the scene's range)"""
+    """Delete the keys the solve wrote in its own action (bone rotations, root location, residual) on the frames (default: the scene's range); the animation's own keys stay"""
 
     bl_idname = "vas.clear_solve"
     bl_label = "Clear Solve"

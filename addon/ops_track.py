@@ -22,7 +22,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty
 
-from . import coords, feature_store
+from . import coords, feature_store, keying
 from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
@@ -108,7 +108,7 @@ def solved_pose_segments(scene, armature, bones, frames, image_size):
     animation or no camera.
     """
     camera_obj = armature.vas.camera
-    if camera_obj is None or armature.animation_data is None or armature.animation_data.action is None:
+    if camera_obj is None or not keying.is_animated(armature):
         return None
     camera = coords.solver_camera(camera_obj.data, scene.render, image_size)
     out = np.full((len(frames), len(bones), 2, 2), np.nan)

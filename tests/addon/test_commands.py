@@ -62,7 +62,7 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
     bpy.ops.wm.open_mainfile(filepath=str(out))
     rig = bpy.data.objects["Rig"]
     assert len(rig.vas.features) == 5 * len(FILMED)
-    assert rig.animation_data is not None and rig.animation_data.action is not None
+    assert installed("keying").solve_strip(rig) is not None, "the solve keyed its own action"
     assert rig.vas.use_smoothing, "without --smooth the scene's own setting is kept"
 
 

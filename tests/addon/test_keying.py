@@ -42,8 +42,8 @@ def test_keyed_rotation_is_what_blender_evaluates(blender, mode):
             np.testing.assert_allclose(M[:3, 3], expected_loc, atol=1e-6)
         assert rig[keying.RESIDUAL_PROPERTY] == pytest.approx([0.5, 1.0, 2.0, 0.25][f])
 
-    anim = rig.animation_data
-    bag = anim.action.layers[0].strips[0].channelbag(anim.action_slot)
+    strip = keying.solve_strip(rig)
+    bag = strip.action.layers[0].strips[0].channelbag(strip.action_slot)
     channel = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
     assert bag.fcurves.find(f'pose.bones["Shin.L"].{channel}', index=0) is not None
     assert bag.fcurves.find('pose.bones["Shin.L"].location', index=0) is None, "only root bones get location keys"
@@ -70,20 +70,108 @@ def test_consecutive_frames_stay_continuous(blender):
         assert np.abs(np.diff(co[1::2])).max() < 0.2, mode
 
 
-def test_keys_on_other_frames_are_kept_and_same_frames_replaced(blender):
+def _hand_keyed(bpy, rig):
+    """The animator's own keys on Hips and Shin.L (frames 1, 5, 10, one with Bezier handles moved,
+    one constant), and a cyclic curve on Thigh.L; returns their action."""
+    for name, keys in (("Hips", ((1, 0.3), (5, 0.1), (10, 0.2))), ("Shin.L", ((5, -0.4), (10, -0.6))), ("Thigh.L", ((1, 0.0), (4, 0.5)))):
+        bone = rig.pose.bones[name]
+        bone.rotation_mode = "XYZ"
+        for frame, angle in keys:
+            bone.rotation_euler = (angle, 0.0, 0.0)
+            bone.keyframe_insert("rotation_euler", frame=frame)
+    action = rig.animation_data.action
+    bag = action.layers[0].strips[0].channelbag(rig.animation_data.action_slot)
+    hips = bag.fcurves.find('pose.bones["Hips"].rotation_euler', index=0)
+    hips.keyframe_points[1].handle_right_type = 'FREE'
+    hips.keyframe_points[1].handle_right = (6.0, 0.4)
+    hips.keyframe_points[2].interpolation = 'CONSTANT'
+    bag.fcurves.find('pose.bones["Thigh.L"].rotation_euler', index=0).modifiers.new('CYCLES')
+    return action
+
+
+def _snapshot(action):
+    """Every key of every F-curve of ``action``, bit for bit: (path, index) -> (co, handles, interpolation)."""
+    out = {}
+    for bag in action.layers[0].strips[0].channelbags:
+        for fcurve in bag.fcurves:
+            points = fcurve.keyframe_points
+            arrays = []
+            for attribute in ("co", "handle_left", "handle_right"):
+                values = np.empty(2 * len(points), dtype=np.float32)
+                points.foreach_get(attribute, values)
+                arrays.append(values.tobytes())
+            out[fcurve.data_path, fcurve.array_index] = (*arrays, tuple(k.interpolation for k in points),
+                                                         tuple(m.type for m in fcurve.modifiers))
+    return out
+
+
+def _evaluated(bpy, rig, frames, names):
+    return np.array([[_basis(bpy, rig, frame, name) for name in names] for frame in frames])
+
+
+def test_the_solve_keys_its_own_action_and_the_animators_keys_survive_it_and_clear_bit_for_bit(blender):
     bpy = blender
     keying = installed("keying")
     rig = add_rig(bpy)
+    names = [b[0] for b in CHAIN]
+    mine = _hand_keyed(bpy, rig)
+    before = _snapshot(mine)
+    scene_frames = range(bpy.context.scene.frame_start, bpy.context.scene.frame_end + 1, 7)
+    evaluated_before = _evaluated(bpy, rig, scene_frames, names)
+    at_four = _evaluated(bpy, rig, [4], names)
+    frames = np.array([4, 5, 6])
+    R = _rotations(np.random.default_rng(4), (3, len(names)))
+    keying.key_pose(rig, frames, names, R, np.zeros((3, len(names), 3)), {"Hips"}, np.ones(3))
+
+    anim = rig.animation_data
+    assert anim.action is None and [t.name for t in anim.nla_tracks] == [keying.PUSHED_TRACK, keying.SOLVE_TRACK]
+    assert anim.nla_tracks[0].strips[0].action == mine and keying.solve_strip(rig).action.name == "Rig Solve"
+    assert _snapshot(mine) == before
+    # Where the solve ran, its pose; outside it (frame 1, 10 and the cyclic curve's later turns) the animator's, as before.
+    for f, frame in enumerate(frames):
+        for b, name in enumerate(names):
+            np.testing.assert_allclose(_basis(bpy, rig, int(frame), name)[:3, :3], R[f, b], atol=2e-6)
+    outside = [i for i, frame in enumerate(scene_frames) if not 4 <= frame <= 6]
+    np.testing.assert_allclose(_evaluated(bpy, rig, scene_frames, names)[outside], evaluated_before[outside], atol=1e-6)
+
+    # A re-solve of 5-7 replaces the solve's keys on 5 and 6 and keeps its 4; the animator's are untouched.
+    keying.key_pose(rig, [5, 6, 7], names, np.tile(np.eye(3), (3, len(names), 1, 1)))
+    fcurve = keying.channelbag(rig).fcurves.find('pose.bones["Hips"].rotation_euler', index=0)
+    assert [k.co[0] for k in fcurve.keyframe_points] == [4.0, 5.0, 6.0, 7.0]
+    assert [k.co[1] for k in fcurve.keyframe_points][1:] == [0.0, 0.0, 0.0]
+    assert _snapshot(mine) == before and len(anim.nla_tracks) == 2
+    strip = keying.solve_strip(rig)
+    assert (strip.frame_start, strip.frame_end, strip.action_frame_start, strip.action_frame_end) == (4, 7, 4, 7)
+    keying.remove_keys(rig, [4], names)
+    assert (strip.frame_start, strip.frame_end, strip.action_frame_start, strip.action_frame_end) == (5, 7, 5, 7)
+    np.testing.assert_allclose(_evaluated(bpy, rig, [4], names), at_four, atol=1e-6)
+
+    # Clearing every frame left leaves the scene as it was: the animator's action active, no tracks.
+    removed = keying.remove_keys(rig, [5, 6, 7], names)
+    assert removed > 0 and keying.solve_strip(rig) is None and "Rig Solve" not in bpy.data.actions
+    assert anim.action == mine and len(anim.nla_tracks) == 0 and keying.RESIDUAL_PROPERTY not in rig
+    assert _snapshot(mine) == before
+    np.testing.assert_allclose(_evaluated(bpy, rig, scene_frames, names), evaluated_before, atol=1e-6)
+
+
+def test_an_action_the_animator_made_after_the_solve_goes_under_it_on_the_next(blender):
+    """Keys set by hand after a solve go to a new active action, on top of the solve; the next solve
+    pushes that under its own track too, so the solved frames show the solve."""
+    bpy = blender
+    keying = installed("keying")
+    rig = add_rig(bpy, CHAIN[:1])
+    keying.key_pose(rig, [1, 2], ["Hips"], np.tile(np.eye(3), (2, 1, 1, 1)))
     hips = rig.pose.bones["Hips"]
     hips.rotation_mode = "XYZ"
-    for frame, angle in ((5, 0.1), (10, 0.2)):
-        hips.rotation_euler = (angle, 0.0, 0.0)
-        hips.keyframe_insert("rotation_euler", frame=frame)
-    R = np.tile(np.eye(3), (3, 1, 1, 1))
-    keying.key_pose(rig, [4, 5, 6], ["Hips"], R)
-    fcurve = keying.channelbag(rig).fcurves.find('pose.bones["Hips"].rotation_euler', index=0)
-    keys = [tuple(k.co) for k in fcurve.keyframe_points]
-    assert keys == [(4.0, 0.0), (5.0, 0.0), (6.0, 0.0), (10.0, pytest.approx(0.2))]
+    hips.rotation_euler = (0.5, 0.0, 0.0)
+    hips.keyframe_insert("rotation_euler", frame=2)
+    later = rig.animation_data.action
+    assert later is not None and not later.get(keying.SOLVE_MARK)
+    R = _rotations(np.random.default_rng(5), (1, 1))
+    keying.key_pose(rig, [2], ["Hips"], R)
+    tracks = rig.animation_data.nla_tracks
+    assert [t.name for t in tracks] == [keying.PUSHED_TRACK, keying.SOLVE_TRACK] and tracks[0].strips[0].action == later
+    np.testing.assert_allclose(_basis(bpy, rig, 2, "Hips")[:3, :3], R[0, 0], atol=2e-6)
 
 
 def test_remove_keys_deletes_only_those_frames(blender):
@@ -119,4 +207,4 @@ def test_bone_names_with_quotes_backslashes_dots_spaces_and_accents_key_their_ow
     bag = keying.channelbag(rig)
     assert all(fcurve.is_valid for fcurve in bag.fcurves)
     assert keying.remove_keys(rig, frames, names) == 2 * sum(4 for _ in names) + 2 * 3
-    assert len(bag.fcurves) == 0
+    assert keying.channelbag(rig, create=False) is None, "every key removed: the solve's action goes"

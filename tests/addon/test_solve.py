@@ -111,6 +111,131 @@ def test_clear_solve_removes_only_the_range(filmed):
     assert sorted(_residual_keys(rig)) == [3, 6, 7, 8]
 
 
+def _hand_key(bpy, rig):
+    """The animator's keys on solved bones and frames: Thigh.L on frames 2 and 6, Hips' location on 3."""
+    thigh, hips = rig.pose.bones["Thigh.L"], rig.pose.bones["Hips"]
+    for frame, w in ((2, 0.7), (6, -0.5)):
+        thigh.rotation_quaternion = (np.cos(w / 2), np.sin(w / 2), 0.0, 0.0)
+        thigh.keyframe_insert("rotation_quaternion", frame=frame)
+    hips.location = (0.0, 0.3, 0.0)
+    hips.keyframe_insert("location", frame=3)
+    thigh.rotation_quaternion, hips.location = (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    return rig.animation_data.action
+
+
+def _keys(action, slot=None):
+    """{(path, index): co and handles as bytes} of every F-curve of ``action``: equal means bit for bit."""
+    out = {}
+    for bag in action.layers[0].strips[0].channelbags:
+        for fcurve in bag.fcurves:
+            points = fcurve.keyframe_points
+            values = np.empty(6 * len(points), dtype=np.float32)
+            for i, attribute in enumerate(("co", "handle_left", "handle_right")):
+                part = np.empty(2 * len(points), dtype=np.float32)
+                points.foreach_get(attribute, part)
+                values[2 * i * len(points):2 * (i + 1) * len(points)] = part
+            out[fcurve.data_path, fcurve.array_index] = values.tobytes()
+    return out
+
+
+def _worst_px(bpy, rig, truth, frame):
+    projected = projected_bones(bpy, rig, frame)
+    return max(np.abs(projected[b] - truth[frame][b]).max() for b in truth[frame])
+
+
+def test_a_hand_key_on_a_solved_frame_survives_solve_resolve_and_clear_solve(filmed):
+    """The solve keys its own action ("Rig Solve", an NLA strip on top); the animator's action is
+    pushed under it unchanged, the solved frames show the solve, and Clear Solve puts it all back."""
+    bpy, rig, truth = filmed
+    keying = installed("keying")
+    mine = _hand_key(bpy, rig)
+    before = _keys(mine)
+    hand = {}
+    for frame, bone, channel in ((2, "Thigh.L", "rotation_quaternion"), (3, "Hips", "location")):
+        bpy.context.scene.frame_set(frame)
+        hand[frame, bone] = tuple(getattr(rig.pose.bones[bone], channel))
+    assert hand[2, "Thigh.L"] != (1.0, 0.0, 0.0, 0.0)
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    assert _keys(mine) == before, "the animator's keys are untouched by the solve"
+    residuals = _residual_keys(rig)
+    for frame in FILMED:
+        assert _worst_px(bpy, rig, truth, frame) <= max(3 * residuals[frame], 0.05), frame
+    solve_action = keying.solve_strip(rig).action
+    solved = _keys(solve_action)
+
+    # Re-solving 1-3 replaces the solve's keys there only: 6-8 keep theirs, and the animator's stay.
+    rig.vas.use_smoothing = False
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=3) == {"FINISHED"}
+    assert _keys(mine) == before
+    again = keying.channelbag(rig, create=False)
+    for fcurve in again.fcurves:
+        co = np.array([k.co for k in fcurve.keyframe_points])
+        old = np.frombuffer(solved[fcurve.data_path, fcurve.array_index], dtype=np.float32)[:2 * len(co)].reshape(-1, 2)
+        np.testing.assert_array_equal(co[co[:, 0] >= 6], old[old[:, 0] >= 6], err_msg=fcurve.data_path)
+    assert _worst_px(bpy, rig, truth, 2) <= max(3 * _residual_keys(rig)[2], 0.05)
+
+    assert bpy.ops.vas.clear_solve() == {"FINISHED"}
+    assert rig.animation_data.action == mine and len(rig.animation_data.nla_tracks) == 0
+    assert _keys(mine) == before
+    # The channels the animator keyed evaluate to the hand keys again (the others keep their last pose, as in Blender).
+    for frame, bone, channel in ((2, "Thigh.L", "rotation_quaternion"), (3, "Hips", "location")):
+        bpy.context.scene.frame_set(frame)
+        assert tuple(getattr(rig.pose.bones[bone], channel)) == hand[frame, bone], (frame, bone)
+
+
+def test_clear_solve_on_a_rig_the_solve_never_keyed_touches_nothing(filmed):
+    bpy, rig, _ = filmed
+    mine = _hand_key(bpy, rig)
+    before = _keys(mine)
+    assert bpy.ops.vas.clear_solve() == {"CANCELLED"}
+    assert _keys(mine) == before and rig.animation_data.action == mine
+
+
+@pytest.mark.parametrize("fmt", ["bvh", "fbx"])
+def test_the_solved_animation_exports_as_blender_evaluates_it(filmed, tmp_path, fmt):
+    """BVH export and an FBX bake of the evaluated animation (NLA strips and all actions off) carry
+    the solve on its frames and the animator's keys elsewhere: read back, the joints match."""
+    bpy, rig, _ = filmed
+    _hand_key(bpy, rig)
+    # Frames 4 and 5 have no lines: the animator's Thigh.L key on 6 is under the solve, its 2 too.
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 10
+    frames = (1, 2, 5, 7, 10)
+    expected = {}
+    for frame in frames:
+        scene.frame_set(frame)
+        expected[frame] = {b.name: np.array(rig.matrix_world @ b.head) for b in rig.pose.bones}
+    bpy.ops.object.select_all(action='DESELECT')
+    rig.select_set(True)
+    bpy.context.view_layer.objects.active = rig
+    path = tmp_path / f"solved.{fmt}"
+    if fmt == "bvh":
+        assert bpy.ops.export_anim.bvh(filepath=str(path), frame_start=1, frame_end=10) == {"FINISHED"}
+    else:
+        assert bpy.ops.export_scene.fbx(filepath=str(path), use_selection=True, object_types={'ARMATURE'},
+                                        bake_anim_use_nla_strips=False, bake_anim_use_all_actions=False,
+                                        add_leaf_bones=False) == {"FINISHED"}
+    rig.name = "Solved"
+    bpy.ops.object.select_all(action='DESELECT')
+    if fmt == "bvh":
+        # The exporter writes Blender's axes as they are.
+        assert bpy.ops.import_anim.bvh(filepath=str(path), axis_forward="Y", axis_up="Z", update_scene_fps=False,
+                                       update_scene_duration=False) == {"FINISHED"}
+    else:
+        # The exporter starts its take at time 0 for frame 1; the importer adds anim_offset (1 by default).
+        assert bpy.ops.import_scene.fbx(filepath=str(path), anim_offset=0.0) == {"FINISHED"}
+    back = next(o for o in bpy.context.selected_objects if o.type == 'ARMATURE')
+    worst = 0.0
+    for frame in frames:
+        scene.frame_set(frame)
+        for name, head in expected[frame].items():
+            worst = max(worst, float(np.abs(np.array(back.matrix_world @ back.pose.bones[name].head) - head).max()))
+    assert worst < 1e-3, worst
+    moved = max(float(np.abs(expected[2][n] - expected[10][n]).max()) for n in expected[2])
+    assert moved > 0.05, "the frames compared differ, so the check can fail"
+
+
 def test_solve_refuses_without_features_or_camera(blender, movie_file):
     bpy = blender
     rig = add_video_rig(bpy, movie_file)

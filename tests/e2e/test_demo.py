@@ -79,12 +79,12 @@ def test_demo_writes_every_output(demo):
     assert sheet is not None and sheet.shape[1] > sheet.shape[0]
 
 
-def test_demo_blend_holds_truth_actor_clip_and_camera(demo, blender):
+def test_demo_blend_holds_truth_actor_clip_and_camera(demo, blender, installed_extension):
     out, _ = demo
     bpy = blender
     bpy.ops.wm.open_mainfile(filepath=str(out / "walk.blend"))
     assert {"Truth", "Actor", "Video Camera"} <= set(bpy.data.objects.keys())
     actor = bpy.data.objects["Actor"]
     assert actor.vas.clip is not None and actor.vas.clip.frame_duration == FRAMES
-    assert actor.animation_data is not None and actor.animation_data.action is not None
+    assert importlib.import_module(installed_extension + ".addon.keying").solve_strip(actor) is not None, "the solve keyed its own action"
     assert bpy.context.scene.camera.name == "Video Camera"
