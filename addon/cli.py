@@ -98,7 +98,7 @@ def _add_commands(subparsers):
     render.add_argument("--overlay", action="store_true", help="draw the feature lines and solved bones over the frames")
 
     features = parsers["features"]
-    actions = features.add_subparsers(dest="action", required=True, metavar="{export,import}")
+    actions = features.add_subparsers(dest="action", required=True, metavar="{export,import,import-keypoints}")
     for action in ("export", "import"):
         sub = actions.add_parser(action, help=f"{action} the armature's feature lines")
         sub.add_argument("scene", help="the .blend file holding the armature")
@@ -106,6 +106,14 @@ def _add_commands(subparsers):
         sub.add_argument("--file", required=True, help="the feature file (JSON)")
         if action == "import":
             sub.add_argument("--output", required=True, help="the .blend file to save the imported features to")
+    keys = actions.add_parser("import-keypoints", help="import a pose detector's 2D keypoints as joint lines")
+    keys.add_argument("scene", help="the .blend file holding the armature")
+    keys.add_argument("--armature", required=True, help="name of the armature object (a humanoid rig)")
+    keys.add_argument("--file", required=True, help="COCO-17 or OpenPose .json, a folder of OpenPose *_keypoints.json, or a "
+                      "Sports2D/Pose2Sim pixel .trc")
+    keys.add_argument("--first-frame", type=int, help="scene frame of the file's first frame (default: the clip's first)")
+    keys.add_argument("--append", action="store_true", help="keep lines imported before on the same frames and bones")
+    keys.add_argument("--output", required=True, help="the .blend file to save the imported lines to")
 
 
 def build_parser():

@@ -139,6 +139,12 @@ def remove(features, indices):
         features.remove(index)
 
 
+def imported_on(features, pairs):
+    """Indices of the imported features on the (frame, bone) ``pairs`` (the ones a re-import replaces)."""
+    pairs = set(pairs)
+    return [i for i, item in enumerate(features) if item.source == 'IMPORTED' and (item.frame, item.bone) in pairs]
+
+
 def on_frame(armature, frame):
     """Indices and (K, 2, 2) normalised endpoints of the armature's features on ``frame`` (points as
     zero-length lines)."""
