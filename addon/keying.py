@@ -16,6 +16,7 @@ import numpy as np
 
 from ..solver import continuous_quaternions, quaternion_from_matrix
 from ..solver.geometry import vector_from_rotation
+from .errors import UserError
 
 RESIDUAL_PROPERTY = "vas_residual_px"
 RESIDUAL_PATH = f'["{RESIDUAL_PROPERTY}"]'
@@ -43,10 +44,12 @@ def channelbag(obj, create=True):
     """The channelbag the solve keys ``obj`` in (its solve action's), making the action, its slot,
     layer and strip when missing. Returns None when ``create`` is False and there is none."""
     strip = solve_strip(obj)
+    if not create and (strip is None or not (strip.action.layers and strip.action.layers[0].strips)):
+        return None
     if strip is None:
-        if not create:
-            return None
         import bpy
+
+        check_keyable(obj)
 
         action = bpy.data.actions.new(f"{obj.name} Solve")
         action[SOLVE_MARK] = True
@@ -61,6 +64,30 @@ def channelbag(obj, create=True):
     return bag
 
 
+def own_channelbag(obj):
+    """The channelbag of ``obj``'s own active action and slot, making them when missing: for
+    animation that is the rig's own (the Sample Walker's walk), not a solve's."""
+    import bpy
+
+    anim = obj.animation_data or obj.animation_data_create()
+    if anim.action is None:
+        anim.action = bpy.data.actions.new(f"{obj.name}Action")
+    action = anim.action
+    if anim.action_slot is None:
+        suitable = list(anim.action_suitable_slots)
+        anim.action_slot = suitable[0] if suitable else action.slots.new(id_type='OBJECT', name=obj.name)
+    layer = action.layers[0] if action.layers else action.layers.new("Layer")
+    strip = layer.strips[0] if layer.strips else layer.strips.new(type='KEYFRAME')
+    return strip.channelbag(anim.action_slot, ensure=True)
+
+
+def check_keyable(obj):
+    """UserError when the solve could not key ``obj`` now: its NLA is in tweak mode."""
+    if obj.animation_data is not None and obj.animation_data.use_tweak_mode:
+        raise UserError(f"Armature '{obj.name}' is in NLA tweak mode: leave it (Tab in the NLA editor) before solving, "
+                        "so the solve keys its own track")
+
+
 def is_animated(obj):
     """True when ``obj`` has an active action or NLA strips."""
     anim = obj.animation_data
@@ -69,6 +96,7 @@ def is_animated(obj):
 
 def _play_on_top(obj, action, slot):
     """Put ``action``'s strip on the top NLA track, the active action (the animator's) pushed down under it."""
+    check_keyable(obj)
     anim = obj.animation_data or obj.animation_data_create()
     if anim.action is not None:
         _push_down(obj, anim)
@@ -191,8 +219,8 @@ def bone_path(name):
     return f'pose.bones["{bpy.utils.escape_identifier(name)}"].'
 
 
-def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=(), residual_px=None, mask=None):
-    """Key a pose sequence on armature ``obj``.
+def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=(), residual_px=None, mask=None, bag=None):
+    """Key a pose sequence on armature ``obj``, in the solve's action (or in channelbag ``bag``).
 
     frames: (F,) scene frames; bone_names: B pose bones; rotations: (F, B, 3, 3) local rotations
     (``pose_bone.matrix_basis``); locations: (F, B, 3) local locations, keyed only for the bones in
@@ -205,7 +233,8 @@ def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=
         return
     rotations = np.asarray(rotations, dtype=float)
     mask = np.ones(rotations.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-    bag = channelbag(obj)
+    solve = bag is None
+    bag = channelbag(obj) if solve else bag
     for b, name in enumerate(bone_names):
         keyed = mask[:, b]
         if not keyed.any():
@@ -226,7 +255,8 @@ def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=
                 min=0.0, description="Solve residual of this frame (RMS, pixels): high values show where the solve is weak"
             )
         write_keys(bag, RESIDUAL_PATH, 0, frames, residual_px)
-    fit_strip(obj)
+    if solve:
+        fit_strip(obj)
 
 
 def remove_keys(obj, frames, bone_names):

@@ -269,11 +269,12 @@ def read(paths):
             raise UserError(f"Folder '{folder}' holds no OpenPose *_keypoints.json files")
     if len(paths) == 1 and str(paths[0]).lower().endswith(".trc"):
         return parse_trc(_read_text(paths[0]), f"TRC file '{os.path.basename(paths[0])}'")
-    if len(paths) == 1 and not str(paths[0]).endswith("_keypoints.json"):
-        text = _read_text(paths[0])
-        if not isinstance(_json(text, f"Keypoint file '{os.path.basename(paths[0])}'"), dict) or '"people"' not in text:
-            return parse_coco(text, f"COCO keypoint file '{os.path.basename(paths[0])}'")
-    return parse_openpose({str(p): _read_text(p) for p in paths})
+    texts = {str(p): _read_text(p) for p in paths}
+    if len(paths) == 1:
+        data = _json(texts[str(paths[0])], f"Keypoint file '{os.path.basename(paths[0])}'")
+        if not (isinstance(data, dict) and "people" in data):
+            return parse_coco(texts[str(paths[0])], f"COCO keypoint file '{os.path.basename(paths[0])}'")
+    return parse_openpose(texts)
 
 
 def limb_bones(roles):

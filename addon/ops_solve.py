@@ -177,6 +177,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     if armature.library is not None:
         raise UserError(f"Armature '{armature.name}' is linked from {armature.library.filepath}: its keys could not be saved. "
                         "Make a library override (Object > Library Override > Make) and solve that")
+    keying.check_keyable(armature)
     clip = actor_clip(armature)
     if settings.camera is None:
         raise UserError(f"Armature '{armature.name}' has no camera: choose the camera that filmed the video in the Video panel")

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..sample_rigs import body, humanoid
 from ..sample_rigs.walk import walk_cycle
-from .keying import key_pose
+from .keying import key_pose, own_channelbag
 
 __all__ = ["build_walker", "key_walk", "COLOUR_ATTRIBUTE"]
 
@@ -130,5 +130,7 @@ def key_walk(armature_obj, walk=None, frame_start=1):
     frames = frame_start + np.arange(len(walk.times_s))
     locations = np.zeros(walk.rotations.shape[:2] + (3,))
     locations[:, walk.names.index(humanoid.ROOT)] = walk.root_location
-    key_pose(armature_obj, frames, walk.names, walk.rotations, locations, location_bones=(humanoid.ROOT,))
+    # The walk is the walker's own animation, not a solve: it goes in its own action.
+    key_pose(armature_obj, frames, walk.names, walk.rotations, locations, location_bones=(humanoid.ROOT,),
+             bag=own_channelbag(armature_obj))
     return walk

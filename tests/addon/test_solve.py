@@ -183,6 +183,24 @@ def test_a_hand_key_on_a_solved_frame_survives_solve_resolve_and_clear_solve(fil
         assert tuple(getattr(rig.pose.bones[bone], channel)) == hand[frame, bone], (frame, bone)
 
 
+def test_a_solve_in_nla_tweak_mode_is_refused_before_any_work(filmed):
+    """In tweak mode the active action is the strip being edited: the solve says so instead of pushing it down."""
+    bpy, rig, _ = filmed
+    keying = installed("keying")
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=3) == {"FINISHED"}
+    anim = rig.animation_data
+    strip = keying.solve_strip(rig)
+    anim.nla_tracks.active = anim.nla_tracks[-1]
+    strip.select = True
+    anim.use_tweak_mode = True
+    assert anim.use_tweak_mode and anim.action == strip.action
+    before = [tuple(k.co) for fc in keying.channelbag(rig, create=False).fcurves for k in fc.keyframe_points]
+    with pytest.raises(RuntimeError, match="is in NLA tweak mode: leave it"):
+        bpy.ops.vas.solve(frame_start=1, frame_end=8)
+    assert len(anim.nla_tracks) == 1 and anim.action == strip.action
+    assert [tuple(k.co) for fc in keying.channelbag(rig, create=False).fcurves for k in fc.keyframe_points] == before
+
+
 def test_clear_solve_on_a_rig_the_solve_never_keyed_touches_nothing(filmed):
     bpy, rig, _ = filmed
     mine = _hand_key(bpy, rig)
