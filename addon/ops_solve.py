@@ -264,6 +264,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     if armature.library is not None:
         raise UserError(f"Armature '{armature.name}' is linked from {armature.library.filepath}: its keys could not be saved. "
                         "Make a library override (Object > Library Override > Make) and solve that")
+    keying.check_keyable(armature)
     clip = actor_clip(armature)
     if settings.camera is None:
         raise UserError(f"Armature '{armature.name}' has no camera: choose the camera that filmed the video in the Video panel")
@@ -470,7 +471,7 @@ class VAS_OT_flip_bone(_RangeOperator, bpy.types.Operator):
 
 
 class VAS_OT_clear_solve(_RangeOperator, bpy.types.Operator):
-    """Delete the keys a solve wrote (bone rotations, root location, residual) on the frames (default: the scene's range)"""
+    """Delete the keys the solve wrote in its own action (bone rotations, root location, residual) on the frames (default: the scene's range); the animation's own keys stay"""
 
     bl_idname = "vas.clear_solve"
     bl_label = "Clear Solve"
