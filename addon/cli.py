@@ -6,8 +6,11 @@ call ``main``. Exit status: 0 on success, 1 on a reported error (message on stde
 This module imports without ``bpy`` so ``--help`` is instant; commands import what they need.
 """
 import argparse
+import contextlib
 import importlib
+import os
 import sys
+import tempfile
 
 from ..solver import MODES, RESTARTS
 from .errors import UserError, logged
@@ -20,6 +23,11 @@ COMMANDS = {
     "render": "render the scene (optionally with the feature overlay) to a video",
     "features": "import or export feature lines as a JSON file",
 }
+# Blender's own messages (a "Saved: ...png" line per rendered frame, the software renderer's EGL
+# warnings, "Read blend: ...") are written to this file instead of the terminal while a command runs.
+BLENDER_LOG = os.path.join(tempfile.gettempdir(), "video_animation_studio", "blender-output.log")
+OUTPUT_NOTE = (f"Summaries go to stdout, progress and errors to stderr; Blender's own messages (a 'Saved:' line per "
+               f"rendered frame, EGL warnings of the software renderer) go to {BLENDER_LOG}.")
 
 
 def frame_range(text):
@@ -48,8 +56,31 @@ def restart_count(text):
     return count
 
 
+# The solve modes as the command line spells them (the panel's words: Whole Body, Per Bone), with the
+# solver's own spelling still accepted.
+MODE_CHOICES = {"whole_body": "articulated", "per_bone": "per_bone"}
+MODE_ALIASES = {"articulated": "articulated"}
+
+
+def solve_mode(text):
+    """'whole_body' -> 'articulated': a --mode choice as the solver names it, or 'scene'."""
+    if text == "scene":
+        return text
+    mode = MODE_CHOICES.get(text) or MODE_ALIASES.get(text)
+    if mode is None:
+        raise argparse.ArgumentTypeError(f"invalid choice: '{text}' (choose from scene, {', '.join(MODE_CHOICES)})")
+    return mode
+
+
+def _add_scene_and_armature(parser, what):
+    parser.add_argument("scene", help=f"the .blend file {what}")
+    parser.add_argument("--armature", help="name of the armature object (default: the scene's active object when it is an "
+                        "armature, else its only armature)")
+
+
 def _add_commands(subparsers):
-    parsers = {name: subparsers.add_parser(name, help=help_text, description=help_text) for name, help_text in COMMANDS.items()}
+    parsers = {name: subparsers.add_parser(name, help=help_text, description=help_text, epilog=OUTPUT_NOTE)
+               for name, help_text in COMMANDS.items()}
 
     demo = parsers["demo"]
     demo.add_argument("--output", default="output/demo", help="folder for the demo's files (default: output/demo)")
@@ -58,12 +89,15 @@ def _add_commands(subparsers):
                       help="track with Leave Doubted Lines Out: the solve leaves out the tracked lines the tracker doubts")
 
     solve = parsers["solve"]
-    solve.add_argument("scene", help="the .blend file holding the armature, camera and clip")
-    solve.add_argument("--armature", required=True, help="name of the armature object to animate")
-    solve.add_argument("--camera", required=True, help="name of the camera object that filmed the video")
+    _add_scene_and_armature(solve, "holding the armature, camera and clip")
+    solve.add_argument("--camera", help="name of the camera object that filmed the video (default: the armature's Camera "
+                       "setting, else the scene camera)")
     solve.add_argument("--features", help="feature file (JSON) to import first; default: the features in the scene")
-    solve.add_argument("--frames", type=frame_range, required=True, help="scene frames to solve, e.g. 1-72")
-    solve.add_argument("--mode", choices=MODES, default=MODES[0])
+    solve.add_argument("--frames", type=frame_range, help="scene frames to solve, e.g. 1-72 (default: the scene's frame range); "
+                       "cut to the frames with lines")
+    solve.add_argument("--mode", type=solve_mode, default="scene", metavar="{scene,whole_body,per_bone}",
+                       help="Whole Body fits every bone at once, Per Bone fits each bone alone and joins them; default: the "
+                       "armature's Solve Mode ('articulated' is accepted for whole_body)")
     solve.add_argument("--smooth", choices=("scene", "on", "off"), default="scene",
                        help="Smooth Motion after the frame-by-frame solve: the armature's setting in the scene (default), "
                        "on or off; the choice is saved with --output")
@@ -81,28 +115,30 @@ def _add_commands(subparsers):
     solve.add_argument("--report", help="write per-frame residuals and statuses to this JSON file")
 
     track = parsers["track"]
-    track.add_argument("scene", help="the .blend file holding the armature and its clip")
-    track.add_argument("--armature", required=True, help="name of the armature object whose lines to track")
-    track.add_argument("--frames", type=frame_range, required=True, help="scene frames to track, e.g. 1-72")
+    _add_scene_and_armature(track, "holding the armature and its clip")
+    track.add_argument("--frames", type=frame_range, help="scene frames to track, e.g. 1-72 (default: the scene's preview "
+                       "range when it is on, else its frame range, as the Track button does)")
     track.add_argument("--output", required=True, help="the .blend file to save the tracked lines to")
     track.add_argument("--leave-doubted-out", action="store_true",
                        help="write the lines the tracker doubts (confidence below 0.5) disabled, so the solve leaves them "
                        "out (the armature's Leave Doubted Lines Out; default: its setting in the scene; saved with --output)")
 
     render = parsers["render"]
-    render.add_argument("scene", help="the .blend file to render")
-    render.add_argument("--frames", type=frame_range, required=True, help="scene frames to render, e.g. 1-72")
-    render.add_argument("--output", required=True, help="the video file to write (.mp4)")
-    render.add_argument("--engine", choices=("workbench", "cycles"), default="workbench")
+    _add_scene_and_armature(render, "to render")
+    render.add_argument("--frames", type=frame_range, help="scene frames to render, e.g. 1-72 (default: the frames the "
+                        "armature's solve keyed, else the scene's frame range)")
+    render.add_argument("--output", required=True, help="the video file to write (.mp4, H.264)")
+    render.add_argument("--engine", choices=("workbench", "cycles"), default="workbench",
+                        help="Workbench (fast; Cycles on the CPU takes over where it cannot start) or Cycles (default: workbench)")
     render.add_argument("--size", help="resolution as WxH (default: the scene's)")
-    render.add_argument("--overlay", action="store_true", help="draw the feature lines and solved bones over the frames")
+    render.add_argument("--overlay", action="store_true", help="draw the armature's feature lines and solved bones over the frames")
 
     features = parsers["features"]
-    actions = features.add_subparsers(dest="action", required=True, metavar="{export,import}")
+    actions = features.add_subparsers(dest="action", required=True, metavar="{export,import}",
+                                      help="export writes the armature's lines to --file, import reads them from it")
     for action in ("export", "import"):
-        sub = actions.add_parser(action, help=f"{action} the armature's feature lines")
-        sub.add_argument("scene", help="the .blend file holding the armature")
-        sub.add_argument("--armature", required=True, help="name of the armature object")
+        sub = actions.add_parser(action, help=f"{action} the armature's feature lines", epilog=OUTPUT_NOTE)
+        _add_scene_and_armature(sub, "holding the armature")
         sub.add_argument("--file", required=True, help="the feature file (JSON)")
         if action == "import":
             sub.add_argument("--output", required=True, help="the .blend file to save the imported features to")
@@ -113,7 +149,8 @@ def build_parser():
         prog=PROG,
         description="Video & Animation Studio: turn a video of a person into a keyframed armature animation.",
     )
-    subparsers = parser.add_subparsers(dest="command", required=True, metavar="<command>", title="commands")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="<command>", title="commands",
+                                       help="what to do; '<command> --help' tells more")
     _add_commands(subparsers)
     return parser
 
@@ -133,7 +170,8 @@ def main(argv=None):
         print(f"{PROG}: the '{args.command}' command is not available in this version yet", file=sys.stderr)
         return 1
     try:
-        return int(command.run(args) or 0)
+        with blender_output_to(BLENDER_LOG):
+            return int(command.run(args) or 0)
     except UserError as exc:
         print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
         return 1
@@ -145,6 +183,54 @@ def main(argv=None):
     except Exception:  # noqa: BLE001 - a bug: one line here, the traceback in a log file
         print(f"{PROG} {args.command}: {logged(args.command)}", file=sys.stderr)
         return 1
+
+
+def _flush_c_streams():
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
+@contextlib.contextmanager
+def blender_output_to(path):
+    """Send what Blender writes to the process's stdout and stderr (file descriptors 1 and 2) to
+    ``path`` while the block runs; Python's own ``print`` keeps the terminal. Without a writable
+    ``path`` nothing is redirected."""
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        log = open(path, "wb")
+    except OSError:
+        yield
+        return
+    streams = {1: "stdout", 2: "stderr"}
+    replaced = {}
+    with log:
+        for name in streams.values():
+            getattr(sys, name).flush()
+        _flush_c_streams()
+        saved = {fd: os.dup(fd) for fd in streams}
+        for fd, name in streams.items():
+            stream = getattr(sys, name)
+            # Only a stream that writes to the descriptor itself (not pytest's capture) needs a new home.
+            with contextlib.suppress(AttributeError, OSError, ValueError):
+                if stream.fileno() == fd:
+                    replaced[name] = stream
+                    setattr(sys, name, open(os.dup(saved[fd]), "w", buffering=1, encoding=stream.encoding,
+                                            errors=stream.errors))
+            os.dup2(log.fileno(), fd)
+        try:
+            yield
+        finally:
+            _flush_c_streams()
+            for name, original in replaced.items():
+                getattr(sys, name).close()
+                setattr(sys, name, original)
+            for fd, copy in saved.items():
+                os.dup2(copy, fd)
+                os.close(copy)
 
 
 _cli_handle = None

@@ -1,6 +1,7 @@
 """What the scene commands share: opening the .blend and finding the objects they name."""
 import atexit
 import os
+import sys
 
 from ..errors import UserError
 
@@ -44,6 +45,51 @@ def find_object(bpy, name, kind):
         if obj.vas.clip is None and bpy.context.scene.active_clip is not None:
             obj.vas.clip = bpy.context.scene.active_clip
     return obj
+
+
+def say(text):
+    """A command's summary line, on stdout (progress and errors go to stderr)."""
+    print(text, flush=True)
+
+
+def progress(text):
+    """A progress line, on stderr."""
+    print(text, file=sys.stderr, flush=True)
+
+
+def choose_armature(bpy, name, required=True):
+    """The armature called ``name``; without a name, the scene's active object when it is an
+    armature, else the scene's only armature (None when ``required`` is false and there is no
+    single one). Made active for the operators."""
+    if name:
+        return find_object(bpy, name, 'ARMATURE')
+    scene = bpy.context.scene
+    active = bpy.context.view_layer.objects.active
+    armatures = [o for o in scene.objects if o.type == 'ARMATURE']
+    chosen = active if active is not None and active.type == 'ARMATURE' else (armatures[0] if len(armatures) == 1 else None)
+    if chosen is None:
+        if not required:
+            return None
+        found = ", ".join(sorted(o.name for o in armatures)) or "none"
+        raise UserError(f"Say which armature with --armature: the scene's active object is not an armature, and its armatures "
+                        f"are: {found}")
+    return find_object(bpy, chosen.name, 'ARMATURE')
+
+
+def choose_camera(bpy, armature, name):
+    """The camera called ``name``; without a name, the armature's Camera setting, else the scene camera."""
+    if name:
+        return find_object(bpy, name, 'CAMERA')
+    camera = armature.vas.camera or bpy.context.scene.camera
+    if camera is None or camera.type != 'CAMERA':
+        raise UserError(f"Armature '{armature.name}' has no Camera setting and the scene no camera: say which with --camera")
+    return camera
+
+
+def scene_range(bpy):
+    """(first, last) of the scene's frame range."""
+    scene = bpy.context.scene
+    return scene.frame_start, scene.frame_end
 
 
 def _same_file(a, b):

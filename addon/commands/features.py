@@ -1,8 +1,6 @@
-"""``features export|import SCENE.blend --armature A --file F.json [--output OUT.blend]``."""
-import sys
-
+"""``features export|import SCENE.blend [--armature A] --file F.json [--output OUT.blend]``."""
 from .. import files
-from ._scene import check_output, find_object, open_scene, read_feature_file, save_scene
+from ._scene import check_output, choose_armature, open_scene, read_feature_file, save_scene, say
 
 
 def run(args):
@@ -13,13 +11,13 @@ def run(args):
     bpy = open_scene(args.scene)
     from .. import ops_features
 
-    armature = find_object(bpy, args.armature, 'ARMATURE')
+    armature = choose_armature(bpy, args.armature)
     if args.action == "export":
         files.write_text(args.file, ops_features.export_features(bpy.context, armature), "the feature file")
-        print(f"features: exported {len(armature.vas.features)} features to {args.file}", file=sys.stderr)
+        say(f"features: exported {len(armature.vas.features)} features to {args.file}")
         return 0
     text = read_feature_file(args.file)
     count, note = ops_features.import_features(bpy.context, armature, text)
     save_scene(bpy, args.output)
-    print(f"features: imported {count} features{note}", file=sys.stderr)
+    say(f"features: imported {count} features{note}")
     return 0

@@ -1,16 +1,16 @@
-"""``render SCENE.blend --frames A-B --output VIDEO.mp4 [--engine workbench|cycles] [--size WxH] [--overlay]``.
+"""``render SCENE.blend [--armature A] [--frames A-B] --output VIDEO.mp4 [--engine workbench|cycles] [--size WxH] [--overlay]``.
 
 How frames are rendered and written, and how the engine is chosen: ``addon.rendering``.
 """
 import os
 import shutil
 import signal
-import sys
 import tempfile
 
 from ..errors import UserError
-from ..rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
-from ._scene import check_output, open_scene
+from ..keying import RESIDUAL_PATH, channelbag
+from ..rendering import draw_lines, fourcc_of, mp4_writer, only_armature_rendered, overlay_lines, render_frame, use_engine
+from ._scene import check_output, choose_armature, open_scene, progress, say, scene_range
 
 # What the MP4 writer takes: even sizes (an odd one came out a pixel smaller, without a word) of at
 # least this many pixels (a 3x3 video was written empty), up to Blender's largest resolution.
@@ -40,12 +40,34 @@ def _sources(bpy):
     return [(f"movie of clip '{clip.name}'", bpy.path.abspath(clip.filepath)) for clip in bpy.data.movieclips if clip.filepath]
 
 
+def solved_range(armature):
+    """(first, last) of the frames the armature's solve keyed, or None."""
+    bag = channelbag(armature, create=False)
+    fcurve = bag.fcurves.find(RESIDUAL_PATH) if bag else None
+    if fcurve is None or not len(fcurve.keyframe_points):
+        return None
+    frames = [int(round(k.co[0])) for k in fcurve.keyframe_points]
+    return min(frames), max(frames)
+
+
+def _frames(args, bpy, armature):
+    """--frames, else the armature's solved frames, else the scene's range; and where they came from."""
+    if args.frames:
+        return args.frames, "--frames"
+    solved = None if armature is None else solved_range(armature)
+    if solved is not None:
+        return solved, f"the frames {armature.name}'s solve keyed"
+    return scene_range(bpy), "the scene's frame range"
+
+
 def run(args):
     bpy = open_scene(args.scene)
     check_output(args.output, keep=[("input scene", args.scene)] + _sources(bpy))
-    import cv2
-
     scene = bpy.context.scene
+    armature = choose_armature(bpy, args.armature, required=False)
+    if armature is not None:
+        only_armature_rendered(scene, armature)
+    (first, last), chosen = _frames(args, bpy, armature)
     if scene.camera is None:
         raise UserError(f"Scene '{scene.name}' of {args.scene} has no camera to render through: set the scene camera "
                         "(Scene Properties > Camera) and save the scene")
@@ -55,7 +77,7 @@ def run(args):
     scene.render.image_settings.file_format = 'PNG'
     scene.render.image_settings.color_mode = 'RGB'
     fps = scene.render.fps / scene.render.fps_base
-    first, last = args.frames
+    progress(f"render: frames {first}-{last} ({chosen})" + (f", armature {armature.name}" if armature else ""))
     # The video is written beside the frames and moved over --output only when it is whole: a
     # render that fails or is stopped leaves a video that was there before as it was.
     with tempfile.TemporaryDirectory(prefix="vas-render-") as tmp:
@@ -71,16 +93,14 @@ def run(args):
                         raise KeyboardInterrupt
                     image = render_frame(bpy, scene, frame, tmp)
                     if args.overlay:
-                        draw_lines(image, overlay_lines(bpy, scene, frame, (width, height)))
+                        draw_lines(image, overlay_lines(bpy, scene, frame, (width, height), armature))
                     writer.write(image)
-                    print(f"render: frame {frame} ({frame - first + 1}/{last - first + 1}, {engine})", file=sys.stderr, flush=True)
+                    progress(f"render: frame {frame} ({frame - first + 1}/{last - first + 1}, {engine})")
                 if stop:
                     raise KeyboardInterrupt
             finally:
                 signal.signal(signal.SIGINT, interrupt)
-        written = cv2.VideoCapture(video)
-        count = int(written.get(cv2.CAP_PROP_FRAME_COUNT)) if written.isOpened() else 0
-        written.release()
+        _, count = fourcc_of(video)
         if count != last - first + 1:
             raise UserError(f"The video encoder wrote {count} of {last - first + 1} frames, so '{args.output}' was not written: "
                             "try another --size")
@@ -88,4 +108,5 @@ def run(args):
             shutil.move(video, args.output)
         except OSError as exc:
             raise UserError(f"Cannot write the video '{args.output}' ({exc}): choose another --output") from None
+    say(f"render: wrote {args.output}: frames {first}-{last}, {width}x{height}, {writer.codec}, {engine}")
     return 0

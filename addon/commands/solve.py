@@ -1,10 +1,13 @@
-"""``solve SCENE.blend --armature A --camera C [--features F.json] --frames A-B [--mode] [--smooth scene|on|off] --output OUT.blend [--report R.json]``."""
+"""``solve SCENE.blend [--armature A] [--camera C] [--features F.json] [--frames A-B] [--mode] [--smooth scene|on|off] --output OUT.blend [--report R.json]``.
+
+The armature, camera, frames and settings default to what the scene holds (``cli`` says which)."""
 import json
 import sys
 
 from .. import files
 from ..errors import UserError
-from ._scene import check_output, find_object, open_scene, read_feature_file, save_scene
+from ._scene import (check_output, choose_armature, choose_camera, open_scene, read_feature_file, save_scene, say,
+                     scene_range)
 
 # A progress line on stderr after every this many frames (and after the last).
 PROGRESS_CHUNK = 10
@@ -88,11 +91,12 @@ def run(args):
     from .. import ops_features, ops_solve
     from ..properties import mode_identifier
 
-    armature = find_object(bpy, args.armature, 'ARMATURE')
-    armature.vas.camera = find_object(bpy, args.camera, 'CAMERA')
+    armature = choose_armature(bpy, args.armature)
+    armature.vas.camera = choose_camera(bpy, armature, args.camera)
+    frames = args.frames or scene_range(bpy)
     if args.features:
         count, _ = ops_features.import_features(bpy.context, armature, read_feature_file(args.features), replace=True)
-        print(f"solve: imported {count} features from {args.features}", file=sys.stderr)
+        say(f"solve: imported {count} features from {args.features}")
     if args.smooth != "scene":
         armature.vas.use_smoothing = args.smooth == "on"
     if args.restarts is not None:
@@ -101,21 +105,22 @@ def run(args):
         armature.vas.body_model = args.body_model.upper()
     if args.both_ways != "scene":
         armature.vas.solve_both_ways = args.both_ways == "on"
-    mode = mode_identifier(args.mode)
-    first, last = ops_solve.lined_range(armature, *args.frames)
+    mode = None if args.mode == "scene" else mode_identifier(args.mode)
+    say(f"solve: armature {armature.name}, camera {armature.vas.camera.name}, frames {frames[0]}-{frames[1]}")
+    first, last = ops_solve.lined_range(armature, *frames)
     cold = not ops_solve.was_solved(armature, first - 1)
     progress = _progress(last - first + 1, armature.vas.solve_restarts, armature.vas.use_smoothing,
                          2 if armature.vas.solve_both_ways and cold else 1)
-    summary = ops_solve.solve(bpy.context, armature, *args.frames, mode, progress=progress)
-    print(f"solve: {summary.body}", file=sys.stderr)
-    print(f"solve: {summary.message()}", file=sys.stderr)
+    summary = ops_solve.solve(bpy.context, armature, *frames, mode, progress=progress)
+    say(f"solve: {summary.body}")
+    say(f"solve: {summary.message()}")
     if not summary.keyed:
         # The report still says why each frame failed.
         where = ""
         if args.report:
             problem = _write_report(args.report, summary)
             where = f" (the per-frame report is in {args.report})" if problem is None else f" (the report could not be written: {problem})"
-        raise UserError(f"No frame in {args.frames[0]}-{args.frames[1]} solved, so no scene was saved{where}: add features on those frames")
+        raise UserError(f"No frame in {frames[0]}-{frames[1]} solved, so no scene was saved{where}: add features on those frames")
     # The scene first: a report that cannot be written does not lose the solve.
     save_scene(bpy, args.output)
     if args.report:

@@ -1,4 +1,4 @@
-"""``track SCENE.blend --armature NAME --frames A-B --output OUT.blend``: track the armature's feature
+"""``track SCENE.blend [--armature NAME] [--frames A-B] --output OUT.blend``: track the armature's feature
 lines through its clip and save the result."""
 from ..errors import UserError
 from . import _scene
@@ -9,13 +9,13 @@ def run(args):
 
     _scene.check_output(args.output, keep=[("input scene", args.scene)])
     bpy = _scene.open_scene(args.scene)
-    armature = _scene.find_object(bpy, args.armature, 'ARMATURE')
+    armature = _scene.choose_armature(bpy, args.armature)
     reason = ops_track.tracking_unavailable_reason()
     if reason is not None:
         raise UserError(reason)
     if args.leave_doubted_out:
         armature.vas.track_leave_doubted_out = True
-    first, last = args.frames
-    print(ops_track.track_armature(bpy.context.scene, armature, first, last))
+    first, last = args.frames or ops_track.tracking_frame_range(bpy.context)
+    _scene.say(f"track: {ops_track.track_armature(bpy.context.scene, armature, first, last)}")
     _scene.save_scene(bpy, args.output)
     return 0

@@ -103,7 +103,7 @@ def test_the_command_line_switches_the_body_model_and_reports_it(blender, movie_
                           "--frames", "1-3", "--body-model", "off", "--output", str(out), "--report", str(report)],
                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert run.returncode == 0, run.stderr
-    assert "solve: Body model: off" in run.stderr
+    assert "solve: Body model: off" in run.stdout
     assert json.loads(report.read_text())["body_model"].startswith("Body model: off")
     bad = subprocess.run([sys.executable, "-m", "video_animation_studio", "solve", str(path), "--armature", "Rig", "--camera", "Camera",
                           "--frames", "1-3", "--body-model", "maybe", "--output", str(out)], capture_output=True, text=True, timeout=60)

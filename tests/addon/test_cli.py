@@ -58,3 +58,38 @@ def test_an_output_folder_that_does_not_exist_is_refused_before_any_work(tmp_pat
         assert result.returncode == 1, result.stderr
         assert "no_such_folder' does not exist" in result.stderr and "--output" in result.stderr, result.stderr
         assert "Scene file not found" not in result.stderr, "the output should be checked before the scene is opened"
+
+
+def _actions(parser, where="video_animation_studio"):
+    """(where, action) of every argument of ``parser`` and of its subcommands, all the way down."""
+    import argparse
+
+    for action in parser._actions:
+        yield where, action
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _actions(sub, f"{where} {name}")
+
+
+def test_every_option_of_every_command_has_help():
+    actions = list(_actions(cli.build_parser()))
+    assert len(actions) > 40, "the walk did not reach the subcommands"
+    missing = [f"{where}: {action.option_strings or action.dest}" for where, action in actions if not action.help]
+    assert missing == []
+
+
+def test_blenders_own_output_goes_to_the_log_and_python_keeps_the_terminal(tmp_path):
+    """What Blender writes to the descriptors 1 and 2 (its 'Saved:' lines, EGL warnings) lands in
+    the log; print() still reaches the terminal, and the descriptors are back afterwards."""
+    script = (
+        "import os, sys\n"
+        "from video_animation_studio.addon import cli\n"
+        f"with cli.blender_output_to({str(tmp_path / 'blender.log')!r}):\n"
+        "    os.write(1, b\"Saved: '/tmp/000001.png'\\n\"); os.write(2, b'EGL Error (0x3009)\\n')\n"
+        "    print('summary'); print('progress', file=sys.stderr)\n"
+        "os.write(1, b'after\\n')\n"
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert (result.stdout, result.stderr) == ("summary\nafter\n", "progress\n")
+    assert (tmp_path / "blender.log").read_text() == "Saved: '/tmp/000001.png'\nEGL Error (0x3009)\n"

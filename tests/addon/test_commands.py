@@ -68,7 +68,7 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
 
 def test_the_report_lists_the_frames_where_the_solve_lost_track(blender, movie_file, tmp_path):
     """A cut before frame 5 (the body turned 1.2 rad further): the solve loses track there and finds
-    the body again from the lines; stderr and the report say which frame, for a pipeline to check."""
+    the body again from the lines; the summary and the report say which frame, for a pipeline to check."""
     bpy = blender
     rig = add_video_rig(bpy, movie_file)
 
@@ -79,7 +79,7 @@ def test_the_report_lists_the_frames_where_the_solve_lost_track(blender, movie_f
     result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--frames", "1-8", "--smooth", "off",
                   "--both-ways", "off", "--output", str(out), "--report", str(report), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    assert "lost track and found it again on frames 5 (check the pose there)" in result.stderr, result.stderr
+    assert "lost track and found it again on frames 5 (check the pose there)" in result.stdout, result.stdout
     data = json.loads(report.read_text())
     assert data["recovered"] == [5] and [f["frame"] for f in data["frames"] if f["recovered"]] == [5]
     assert "recovered without the prior" in data["frames"][4]["message"]
@@ -271,7 +271,7 @@ def test_a_range_far_past_the_lines_is_cut_to_them_and_costs_nothing_more(scene,
                   "--frames", "1-100000000", "--output", str(out), "--report", str(report), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert time.perf_counter() - started < 60.0
-    assert "(frames 1-100000000 cut to 1-6, the frames with lines)" in result.stderr, result.stderr
+    assert "(frames 1-100000000 cut to 1-6, the frames with lines)" in result.stdout, result.stdout
     assert json.loads(report.read_text())["keyed"] == FILMED
     none = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
                 "--frames", "7-100000000", "--output", str(out), cwd=tmp_path)
@@ -319,3 +319,127 @@ def test_an_export_that_runs_out_of_space_leaves_the_previous_file_whole(blender
     assert "Cannot write the feature file" in result.stderr and "the file already there is unchanged" in result.stderr, result.stderr
     assert hashlib.md5(target.read_bytes()).hexdigest() == before
     assert sorted(p.name for p in full_disk.iterdir()) == ["filler", "lines.json"]
+
+
+def test_solve_defaults_to_the_armatures_camera_and_the_scenes_range(scene, tmp_path):
+    """No --camera, --armature or --frames: the armature's Camera setting (not the scene camera, here
+    another one), the scene's only armature and its frame range, cut to the frames with lines."""
+    import bpy
+
+    path, features = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    other = bpy.data.objects.new("Other Camera", bpy.data.cameras.new("Other Camera"))
+    bpy.context.scene.collection.objects.link(other)
+    bpy.context.scene.camera = other
+    bpy.context.view_layer.objects.active = other
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    out, report = tmp_path / "solved.blend", tmp_path / "report.json"
+    result = _cli("solve", str(path), "--features", str(features), "--output", str(out), "--report", str(report), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "solve: armature Rig, camera Camera, frames 1-48" in result.stdout, result.stdout
+    assert json.loads(report.read_text())["keyed"] == FILMED
+
+
+def test_solve_without_a_camera_anywhere_says_to_give_one(scene, tmp_path):
+    import bpy
+
+    path, features = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    bpy.data.objects["Rig"].vas.camera = None
+    bpy.data.objects.remove(bpy.data.objects["Camera"])
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    result = _cli("solve", str(path), "--features", str(features), "--output", str(tmp_path / "o.blend"), cwd=tmp_path)
+    assert result.returncode == 1 and "say which with --camera" in result.stderr, result.stderr
+
+
+def test_an_armature_must_be_named_when_the_scene_has_two(scene, tmp_path):
+    import bpy
+
+    path, features = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    bpy.data.objects.new("Second", bpy.data.armatures.new("Second"))
+    bpy.context.scene.collection.objects.link(bpy.data.objects["Second"])
+    bpy.context.view_layer.objects.active = bpy.data.objects["Camera"]
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    result = _cli("features", "export", str(path), "--file", str(tmp_path / "f.json"), cwd=tmp_path)
+    assert result.returncode == 1 and "--armature" in result.stderr and "Rig, Second" in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize("spelling", ["whole_body", "articulated", "per_bone", "scene"])
+def test_the_mode_is_spelt_as_the_panel_names_it_and_the_old_spelling_still_works(spelling):
+    cli = installed("cli")
+    args = cli.build_parser().parse_args(["solve", "s.blend", "--output", "o.blend", "--mode", spelling])
+    assert args.mode == {"whole_body": "articulated", "articulated": "articulated", "per_bone": "per_bone", "scene": "scene"}[spelling]
+    assert cli.MODE_CHOICES["whole_body"] == "articulated"
+    assert cli.main(["solve", "s.blend", "--output", "o.blend", "--mode", "wholebody"]) == 2
+
+
+def test_the_solve_mode_comes_from_the_scene_unless_given(scene, tmp_path):
+    import bpy
+
+    path, features = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    bpy.data.objects["Rig"].vas.solve_mode = 'PER_BONE'
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    out = tmp_path / "solved.blend"
+    result = _cli("solve", str(path), "--features", str(features), "--frames", "1-3", "--output", str(out), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    # The per-bone solve keys each bone on its own; the setting is the scene's and stays.
+    assert bpy.data.objects["Rig"].vas.solve_mode == 'PER_BONE'
+    whole = _cli("solve", str(path), "--features", str(features), "--frames", "1-3", "--mode", "whole_body",
+                 "--output", str(tmp_path / "whole.blend"), "--report", str(tmp_path / "r.json"), cwd=tmp_path)
+    assert whole.returncode == 0, whole.stderr
+
+
+def test_render_defaults_to_the_solved_frames_writes_h264_and_keeps_the_terminal_clean(scene, tmp_path):
+    """No --frames: the frames the solve keyed (1-6 here), in an H.264 video through Blender's own
+    FFmpeg; Blender's per-frame 'Saved:' lines and EGL warnings stay out of the terminal, and the
+    summary is the one line on stdout."""
+    path, features = scene
+    solved = tmp_path / "solved.blend"
+    assert _cli("solve", str(path), "--features", str(features), "--frames", "1-6", "--output", str(solved), cwd=tmp_path).returncode == 0
+    video = tmp_path / "out.mp4"
+    result = _cli("render", str(solved), "--output", str(video), "--size", "64x48", "--overlay", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines() == [f"render: wrote {video}: frames 1-6, 64x48, H.264, workbench"], result.stdout
+    assert "render: frames 1-6 (the frames Rig's solve keyed), armature Rig" in result.stderr, result.stderr
+    for noise in ("Saved:", "EGL", "Read blend", "Append frame"):
+        assert noise not in result.stdout + result.stderr, noise
+    rendering = installed("rendering")
+    assert rendering.fourcc_of(str(video)) in (("h264", 6), ("avc1", 6))
+
+
+def test_render_defaults_to_the_scenes_range_without_a_solve(scene, tmp_path):
+    import bpy
+
+    path, _ = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 4, 6
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    video = tmp_path / "out.mp4"
+    result = _cli("render", str(path), "--output", str(video), "--size", "64x48", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "render: frames 4-6 (the scene's frame range)" in result.stderr, result.stderr
+    assert installed("rendering").fourcc_of(str(video))[1] == 3
+
+
+def test_render_leaves_the_other_armatures_out(blender):
+    """Rendering one armature (the Actor of the demo's scene, say) hides the others and what they carry or deform."""
+    bpy = blender
+    rendering = installed("rendering")
+    rigs = [bpy.data.objects.new(name, bpy.data.armatures.new(name)) for name in ("Actor", "Truth")]
+    bodies = []
+    for rig in rigs:
+        bpy.context.scene.collection.objects.link(rig)
+        child = bpy.data.objects.new(f"{rig.name} body", bpy.data.meshes.new(rig.name))
+        child.parent = rig
+        deformed = bpy.data.objects.new(f"{rig.name} skin", bpy.data.meshes.new(rig.name + " skin"))
+        deformed.modifiers.new("Armature", 'ARMATURE').object = rig
+        for obj in (child, deformed):
+            bpy.context.scene.collection.objects.link(obj)
+        bodies.append((child, deformed))
+    rendering.only_armature_rendered(bpy.context.scene, rigs[0])
+    assert [o.hide_render for o in (rigs[0], *bodies[0])] == [False, False, False]
+    assert [o.hide_render for o in (rigs[1], *bodies[1])] == [True, True, True]
+    assert not bpy.data.objects["Cube"].hide_render, "an object of no armature stays"
