@@ -6,7 +6,7 @@ in order and unregister in reverse; each exposes ``register``/``unregister``.
 """
 import importlib
 
-_MODULES = ("properties", "ops_video", "ops_features", "ops_solve", "overlay", "panels", "ops_track", "ops_sample_rig", "cli")
+_MODULES = ("properties", "ops_video", "ops_features", "ops_solve", "overlay", "panels", "ops_track", "ops_sample_rig", "menus", "keymaps", "cli")
 
 
 def _modules():

@@ -68,7 +68,10 @@ def export_features(context, armature):
 class _ArmatureOperator:
     @classmethod
     def poll(cls, context):
-        return active_armature(context) is not None
+        if active_armature(context) is None:
+            cls.poll_message_set("Select the armature the feature lines belong to (make it the active object)")
+            return False
+        return True
 
 
 def _bone_for_new_lines(armature):
@@ -227,6 +230,21 @@ class VAS_OT_features_from_annotations(_ArmatureOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
+def _draw_unavailable_reason(context):
+    """Why feature lines cannot be drawn here, or None."""
+    space = context.space_data
+    armature = active_armature(context)
+    if space is None or space.type != 'CLIP_EDITOR':
+        return "Feature lines are drawn in the Clip Editor, over the video"
+    if space.clip is None:
+        return "Load the video first: the Clip Editor shows no clip"
+    if armature is None:
+        return "Select the armature to draw feature lines for (make it the active object)"
+    if armature.vas.clip != space.clip:
+        return f"The Clip Editor shows '{space.clip.name}', not armature '{armature.name}''s clip: show its clip or choose this one in the Video panel"
+    return None
+
+
 class VAS_OT_draw_feature_line(bpy.types.Operator):
     """Draw feature lines for the chosen bone on the current frame: drag to draw, drag an end to move it, X or Delete removes the line under the cursor, Esc leaves"""
 
@@ -236,12 +254,10 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        space = context.space_data
-        armature = active_armature(context)
-        return (
-            space is not None and space.type == 'CLIP_EDITOR' and space.clip is not None
-            and armature is not None and armature.vas.clip == space.clip
-        )
+        reason = _draw_unavailable_reason(context)
+        if reason is not None:
+            cls.poll_message_set(reason)
+        return reason is None
 
     @reports_user_errors
     def invoke(self, context, _event):

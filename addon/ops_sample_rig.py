@@ -19,6 +19,8 @@ class VAS_OT_add_sample_rig(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         # Bones can only be made in Edit Mode, which the build enters from Object Mode.
+        if context.mode != 'OBJECT':
+            cls.poll_message_set("Switch to Object Mode to add the Sample Walker")
         return context.mode == 'OBJECT' and context.view_layer is not None
 
     def execute(self, context):

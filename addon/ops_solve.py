@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
-from . import body, coords, feature_store, keying, rig
+from . import body, coords, feature_store, keying, rig, status
 from .errors import UserError, reports_user_errors
 from .properties import SOLVE_MODE_ITEMS, active_armature, actor_clip, solver_mode
 
@@ -254,6 +254,10 @@ class _RangeOperator:
     @classmethod
     def poll(cls, context):
         armature = active_armature(context)
+        if armature is None:
+            cls.poll_message_set("Select the armature to solve (make it the active object)")
+        elif armature.vas.clip is None:
+            cls.poll_message_set(f"Armature '{armature.name}' has no clip: load the video or choose its Clip in the Video panel")
         return armature is not None and armature.vas.clip is not None
 
     def frame_range(self, context):
@@ -301,6 +305,8 @@ class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
         wm = context.window_manager
         # Per mille of the solver's steps: the frames, then Smooth Motion's pass when it is on.
         wm.progress_begin(0, 1000)
+        self._text = f"Solving frames {self._job.frames[0]}-{self._job.frames[-1]} on {armature.name}"
+        status.show(context, self._text, 0.0)
         self._timer = wm.event_timer_add(0.1, window=context.window)
         wm.modal_handler_add(self)
         return {'RUNNING_MODAL'}
@@ -322,10 +328,12 @@ class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
             return {'RUNNING_MODAL'}
         wm = context.window_manager
         wm.progress_update(self._done)
+        status.show(context, self._text, self._done / 1000)
         if self._thread.is_alive():
             return {'RUNNING_MODAL'}
         wm.event_timer_remove(self._timer)
         wm.progress_end()
+        status.clear(context)
         if isinstance(self._outcome, Exception):
             raise self._outcome
         armature = bpy.data.objects.get(self._job.armature_name)
@@ -386,7 +394,10 @@ class VAS_OT_clear_solve(_RangeOperator, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return active_armature(context) is not None
+        if active_armature(context) is None:
+            cls.poll_message_set("Select the armature whose solve to clear (make it the active object)")
+            return False
+        return True
 
     def frame_range(self, context):
         scene = context.scene

@@ -1,4 +1,4 @@
-"""Tracking feature lines through the video: ``vas.track_features`` and the functions the ``track``
+"""Tracking feature lines through the video: ``vas.track_features``, ``vas.jump_to_doubted_line`` and the functions the ``track``
 command and the Feature Tracking panel (``panels``) share.
 
 The tracker itself (``tracker``) needs OpenCV; this module imports it only when tracking runs, so
@@ -20,9 +20,9 @@ import time
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from . import coords, feature_store
+from . import coords, feature_store, status
 from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
@@ -289,7 +289,7 @@ class VAS_OT_track_features(bpy.types.Operator):
         self._timer = wm.event_timer_add(0.01, window=context.window)
         wm.progress_begin(0, 1)
         wm.modal_handler_add(self)
-        context.workspace.status_text_set("Tracking feature lines: Esc to cancel")
+        status.show(context, "Tracking feature lines", 0.0)
         return {'RUNNING_MODAL'}
 
     def _stop(self, context):
@@ -297,7 +297,7 @@ class VAS_OT_track_features(bpy.types.Operator):
         wm = context.window_manager
         wm.event_timer_remove(self._timer)
         wm.progress_end()
-        context.workspace.status_text_set(None)
+        status.clear(context)
 
     @reports_user_errors
     def modal(self, context, event):
@@ -312,6 +312,7 @@ class VAS_OT_track_features(bpy.types.Operator):
             for done, total in self._steps:
                 if time.perf_counter() > deadline:
                     context.window_manager.progress_update(done / total)
+                    status.show(context, "Tracking feature lines", done / total)
                     return {'RUNNING_MODAL'}
         except UserError:
             # The video failed under way: the timer and progress go before the error is reported.
@@ -322,5 +323,43 @@ class VAS_OT_track_features(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (VAS_OT_track_features,)
+def doubted_frame(armature, frame, direction):
+    """The nearest frame after (direction 'NEXT') or before ('PREVIOUS') ``frame`` with a doubted line, or None."""
+    frames = sorted({mark.frame for mark in feature_store.doubted_lines(armature)})
+    later = [f for f in frames if f > frame] if direction == 'NEXT' else [f for f in reversed(frames) if f < frame]
+    return later[0] if later else None
+
+
+class VAS_OT_jump_to_doubted_line(bpy.types.Operator):
+    """Go to the next (or previous) frame with a tracked line the tracker doubts, to check or redraw it"""
+
+    bl_idname = "vas.jump_to_doubted_line"
+    bl_label = "Jump to Doubted Line"
+    bl_options = {'REGISTER'}
+
+    direction: EnumProperty(
+        name="Direction",
+        items=(('NEXT', "Next", "The next frame with a doubted line"), ('PREVIOUS', "Previous", "The previous frame with one")),
+        default='NEXT',
+    )
+
+    @classmethod
+    def poll(cls, context):
+        if active_armature(context) is None:
+            cls.poll_message_set("Select the armature whose tracked lines to check")
+            return False
+        return True
+
+    def execute(self, context):
+        scene = context.scene
+        frame = doubted_frame(active_armature(context), scene.frame_current, self.direction)
+        if frame is None:
+            where = "after" if self.direction == 'NEXT' else "before"
+            self.report({'INFO'}, f"No doubted line {where} frame {scene.frame_current}")
+            return {'CANCELLED'}
+        scene.frame_set(frame)
+        return {'FINISHED'}
+
+
+classes = (VAS_OT_track_features, VAS_OT_jump_to_doubted_line)
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -2,7 +2,8 @@
 
 Each panel exists in both editors (the same draw code, two space types): the video and the
 armature's clip and camera, the bones with their feature counts on the current frame and the
-tools that make features, and the solve with the current frame's residual. The Feature Tracking
+tools that make features, and the solve with the current frame's residual (its estimator terms in
+an Advanced sub-panel, closed at first). The Feature Tracking
 panel (the Track button and the tracked lines to redraw) is the Clip Editor's only.
 """
 import textwrap
@@ -51,15 +52,27 @@ class _VideoPanel(_Panel):
         layout.prop(settings, "camera")
 
 
+def bone_filter(bones, pattern, shown_flag, alphabetical=False):
+    """The bone list's (flags, order) for ``filter_items``: the bones whose names contain
+    ``pattern`` (any case, '*' for any letters) carry ``shown_flag``, the others 0 ([] when there is
+    no pattern: all shown); the order is alphabetical when asked, else the armature's own ([]).
+    Blender applies the list's Invert and Reverse to these itself."""
+    helpers = bpy.types.UI_UL_list
+    flags = helpers.filter_items_by_name(pattern, shown_flag, bones, "name")
+    order = helpers.sort_items_by_name(bones, "name") if alphabetical else []
+    return flags, order
+
+
 class VAS_UL_bones(bpy.types.UIList):
-    """The armature's bones with the number of features each has on the current frame."""
+    """The armature's bones with the number of features each has on the current frame; the filter
+    field below the list finds a bone by name."""
 
     def filter_items(self, context, data, propname):
         # Counted once per redraw here rather than once per row in draw_item.
         armature = data.id_data
         frame = context.scene.frame_current
         self.counts = feature_store.counts_on_frame(armature, frame)
-        return [], []
+        return bone_filter(getattr(data, propname), self.filter_name, self.bitflag_filter_item, self.use_filter_sort_alpha)
 
     def draw_item(self, _context, layout, _data, item, _icon, _active_data, _active_propname, _index=0):
         row = layout.row()
@@ -89,6 +102,9 @@ class _FeaturesPanel(_ArmaturePanel):
 
 
 class _SolvePanel(_ArmaturePanel):
+    """What an animator decides first (the frames, the floor, smooth motion), then the body model;
+    the estimator's terms are in the Advanced sub-panel."""
+
     bl_label = "Solve"
 
     def draw(self, context):
@@ -96,26 +112,15 @@ class _SolvePanel(_ArmaturePanel):
         armature = active_armature(context)
         settings = armature.vas
         scene = context.scene
-        layout.prop(settings, "solve_mode")
-        col = layout.column(align=True)
-        col.prop(settings, "body_model")
-        if settings.body_model == 'AUTO':
-            col.prop(settings, "body_map")
-        for n, line in enumerate(textwrap.wrap(body.summary_of(armature), 44)):
-            col.label(text=line, icon='OUTLINER_OB_ARMATURE' if n == 0 else 'BLANK1')
-        col = layout.column(align=True)
-        col.prop(settings, "prior_strength")
-        col.prop(settings, "robust_loss")
-        if settings.robust_loss != 'NONE':
-            col.prop(settings, "robust_scale_px")
-        layout.prop(settings, "use_smoothing")
-        layout.prop(settings, "solve_both_ways")
-        layout.prop(settings, "solve_restarts")
+        row = layout.row(align=True)
+        row.prop(scene, "frame_start", text="Frames")
+        row.prop(scene, "frame_end", text="")
         col = layout.column(align=True)
         col.prop(settings, "use_ground")
         if settings.use_ground:
             col.prop(settings, "ground_bones")
             col.prop(settings, "ground_height")
+        layout.prop(settings, "use_smoothing")
         col = layout.column(align=True)
         frame = scene.frame_current
         op = col.operator("vas.solve", text="Solve Frame", icon='POSE_HLT')
@@ -127,6 +132,32 @@ class _SolvePanel(_ArmaturePanel):
         row.operator("vas.clear_solve", icon='X')
         if RESIDUAL_PROPERTY in armature:
             layout.label(text=f"Residual on frame {frame}: {armature[RESIDUAL_PROPERTY]:.2f} px", icon='DRIVER_DISTANCE')
+        col = layout.column(align=True)
+        col.prop(settings, "body_model")
+        if settings.body_model == 'AUTO':
+            col.prop(settings, "body_map")
+        for n, line in enumerate(textwrap.wrap(body.summary_of(armature), 44)):
+            col.label(text=line, icon='OUTLINER_OB_ARMATURE' if n == 0 else 'BLANK1')
+
+
+class _SolveAdvancedPanel(_ArmaturePanel):
+    """The estimator's terms: how the fit weighs the motion so far, outlying lines, and retries."""
+
+    bl_label = "Advanced"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        settings = active_armature(context).vas
+        layout.prop(settings, "solve_mode")
+        layout.prop(settings, "prior_strength")
+        col = layout.column(align=True)
+        col.prop(settings, "robust_loss")
+        if settings.robust_loss != 'NONE':
+            col.prop(settings, "robust_scale_px")
+        layout.prop(settings, "solve_restarts")
+        layout.prop(settings, "solve_both_ways")
 
 
 class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
@@ -152,8 +183,11 @@ class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
         marks = feature_store.doubted_lines(armature)
         if not marks:
             return
+        row = layout.row(align=True)
+        row.label(text=f"Doubted ({len(marks)} lines):", icon='ERROR')
+        row.operator("vas.jump_to_doubted_line", text="", icon='TRIA_LEFT').direction = 'PREVIOUS'
+        row.operator("vas.jump_to_doubted_line", text="", icon='TRIA_RIGHT').direction = 'NEXT'
         col = layout.column(align=True)
-        col.label(text=f"Doubted ({len(marks)} lines):", icon='ERROR')
         features = feature_store.features_of(armature)
         for mark in marks[: self._MAX_LISTED]:
             left_out = "" if features[mark.index].enabled else ", left out"
@@ -162,10 +196,12 @@ class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
             col.label(text=f"... and {len(marks) - self._MAX_LISTED} more")
 
 
-def _in_both_editors(panel, name):
-    """A panel class per editor: CLIP_PT_vas_<name> and VIEW3D_PT_vas_<name>."""
+def _in_both_editors(panel, name, parent=None):
+    """A panel class per editor: CLIP_PT_vas_<name> and VIEW3D_PT_vas_<name>, each a sub-panel of
+    that editor's CLIP_PT_vas_<parent> / VIEW3D_PT_vas_<parent> when a parent is named."""
     return tuple(
-        type(f"{prefix}_PT_vas_{name}", (panel, bpy.types.Panel), {"bl_space_type": space})
+        type(f"{prefix}_PT_vas_{name}", (panel, bpy.types.Panel),
+             {"bl_space_type": space, **({"bl_parent_id": f"{prefix}_PT_vas_{parent}"} if parent else {})})
         for prefix, space in (("CLIP", 'CLIP_EDITOR'), ("VIEW3D", 'VIEW_3D'))
     )
 
@@ -175,6 +211,7 @@ classes = (
     *_in_both_editors(_VideoPanel, "video"),
     *_in_both_editors(_FeaturesPanel, "features"),
     *_in_both_editors(_SolvePanel, "solve"),
+    *_in_both_editors(_SolveAdvancedPanel, "solve_advanced", parent="solve"),
     CLIP_PT_vas_tracking,
 )
 register, unregister = bpy.utils.register_classes_factory(classes)

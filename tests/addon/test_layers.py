@@ -16,9 +16,9 @@ LAYERS = (
     ("addon.errors", "addon.files"),
     ("addon.coords", "addon.features_io", "addon.feature_store", "addon.keying", "addon.rig", "addon.body", "addon.tracker",
      "addon.properties"),
-    ("addon.overlay", "addon.rendering", "addon.sample_rig"),
+    ("addon.overlay", "addon.rendering", "addon.sample_rig", "addon.status"),
     ("addon.ops_video", "addon.ops_features", "addon.ops_solve", "addon.ops_track", "addon.ops_sample_rig"),
-    ("addon.panels",),
+    ("addon.panels", "addon.menus", "addon.keymaps"),
     ("addon.demo",),
     ("addon.cli", "addon.commands", "addon", ""),
 )
