@@ -203,16 +203,17 @@ def _write_mpeg4(frames, path, fps, size, unwritable):
 
 @contextlib.contextmanager
 def mp4_writer(path, fps, size, unwritable):
-    """A writer of the MP4 video ``path`` ((width, height) pixels, even, at ``fps``): frames given
-    to its ``write`` in the block are encoded as H.264 on leaving it (OpenCV's MPEG-4 Part 2, with
-    a line on stderr, where Blender cannot write H.264); UserError ``unwritable`` when neither can."""
+    """A writer of the MP4 video ``path`` ((width, height) pixels at ``fps``): frames given to its
+    ``write`` in the block are encoded as H.264 on leaving it (OpenCV's MPEG-4 Part 2, with a line
+    on stderr, where Blender cannot write H.264: no FFmpeg, or an odd size); UserError
+    ``unwritable`` when neither can. Its ``codec`` says which was written."""
     with tempfile.TemporaryDirectory(prefix="vas-video-") as directory:
         frames = _VideoFrames(directory)
         yield frames
         if encode_h264(frames.frames, path, fps, size):
             frames.codec = "H.264"
             return
-        print(f"video: this Blender cannot write H.264 here, so {os.path.basename(path)} is MPEG-4 Part 2 (OpenCV), "
-              "which some players and browsers do not play", file=sys.stderr, flush=True)
+        print(f"video: Blender's FFmpeg did not write {os.path.basename(path)} as H.264 here, so it is MPEG-4 Part 2 "
+              "(OpenCV), which some players and browsers do not play", file=sys.stderr, flush=True)
         _write_mpeg4(frames.frames, path, fps, size, unwritable)
         frames.codec = "MPEG-4 Part 2"

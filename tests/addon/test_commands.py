@@ -443,3 +443,19 @@ def test_render_leaves_the_other_armatures_out(blender):
     assert [o.hide_render for o in (rigs[0], *bodies[0])] == [False, False, False]
     assert [o.hide_render for o in (rigs[1], *bodies[1])] == [True, True, True]
     assert not bpy.data.objects["Cube"].hide_render, "an object of no armature stays"
+
+
+def test_a_video_blender_cannot_write_as_h264_falls_back_to_mpeg4_and_says_so(blender, tmp_path, capfd):
+    """H.264 needs an even size: at 65x49 Blender's FFmpeg refuses, and OpenCV writes MPEG-4 Part 2."""
+    import numpy as np
+
+    rendering = installed("rendering")
+    for size, codec, fourccs in (((64, 48), "H.264", ("h264", "avc1")), ((65, 49), "MPEG-4 Part 2", ("fmp4", "mp4v"))):
+        path = tmp_path / f"{size[0]}.mp4"
+        with rendering.mp4_writer(str(path), 24, size, "cannot write") as writer:
+            for value in range(0, 250, 50):
+                writer.write(np.full((size[1], size[0], 3), value, np.uint8))
+        assert writer.codec == codec
+        fourcc, count = rendering.fourcc_of(str(path))
+        assert fourcc in fourccs and count == 5
+    assert "did not write 65.mp4 as H.264" in capfd.readouterr().err
