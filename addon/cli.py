@@ -24,8 +24,9 @@ COMMANDS = {
     "features": "import or export feature lines as a JSON file",
 }
 # Blender's own messages (a "Saved: ...png" line per rendered frame, the software renderer's EGL
-# warnings, "Read blend: ...") are written to this file instead of the terminal while a command runs.
-BLENDER_LOG = os.path.join(tempfile.gettempdir(), "video_animation_studio", "blender-output.log")
+# warnings, "Read blend: ...") are written to this file instead of the terminal while a command runs
+# (in errors.logged's folder, not one named like the package, which would shadow it in that folder).
+BLENDER_LOG = os.path.join(tempfile.gettempdir(), "video-animation-studio-logs", "blender-output.log")
 OUTPUT_NOTE = (f"Summaries go to stdout, progress and errors to stderr; Blender's own messages (a 'Saved:' line per "
                f"rendered frame, EGL warnings of the software renderer) go to {BLENDER_LOG}.")
 

@@ -93,3 +93,11 @@ def test_blenders_own_output_goes_to_the_log_and_python_keeps_the_terminal(tmp_p
     assert result.returncode == 0, result.stderr
     assert (result.stdout, result.stderr) == ("summary\nafter\n", "progress\n")
     assert (tmp_path / "blender.log").read_text() == "Saved: '/tmp/000001.png'\nEGL Error (0x3009)\n"
+
+
+def test_the_blender_log_folder_is_not_named_like_the_package():
+    """A folder called video_animation_studio in the temporary directory would shadow the package for
+    'python -m video_animation_studio' run there (as errors.logged's folder once did)."""
+    import os
+
+    assert os.path.basename(os.path.dirname(cli.BLENDER_LOG)) != "video_animation_studio"
