@@ -5,7 +5,6 @@ from video_animation_studio.solver import GroundContact, SolveSettings
 from video_animation_studio.solver.foot_lock import FootLock, _points
 from video_animation_studio.solver.objective import contact_points
 from video_animation_studio.solver.sequence import solve_sequence
-from video_animation_studio.solver.skeleton import SkeletonPose
 
 from test_ground import FEET, FLOOR_SEEDS, joint_lines, mpjpe_mm, walker  # noqa: F401 (walker: the fixture)
 
