@@ -25,9 +25,19 @@ def _direction(direction):
     return set_direction
 
 
+def _draw_mode(mode):
+    def set_mode(op, _context):
+        op.mode = mode
+
+    return set_mode
+
+
 # (operator, text (None: its label), icon, sets its properties or None); None draws a separator.
+# Not listed: the buttons of one line's row in the line and doubted lists (``ROW_OPERATORS``), which
+# act on that line.
 _VIDEO = (("vas.load_video", None, 'FILE_MOVIE', None),)
-_FILES = (("vas.import_features", None, 'IMPORT', None), ("vas.export_features", None, 'EXPORT', None))
+_FILES = (("vas.import_features", None, 'IMPORT', None), ("vas.import_keypoints", None, 'IMPORT', None),
+          ("vas.export_features", None, 'EXPORT', None))
 _TRACK = (("vas.track_features", None, 'TRACKER', None),)
 _SOLVE = (
     ("vas.solve", "Solve Frame", 'POSE_HLT', _current_frame),
@@ -38,6 +48,7 @@ _SOLVE = (
 CLIP_ENTRIES = (
     *_VIDEO, None,
     ("vas.draw_feature_line", None, 'GREASEPENCIL', None),
+    ("vas.draw_feature_line", "Click Joints", 'BONE_DATA', _draw_mode('CLICK')),
     ("vas.features_from_tracks", None, 'TRACKER', None),
     ("vas.features_from_annotations", None, 'STROKE', None),
     *_FILES, None,
@@ -47,6 +58,7 @@ CLIP_ENTRIES = (
     None,
     *_SOLVE,
 )
+ROW_OPERATORS = ("vas.enable_feature_line", "vas.go_to_feature_line")
 VIEW3D_ENTRIES = (*_VIDEO, None, *_FILES, None, *_TRACK, None, *_SOLVE)
 
 

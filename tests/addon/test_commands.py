@@ -209,7 +209,7 @@ def test_features_import_replaces_the_files_frames_and_bones_unless_appended(sce
         result = _cli("features", "import", str(scene_file), "--armature", "Rig", "--file", str(features), "--output", str(output),
                       *flags, cwd=tmp_path)
         assert result.returncode == 0, result.stderr
-        return result.stderr
+        return result.stdout
 
     lines = len(json.loads(features.read_text())["features"])
     imported(path, once)

@@ -27,6 +27,8 @@ def test_every_operator_is_in_a_menu(blender):
     # The Sample Walker's own entry is in Add > Armature.
     assert _ours(bpy.types.VIEW3D_MT_armature_add._dyn_ui_initialize())
     listed.add("vas.add_sample_rig")
+    # A list row's own buttons act on that row's line (its index): no menu command.
+    listed.update(menus.ROW_OPERATORS)
     operators = _registered_operators()
     assert len(operators) >= 12
     assert operators - listed == set(), "operators F3 cannot find: add them to addon/menus.py"

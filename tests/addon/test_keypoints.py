@@ -254,6 +254,6 @@ def test_the_command_line_imports_keypoints(walk, tmp_path):
                           "--armature", "Actor", "--file", str(path), "--output", str(out)],
                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert run.returncode == 0, run.stderr
-    assert f"features: imported {8 * FRAMES} joint lines (TRC, {FRAMES} frames;" in run.stderr
+    assert f"features: imported {8 * FRAMES} joint lines (TRC, {FRAMES} frames;" in run.stdout
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert len(bpy.data.objects["Actor"].vas.features) == 8 * FRAMES
