@@ -170,22 +170,34 @@ def pose_at(scene, armature, frame, skel, scale):
         scene.frame_set(current)
 
 
+def _fcurves(action, slot):
+    """The F-curves ``action`` holds for ``slot``: its layered keys (4.4 and later), or a 4.5
+    legacy action's own list; None when they cannot be read (then taken as moving)."""
+    if action.layers:
+        strip = action.layers[0].strips[0] if action.layers[0].strips else None
+        bag = None if strip is None or slot is None else strip.channelbag(slot)
+        return () if bag is None else bag.fcurves
+    return getattr(action, "fcurves", None)
+
+
 def _animated(id_data, transform_only=False):
-    """True when ``id_data`` has drivers, NLA strips or an action; with ``transform_only``, an
-    action moving the object itself (not only its bones or the solve's residual)."""
+    """True when ``id_data`` has drivers or an action (active or in an NLA strip) other than the
+    solve's own; with ``transform_only``, one moving the object itself (not only its bones or the
+    solve's residual)."""
     anim = id_data.animation_data
     if anim is None:
         return False
-    if len(anim.drivers) or len(anim.nla_tracks):
+    if len(anim.drivers):
         return True
-    if anim.action is None:
-        return False
+    played = [(anim.action, anim.action_slot)] + [(strip.action, strip.action_slot) for track in anim.nla_tracks for strip in track.strips]
+    played = [(action, slot) for action, slot in played if action is not None and not action.get(keying.SOLVE_MARK)]
     if not transform_only:
-        return True
-    bag = keying.channelbag(id_data, create=False)
-    if bag is None:
-        return True
-    return any(not (c.data_path.startswith("pose.bones[") or c.data_path == keying.RESIDUAL_PATH) for c in bag.fcurves)
+        return bool(played)
+    for action, slot in played:
+        curves = _fcurves(action, slot)
+        if curves is None or any(not (c.data_path.startswith("pose.bones[") or c.data_path == keying.RESIDUAL_PATH) for c in curves):
+            return True
+    return False
 
 
 def _moves(obj, own_transform_only=False):

@@ -395,3 +395,22 @@ def test_with_a_clip_frame_offset_the_exported_file_imports_again(blender, movie
     rig.vas.features.clear()
     assert bpy.ops.vas.import_features(filepath=str(exported)) == {"FINISHED"}
     assert sorted(f.frame for f in rig.vas.features) == [-2, 45]
+
+
+def test_the_solves_own_keys_do_not_make_the_rig_move(blender, movie_file):
+    """After a solve the rig plays the solve's strip on top of an NLA track: that alone (bone keys
+    and the residual) is no motion of the object, so a re-solve keeps the one camera-from-armature;
+    a key on the object's own location is motion, pushed under the solve or not."""
+    from scene_helpers import swinging_walk
+
+    bpy = blender
+    ops_solve = installed("ops_solve")
+    rig = add_video_rig(bpy, movie_file)
+    filmed_features(bpy, rig, MOVING_FRAMES, swinging_walk)
+    assert not ops_solve._moves(rig, own_transform_only=True)
+    assert bpy.ops.vas.solve(frame_start=MOVING_FRAMES[0], frame_end=MOVING_FRAMES[-1]) == {"FINISHED"}
+    assert rig.animation_data.nla_tracks, "the solve plays in its own NLA strip"
+    assert not ops_solve._moves(rig, own_transform_only=True)
+    _key(rig, 1, location=(0.0, 0.0, 0.0))
+    _key(rig, 8, location=(0.5, 0.0, 0.0))
+    assert ops_solve._moves(rig, own_transform_only=True)
