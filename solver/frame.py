@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .depth_hints import HintRows, checked_hints
 from .features import FeatureSet, frame_features
 from .geometry import Camera, Pose
 from .objective import GroundRows, ImageRows, Priors, Problem
@@ -59,25 +60,28 @@ class View:
 
 @dataclass(frozen=True)
 class Frame:
-    """One frame to solve: skeleton, settings, mode, its number and its views (a tuple of View)."""
+    """One frame to solve: skeleton, settings, mode, its number, its views (a tuple of View) and
+    the user's depth hints on it (a tuple of ``depth_hints.DepthHint``)."""
 
     skeleton: Skeleton
     settings: SolveSettings
     mode: str
     views: tuple
     number: int = 0
+    hints: tuple = ()
 
     @classmethod
     def of(cls, skeleton, camera, camera_from_armature, features, frame=None, *, mode="articulated", settings=None,
-           solve_focal=None) -> "Frame":
+           solve_focal=None, hints=()) -> "Frame":
         """The frame of one camera's features after the input checks (ValueError naming the
         problem): ``features`` a FeatureSet or a list of Feature, narrowed to ``frame`` (None: the
-        only frame they have); solve_focal: default ``settings.solve_focal``."""
+        only frame they have); solve_focal: default ``settings.solve_focal``; hints: DepthHints,
+        those of this frame kept."""
         settings = SolveSettings() if settings is None else settings
         checked_mode(mode)
         view = View.of(camera, camera_from_armature, settings.solve_focal if solve_focal is None else solve_focal)
         fs, number = frame_features(skeleton, features, frame)
-        return cls(skeleton, settings, mode, (view.with_features(fs),), number)
+        return cls(skeleton, settings, mode, (view.with_features(fs),), number, checked_hints(skeleton, hints, number))
 
     @property
     def view(self) -> View:
@@ -105,6 +109,8 @@ def frame_rows(frame: Frame) -> list:
     rows = [ImageRows(frame.skeleton, view, view.features, sigma_px) for view in frame.views]
     if frame.settings.ground is not None:
         rows.append(GroundRows(frame.skeleton, frame.view, frame.settings.ground))
+    if frame.hints:
+        rows.append(HintRows(frame.skeleton, frame.view, frame.hints))
     return rows
 
 

@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .blas import single_threaded
+from .depth_hints import BRANCH_ANGLE_DEG, carried_back, checked_hints
 from .features import FeatureSet, checked_features
 from .flips import mirror_angles, mirror_poses
 from .frame import Frame, View, frame_problem
@@ -189,6 +190,7 @@ def solve_sequence(
     restarts: int = 1,
     track_recover_factor: float | None = None,
     both_ways: bool = False,
+    hints=(),
     progress=None,
 ) -> SequenceResult:
     """Solve frames in order with warm starts and the velocity prior.
@@ -214,7 +216,9 @@ def solve_sequence(
     keep the direction the smoothing objective ranks first (fewest unsolved frames, then the lowest
     objective), for twice the time: a limb's depth branch taken wrong at a cold start is carried on
     by continuity, and the other end's cold start may take it right (``SequenceResult.backward``;
-    progress then counts both); progress: called as
+    progress then counts both); hints: ``depth_hints.DepthHint``s, each held on its frame in every
+    pass and carried back to the frames before it until they agree with the pass
+    (``depth_hints.carried_back``); progress: called as
     progress(done, total) after each frame, and may return True to stop (the frames solved so
     far are returned, without the smoothing pass; during a restart, the best complete pass so
     far); each pass counts as many steps as the frames, and with ``smooth`` the smoothing pass
@@ -253,14 +257,19 @@ def solve_sequence(
     # Checked once here, each solved frame's features, not again per frame and pass.
     fs = checked_features(skeleton, fs)
     by_frame_features = {int(k): fs.select(fs.frame == k) for k in frames}
-    at = {k: Frame(skeleton, settings, mode, (views(k).with_features(sub),), k) for k, sub in by_frame_features.items()}
+    hinted = {}
+    for hint in checked_hints(skeleton, hints):
+        hinted.setdefault(int(hint.frame), []).append(hint)
+    hinted = {k: tuple(v) for k, v in hinted.items() if k in by_frame_features}
+    at = {k: Frame(skeleton, settings, mode, (views(k).with_features(sub),), k, hinted.get(k, ())) for k, sub in by_frame_features.items()}
     # The smoothing pass and the restarts' scores hold the focal length as each frame solved it.
     fixed_focal = _views(cameras, poses, False)
-    still = [Frame(skeleton, settings, mode, (fixed_focal(int(k)).with_features(by_frame_features[int(k)]),), int(k)) for k in frames]
+    still = [Frame(skeleton, settings, mode, (fixed_focal(int(k)).with_features(by_frame_features[int(k)]),), int(k), hinted.get(int(k), ()))
+             for k in frames]
     if both_ways and initial is None and len(frames) >= 3:
         options = dict(mode=mode, settings=settings, velocity_damping=velocity_damping, smooth=smooth, smooth_sigma_rad=smooth_sigma_rad,
                        smooth_sigma_m=smooth_sigma_m, backtrack=backtrack, initial_sigma_scale=initial_sigma_scale, restarts=restarts,
-                       track_recover_factor=track_recover_factor, both_ways=False)
+                       track_recover_factor=track_recover_factor, both_ways=False, hints=hints)
         return _either_way(skeleton, camera, camera_from_armature, fs, frames, still, Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m),
                            progress, options)
 
@@ -350,6 +359,10 @@ def solve_sequence(
         if best is None or rank < best:
             kept, best = (results, corrections), rank
     results, corrections = kept
+    if hinted and not stopped:
+        # A hint settles its bone's branch from the branch point before it: carried back to there.
+        results, _ = carried_back(skeleton, frames, results, hinted, lambda k, prior: solve_one(at[k], prior), poses,
+                                  np.radians(BRANCH_ANGLE_DEG))
 
     # A stopped solve is wanted back at once: its frames come unsmoothed.
     if smooth and results and not stopped:

@@ -37,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from .blas import single_threaded
+from .depth_hints import HintRows, broken, hinted_start
 from .features import seen_bones
 from .flip_search import best_branch, mirrors
 from .flips import mirror_poses
@@ -116,11 +117,25 @@ def _solve(frame, priors, start, choose_flips):
     behind = mode == "per_bone" and not cold and not np.isfinite(problem.objective(base, focal))
     if mode == "articulated" or cold or behind:
         # A cold per-bone solve takes its rigid fits' initial poses from an articulated solve.
+        # Cold, the headings are searched without the hints (the rest pose, turned, breaks them
+        # at random and their rows then steered the search elsewhere: 39 -> 83 mm on a frame the
+        # hint already held on), then the best is put on the hinted branches and fitted with them.
+        search = Problem(skeleton, view, [r for r in problem.rows if not isinstance(r, HintRows)], priors, settings) \
+            if cold and frame.hints else problem
         for s in _heading_starts(frame, base) if cold else [base]:
-            trial = problem.minimise(s, focal)
+            if frame.hints and not cold:
+                s = hinted_start(skeleton, s, view.camera_from_armature, frame.hints, settings.limit_sigma_rad)
+            trial = search.minimise(s, focal)
             iterations += trial[3]
             if trial[2] < best[2]:
                 best = trial
+        if search is not problem and np.isfinite(best[2]):
+            if broken(skeleton, best[0], view.camera_from_armature, frame.hints).any():
+                best = problem.minimise(hinted_start(skeleton, best[0], view.camera_from_armature, frame.hints,
+                                                     settings.limit_sigma_rad), best[1])
+                iterations += best[3]
+            else:
+                best = (best[0], best[1], float(problem.objective(best[0], best[1])), best[3])
         if priors.target is not None:
             # A prior that puts part of the body behind the camera (a pose or extrapolation far
             # off, a camera moved) cannot even be scored: recovered like a lost frame, from the
@@ -191,6 +206,7 @@ def solve_frame(
     prior_information: np.ndarray | None = None,
     mode: str = "articulated",
     settings: SolveSettings | None = None,
+    hints=(),
 ) -> FrameResult:
     """Solve one frame.
 
@@ -203,12 +219,12 @@ def solve_frame(
     precision of the prior over the skeleton's parameters instead of those sigmas (no caller in
     the package passes one: ``sequence`` explains why it holds every parameter with the sigmas).
     mode: "articulated" or
-    "per_bone". Raises ValueError for invalid input (unknown bones, bad arrays); anything the
-    solve finds is the result's status.
+    "per_bone". hints: ``depth_hints.DepthHint``s, those on this frame held. Raises ValueError for
+    invalid input (unknown bones, bad arrays); anything the solve finds is the result's status.
     """
     if not (np.isfinite(prior_scale) and SIGMA_RANGE[0] <= prior_scale <= SIGMA_RANGE[1]):
         raise ValueError(f"prior_scale must be a positive number between {SIGMA_RANGE[0]:g} and {SIGMA_RANGE[1]:g}, got {prior_scale!r}")
-    here = Frame.of(skeleton, camera, camera_from_armature, features, frame, mode=mode, settings=settings)
+    here = Frame.of(skeleton, camera, camera_from_armature, features, frame, mode=mode, settings=settings, hints=hints)
     for name, p in (("prior", prior), ("start", start)):
         if p is not None and (not isinstance(p, SkeletonPose) or p.rotations.shape != (len(skeleton), 3, 3)):
             raise ValueError(f"{name} must be a SkeletonPose of the skeleton's {len(skeleton)} bones")

@@ -1,0 +1,119 @@
+"""Depth hints (``solver.depth_hints``) and the depth decisions listed for review (``depth_review``)."""
+import numpy as np
+import pytest
+
+from video_animation_studio.sample_rigs.body_roles import recognise
+from video_animation_studio.solver import SolveSettings
+from video_animation_studio.solver.anatomy import body_model
+from video_animation_studio.solver.depth_hints import DepthHint, HintRows, broken, hint_depths
+from video_animation_studio.solver.depth_review import depth_decisions
+from video_animation_studio.solver.flips import mirror_poses
+from video_animation_studio.solver.frame import View
+from video_animation_studio.solver.objective import Priors, Problem
+from video_animation_studio.solver.sequence import solve_sequence
+from video_animation_studio.solver.skeleton import SkeletonPose
+from video_animation_studio.solver.strategy import solve_frame
+
+from skeleton_scenes import walk_camera, walk_features
+from test_frame import finite_difference
+from user_rigs import cmu_user_rig
+
+
+@pytest.fixture(scope="module")
+def rig():
+    """The CMU walk as the importer leaves it, the body model's skeleton, the side view, one noise draw."""
+    user = cmu_user_rig(step=3)
+    sk = user.skeleton
+    roles = recognise(sk.names, sk.parents, sk.heads, sk.tails)
+    model = body_model(sk, roles.role, roles.side)
+    camera, cfa = walk_camera(user, "side")
+    fs = walk_features(user, camera, cfa, "joints", noise_px=1.0, seed=0)
+    truth = model.from_rig(SkeletonPose(user.poses.rotations, user.poses.locations))
+    return model.skeleton, camera, cfa, fs, truth
+
+
+def test_hint_rows_match_finite_differences(rig):
+    sk, camera, cfa, _, truth = rig
+    view = View.of(camera, cfa, False)
+    pose = SkeletonPose(truth.rotations[10], truth.locations[10])
+    hints = [DepthHint(10, bone, nearer) for bone in ("LeftKnee", "RightHip", "LeftElbow") for nearer in (True, False)]
+    rows = HintRows(sk, view, hints)
+    r, J = rows.linearise(pose, camera.focal_px)
+    assert np.sum(r < 0.0) == 3, "each bone breaks one of its two hints"
+    problem = Problem(sk, view, [rows], Priors(sk, SolveSettings(), None, 1.0, view), SolveSettings())
+    Jn = finite_difference(lambda p, f: rows.residuals(p, f)[0], problem, pose, camera.focal_px)
+    assert np.abs(J - Jn).max() < 1e-6 * np.abs(J).max()
+    assert np.allclose(r, rows.residuals(pose, camera.focal_px)[0])
+
+
+def test_a_hint_puts_a_frame_on_its_branch_from_a_prior_on_the_other(rig):
+    """The prior holds the left shin on its mirror (every joint's image the same): solved from it
+    the frame stays there; with the truth's hint it comes back, the image still fitted."""
+    sk, camera, cfa, fs, truth = rig
+    i = 20
+    k = int(fs.frames[i])
+    pose = SkeletonPose(truth.rotations[i], truth.locations[i])
+    shin = sk.bone_index("LeftKnee")
+    flips = np.zeros((1, len(sk)), dtype=bool)
+    flips[0, shin] = True
+    mirrored = mirror_poses(sk, pose, cfa, flips, hinges=True)[0]
+    prior = SkeletonPose(mirrored.rotations[0], mirrored.locations[0])
+    depth = hint_depths(sk, pose, cfa.R, cfa.t, np.array([shin]))[0]
+    hint = DepthHint(k, "LeftKnee", bool(depth < 0.0))
+    assert broken(sk, prior, cfa, [hint]).all()
+    without = solve_frame(sk, camera, cfa, fs, prior, frame=k)
+    hinted = solve_frame(sk, camera, cfa, fs, prior, frame=k, hints=[hint])
+    assert broken(sk, without.pose, cfa, [hint]).all(), "the prior alone keeps the mirror"
+    assert not broken(sk, hinted.pose, cfa, [hint]).any()
+    assert hinted.rms_px < 1.5
+    H, T = sk.joints(hinted.pose)
+    Ht, Tt = sk.joints(pose)
+    assert np.linalg.norm(T[shin] - Tt[shin]) < 0.05
+
+
+def test_a_sequence_keeps_a_hint_and_no_hint_changes_nothing(rig):
+    sk, camera, cfa, fs, truth = rig
+    frames = fs.frames[:12]
+    plain = solve_sequence(sk, camera, cfa, fs, frames)
+    again = solve_sequence(sk, camera, cfa, fs, frames, hints=[])
+    assert all(np.array_equal(a.pose.rotations, b.pose.rotations) for a, b in zip(plain.results, again.results))
+    elbow = sk.bone_index("LeftElbow")
+    k = int(frames[8])
+    solved = plain.results[8].pose
+    # Whatever the solve took there, the hint asks for the other branch, and gets it.
+    nearer = bool(hint_depths(sk, solved, cfa.R, cfa.t, np.array([elbow]))[0] >= 0.0)
+    hinted = solve_sequence(sk, camera, cfa, fs, frames, hints=[DepthHint(k, "LeftElbow", nearer)])
+    assert not broken(sk, hinted.results[8].pose, cfa, [DepthHint(k, "LeftElbow", nearer)]).any()
+    assert hinted.results[8].rms_px < 1.5
+
+
+def test_bad_hints_are_refused_naming_them(rig):
+    sk, camera, cfa, fs, _ = rig
+    with pytest.raises(ValueError, match="Shin.X"):
+        solve_sequence(sk, camera, cfa, fs, fs.frames[:3], hints=[DepthHint(int(fs.frames[0]), "Shin.X", True)])
+    with pytest.raises(ValueError, match="DepthHint"):
+        solve_sequence(sk, camera, cfa, fs, fs.frames[:3], hints=[(0, "LeftKnee", True)])
+    with pytest.raises(ValueError, match="True or False"):
+        solve_frame(sk, camera, cfa, fs, frame=int(fs.frames[0]), hints=[DepthHint(int(fs.frames[0]), "LeftKnee", "nearer")])
+
+
+def test_the_decisions_of_a_solve_are_listed_most_doubtful_first(rig):
+    sk, camera, cfa, fs, _ = rig
+    frames = fs.frames[:30]
+    result = solve_sequence(sk, camera, cfa, fs, frames, smooth=True)
+    poses = [r.pose for r in result.results]
+    limbs = ["LeftHip", "LeftKnee", "RightHip", "RightKnee", "LeftShoulder", "LeftElbow", "RightShoulder", "RightElbow"]
+    decisions = depth_decisions(sk, camera, cfa, fs, frames, poses, bones=limbs)
+    assert {d.bone for d in decisions} == set(limbs), "a cold start decides every limb"
+    assert [d.doubt for d in decisions] == sorted((d.doubt for d in decisions), reverse=True)
+    index = {int(k): i for i, k in enumerate(frames)}
+    for d in decisions:
+        assert d.frame <= d.frame_clear <= d.frame_end and 0.0 <= d.doubt <= 1.0
+        depth = hint_depths(sk, poses[index[d.frame_clear]], cfa.R, cfa.t, np.array([sk.bone_index(d.bone)]))[0]
+        assert d.taken == ("nearer" if depth < 0.0 else "farther")
+        assert set(d.as_dict()) == {"bone", "frame", "frame_end", "frame_clear", "taken", "other_cost", "doubt"}
+    # The stretches of one bone tile the frames.
+    for bone in limbs:
+        mine = sorted((d.frame, d.frame_end) for d in decisions if d.bone == bone)
+        assert mine[0][0] == frames[0] and mine[-1][1] == frames[-1]
+        assert all(b[0] == a[1] + 1 for a, b in zip(mine, mine[1:]))
