@@ -2,13 +2,15 @@
 
 One view cannot tell a limb's depth where it swings through the plane facing the camera: both
 branches fit the image (``flips``). A ``DepthHint`` settles one bone on one frame: its tail nearer
-the camera than its head, or farther. The solver holds it as a one-sided row on the bone's depth
-along the optical axis (``HintRows``: zero while the hint holds with ``HINT_MARGIN`` of the bone's
-length to spare, then ``HINT_SIGMA_M`` per metre, strong enough that no prior overrides it), starts
-a frame whose start breaks a hint from that bone's mirror (``hinted_start``), and carries the
-hinted branch back to the frames before the hint until they agree with the pass again
-(``carried_back``): a branch holds from one branch point to the next, and the hint sits where the
-two branches lie furthest apart.
+the camera than its head, or farther. A sequence is solved as without hints; then each hint the
+result breaks has its bone's stretch (from the branch point before the hint to the next, where
+the bone's mirror angle dips: ``branch_starts``, the stretches ``depth_review`` lists) re-solved
+from that bone's mirror (``settled``), and the smoothing pass holds every hint as a one-sided
+row on the bone's depth along the optical axis (``HintRows``: zero while it holds with
+``HINT_MARGIN`` of the bone's length to spare, then ``HINT_SIGMA_M`` per metre, so no prior
+overrides it). A hint the solve already keeps changes nothing. A single frame solved with hints
+(``strategy.solve_frame(hints=...)``) holds them as rows too, starting a warm frame whose start
+breaks one from that bone's mirror (``hinted_start``).
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from .flips import mirror_angles, mirror_poses
 from .geometry import Pose
 from .skeleton import Skeleton, SkeletonPose
 
-__all__ = ["BRANCH_ANGLE_DEG", "PROMINENCE_DEG", "branch_starts", "DepthHint", "checked_hints", "HintRows", "broken", "hint_depths", "hinted_start", "carried_back", "HINT_SIGMA_M", "HINT_MARGIN"]
+__all__ = ["BRANCH_ANGLE_DEG", "PROMINENCE_DEG", "branch_starts", "DepthHint", "checked_hints", "HintRows", "broken", "hint_depths", "hinted_start", "settled", "HINT_SIGMA_M", "HINT_MARGIN"]
 
 # A local minimum of a bone's mirror angle under this is a branch point (degrees).
 BRANCH_ANGLE_DEG = 25.0
@@ -161,42 +163,44 @@ def hinted_start(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: P
     return SkeletonPose(mirrored.rotations[0], mirrored.locations[0])
 
 
-def carried_back(skeleton: Skeleton, frames, results, hinted, resolve, camera_from_armature, branch_angle_rad):
-    """The pass's ``results`` (one per frame number in ``frames``, increasing) with each hint's
-    branch carried back over the frames before it to the bone's branch point: the last frame
-    before the hint where the bone's mirror angle (``flips.mirror_angles``) has a local minimum
-    under ``branch_angle_rad`` (the stretch ``depth_review`` lists; the run's first frame when
-    there is none). Each is re-solved, last first, with the frame after it as its prior
-    (``resolve(k, prior_pose) -> FrameResult``), stopping early at a frame that already keeps the
-    hint, a gap, an unsolved frame or another hinted frame. hinted: {frame: hints};
-    camera_from_armature(k): the Pose of frame k. Returns the new list and how many frames were
-    re-solved."""
+def settled(skeleton: Skeleton, frames, results, hinted, resolve, camera_from_armature):
+    """The pass's ``results`` (one per frame number in ``frames``, increasing) with every hint it
+    breaks settled: the hinted bone's stretch (its consecutive solved frames between the branch
+    points around the hint, ``branch_starts`` as the review lists them) put on the hinted branch,
+    each frame of it re-solved from that bone's mirror of its pose (``resolve(k, hints, pose) ->
+    FrameResult``, hints: those on frame k). A hint the pass keeps changes nothing. hinted:
+    {frame: hints}; camera_from_armature(k): the Pose of frame k. Returns the new list and how many
+    frames were re-solved."""
     results = list(results)
     index = {int(k): i for i, k in enumerate(frames)}
     changed = 0
-    for h in sorted(hinted, reverse=True):
+    limit, prominence = np.radians(BRANCH_ANGLE_DEG), np.radians(PROMINENCE_DEG)
+    for h in sorted(hinted):
         i = index.get(int(h))
         if i is None or not results[i].solved:
             continue
         for hint in hinted[h]:
+            if not broken(skeleton, results[i].pose, camera_from_armature(int(h)), [hint]).any():
+                continue
             b = skeleton.bone_index(hint.bone)
-            # The stretch's first frame in the pass: its run of consecutive solved frames, and the
-            # last branch point (``branch_starts``, as the review lists them) before the hint.
-            lo = i
+            lo, hi = i, i
             while lo > 0 and int(frames[lo - 1]) == int(frames[lo]) - 1 and results[lo - 1].solved:
                 lo -= 1
+            while hi + 1 < len(frames) and int(frames[hi + 1]) == int(frames[hi]) + 1 and results[hi + 1].solved:
+                hi += 1
             angles = np.array([mirror_angles(skeleton, results[j].pose, camera_from_armature(int(frames[j])))[b]
-                               for j in range(lo, i + 1)])
-            first = lo + max(branch_starts(angles, branch_angle_rad, np.radians(PROMINENCE_DEG)))
-            for j in range(i - 1, first - 1, -1):
+                               for j in range(lo, hi + 1)])
+            starts = branch_starts(angles, limit, prominence) + [hi - lo + 1]
+            first = lo + max(s for s in starts if s <= i - lo)
+            last = lo + min(s for s in starts if s > i - lo) - 1
+            for j in range(first, last + 1):
                 k = int(frames[j])
-                if k in hinted or not results[j + 1].solved:
-                    break
-                if not broken(skeleton, results[j].pose, camera_from_armature(k), [hint]).any():
-                    break  # already on the hinted branch here, and so back to the branch point
-                trial = resolve(k, results[j + 1].pose)
-                if not trial.solved:
-                    break
-                results[j] = trial
-                changed += 1
+                here = DepthHint(k, b, hint.tail_nearer)
+                start = hinted_start(skeleton, results[j].pose, camera_from_armature(k), [here], limit_sigma_rad=0.02)
+                if start is results[j].pose:
+                    continue  # this frame is on the hinted branch already
+                trial = resolve(k, hinted.get(k, ()), start)
+                if trial.solved:
+                    results[j] = trial
+                    changed += 1
     return results, changed

@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .blas import single_threaded
-from .depth_hints import BRANCH_ANGLE_DEG, carried_back, checked_hints
+from .depth_hints import checked_hints, settled
 from .features import FeatureSet, checked_features
 from .flips import mirror_angles, mirror_poses
 from .frame import Frame, View, frame_problem
@@ -63,7 +63,7 @@ from .result import FrameResult, report_frame
 from .settings import SolveSettings, checked_mode
 from .skeleton import Skeleton, SkeletonPose, quaternion_from_matrix
 from .smoothing import Acceleration, run_objective, smoothed
-from .strategy import solve as solve_one
+from .strategy import solve as solve_one, solve_from
 
 # A frame that loses track looks this many solved frames back for the depth flip that lost it:
 # a bone that came within _SUSPECT_ANGLE_DEG of its branch point there is a suspect.
@@ -217,8 +217,9 @@ def solve_sequence(
     objective), for twice the time: a limb's depth branch taken wrong at a cold start is carried on
     by continuity, and the other end's cold start may take it right (``SequenceResult.backward``;
     progress then counts both); hints: ``depth_hints.DepthHint``s, each held on its frame in every
-    pass and carried back to the frames before it until they agree with the pass
-    (``depth_hints.carried_back``); progress: called as
+    the passes run without them, and each hint the kept pass breaks has its bone's stretch (from the
+    branch point before it to the next, ``depth_hints.settled``) re-solved on the hinted branch,
+    the smoothing pass holding every hint; a hint the pass keeps changes nothing; progress: called as
     progress(done, total) after each frame, and may return True to stop (the frames solved so
     far are returned, without the smoothing pass; during a restart, the best complete pass so
     far); each pass counts as many steps as the frames, and with ``smooth`` the smoothing pass
@@ -261,7 +262,8 @@ def solve_sequence(
     for hint in checked_hints(skeleton, hints):
         hinted.setdefault(int(hint.frame), []).append(hint)
     hinted = {k: tuple(v) for k, v in hinted.items() if k in by_frame_features}
-    at = {k: Frame(skeleton, settings, mode, (views(k).with_features(sub),), k, hinted.get(k, ())) for k, sub in by_frame_features.items()}
+    # The passes run without the hints; ``settled`` then puts each broken one's stretch on its branch.
+    at = {k: Frame(skeleton, settings, mode, (views(k).with_features(sub),), k) for k, sub in by_frame_features.items()}
     # The smoothing pass and the restarts' scores hold the focal length as each frame solved it.
     fixed_focal = _views(cameras, poses, False)
     still = [Frame(skeleton, settings, mode, (fixed_focal(int(k)).with_features(by_frame_features[int(k)]),), int(k), hinted.get(int(k), ()))
@@ -360,9 +362,9 @@ def solve_sequence(
             kept, best = (results, corrections), rank
     results, corrections = kept
     if hinted and not stopped:
-        # A hint settles its bone's branch from the branch point before it: carried back to there.
-        results, _ = carried_back(skeleton, frames, results, hinted, lambda k, prior: solve_one(at[k], prior), poses,
-                                  np.radians(BRANCH_ANGLE_DEG))
+        # A hint the pass breaks puts its bone's stretch, from branch point to branch point, on its branch.
+        results, _ = settled(skeleton, frames, results, hinted,
+                             lambda k, hints, pose: solve_from(dataclasses.replace(at[k], hints=hints), pose), poses)
 
     # A stopped solve is wanted back at once: its frames come unsmoothed.
     if smooth and results and not stopped:

@@ -50,7 +50,7 @@ from .settings import SIGMA_RANGE, SolveSettings
 from .skeleton import SkeletonPose, Skeleton
 from .validation import as_finite_array
 
-__all__ = ["solve_frame", "flip_bone", "solve"]
+__all__ = ["solve_frame", "flip_bone", "solve", "solve_from"]
 
 # Headings tried when a frame has no prior pose (Lowe's iteration converges from within ~90 deg).
 _START_HEADINGS_DEG = (0.0, 90.0, 180.0, 270.0)
@@ -238,6 +238,12 @@ def solve(frame: Frame, prior: SkeletonPose | None = None, *, prior_scale: float
           prior_information: np.ndarray | None = None) -> FrameResult:
     """``solve_frame`` on a Frame already checked (``Frame.of``): what ``sequence`` calls per frame."""
     return _solve(frame, frame.priors(prior, prior_scale, prior_information), start, choose_flips=True)
+
+
+def solve_from(frame: Frame, pose: SkeletonPose) -> FrameResult:
+    """``frame`` solved from ``pose`` held as its prior, without the depth flips: a pose put on a
+    branch by hand (a flip, a hint) stays on it (``flip_bone``, ``depth_hints.settled``)."""
+    return _solve(frame, frame.priors(pose), pose, choose_flips=False)
 
 
 @single_threaded
