@@ -5,16 +5,18 @@ Stages (each prints a progress line):
 1. ``Truth``: the sample walker keyed with the procedural walk.
 2. ``input.mp4``: Truth rendered headless from a three-quarter camera (Workbench, Cycles when
    Workbench cannot start), on a transparent film so the same render gives Truth's silhouette.
-3. Feature lines as a careful user makes them: bone head and tail from Truth's projection with
-   1 px noise, on every 12th frame and the last, and tracked through the video in between
-   (``vas.track_features``).
+3. Feature lines as a careful user draws them with the draw tool's defaults: bone head and tail
+   from Truth's projection with 1 px noise, on every 12th frame and the last, and tracked through
+   the video in between (``vas.track_features``, the Track button's range).
 4. The video loaded as the clip (``vas.load_video``), the lines put on a rest-pose copy ``Actor``,
-   the articulated solve (``vas.solve``).
+   the solve of the scene's range with the Actor's settings (``vas.solve``, Solve Scene Range).
 5. ``result.mp4``: the input with the solved Actor and the feature lines drawn over it;
    ``contact_sheet.png``: six frames, input above result.
 6. ``report.json`` (summary and per-frame figures) and ``walk.blend``.
 
-Everything goes through the extension's public operators, so the demo exercises what a user runs.
+Everything goes through the extension's public operators with the settings a Sample Walker has
+when added from the Add menu, so the demo's figures are what a user gets; the report's
+``settings`` block lists the settings the solve and the tracker used.
 """
 import json
 import os
@@ -24,8 +26,9 @@ import time
 
 import numpy as np
 
-from . import coords, feature_store, files
+from . import coords, draw_tool, feature_store, files, ops_features
 from .errors import UserError
+from .ops_track import tracking_frame_range
 from .rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
 
 FPS = 24
@@ -165,12 +168,48 @@ def _tracking_errors(actor, exact):
 
 
 def _add_lines(actor, lines):
-    """The user's lines, one per bone from its head to its tail, on each frame of ``lines``."""
+    """The user's lines, one per bone dragged from its head to its tail, on each frame of ``lines``:
+    made as the draw tool makes a drag (``ops_features.apply_edit``) with its Lines End at Joints setting."""
     bones = [b.name for b in actor.data.bones]
     features = feature_store.features_of(actor)
     for frame, ends in lines.items():
-        for bone, image in zip(bones, ends):
-            feature_store.add_line(features, frame, bone, image.ravel(), 'DRAWN').endpoints_are_joints = True
+        for bone, (head, tail) in zip(bones, ends):
+            state = draw_tool.begin(draw_tool.DRAG_LINES, bone, frame, actor.vas.draw_joint_lines)
+            ops_features.apply_edit(features, frame, draw_tool.AddLine(bone, tuple(head), tuple(tail), state.joints, True))
+
+
+# The settings the report always names, whether or not they are the defaults.
+NAMED_SETTINGS = ("use_ground", "use_smoothing", "solve_both_ways", "body_model", "solve_mode")
+# The actor's properties that are not solve or track settings: data, and where the panels are.
+_NOT_SETTINGS = {"clip", "camera", "features", "active_bone", "active_bone_index", "active_feature_index"}
+
+
+def settings_of(armature):
+    """{name: value} of the armature's solve, track and draw settings that differ from their
+    defaults, and of ``NAMED_SETTINGS`` always: what the report says the demo used."""
+    settings = armature.vas
+    used = {}
+    for prop in settings.bl_rna.properties:
+        name = prop.identifier
+        if name == "rna_type" or name in _NOT_SETTINGS or prop.type not in {'BOOLEAN', 'INT', 'FLOAT', 'ENUM', 'STRING'}:
+            continue
+        value = getattr(settings, name)
+        if name in NAMED_SETTINGS or value != prop.default:
+            used[name] = round(value, 6) if isinstance(value, float) else value
+    return used
+
+
+def _add_walker(bpy, scene, name):
+    """A Sample Walker added as the Add menu adds it (at the 3D cursor, its settings the menu's), made
+    active and named ``name``."""
+    scene.cursor.location = (0.0, 0.0, 0.0)
+    if bpy.ops.vas.add_sample_rig() != {'FINISHED'}:
+        raise UserError("Adding the Sample Walker did not finish")
+    walker = bpy.context.active_object
+    walker.name = walker.data.name = name
+    for child in walker.children:
+        child.name = f"{name} Body"
+    return walker
 
 
 def _only_visible(scene, visible):
@@ -276,18 +315,17 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
             scene.frame_set(frame)
             truth_joints.append(_joints(truth))
 
-        actor = sample_rig.build_walker(bpy.context, "Actor")
-        bpy.context.view_layer.objects.active = actor
+        actor = _add_walker(bpy, scene, "Actor")
         if bpy.ops.vas.load_video(filepath=input_path) != {'FINISHED'}:
             raise UserError("Loading the rendered video failed")
         actor.vas.camera = camera_obj
-        # A walking shot: a foot is always on the floor, which pins the depth a single view leaves loose.
-        actor.vas.use_ground = True
+        # The Feature Tracking panel's switch (off unless asked); Feet on Floor is on for a Sample Walker.
         actor.vas.track_leave_doubted_out = leave_doubted_out
         scene.camera = camera_obj
         _add_lines(actor, drawn)
         tracked_started = time.perf_counter()
-        if bpy.ops.vas.track_features(frame_start=1, frame_end=frames) != {'FINISHED'}:
+        first, last = tracking_frame_range(bpy.context)
+        if bpy.ops.vas.track_features(frame_start=first, frame_end=last) != {'FINISHED'}:
             raise UserError("Tracking the demo's feature lines did not finish")
         track_s = time.perf_counter() - tracked_started
         tracking_error_px, doubted = _tracking_errors(actor, exact)
@@ -298,7 +336,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
              f"redrawing" + (")" if trusted_p95 is None else f", the others {trusted_p95:.2f} px p95)"))
 
         solve_started = time.perf_counter()
-        if bpy.ops.vas.solve(frame_start=1, frame_end=frames, mode='ARTICULATED') != {'FINISHED'}:
+        if bpy.ops.vas.solve(frame_start=scene.frame_start, frame_end=scene.frame_end) != {'FINISHED'}:
             raise UserError("Solving the demo's walk did not finish")
         solve_s = time.perf_counter() - solve_started
         _log(f"4/6 solved frames 1-{frames} on Actor in {solve_s:.1f} s")
@@ -359,7 +397,8 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         "solve_s": round(solve_s, 3),
         "total_s": round(time.perf_counter() - started, 3),
     }
-    files.write_text(os.path.join(output_dir, "report.json"), json.dumps({"summary": summary, "frames": per_frame}, indent=2),
+    report = {"summary": summary, "settings": settings_of(actor), "frames": per_frame}
+    files.write_text(os.path.join(output_dir, "report.json"), json.dumps(report, indent=2),
                      "the demo's report")
     _log(f"6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm "
          f"(along the line of sight {summary['depth_error_mm']:.1f} mm, root {summary['root_error_mm']:.1f} mm), "

@@ -4,7 +4,7 @@ from bpy.props import BoolProperty
 
 
 class VAS_OT_add_sample_rig(bpy.types.Operator):
-    """Add the sample walker at the 3D cursor: a 21-bone humanoid armature with a body skinned to it, walking if asked"""
+    """Add the sample walker at the 3D cursor: a 21-bone humanoid armature with a body skinned to it and Feet on Floor on, walking if asked"""
 
     bl_idname = "vas.add_sample_rig"
     bl_label = "Add Sample Walker"
@@ -30,6 +30,8 @@ class VAS_OT_add_sample_rig(bpy.types.Operator):
 
         scene = context.scene
         rig = build_walker(context, "Walker", scene.cursor.location.copy())
+        # The walker walks on a floor at its feet: Feet on Floor pins the depth a single view leaves loose.
+        rig.vas.use_ground, rig.vas.ground_height = True, scene.cursor.location.z
         for obj in context.selected_objects:
             obj.select_set(False)
         rig.select_set(True)

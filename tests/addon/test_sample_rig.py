@@ -58,6 +58,9 @@ def test_adds_the_walker_at_the_cursor_with_the_documented_bones(blender):
     bpy.context.scene.cursor.location = (1.5, -2.0, 0.25)
     rig = _add_walker(bpy)
     assert tuple(rig.location) == pytest.approx((1.5, -2.0, 0.25))
+    # The walker walks on a floor: Feet on Floor is on (the property's default is off), the floor at its feet.
+    assert rig.vas.use_ground and not type(rig.vas).bl_rna.properties["use_ground"].default
+    assert rig.vas.ground_height == pytest.approx(0.25)
     assert rig.select_get() and rig.name == "Walker"
     bones = rig.data.bones
     assert len(bones) == 21 and {b.name for b in bones} == set(humanoid.NAMES)

@@ -88,3 +88,52 @@ def test_demo_blend_holds_truth_actor_clip_and_camera(demo, blender, installed_e
     assert actor.vas.clip is not None and actor.vas.clip.frame_duration == FRAMES
     assert importlib.import_module(installed_extension + ".addon.keying").solve_strip(actor) is not None, "the solve keyed its own action"
     assert bpy.context.scene.camera.name == "Video Camera"
+
+
+def test_the_demo_uses_only_settings_a_ui_user_gets(demo, blender, installed_extension):
+    """Issue 24 item 2: every setting the report lists is what a Sample Walker added from the Add
+    menu has, so the demo's figures are the defaults'."""
+    out, _ = demo
+    report = json.loads((out / "report.json").read_text())
+    demo_module = importlib.import_module(installed_extension + ".addon.demo")
+    assert set(demo_module.NAMED_SETTINGS) <= set(report["settings"]), report["settings"]
+    bpy = blender
+    assert bpy.ops.vas.add_sample_rig() == {"FINISHED"}
+    walker = bpy.context.active_object
+    assert report["settings"] == demo_module.settings_of(walker), "the demo used a setting a UI user would not have"
+    assert report["settings"]["use_ground"] and walker.vas.use_ground, "Feet on Floor is on for the Sample Walker"
+
+
+def test_a_run_with_the_ui_defaults_reaches_the_demos_figure(demo, blender, installed_extension):
+    """The demo's drawn lines given to a Sample Walker added from the Add menu, as the draw tool makes
+    them, then the Track and Solve Scene Range buttons with their defaults: the mean joint error is
+    the report's within 10 %."""
+    import numpy as np
+
+    out, summary = demo
+    bpy = blender
+    addon = installed_extension + ".addon."
+    draw_tool, ops_features = (importlib.import_module(addon + name) for name in ("draw_tool", "ops_features"))
+    ops_track, demo_module = importlib.import_module(addon + "ops_track"), importlib.import_module(addon + "demo")
+    bpy.ops.wm.open_mainfile(filepath=str(out / "walk.blend"))
+    scene, truth, actor = bpy.context.scene, bpy.data.objects["Truth"], bpy.data.objects["Actor"]
+    scene.cursor.location = (0.0, 0.0, 0.0)
+    assert bpy.ops.vas.add_sample_rig() == {"FINISHED"}
+    walker = bpy.context.active_object
+    assert bpy.ops.vas.load_video(filepath=bpy.path.abspath(actor.vas.clip.filepath)) == {"FINISHED"}
+    walker.vas.camera = scene.camera
+    drawn = [(f.frame, f.bone, tuple(f.image)) for f in actor.vas.features if f.source == 'DRAWN']
+    assert len(drawn) == 21 * 3, "21 bones on frames 1, 13 and 24"
+    for frame, bone, image in drawn:
+        state = draw_tool.begin(draw_tool.DRAG_LINES, bone, frame, walker.vas.draw_joint_lines)
+        ops_features.apply_edit(walker.vas.features, frame, draw_tool.AddLine(bone, image[:2], image[2:], state.joints, True))
+    first, last = ops_track.tracking_frame_range(bpy.context)
+    assert bpy.ops.vas.track_features(frame_start=first, frame_end=last) == {"FINISHED"}
+    assert bpy.ops.vas.solve(frame_start=scene.frame_start, frame_end=scene.frame_end) == {"FINISHED"}
+    errors = []
+    for frame in range(1, FRAMES + 1):
+        scene.frame_set(frame)
+        errors.append(np.linalg.norm(demo_module._joints(walker) - demo_module._joints(truth), axis=1).mean() * 1000.0)
+    mpjpe = float(np.mean(errors))
+    print(f"\nUI defaults on {FRAMES} frames: {mpjpe:.1f} mm against the demo's {summary['mpjpe_mm']:.1f} mm")
+    assert abs(mpjpe - summary["mpjpe_mm"]) <= 0.1 * summary["mpjpe_mm"], (mpjpe, summary["mpjpe_mm"])
