@@ -23,6 +23,7 @@ COMMANDS = {
     "track": "track feature lines through the video between the frames you drew",
     "render": "render the scene (optionally with the feature overlay) to a video",
     "features": "import or export feature lines as a JSON file",
+    "retarget": "key a character rig with an armature's motion, its bones paired by body part",
 }
 # Blender's own messages (a "Saved: ...png" line per rendered frame, the software renderer's EGL
 # warnings, "Read blend: ...") are written to this file instead of the terminal while a command runs
@@ -134,6 +135,13 @@ def _add_commands(subparsers):
                         help="Workbench (fast; Cycles on the CPU takes over where it cannot start) or Cycles (default: workbench)")
     render.add_argument("--size", help="resolution as WxH (default: the scene's)")
     render.add_argument("--overlay", action="store_true", help="draw the armature's feature lines and solved bones over the frames")
+
+    retarget = parsers["retarget"]
+    _add_scene_and_armature(retarget, "holding the solved armature and the character")
+    retarget.add_argument("--target", required=True, help="name of the character's armature object to key")
+    retarget.add_argument("--frames", type=frame_range, help="scene frames to retarget, e.g. 1-72 (default: the armature's "
+                          "solved frames, else its action's, else the scene's frame range)")
+    retarget.add_argument("--output", required=True, help="the .blend file to save the keyed character to")
 
     features = parsers["features"]
     actions = features.add_subparsers(dest="action", required=True, metavar="{export,import,import-keypoints}",

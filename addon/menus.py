@@ -59,7 +59,8 @@ CLIP_ENTRIES = (
     *_SOLVE,
 )
 ROW_OPERATORS = ("vas.enable_feature_line", "vas.go_to_feature_line")
-VIEW3D_ENTRIES = (*_VIDEO, None, *_FILES, None, *_TRACK, None, *_SOLVE)
+_RETARGET = (("vas.retarget", None, 'ARMATURE_DATA', None),)
+VIEW3D_ENTRIES = (*_VIDEO, None, *_FILES, None, *_TRACK, None, *_SOLVE, None, *_RETARGET)
 
 
 def _draw_entries(layout, context, entries):

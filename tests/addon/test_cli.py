@@ -6,7 +6,7 @@ import bpy
 
 from video_animation_studio.addon import cli
 
-COMMANDS = ("demo", "solve", "track", "render", "features")
+COMMANDS = ("demo", "solve", "track", "render", "features", "retarget")
 
 
 def _run(*args, cwd=None):
