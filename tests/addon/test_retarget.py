@@ -252,7 +252,8 @@ def test_the_readmes_bvh_export_reads_back_to_the_same_joints(retargeted, tmp_pa
     back = next(o for o in bpy.context.selected_objects if o.type == 'ARMATURE')
     got = _joints(bpy, back, range(1, FRAMES + 1), names)
     worst = max(float(np.abs(got[f] - expected[f]).max()) for f in expected)
-    assert worst < 2e-3, worst
+    print(f"\nBVH read back: worst joint {worst * 1000:.3f} mm")
+    assert worst < 1e-3, worst
     assert float(np.abs(expected[1] - expected[FRAMES]).max()) > 0.3, "the frames compared differ, so the check can fail"
 
 
