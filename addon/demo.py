@@ -8,8 +8,9 @@ Stages (each prints a progress line):
 3. Feature lines as a careful user draws them with the draw tool's defaults: bone head and tail
    from Truth's projection with 1 px noise, on every 12th frame and the last, and tracked through
    the video in between (``vas.track_features``, the Track button's range).
-4. The video loaded as the clip (``vas.load_video``), the lines put on a rest-pose copy ``Actor``,
-   the solve of the scene's range with the Actor's settings (``vas.solve``, Solve Scene Range).
+4. The video loaded as the clip (``vas.load_video``), the lines put on ``Actor``, a Sample Walker
+   added as the Add menu adds it (``vas.add_sample_rig``), the solve of the scene's range with the
+   Actor's settings (``vas.solve``, Solve Scene Range).
 5. ``result.mp4``: the input with the solved Actor and the feature lines drawn over it;
    ``contact_sheet.png``: six frames, input above result.
 6. ``report.json`` (summary and per-frame figures) and ``walk.blend``.
