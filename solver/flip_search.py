@@ -30,18 +30,19 @@ def camera_frames(frame, problem, pose):
     """``pose``'s bone frames in camera axes, (W, H) of ``Skeleton.forward(pose, (R, t))``: those
     the problem's image rows computed for it (the same numbers), else new ones."""
     for rows in problem.rows:
-        if isinstance(rows, ImageRows):
+        if isinstance(rows, ImageRows) and rows.view is frame.view:
             return rows._camera_points(pose)[:2]
     return frame.skeleton.forward(pose, (frame.view.R, frame.view.t))
 
 
 def flip_candidates(frame, pose, frames=None):
-    """Bones with features whose mirror is at least flip_min_angle_deg away: smaller flips move a
+    """Bones with features (in any view) whose mirror in the first view's camera is at least
+    flip_min_angle_deg away: smaller flips move a
     bone's tail by less than a quarter of its length and are never reported ambiguous. frames:
     ``camera_frames`` of the pose, when known."""
     skeleton, view = frame.skeleton, frame.view
     angles = np.degrees(mirror_angles(skeleton, pose, Pose(view.R, view.t), frames))
-    return np.flatnonzero((bone_equations(skeleton, frame.features) > 0) & (angles >= frame.settings.flip_min_angle_deg))
+    return np.flatnonzero((bone_equations(skeleton, frame.all_features) > 0) & (angles >= frame.settings.flip_min_angle_deg))
 
 
 def mirrors(frame, problem, pose, focal, candidates, frames=None, reach=None, only=None, objective=None):

@@ -3,8 +3,12 @@
 ``View``: one camera (intrinsics, the armature-to-camera transform ``camera_from_armature`` folded
 from the armature's and the camera's world matrices, whether the focal length is solved) and the
 features seen through it on this frame. ``Frame``: the skeleton, ``SolveSettings``, the mode
-(``settings.MODES``), the frame number and its views. Today a frame has one view; the objective
-sums the image rows of every view, while placing, depth flips and the report work in the first.
+(``settings.MODES``), the frame number and its views: one per camera that sees the frame, in the
+caller's order. The objective sums the image rows of every view; the first (the lead) is the one
+whose focal length is solved (``solve_focal``), in which the body is placed on a cold start and
+whose camera proposes the depth mirrors (a mirror is a property of one camera; the summed
+objective scores them), and the camera a FrameResult reports. The report's residuals cover every
+view (``FrameResult.feature_view``).
 """
 from __future__ import annotations
 
@@ -27,16 +31,18 @@ __all__ = ["View", "Frame", "frame_rows", "frame_problem"]
 class View:
     """One camera's look at the frame. camera: Camera; R (3, 3), t (3,): camera_from_armature,
     ``X_cam = R @ X_armature + t``; solve_focal: the focal length is a parameter; features: the
-    FeatureSet seen through this camera (None until given: ``with_features``)."""
+    FeatureSet seen through this camera (None until given: ``with_features``); index: the view's
+    place in the caller's list of cameras (``FrameResult.feature_view``)."""
 
     camera: Camera
     R: np.ndarray
     t: np.ndarray
     solve_focal: bool
     features: FeatureSet | None = None
+    index: int = 0
 
     @classmethod
-    def of(cls, camera, camera_from_armature, solve_focal, features=None) -> "View":
+    def of(cls, camera, camera_from_armature, solve_focal, features=None, index=0) -> "View":
         """The view after checking its camera and transform (ValueError naming the fix)."""
         if not isinstance(camera, Camera):
             raise ValueError(f"camera must be a Camera, got {type(camera).__name__}")
@@ -47,7 +53,7 @@ class View:
         if not (np.abs(R.T @ R - np.eye(3)).max() < 1e-4 and np.linalg.det(R) > 0.0):
             raise ValueError("camera_from_armature.R must be a rotation (orthonormal, determinant +1); take a scale or a "
                              f"mirror out of it first, got {np.round(R, 4).tolist()}")
-        return cls(camera, camera_from_armature.R, camera_from_armature.t, bool(solve_focal), features)
+        return cls(camera, camera_from_armature.R, camera_from_armature.t, bool(solve_focal), features, int(index))
 
     @property
     def camera_from_armature(self) -> Pose:
@@ -86,7 +92,26 @@ class Frame:
 
     @property
     def features(self) -> FeatureSet:
+        """The first view's features (those placing and the mirrors' candidates start from)."""
         return self.view.features
+
+    @property
+    def all_features(self) -> FeatureSet:
+        """Every view's features in one FeatureSet, the views in order (the first's own for one view)."""
+        if len(self.views) == 1:
+            return self.view.features
+        sets = [view.features for view in self.views]
+        return FeatureSet(*(np.concatenate([getattr(f, name) for f in sets]) for name in FeatureSet.__dataclass_fields__))
+
+    @property
+    def feature_view(self) -> np.ndarray:
+        """(M,) the view (``View.index``) of each of ``all_features``."""
+        return np.concatenate([np.full(len(view.features), view.index, dtype=np.intp) for view in self.views])
+
+    def image_rows(self, views=None) -> list:
+        """ImageRows of ``views`` (default all), each with its own features, the first view the lead."""
+        sigma_px = self.settings.feature_sigma_px
+        return [ImageRows(self.skeleton, view, view.features, sigma_px, self.view) for view in (self.views if views is None else views)]
 
     def with_features(self, features: FeatureSet, number: int | None = None) -> "Frame":
         """This frame with the first view's features replaced (and its number, when given)."""
@@ -101,8 +126,7 @@ class Frame:
 def frame_rows(frame: Frame) -> list:
     """Rows of one frame's objective that depend on the pose: the image of every view first (what
     the reports and the lost-track check read), then the ground contact when asked."""
-    sigma_px = frame.settings.feature_sigma_px
-    rows = [ImageRows(frame.skeleton, view, view.features, sigma_px) for view in frame.views]
+    rows = frame.image_rows()
     if frame.settings.ground is not None:
         rows.append(GroundRows(frame.skeleton, frame.view, frame.settings.ground))
     return rows

@@ -332,13 +332,24 @@ class GroundRows:
 
 
 class ImageRows:
-    """The image residuals of one frame's features, for any pose (batched) and linearised."""
+    """The image residuals of one frame's features, for any pose (batched) and linearised.
+
+    lead: the view whose focal length the problem passes (and solves) and in whose camera axes
+    bone frames are handed to ``residuals``, when that is another view than ``view`` (a frame seen
+    by several cameras): these rows then project with their own camera's fixed focal length and
+    turn the frames they are given into their own camera's axes."""
 
     robust = True
 
-    def __init__(self, skeleton: Skeleton, view: View, features: FeatureSet, sigma_px: float):
+    def __init__(self, skeleton: Skeleton, view: View, features: FeatureSet, sigma_px: float, lead: View | None = None):
         self.skeleton = skeleton
         self.view = view
+        lead = None if lead is None or lead is view else lead
+        # Another camera's rows: (R, t) from the lead camera's axes to this one's, its focal, and
+        # whether the problem's parameters end in the lead's focal length (a zero column here).
+        self.relative = None if lead is None else (view.R @ lead.R.T, view.t - view.R @ lead.R.T @ lead.t)
+        self.fixed_focal = None if lead is None else view.camera.focal_px
+        self.pad_focal = lead is not None and lead.solve_focal
         self.features = features
         self.sigma_px = sigma_px
         line = features.is_line
@@ -395,8 +406,14 @@ class ImageRows:
         (``flips.mirror_frames``), else they come from the forward kinematics."""
         if frames is None:
             _, _, X = self._camera_points(pose)
-        else:
+        elif self.relative is None:
             X = self.skeleton.bone_points(*frames, self.point_bone, self.point_local)
+        else:
+            R, t = self.relative
+            W, H = frames
+            X = self.skeleton.bone_points(R @ W, H @ R.T + t, self.point_bone, self.point_local)
+        if self.fixed_focal is not None:
+            focal = np.full(np.shape(focal), self.fixed_focal)
         in_front = (X[..., 2] > MIN_DEPTH).all(axis=-1)
         if not in_front.all():
             # Scored inf (``in_front``): its points set to one dummy point keep the arithmetic
@@ -408,12 +425,15 @@ class ImageRows:
     def linearise(self, pose: SkeletonPose, focal):
         """Residuals (rows,) and Jacobian (rows, parameters) at one pose."""
         Wc, Hc, X = self._camera_points(pose)
+        focal = focal if self.fixed_focal is None else self.fixed_focal
         if self._jacobian_layout is None:
             self._jacobian_layout = self.skeleton.jacobian_layout(self.point_bone, self.view.R)
         Jx = self.skeleton.point_jacobian(Wc, Hc, self.point_bone, X, layout=self._jacobian_layout)
         uv, duv, xy = project_points(focal, self.view.camera.principal, X, jacobian=True)
         Juv = duv @ Jx
-        if self.view.solve_focal:
+        if self.pad_focal:
+            Juv = np.concatenate([Juv, np.zeros(Juv.shape[:-1] + (1,))], axis=-1)
+        elif self.view.solve_focal and self.fixed_focal is None:
             Juv = np.concatenate([Juv, xy[..., None]], axis=-1)
         r_parts, J_parts = [], []
         if len(self.line_image):

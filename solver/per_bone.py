@@ -152,8 +152,9 @@ def _padded(bones, owner, model, image, weight):
 
 
 def per_bone_problem(frame, priors, base):
-    """The paper's mode: rigid fits of the bones that have enough features, joined by ``PoseRows``,
-    plus the image rows of the other bones. Returns (problem, rigid (N,) bool)."""
+    """The paper's mode: rigid fits of the bones that have enough features (in the first view),
+    joined by ``PoseRows``, plus the image rows of the other bones and of every other view.
+    Returns (problem, rigid (N,) bool)."""
     skeleton, view, fs, settings = frame.skeleton, frame.view, frame.features, frame.settings
     bones, R_fit, t_fit, info = rigid_fits(frame, base)
     rigid = np.zeros(len(skeleton), dtype=bool)
@@ -162,6 +163,8 @@ def per_bone_problem(frame, priors, base):
     rows = [PoseRows(skeleton, view, bones, R_fit, t_fit, info)] if len(bones) else []
     if np.any(rest.weight > 0.0):
         rows.append(ImageRows(skeleton, view, rest, settings.feature_sigma_px))
+    # The other cameras' features all stay image rows: the rigid fits are the first view's.
+    rows += [r for r in frame.image_rows(frame.views[1:]) if np.any(r.features.weight > 0.0)]
     if settings.ground is not None:
         rows.append(GroundRows(skeleton, view, settings.ground))
     return Problem(skeleton, view, rows, priors, settings), rigid

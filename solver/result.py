@@ -68,6 +68,10 @@ class FrameResult:
     behind the camera) and was solved without the prior instead (the message says so):
     ``sequence`` then predicts the next frame from this pose alone, with no velocity across the
     jump.
+    feature_view: (M,) the view (camera, by its place in the caller's list) each residual's
+    feature belongs to (all 0 for one camera; ``feature_index`` counts within each view's own
+    features); view_rms_px: {view: rms_px of its features alone} for the views that see the
+    frame; camera: the first of those views' (the one whose focal length is solved).
     """
 
     frame: int
@@ -90,6 +94,8 @@ class FrameResult:
     root: int = 0
     information: np.ndarray | None = _OnFirstRead()
     recovered: bool = False
+    feature_view: np.ndarray | None = None
+    view_rms_px: dict | None = None
 
     @property
     def quaternions(self) -> np.ndarray:
@@ -114,42 +120,53 @@ class FrameResult:
 
 def unsolved(frame, pose, status, message) -> FrameResult:
     """The FrameResult of a frame left at ``pose`` unsolved (status "no_features" or "failed")."""
-    skeleton, view, fs, settings = frame.skeleton, frame.view, frame.features, frame.settings
-    rows = ImageRows(skeleton, view, fs, settings.feature_sigma_px)
-    r, ok = rows.residuals(pose, view.camera.focal_px) if rows.n_rows else (np.zeros(0), True)
-    res = rows.feature_rms(r) if ok else np.full(len(fs), np.inf)
+    skeleton, view = frame.skeleton, frame.view
+    parts = []
+    for rows in frame.image_rows():
+        r, ok = rows.residuals(pose, view.camera.focal_px) if rows.n_rows else (np.zeros(0), True)
+        parts.append(rows.feature_rms(r) if ok else np.full(len(rows.features), np.inf))
+    res = np.concatenate(parts)
     res = np.where(np.isnan(res), np.inf, res)  # a line projected to a point: no distance, never NaN
     n = len(skeleton)
     heads, tails = skeleton.joints(pose)
     bone_status = np.full(n, "failed" if status == "failed" else "prior", dtype=object)
+    rms = float("inf") if status == "failed" else 0.0
     return FrameResult(
         frame=frame.number, status=status, message=message, pose=pose, camera=view.camera,
         bone_status=bone_status, bone_method=np.full(n, "prior", dtype=object),
-        residuals_px=res, feature_index=fs.index, rms_px=float("inf") if status == "failed" else 0.0,
+        residuals_px=res, feature_index=frame.all_features.index, rms_px=rms,
         iterations=0, objective=float("inf"), heads=heads, tails=tails,
         flip_angle_deg=np.zeros(n), flip_cost=np.full(n, np.inf), root=int(skeleton.roots[0]),
+        feature_view=frame.feature_view, view_rms_px={view.index: rms for view in frame.views},
     )
 
 
 def image_rms(rows, pose, focal) -> float:
-    """RMS image error per feature endpoint, as FrameResult.rms_px (inf if behind the camera or a
-    line projects to a point)."""
-    r, ok = rows.residuals(pose, focal)
-    if not ok:
-        return np.inf
-    res = rows.feature_rms(r)
-    w = rows.feature_weight * rows.feature_endpoints
-    rms = float(np.sqrt(np.sum(w * res**2) / np.sum(w)))
+    """RMS image error per feature endpoint over the ImageRows ``rows`` (a list: every view's), as
+    FrameResult.rms_px (inf if behind a camera or a line projects to a point)."""
+    sq = total = 0.0
+    for part in rows:
+        r, ok = part.residuals(pose, focal)
+        if not ok:
+            return np.inf
+        res = part.feature_rms(r)
+        w = part.feature_weight * part.feature_endpoints
+        sq, total = sq + np.sum(w * res**2), total + np.sum(w)
+    rms = float(np.sqrt(sq / total))
     return np.inf if np.isnan(rms) else rms
 
+
 def _problem_image_rows(frame, problem):
-    """The image rows of all of ``fs`` as ``problem`` holds them (their points at the solved pose
-    are then computed already), else new ones (the per-bone mode's problem has only some)."""
-    fs, sigma_px = frame.features, frame.settings.feature_sigma_px
-    for rows in problem.rows:
-        if isinstance(rows, ImageRows) and rows.features is fs and rows.sigma_px == sigma_px:
-            return rows
-    return ImageRows(frame.skeleton, frame.view, fs, sigma_px)
+    """The image rows of all of each view's features as ``problem`` holds them (their points at
+    the solved pose are then computed already), else new ones (the per-bone mode's problem has
+    only some)."""
+    sigma_px = frame.settings.feature_sigma_px
+    out = []
+    for view in frame.views:
+        held = [rows for rows in problem.rows
+                if isinstance(rows, ImageRows) and rows.features is view.features and rows.view is view and rows.sigma_px == sigma_px]
+        out.append(held[0] if held else frame.image_rows([view])[0])
+    return out
 
 
 def report_frame(frame, problem, pose, focal, iterations, method, ambiguous=None, mirrors=None, objective=None,
@@ -171,12 +188,15 @@ def report_frame(frame, problem, pose, focal, iterations, method, ambiguous=None
                                                    objective=objective))
     candidates, (alt_poses, angles, alt_objective) = mirrors
     camera = view.camera.with_focal(focal) if view.solve_focal else view.camera
-    rows = _problem_image_rows(frame, problem)
-    r, _ = rows.residuals(pose, focal)
-    res = rows.feature_rms(r)
-    endpoints = rows.feature_endpoints
-    w = fs.weight
+    per_view = []
+    for rows in _problem_image_rows(frame, problem):
+        r, _ = rows.residuals(pose, focal)
+        per_view.append((rows.feature_rms(r), rows.feature_endpoints, rows.features.weight))
+    res, endpoints, w = (np.concatenate(parts) for parts in zip(*per_view))
+    fs = frame.all_features
     rms = float(np.sqrt(np.sum(w * endpoints * res**2) / np.sum(w * endpoints)))
+    view_rms = {frame.view.index: rms} if len(per_view) == 1 else {
+        view.index: float(np.sqrt(np.sum(wv * ev * rv**2) / np.sum(wv * ev))) for view, (rv, ev, wv) in zip(frame.views, per_view)}
     bone_sq = np.bincount(fs.bone, weights=w * endpoints * res**2, minlength=n)
     bone_n = np.bincount(fs.bone, weights=w * endpoints, minlength=n)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -210,7 +230,7 @@ def report_frame(frame, problem, pose, focal, iterations, method, ambiguous=None
         iterations=iterations, objective=float(objective), heads=heads, tails=tails,
         flip_angle_deg=flip_angle, flip_cost=flip_cost, alternatives=alternatives, root=int(skeleton.roots[0]),
         information=None if failed else functools.partial(problem.detached().information, pose, focal),
-        recovered=recovered and not failed,
+        recovered=recovered and not failed, feature_view=frame.feature_view, view_rms_px=view_rms,
     )
 
 

@@ -119,6 +119,11 @@ class SequenceResult:
         """(F,) bool: frames whose status is "solved"."""
         return self.status == "solved"
 
+    def view_rms_px(self, view: int = 0) -> np.ndarray:
+        """(F,) each frame's rms over the features of one view (camera, by its place in the list
+        given), NaN where that view does not see the frame (``FrameResult.view_rms_px``)."""
+        return np.array([(r.view_rms_px or {}).get(view, np.nan) for r in self.results], dtype=float)
+
     def jitter_mm(self) -> float:
         return jitter_mm(np.concatenate([self.heads, self.tails], axis=1), self.frames, self.solved)
 
@@ -196,7 +201,14 @@ def solve_sequence(
     camera, camera_from_armature: one Camera and one Pose for every frame, or, for a camera or an
     armature that moves (a parent, animation, constraints, an animated lens), each a mapping
     {frame: Camera} / {frame: Pose} with an entry for every frame with features (``by_frame``);
-    features: FeatureSet or list of Feature over any frames; frames: the frame numbers to solve
+    features: FeatureSet or list of Feature over any frames. Several cameras (views): features a
+    list of FeatureSets (or of lists of Feature), one per view, with camera and
+    camera_from_armature lists of the same length, each entry one or a per-frame mapping as above
+    (``views``): each frame sums the image rows of the views that see it (a frame seen by one
+    solves as with that camera alone), the first of those places the body on a cold start,
+    proposes the depth mirrors and is the one whose focal length ``settings.solve_focal`` solves
+    (the other cameras' focal lengths are held); the results' ``feature_view`` and
+    ``view_rms_px`` report each view. frames: the frame numbers to solve
     (default: every frame with features), increasing; initial: a pose taken as solved on the frame
     before the first (the armature's current pose, or a frame the user flipped), else the first
     frame starts cold; initial_sigma_scale: how much looser the first frame is held to
@@ -225,8 +237,10 @@ def solve_sequence(
     """
     settings = SolveSettings() if settings is None else settings
     checked_mode(mode)
-    fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
-    frames = fs.frames if frames is None else np.asarray(frames, dtype=np.int64)
+    cameras_in, poses_in, features_in = views(camera, camera_from_armature, features)
+    several = len(features_in) > 1
+    sets = [f if isinstance(f, FeatureSet) else FeatureSet.from_features(skeleton, f) for f in features_in]
+    frames = np.unique(np.concatenate([f.frames for f in sets])) if frames is None else np.asarray(frames, dtype=np.int64)
     if frames.ndim != 1 or np.any(np.diff(frames) <= 0):
         raise ValueError("frames must be a 1-D array of increasing frame numbers")
     if not 0.0 <= velocity_damping <= 1.0:
@@ -245,24 +259,43 @@ def solve_sequence(
     # Frames are recovered from track_recover_factor; lost (backtracking, restarts) from recover_factor.
     tracking = settings if track_recover_factor is None else dataclasses.replace(
         settings, recover_factor=min(settings.recover_factor, float(track_recover_factor)))
-    fs = fs.select(np.isin(fs.frame, frames))
-    cameras = by_frame(camera, Camera, "camera", np.unique(fs.frame))
-    poses = by_frame(camera_from_armature, Pose, "camera_from_armature", np.unique(fs.frame))
-    views = _views(cameras, poses, settings.solve_focal)
-    views(int(frames[0]) if len(frames) else None)  # the camera checked before the features
-    # Checked once here, each solved frame's features, not again per frame and pass.
-    fs = checked_features(skeleton, fs)
-    by_frame_features = {int(k): fs.select(fs.frame == k) for k in frames}
-    at = {k: Frame(skeleton, settings, mode, (views(k).with_features(sub),), k) for k, sub in by_frame_features.items()}
+    by_view = []  # per view: (frame -> View, frame -> View with the focal length held, {frame: its features})
+    for v, (cam, pose, fs) in enumerate(zip(cameras_in, poses_in, sets)):
+        fs = fs.select(np.isin(fs.frame, frames))
+        named = (lambda what: f"{what} of view {v}") if several else (lambda what: what)
+        cameras = by_frame(cam, Camera, named("camera"), np.unique(fs.frame))
+        poses = by_frame(pose, Pose, named("camera_from_armature"), np.unique(fs.frame))
+        # Only the first view's focal length is ever solved.
+        view = _views(cameras, poses, settings.solve_focal and v == 0, v)
+        view(int(frames[0]) if len(frames) else None)  # the camera checked before the features
+        # Checked once here, each solved frame's features, not again per frame and pass.
+        fs = checked_features(skeleton, fs)
+        by_view.append((view, _views(cameras, poses, False, v), {int(k): fs.select(fs.frame == k) for k in frames}, fs))
+
+    def frame_views(k, held):
+        """Frame k's views: those with features on it, the ones with some weight first (the
+        first is the lead: ``frame``); none: the first view, empty."""
+        seeing = [(view, fixed, sub[k]) for view, fixed, sub, _ in by_view if len(sub[k])]
+        if not several or not seeing:
+            view, fixed, sub, _ = by_view[0]
+            seeing = [(view, fixed, sub[k])]
+        seeing.sort(key=lambda entry: not np.any(entry[2].weight > 0.0))
+        return tuple((fixed if held else view)(k).with_features(f) for view, fixed, f in seeing)
+
+    at = {int(k): Frame(skeleton, settings, mode, frame_views(int(k), False), int(k)) for k in frames}
     # The smoothing pass and the restarts' scores hold the focal length as each frame solved it.
-    fixed_focal = _views(cameras, poses, False)
-    still = [Frame(skeleton, settings, mode, (fixed_focal(int(k)).with_features(by_frame_features[int(k)]),), int(k)) for k in frames]
+    still = [Frame(skeleton, settings, mode, frame_views(int(k), True), int(k)) for k in frames]
     if both_ways and initial is None and len(frames) >= 3:
         options = dict(mode=mode, settings=settings, velocity_damping=velocity_damping, smooth=smooth, smooth_sigma_rad=smooth_sigma_rad,
                        smooth_sigma_m=smooth_sigma_m, backtrack=backtrack, initial_sigma_scale=initial_sigma_scale, restarts=restarts,
                        track_recover_factor=track_recover_factor, both_ways=False)
-        return _either_way(skeleton, camera, camera_from_armature, fs, frames, still, Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m),
-                           progress, options)
+        checked = [fs for *_, fs in by_view]
+        return _either_way(skeleton, cameras_in, poses_in, checked, several, frames, still,
+                           Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m), progress, options)
+
+    def lead_pose(k):
+        """camera_from_armature of frame k's first view: the camera its depth mirrors are in."""
+        return at[k].view.camera_from_armature
 
     def solve(k, history, settings=settings, looser=1.0, damping=velocity_damping):
         prior, scale = extrapolate(history, k, damping)
@@ -270,7 +303,7 @@ def solve_sequence(
 
     def flipped(result, bone):
         """``result`` with ``bone`` on its other depth branch, every joint's image kept."""
-        pose = _flipped_pose(skeleton, result.pose, poses(result.frame), bone, settings)
+        pose = _flipped_pose(skeleton, result.pose, lead_pose(result.frame), bone, settings)
         here = at[result.frame]
         problem = frame_problem(here, pose)
         return report_frame(here, problem, pose, result.camera.focal_px, result.iterations, result.bone_method,
@@ -306,8 +339,8 @@ def solve_sequence(
                 # (and their velocity would come back into the trials' priors).
                 jumps = [j for j, i in enumerate(past) if results[i].recovered]
                 past = past[jumps[-1]:] if jumps else past
-                features = by_frame_features[k]
-                fix = _backtracked(skeleton, poses, [results[i] for i in past], result, features, solve_damped,
+                features = at[k].all_features
+                fix = _backtracked(skeleton, lead_pose, [results[i] for i in past], result, features, solve_damped,
                                    flipped, settings, tracking)
                 searched = fix is None
                 if fix is not None:
@@ -362,10 +395,11 @@ def solve_sequence(
     return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections, restarts=scored)
 
 
-def _either_way(skeleton, camera, camera_from_armature, fs, frames, still, acceleration, progress, options):
+def _either_way(skeleton, cameras, poses, sets, several, frames, still, acceleration, progress, options):
     """``solve_sequence`` from the first frame and, on the frames' numbers negated (which runs them
     from the last), from the last; the pass with the fewer unsolved frames, then the lower
-    smoothing objective. Stopped (``progress``) in either, the forward pass as it stands."""
+    smoothing objective. Stopped (``progress``) in either, the forward pass as it stands.
+    cameras, poses, sets: per view (``views``); several: given as lists (else the one view's own)."""
     stopped = []
 
     def half(k):
@@ -376,11 +410,15 @@ def _either_way(skeleton, camera, camera_from_armature, fs, frames, still, accel
             return stop
         return None if progress is None else report
 
-    forward = solve_sequence(skeleton, camera, camera_from_armature, fs, frames, progress=half(0), **options)
+    def given(values):
+        return list(values) if several else values[0]
+
+    forward = solve_sequence(skeleton, given(cameras), given(poses), given(sets), frames, progress=half(0), **options)
     if stopped:
         return forward
-    backward = solve_sequence(skeleton, _negated(camera), _negated(camera_from_armature), dataclasses.replace(fs, frame=-fs.frame),
-                              -frames[::-1], progress=half(1), **options)
+    backward = solve_sequence(skeleton, given([_negated(c) for c in cameras]), given([_negated(p) for p in poses]),
+                              given([dataclasses.replace(fs, frame=-fs.frame) for fs in sets]), -frames[::-1], progress=half(1),
+                              **options)
     if stopped:
         return forward
     backward = _reversed(backward, len(skeleton))
@@ -409,15 +447,30 @@ def by_frame(value, kind, name, frames):
     return lambda frame: value.get(frame, first)
 
 
-def _views(cameras, poses, solve_focal):
-    """frame -> View, each distinct (camera, pose) checked once."""
+def views(camera, camera_from_armature, features):
+    """``solve_sequence``'s cameras, transforms and features as three lists, one entry per view:
+    several when ``features`` is a list of FeatureSets or of lists of Feature (then camera and
+    camera_from_armature are lists of the same length), else the one view's. ValueError naming
+    what does not match."""
+    if not (isinstance(features, (list, tuple)) and len(features)
+            and all(isinstance(f, (FeatureSet, list, tuple)) for f in features)):
+        return [camera], [camera_from_armature], [features]
+    for name, value in (("camera", camera), ("camera_from_armature", camera_from_armature)):
+        if not isinstance(value, (list, tuple)) or len(value) != len(features):
+            raise ValueError(f"features are given for {len(features)} views: {name} must be a list of {len(features)}, one per view"
+                             + (f", got {len(value)}" if isinstance(value, (list, tuple)) else ""))
+    return list(camera), list(camera_from_armature), list(features)
+
+
+def _views(cameras, poses, solve_focal, index=0):
+    """frame -> View (the ``index``-th camera), each distinct (camera, pose) checked once."""
     made = {}
 
     def view(frame):
         camera, pose = cameras(frame), poses(frame)
         key = (id(camera), id(pose))
         if key not in made:
-            made[key] = View.of(camera, pose, solve_focal)
+            made[key] = View.of(camera, pose, solve_focal, index=index)
         return made[key]
     return view
 
@@ -473,7 +526,7 @@ def _backtracked(skeleton, poses, past, lost, features, solve, flipped, settings
     image (its branch point, where its two mirror poses meet) was carried on the wrong side, and
     frames later its joint limits or its children no longer let the image fit.
 
-    poses: frame -> camera_from_armature (``by_frame``); past: the last solved FrameResults before ``lost``; features: the lost frame's FeatureSet
+    poses: frame -> camera_from_armature of its first view; past: the last solved FrameResults before ``lost``; features: the lost frame's FeatureSet
     (``lost.residuals_px`` is in its order). Each bone that came within
     _SUSPECT_ANGLE_DEG of its branch point there, and carries some of the misfit, is flipped from
     that frame on (its mirror pose, which keeps the image of every joint) and the lost frame

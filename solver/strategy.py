@@ -102,12 +102,13 @@ def _solve(frame, priors, start, choose_flips):
     depth flips chosen when ``choose_flips``."""
     skeleton, view, fs, settings, mode, number = frame.skeleton, frame.view, frame.features, frame.settings, frame.mode, frame.number
     base = start if start is not None else priors.target if priors.target is not None else skeleton.rest_pose()
-    if not np.any(fs.weight > 0.0):
+    seen = frame.all_features
+    if not np.any(seen.weight > 0.0):
         return unsolved(frame, base, "no_features", f"frame {number} has no features with weight > 0: the pose is held")
     focal = view.camera.focal_px
     cold = start is None and priors.target is None
     problem = Problem(skeleton, view, frame_rows(frame), priors, settings)
-    method = np.where(seen_bones(skeleton, fs), "articulated", "prior").astype(object)
+    method = np.where(seen_bones(skeleton, seen), "articulated", "prior").astype(object)
     best = (base, focal, np.inf, 0)
     iterations = 0
     recovered = False
@@ -157,7 +158,7 @@ def _recovered(frame, problem, best):
     starts are not screened after a few iterations: their order then is not their order at
     convergence.) Returns (problem, best, iterations)."""
     skeleton, view, settings = frame.skeleton, frame.view, frame.settings
-    rows = problem.rows[0]
+    rows = problem.rows[: len(frame.views)]  # every view's image rows (``frame_rows``)
     rms = image_rms(rows, best[0], best[1])  # inf when best is behind the camera
     limit = settings.recover_factor * settings.feature_sigma_px
     if not rms > limit:
