@@ -19,7 +19,7 @@ import numpy as np
 
 from . import lsq
 from .features import FeatureSet
-from .geometry import inverse_right_jacobian, line_distances, project_points, vector_from_rotation
+from .geometry import inverse_right_jacobian, line_distances, project_points, skew, vector_from_rotation
 from .settings import GroundContact, SolveSettings, robust_phases
 from .skeleton import Skeleton, SkeletonPose
 
@@ -422,13 +422,17 @@ class ImageRows:
         uv = project_points(np.asarray(focal)[..., None], self.view.camera.principal, X)
         return self._stack(uv), in_front
 
-    def linearise(self, pose: SkeletonPose, focal):
-        """Residuals (rows,) and Jacobian (rows, parameters) at one pose."""
+    def linearise(self, pose: SkeletonPose, focal, camera_columns: bool = False):
+        """Residuals (rows,) and Jacobian (rows, parameters) at one pose. camera_columns: six more
+        columns after the pose's (before the focal length's), the camera's own motion as
+        ``X' = exp(w) X + s`` on the camera-frame points, w then s (``calibration``)."""
         Wc, Hc, X = self._camera_points(pose)
         focal = focal if self.fixed_focal is None else self.fixed_focal
         if self._jacobian_layout is None:
             self._jacobian_layout = self.skeleton.jacobian_layout(self.point_bone, self.view.R)
         Jx = self.skeleton.point_jacobian(Wc, Hc, self.point_bone, X, layout=self._jacobian_layout)
+        if camera_columns:
+            Jx = np.concatenate([Jx, -skew(X), np.broadcast_to(np.eye(3), X.shape + (3,))], axis=-1)
         uv, duv, xy = project_points(focal, self.view.camera.principal, X, jacobian=True)
         Juv = duv @ Jx
         if self.pad_focal:
