@@ -30,7 +30,7 @@ from . import lsq
 from .blas import single_threaded
 from .features import FeatureSet, checked_features
 from .frame import View
-from .geometry import Camera, Pose, rotation_from_vector, vector_from_rotation
+from .geometry import Camera, Pose, rotation_from_vector
 from .objective import ImageRows, Priors
 from .sequence import solve_sequence
 from .settings import SolveSettings
@@ -212,11 +212,8 @@ def _starts(skeleton, camera, cfa, f1, camera2, f2, frames, settings):
     ok = own1.solved & own2.solved
     a = _solved_joints(skeleton, own1)[ok]
     b = _solved_joints(skeleton, own2)[ok] @ cfa.R.T + cfa.t
-    n = len(skeleton)
-    torso = np.concatenate([skeleton.depth <= 2, skeleton.depth <= 2])
-    starts = [aligned_camera(a.reshape(-1, 3), b.reshape(-1, 3)), aligned_camera(a[:, torso].reshape(-1, 3), b[:, torso].reshape(-1, 3))]
-    assert a.shape[1] == 2 * n
-    return starts
+    torso = np.concatenate([skeleton.depth <= 2, skeleton.depth <= 2])  # heads, then tails (``_joints``)
+    return [aligned_camera(a.reshape(-1, 3), b.reshape(-1, 3)), aligned_camera(a[:, torso].reshape(-1, 3), b[:, torso].reshape(-1, 3))]
 
 
 @single_threaded

@@ -4,9 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from video_animation_studio.solver import SolveSettings
-from video_animation_studio.solver.calibration import (aligned_camera, calibrate_and_synchronise, calibrate_camera, camera_moved,
-                                                       frame_offset)
+from video_animation_studio.solver.calibration import aligned_camera, calibrate_and_synchronise, calibrate_camera, camera_moved
 from video_animation_studio.solver.frame import View
 from video_animation_studio.solver.geometry import Pose, rotation_from_vector
 from video_animation_studio.solver.objective import ImageRows
