@@ -430,9 +430,11 @@ def _either_way(skeleton, cameras, poses, sets, several, frames, still, accelera
     forward = solve_sequence(skeleton, given(cameras), given(poses), given(sets), frames, progress=half(0), **options)
     if stopped:
         return forward
+    # The backward pass runs on negated frame numbers: its hints too.
+    negated = dict(options, hints=[dataclasses.replace(h, frame=-int(h.frame)) for h in options.get("hints", ())])
     backward = solve_sequence(skeleton, given([_negated(c) for c in cameras]), given([_negated(p) for p in poses]),
                               given([dataclasses.replace(fs, frame=-fs.frame) for fs in sets]), -frames[::-1], progress=half(1),
-                              **options)
+                              **negated)
     if stopped:
         return forward
     backward = _reversed(backward, len(skeleton))

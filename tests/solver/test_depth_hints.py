@@ -82,9 +82,10 @@ def test_a_sequence_keeps_a_hint_and_no_hint_changes_nothing(rig):
     solved = plain.results[8].pose
     # Whatever the solve took there, the hint asks for the other branch, and gets it.
     nearer = bool(hint_depths(sk, solved, cfa.R, cfa.t, np.array([elbow]))[0] >= 0.0)
-    hinted = solve_sequence(sk, camera, cfa, fs, frames, hints=[DepthHint(k, "LeftElbow", nearer)])
-    assert not broken(sk, hinted.results[8].pose, cfa, [DepthHint(k, "LeftElbow", nearer)]).any()
-    assert hinted.results[8].rms_px < 1.5
+    for both_ways in (False, True):
+        hinted = solve_sequence(sk, camera, cfa, fs, frames, hints=[DepthHint(k, "LeftElbow", nearer)], both_ways=both_ways)
+        assert not broken(sk, hinted.results[8].pose, cfa, [DepthHint(k, "LeftElbow", nearer)]).any(), both_ways
+        assert hinted.results[8].rms_px < 1.5
 
 
 def test_bad_hints_are_refused_naming_them(rig):
