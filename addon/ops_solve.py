@@ -241,11 +241,31 @@ def transforms(scene, camera_obj, armature, size, frames):
 
 # Bone constraints that leave a bone's keyed rotation in place (they only limit or add a little) are warned of too:
 # any constraint with an influence changes the pose the keys give.
+def _moved_by(pose_bone, constraint):
+    """The bones a constraint on ``pose_bone`` moves: the bone, and an IK's chain above it (its
+    chain_count bones, the bone itself counted; 0: up to the root)."""
+    moved = [pose_bone.name]
+    if constraint.type in {'IK', 'SPLINE_IK'}:
+        count, parent = constraint.chain_count, pose_bone.parent
+        while parent is not None and (count == 0 or len(moved) < count):
+            moved.append(parent.name)
+            parent = parent.parent
+    return moved
+
+
 def overriding_constraints(armature, bones):
-    """A warning naming the enabled bone constraints (influence above 0) on ``bones``, which make
-    the evaluated pose differ from the solve's keys; "" when there are none."""
-    found = [f"'{c.name}' ({c.type.replace('_', ' ').title()}) on '{b.name}'" for b in armature.pose.bones if b.name in bones
-             for c in b.constraints if c.enabled and c.influence > 0.0]
+    """A warning naming the enabled bone constraints (influence above 0) that move any of
+    ``bones`` (on them, or an IK below them whose chain reaches them), which make the evaluated
+    pose differ from the solve's keys; "" when there are none."""
+    found = []
+    for b in armature.pose.bones:
+        for c in b.constraints:
+            if not (c.enabled and c.influence > 0.0):
+                continue
+            hit = [name for name in _moved_by(b, c) if name in bones]
+            if hit:
+                chain = "" if hit == [b.name] else f" moving {', '.join(repr(n) for n in hit if n != b.name)}"
+                found.append(f"'{c.name}' ({c.type.replace('_', ' ').title()}) on '{b.name}'{chain}")
     if not found:
         return ""
     shown = ", ".join(found[:5]) + (f" and {len(found) - 5} more" if len(found) > 5 else "")

@@ -414,3 +414,22 @@ def test_the_solves_own_keys_do_not_make_the_rig_move(blender, movie_file):
     _key(rig, 1, location=(0.0, 0.0, 0.0))
     _key(rig, 8, location=(0.5, 0.0, 0.0))
     assert ops_solve._moves(rig, own_transform_only=True)
+
+
+def test_an_ik_below_the_lined_bones_is_named_with_the_bones_its_chain_moves(scene):
+    """An IK on a bone without lines moves the lined bones of its chain: named with them; one
+    whose chain stops below them is not."""
+    import bpy
+
+    path, _ = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    rig = bpy.data.objects["Rig"]
+    ops_solve = installed("ops_solve")
+    ik = rig.pose.bones["Shin.L"].constraints.new('IK')
+    ik.target, ik.chain_count = rig.vas.camera, 1  # the shin alone
+    assert ops_solve.overriding_constraints(rig, {"Thigh.L", "Hips"}) == ""
+    ik.chain_count = 2  # shin and thigh
+    warning = ops_solve.overriding_constraints(rig, {"Thigh.L", "Hips"})
+    assert "'IK' (Ik) on 'Shin.L' moving 'Thigh.L')" in warning, warning
+    ik.chain_count = 0  # up to the root
+    assert "on 'Shin.L' moving 'Thigh.L', 'Hips'" in ops_solve.overriding_constraints(rig, {"Thigh.L", "Hips"})
