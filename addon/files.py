@@ -133,6 +133,18 @@ def write_text(path, text, what="the file"):
             os.fsync(f.fileno())
 
 
+def read_text(path, what, fix):
+    """The UTF-8 text of the file at ``path`` (a byte-order mark dropped); UserError naming ``what``
+    (e.g. "feature file") when it cannot be read, and ``fix`` (what to give instead) when it is not text."""
+    try:
+        with open(path, encoding="utf-8-sig") as f:
+            return f.read()
+    except OSError as exc:
+        raise UserError(f"Cannot read {what} '{path}' ({exc})") from None
+    except UnicodeDecodeError:
+        raise UserError(f"{what[:1].upper()}{what[1:]} '{path}' is not UTF-8 text: {fix}") from None
+
+
 def save_blend(bpy, path, what="the scene"):
     """Save the open file as ``path`` whole or not at all (``replacing``): Blender saves a copy under
     the temporary name beside it (relative paths remapped to that folder, the open file's own path

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..solver import Feature
 from ..solver.features import too_short
+from . import files
 from .errors import UserError
 
 # Keypoint orders, by the names this module uses (OpenPose's).
@@ -249,13 +250,7 @@ def _canonical(name):
 
 
 def _read_text(path):
-    try:
-        with open(path, encoding="utf-8-sig") as f:
-            return f.read()
-    except OSError as exc:
-        raise UserError(f"Cannot read keypoint file '{path}' ({exc})") from None
-    except UnicodeDecodeError:
-        raise UserError(f"Keypoint file '{path}' is not UTF-8 text: give a .json or .trc keypoint file") from None
+    return files.read_text(path, "keypoint file", "give a .json or .trc keypoint file")
 
 
 def read(paths):

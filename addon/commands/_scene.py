@@ -110,10 +110,4 @@ def save_scene(bpy, path):
 
 def read_feature_file(path):
     """The text of the feature file at ``path``; UserError when it cannot be read."""
-    try:
-        with open(path, encoding="utf-8-sig") as f:
-            return f.read()
-    except OSError as exc:
-        raise UserError(f"Cannot read feature file '{path}' ({exc})") from None
-    except UnicodeDecodeError:
-        raise UserError(f"Feature file '{path}' is not UTF-8 text: give the .json file that 'features export' writes") from None
+    return files.read_text(path, "feature file", "give the .json file that 'features export' writes")
