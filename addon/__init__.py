@@ -6,7 +6,7 @@ in order and unregister in reverse; each exposes ``register``/``unregister``.
 """
 import importlib
 
-_MODULES = ("properties", "ops_video", "ops_features", "ops_keypoints", "ops_solve", "overlay", "panels", "ops_track", "ops_sample_rig",
+_MODULES = ("properties", "ops_video", "ops_features", "ops_keypoints", "ops_solve", "ops_hints", "overlay", "panels", "ops_track", "ops_sample_rig",
             "ops_retarget", "menus", "keymaps", "cli")
 
 

@@ -25,6 +25,13 @@ def _direction(direction):
     return set_direction
 
 
+def _tail(nearer):
+    def set_tail(op, _context):
+        op.tail_nearer = nearer
+
+    return set_tail
+
+
 def _draw_mode(mode):
     def set_mode(op, _context):
         op.mode = mode
@@ -33,8 +40,8 @@ def _draw_mode(mode):
 
 
 # (operator, text (None: its label), icon, sets its properties or None); None draws a separator.
-# Not listed: the buttons of one line's row in the line and doubted lists (``ROW_OPERATORS``), which
-# act on that line.
+# Not listed: the buttons of one line's row in the line and doubted lists, and of one decision's row
+# in the Depth Review (``ROW_OPERATORS``), which act on that row.
 _VIDEO = (("vas.load_video", None, 'FILE_MOVIE', None),)
 _FILES = (("vas.import_features", None, 'IMPORT', None), ("vas.import_keypoints", None, 'IMPORT', None),
           ("vas.export_features", None, 'EXPORT', None))
@@ -44,6 +51,10 @@ _SOLVE = (
     ("vas.solve", "Solve Scene Range", 'ARMATURE_DATA', _scene_range),
     ("vas.flip_bone", None, 'ARROW_LEFTRIGHT', None),
     ("vas.clear_solve", None, 'X', None),
+    ("vas.set_depth_hint", "Tail Nearer", 'TRIA_DOWN', _tail(True)),
+    ("vas.set_depth_hint", "Tail Farther", 'TRIA_UP', _tail(False)),
+    ("vas.remove_depth_hint", None, 'REMOVE', None),
+    ("vas.clear_depth_hints", None, 'TRASH', None),
 )
 CLIP_ENTRIES = (
     *_VIDEO, None,
@@ -58,7 +69,7 @@ CLIP_ENTRIES = (
     None,
     *_SOLVE,
 )
-ROW_OPERATORS = ("vas.enable_feature_line", "vas.go_to_feature_line")
+ROW_OPERATORS = ("vas.enable_feature_line", "vas.go_to_feature_line", "vas.go_to_depth_decision", "vas.settle_depth_decision")
 _RETARGET = (("vas.retarget", None, 'ARMATURE_DATA', None),)
 VIEW3D_ENTRIES = (*_VIDEO, None, *_FILES, None, *_TRACK, None, *_SOLVE, None, *_RETARGET)
 

@@ -1,4 +1,4 @@
-"""Solving: vas.solve, vas.flip_bone, vas.clear_solve.
+"""Solving: vas.solve, vas.flip_bone, vas.settle_depth_decision (the Depth Review's Keep and Flip), vas.clear_solve.
 
 A solve has three steps so the long middle one can run off the main thread: ``prepare`` reads
 Blender data into plain arrays (main thread), ``run`` is the pure solver (any thread),
@@ -11,9 +11,10 @@ from dataclasses import dataclass
 
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
-from . import body, coords, feature_store, keying, rig, status
+from . import body, coords, feature_store, hint_store, keying, rig, status
+from ..solver.depth_hints import DepthHint
 from .errors import UserError, reports_user_errors
 from .properties import SOLVE_MODE_ITEMS, active_armature, actor_clip, solver_mode
 
@@ -22,6 +23,8 @@ MODAL_MIN_FRAMES = 8
 _KEYED_BONE_STATUSES = ("solved", "ambiguous")
 # Bones named with one of these (any case) stand on the floor when Floor Bones is empty.
 _GROUND_WORDS = ("foot", "toe", "ankle")
+# The body model's roles whose depth the Depth Review lists (the limbs that swing through the plane facing the camera).
+LIMB_ROLES = ("thigh", "shin", "foot", "upper_arm", "forearm")
 
 
 @dataclass
@@ -48,6 +51,8 @@ class SolveJob:
     body: object = None
     # Said before solving: the bone constraints that override the solve's keys (``overriding_constraints``).
     warning: str = ""
+    # The armature's depth hints on the frames to solve (``solver.depth_hints.DepthHint``, bones by name).
+    hints: tuple = ()
 
     def view_at(self, frame):
         """(Camera, camera_from_armature) on ``frame``."""
@@ -74,6 +79,7 @@ class SolveSummary:
     body: str = ""  # the body model's one line (``body.RigBody.summary``)
     asked: tuple = None  # the range asked for, when it was cut to the frames with lines (``SolveJob.asked``)
     warning: str = ""  # ``SolveJob.warning``
+    decisions: list = None  # the depth decisions of the solve (``solver.depth_review.Decision``), None when not reviewed
 
     @property
     def recovered(self):
@@ -307,6 +313,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
         np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale, worlds), None,
         smooth=settings.use_smoothing, restarts=settings.solve_restarts, both_ways=settings.solve_both_ways, body=rig_body,
         asked=asked, warning=overriding_constraints(armature, set(rig_skeleton.names[b] for b in np.unique(features.bone))),
+        hints=tuple(hint_store.hints_on(armature, lined)),
     )
     # A solved frame just before the range carries its pose (and the choice of depth flips) on.
     before = frame_start - 1
@@ -322,13 +329,34 @@ def run(job, progress=None):
     return solve_sequence(
         job.skeleton, job.camera, job.camera_from_armature, job.features, job.frames,
         mode=job.mode, settings=job.settings, initial=job.initial, smooth=job.smooth, restarts=job.restarts,
-        both_ways=job.both_ways, progress=progress,
+        both_ways=job.both_ways, hints=job.hints, progress=progress,
     )
 
 
-def apply(armature, job, results):
+def limb_bones(job):
+    """The bones the Depth Review lists: the body model's limbs, or None (the solver's default: every long bone with lines)."""
+    roles = None if job.body is None or job.body.model is None else job.body.roles
+    if roles is None:
+        return None
+    return [name for name, role in zip(job.skeleton.names, roles.role) if role in LIMB_ROLES]
+
+
+def review(job, results):
+    """The depth decisions of ``results`` (FrameResults of ``job``): pure NumPy, no bpy. [] when the
+    camera or the armature moves (the review reads one view)."""
+    from ..solver.depth_review import depth_decisions
+
+    solved = [r for r in results if r.solved]
+    if not solved or isinstance(job.camera, dict) or isinstance(job.camera_from_armature, dict):
+        return []
+    return depth_decisions(job.skeleton, job.camera, job.camera_from_armature, job.features, [r.frame for r in solved],
+                           [r.pose for r in solved], bones=limb_bones(job), settings=job.settings)
+
+
+def apply(armature, job, results, decisions=None):
     """Key the solved frames of ``results`` (FrameResults) and note each of their features' residual;
-    frames without features or that failed get no keys."""
+    frames without features or that failed get no keys. ``decisions`` (``review``), when given,
+    take the place of the stored ones on the solved frames."""
     solved = [r for r in results if r.solved]
     skel = job.skeleton
     feature_store.set_residuals(armature, solved)
@@ -341,15 +369,24 @@ def apply(armature, job, results):
             # A bone no feature sees keeps its own animation rather than the prior's guess.
             np.isin(np.stack([r.bone_status for r in solved]), _KEYED_BONE_STATUSES),
         )
+    if decisions is not None and solved:
+        hint_store.store_decisions(armature, decisions, [r.frame for r in solved])
     by_status = {status: [r.frame for r in results if r.status == status] for status in ("solved", "no_features", "failed")}
     return SolveSummary(list(results), by_status["solved"], by_status["no_features"], by_status["failed"], skel.names,
-                        "" if job.body is None else job.body.summary, job.asked, job.warning)
+                        "" if job.body is None else job.body.summary, job.asked, job.warning, decisions)
 
 
-def solve(context, armature, frame_start, frame_end, mode=None, progress=None):
-    """Prepare, run and key in one go (scripts, the command line, short ranges)."""
+def solve(context, armature, frame_start, frame_end, mode=None, progress=None, reviewed=True):
+    """Prepare, run and key in one go (scripts, the command line, short ranges); with ``reviewed``
+    the solve's depth decisions are listed and stored."""
     job = prepare(context, armature, frame_start, frame_end, mode)
-    return apply(armature, job, run(job, progress).results)
+    return run_and_apply(armature, job, progress, reviewed)
+
+
+def run_and_apply(armature, job, progress=None, reviewed=True):
+    """Run ``job``, review its depth decisions (with ``reviewed``) and key it."""
+    results = run(job, progress).results
+    return apply(armature, job, results, review(job, results) if reviewed else None)
 
 
 class _RangeOperator:
@@ -422,7 +459,8 @@ class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
             return self._cancelled
 
         try:
-            self._outcome = run(self._job, progress)
+            results = run(self._job, progress).results
+            self._outcome = (results, review(self._job, results))
         except Exception as exc:  # handed to the main thread, which reports it with its traceback
             self._outcome = exc
 
@@ -445,7 +483,7 @@ class VAS_OT_solve(_RangeOperator, bpy.types.Operator):
         if self._cancelled or armature is None:
             self.report({'WARNING'}, "Solve cancelled: nothing was keyed")
             return {'CANCELLED'}
-        return self._finished(apply(armature, self._job, self._outcome.results))
+        return self._finished(apply(armature, self._job, *self._outcome))
 
 
 def flip(context, armature, bone, frame_start, frame_end):
@@ -459,7 +497,7 @@ def flip(context, armature, bone, frame_start, frame_end):
         raise UserError(f"Frame {frame_start} has no feature lines: add lines there before flipping")
     current = job.to_solver(pose_at(context.scene, armature, frame_start, job.skeleton, job.scale))
     args = (job.skeleton, *job.view_at(frame_start), job.features.at_frame(frame_start))
-    here = solve_frame(*args, current, frame=frame_start, start=current, mode=job.mode, settings=job.settings)
+    here = solve_frame(*args, current, frame=frame_start, start=current, mode=job.mode, settings=job.settings, hints=job.hints)
     if not here.solved:
         raise UserError(f"Frame {frame_start} does not solve ({here.message}): add feature lines there before flipping")
     flipped = flip_bone(*args, here, bone, mode=job.mode, settings=job.settings)
@@ -487,6 +525,46 @@ class VAS_OT_flip_bone(_RangeOperator, bpy.types.Operator):
         bone = self.bone or (context.active_pose_bone.name if context.active_pose_bone else armature.vas.active_bone)
         summary = flip(context, armature, bone, *self.frame_range(context))
         self.report({'INFO'}, f"Flipped '{bone}'. " + summary.message())
+        return {'FINISHED'}
+
+
+def settle(context, armature, index, keep):
+    """Keep (``keep``) or Flip the stored decision ``index``: a hint on its frame_clear on the branch
+    the solve took (Keep) or the other (Flip), then its frames re-solved. Returns (hint, summary)."""
+    listed = hint_store.decisions(armature)
+    if not 0 <= index < len(listed):
+        raise UserError(f"Armature '{armature.name}' has no depth decision {index + 1} (it lists {len(listed)}): solve again to list them")
+    decision = listed[index]
+    if decision.bone not in armature.data.bones:
+        raise UserError(f"Armature '{armature.name}' has no bone '{decision.bone}' any more: solve again to list its decisions")
+    nearer = (decision.taken == "nearer") == keep
+    hint = DepthHint(decision.frame_clear, decision.bone, nearer)
+    hint_store.set_hint(armature, hint)
+    summary = solve(context, armature, decision.frame, decision.frame_end, reviewed=False)
+    hint_store.replace_decision(armature, decision, type(decision)(**{**decision.as_dict(), "taken": "nearer" if nearer else "farther"}))
+    return hint, summary
+
+
+class VAS_OT_settle_depth_decision(bpy.types.Operator):
+    """Keep the depth the solve took for this bone, or Flip it to the other one, as a hint, and re-solve the decision's frames"""
+
+    bl_idname = "vas.settle_depth_decision"
+    bl_label = "Keep or Flip Depth"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    index: IntProperty(name="Decision", description="Row of the Depth Review list", min=0)
+    keep: BoolProperty(name="Keep", description="Keep the branch the solve took (off: flip to the other)", default=True)
+
+    @classmethod
+    def poll(cls, context):
+        return _RangeOperator.poll.__func__(cls, context)
+
+    @reports_user_errors
+    def execute(self, context):
+        armature = active_armature(context)
+        hint, summary = settle(context, armature, self.index, self.keep)
+        self.report({'INFO'}, f"{'Kept' if self.keep else 'Flipped'} '{hint.bone}' (tail {'nearer' if hint.tail_nearer else 'farther'} "
+                    f"on frame {hint.frame}). " + summary.message())
         return {'FINISHED'}
 
 
@@ -521,5 +599,5 @@ class VAS_OT_clear_solve(_RangeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (VAS_OT_solve, VAS_OT_flip_bone, VAS_OT_clear_solve)
+classes = (VAS_OT_solve, VAS_OT_flip_bone, VAS_OT_settle_depth_decision, VAS_OT_clear_solve)
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -15,7 +15,7 @@ import zlib
 
 import numpy as np
 
-from . import coords, feature_store
+from . import body, coords, feature_store, hint_store, rig
 from .errors import UserError
 
 # Residuals below GOOD draw green, above BAD red, yellow between (pixels).
@@ -134,6 +134,55 @@ def model_bones(context, armature):
     )
 
 
+HintMarker = collections.namedtuple("HintMarker", "image text")
+
+
+def hint_markers(context, armature):
+    """What the overlay draws of each depth hint on the current frame: its bone's tail in the
+    posed armature (normalised clip coordinates) and "N" (tail nearer) or "F" (farther)."""
+    hints = hint_store.hints_on(armature, [context.scene.frame_current])
+    solved = model_bones(context, armature) if hints else None
+    if solved is None:
+        return []
+    index = {b.name: i for i, b in enumerate(armature.pose.bones)}
+    return [HintMarker(solved[1][index[h.bone]], "N" if h.tail_nearer else "F") for h in hints]
+
+
+def ghost_limb(context, armature, bone):
+    """(heads, tails) (K, 3) armature-space joints of ``bone`` and the bones below it with
+    ``bone`` put on its other depth branch (the image of every joint kept), from the armature's
+    current pose: the alternative the Depth Review shows. None without a usable camera."""
+    from ..solver.flips import mirror_poses
+
+    settings = armature.vas
+    if settings.camera is None:
+        return None
+    try:
+        camera_from_armature, scale = coords.camera_from_armature(settings.camera, armature)
+    except UserError:
+        return None
+    rig_skeleton = rig.skeleton(armature, scale)
+    model = body.rig_body(armature, rig_skeleton).model
+    skel = rig_skeleton if model is None else model.skeleton
+    pose = rig.current_pose(armature, rig_skeleton, scale)
+    pose = pose if model is None else model.from_rig(pose)
+    b = skel.bone_index(bone)
+    flips = np.zeros((1, len(skel)), dtype=bool)
+    flips[0, b] = True
+    mirrored = mirror_poses(skel, pose, camera_from_armature, flips, hinges=True)[0]
+    heads, tails = skel.joints(mirrored)
+    below = [i for i in range(len(skel)) if _descends(skel.parents, i, b)]
+    return heads[0, below] / scale, tails[0, below] / scale
+
+
+def _descends(parents, i, ancestor):
+    while i >= 0:
+        if i == ancestor:
+            return True
+        i = parents[i]
+    return False
+
+
 def _draw():
     import blf
     import bpy
@@ -180,6 +229,13 @@ def _draw():
         blf.position(0, ends[0, 0] + 6, ends[0, 1] + 6, 0)
         blf.size(0, 12)
         blf.draw(0, label.text)
+    for marker in hint_markers(context, armature):
+        centre = region_points(np.array(marker.image))[0]
+        lines(centre + np.array([[-6, -6], [6, 6], [-6, 6], [6, -6]]), (1.0, 1.0, 1.0, 1.0), 2.0)
+        blf.color(0, 1.0, 1.0, 1.0, 1.0)
+        blf.position(0, centre[0] + 8, centre[1] - 4, 0)
+        blf.size(0, 14)
+        blf.draw(0, marker.text)
     joint = pending_joint()
     if joint is not None:
         centre = region_points(np.array(joint))[0]

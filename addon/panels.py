@@ -10,7 +10,7 @@ import textwrap
 
 import bpy
 
-from . import body, feature_store, line_list
+from . import body, feature_store, hint_store, line_list
 from .keying import RESIDUAL_PROPERTY
 from .ops_track import tracking_frame_range, tracking_unavailable_reason
 from .properties import active_armature
@@ -163,6 +163,60 @@ class _SolveAdvancedPanel(_ArmaturePanel):
         layout.prop(settings, "solve_both_ways")
 
 
+class _DepthHintsPanel(_ArmaturePanel):
+    """The chosen bone's depth hints (which end is nearer the camera), set on the current frame, removable."""
+
+    bl_label = "Depth Hints"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        armature = active_armature(context)
+        bone = context.active_pose_bone.name if context.active_pose_bone else armature.vas.active_bone
+        if bone not in armature.data.bones:
+            layout.label(text="Choose a bone (Pose Mode or the bone list)", icon='INFO')
+            return
+        layout.label(text=f"{bone} on frame {context.scene.frame_current}:", icon='BONE_DATA')
+        row = layout.row(align=True)
+        row.operator("vas.set_depth_hint", text="Tail Nearer", icon='TRIA_DOWN').tail_nearer = True
+        row.operator("vas.set_depth_hint", text="Tail Farther", icon='TRIA_UP').tail_nearer = False
+        col = layout.column(align=True)
+        for hint in (h for h in hint_store.hints_of(armature) if h.bone == bone):
+            row = col.row(align=True)
+            row.label(text=f"Frame {hint.frame}: tail {'nearer' if hint.tail_nearer else 'farther'}")
+            op = row.operator("vas.remove_depth_hint", text="", icon='X')
+            op.frame, op.bone = hint.frame, bone
+        layout.operator("vas.clear_depth_hints", icon='TRASH')
+
+
+class _DepthReviewPanel(_ArmaturePanel):
+    """The last solve's depth decisions, most doubtful first: go to one, keep its depth or flip it."""
+
+    bl_label = "Depth Review"
+    bl_options = {'DEFAULT_CLOSED'}
+    _MAX_LISTED = 12
+
+    def draw(self, context):
+        layout = self.layout
+        armature = active_armature(context)
+        listed = hint_store.decisions(armature)
+        if not listed:
+            layout.label(text="Solve to list the depth decisions", icon='INFO')
+            return
+        col = layout.column(align=True)
+        for index, decision in enumerate(listed[: self._MAX_LISTED]):
+            row = col.row(align=True)
+            text = f"{decision.bone} {decision.frame}-{decision.frame_end}: {decision.taken} ({decision.doubt:.2f})"
+            icon = 'CHECKMARK' if hint_store.is_settled(armature, decision) else 'QUESTION'
+            row.operator("vas.go_to_depth_decision", text=text, icon=icon, emboss=False).index = index
+            op = row.operator("vas.settle_depth_decision", text="Keep")
+            op.index, op.keep = index, True
+            op = row.operator("vas.settle_depth_decision", text="Flip")
+            op.index, op.keep = index, False
+        if len(listed) > self._MAX_LISTED:
+            col.label(text=f"... and {len(listed) - self._MAX_LISTED} more")
+
+
 class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
     bl_space_type = 'CLIP_EDITOR'
     bl_label = "Feature Tracking"
@@ -217,6 +271,8 @@ classes = (
     *_in_both_editors(_FeaturesPanel, "features"),
     *_in_both_editors(_SolvePanel, "solve"),
     *_in_both_editors(_SolveAdvancedPanel, "solve_advanced", parent="solve"),
+    *_in_both_editors(_DepthHintsPanel, "depth_hints", parent="solve"),
+    *_in_both_editors(_DepthReviewPanel, "depth_review", parent="solve"),
     CLIP_PT_vas_tracking,
 )
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -95,6 +95,15 @@ class VAS_PG_feature(bpy.types.PropertyGroup):
     )
 
 
+class VAS_PG_depth_hint(bpy.types.PropertyGroup):
+    """The user's word on one bone's depth on one frame, which every solve keeps (``hint_store``)."""
+
+    frame: IntProperty(name="Frame", description="Scene frame the hint holds on")
+    bone: StringProperty(name="Bone", description="Bone the hint is about")
+    tail_nearer: BoolProperty(name="Tail Nearer", description="The bone's tail is nearer the camera than its head "
+                              "(off: farther)", default=True)
+
+
 def _choose_listed_bone(settings, _context):
     bones = settings.id_data.data.bones
     if 0 <= settings.active_bone_index < len(bones):
@@ -200,6 +209,9 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     )
     features: CollectionProperty(type=VAS_PG_feature)
     active_feature_index: IntProperty(name="Active Feature", default=-1)
+    depth_hints: CollectionProperty(type=VAS_PG_depth_hint)
+    depth_decisions: StringProperty(name="Depth Decisions", description="The depth decisions of the last solve, as "
+                                    "JSON (``hint_store.decisions``)", default="[]")
 
 
 def active_armature(context):
@@ -216,7 +228,7 @@ def actor_clip(armature):
     return clip
 
 
-classes = (VAS_PG_feature, VAS_PG_actor)
+classes = (VAS_PG_feature, VAS_PG_depth_hint, VAS_PG_actor)
 
 
 def register():
