@@ -24,6 +24,7 @@ COMMANDS = {
     "render": "render the scene (optionally with the feature overlay) to a video",
     "features": "import or export feature lines as a JSON file",
     "retarget": "key a character rig with an armature's motion, its bones paired by body part",
+    "review": "list the depth decisions of the armature's last solve, most doubtful first",
 }
 # Blender's own messages (a "Saved: ...png" line per rendered frame, the software renderer's EGL
 # warnings, "Read blend: ...") are written to this file instead of the terminal while a command runs
@@ -142,6 +143,12 @@ def _add_commands(subparsers):
     retarget.add_argument("--frames", type=frame_range, help="scene frames to retarget, e.g. 1-72 (default: the armature's "
                           "solved frames, else its action's, else the scene's frame range)")
     retarget.add_argument("--output", required=True, help="the .blend file to save the keyed character to")
+
+    review = parsers["review"]
+    _add_scene_and_armature(review, "holding the solved armature")
+    review.add_argument("--frames", type=frame_range, help="only the decisions whose frames overlap these, e.g. 1-72 "
+                        "(default: all)")
+    review.add_argument("--json", help="also write the decisions to this JSON file, as a list of objects")
 
     features = parsers["features"]
     actions = features.add_subparsers(dest="action", required=True, metavar="{export,import,import-keypoints}",

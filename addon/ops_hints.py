@@ -113,12 +113,16 @@ class VAS_OT_go_to_depth_decision(_HintOperator, bpy.types.Operator):
         context.scene.frame_set(decision.frame_clear)
         bone = armature.data.bones.get(decision.bone)
         if bone is not None:
-            for other in armature.data.bones:
-                other.select = False
-            bone.select = True
+            for other in armature.pose.bones:
+                _selectable(other).select = other.name == bone.name
             armature.data.bones.active = bone
             armature.vas.active_bone = bone.name
         return {'FINISHED'}
+
+
+def _selectable(pose_bone):
+    """What holds a bone's selection: the pose bone (Blender 5.0 and later), else its bone."""
+    return pose_bone if hasattr(pose_bone, "select") else pose_bone.bone
 
 
 classes = (VAS_OT_set_depth_hint, VAS_OT_remove_depth_hint, VAS_OT_clear_depth_hints, VAS_OT_go_to_depth_decision)

@@ -59,13 +59,15 @@ def _progress(frames, restarts=1, smooth=False, directions=1, clock=time.monoton
 def report(summary):
     """The --report file: per-frame status, RMS in pixels, whether the frame was recovered after
     losing track, per-bone statuses, and each feature's residual in pixels by its number (its place
-    in the armature's feature list, as ``features export`` writes them)."""
+    in the armature's feature list, as ``features export`` writes them), and the depth decisions
+    of the solve, most doubtful first (``solver.depth_review.Decision.as_dict``)."""
     return {
         "keyed": summary.keyed,
         "no_features": summary.no_features,
         "failed": summary.failed,
         "recovered": summary.recovered,
         "body_model": summary.body,
+        "decisions": [d.as_dict() for d in summary.decisions or ()],
         "frames": [
             {
                 "frame": r.frame,
@@ -115,9 +117,10 @@ def run(args):
     if job.warning:
         print(f"solve: {job.warning}", file=sys.stderr, flush=True)
     progress = _progress(len(job.frames), job.restarts, job.smooth, 2 if job.both_ways and job.initial is None else 1)
-    summary = ops_solve.apply(armature, job, ops_solve.run(job, progress).results)
+    summary = ops_solve.run_and_apply(armature, job, progress)
     say(f"solve: {summary.body}")
     say(f"solve: {summary.message()}")
+    say(f"solve: {len(summary.decisions or ())} depth decisions listed ('review' shows them)")
     if not summary.keyed:
         # The report still says why each frame failed.
         where = ""
