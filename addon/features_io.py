@@ -1,4 +1,4 @@
-"""The feature interchange file (JSON, version 1): parsing, strict validation and writing.
+"""The feature interchange file (JSON, versions 1 and 2): parsing, strict validation and writing.
 
 No ``bpy`` here: ``parse`` turns text into the solver's ``Feature`` records in pixels (top-left
 origin) and refuses the whole file at the first problem, naming the entry, so an import never
@@ -10,6 +10,12 @@ stores normalised single-precision floats (about 1e-4 px at 1280 px), so roundin
 back exactly what was imported. Every number read is held to a plausible range (pixels near the
 image, model points near their bone, a focal length for the image's width, a weight up to 1,000),
 which single precision, the scene's, holds; a message quotes at most a few values of what it refuses.
+
+Version 2 adds depth hints as entries of the features list: ``{"frame": 12, "bone": "Shin.L",
+"kind": "depth", "tail": "nearer"}`` (the bone's tail nearer the camera than its head on that
+frame; "farther" the other way), read into ``FeatureFile.hints`` (``solver.depth_hints.DepthHint``).
+Each entry is read by the reader of its kind (``_READERS``); a file with no hints is written as
+version 1, which reads as before.
 """
 import json
 import math
@@ -18,13 +24,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..solver import FEATURE_KINDS, Camera, Feature
+from ..solver.depth_hints import DepthHint
 from ..solver.features import too_short
 from .errors import UserError
 
 FORMAT = "video_animation_studio.features"
-VERSION = 1
+VERSION = 2
+# The first version with depth hints (the "depth" kind).
+HINTS_VERSION = 2
 _DECIMALS = 3
 _KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled", "source", "confidence"}
+_DEPTH_KEYS = {"frame", "bone", "kind", "tail"}
+DEPTH_KIND = "depth"
+_TAILS = {"nearer": True, "farther": False}
 # Where a feature came from: the data model's sources (``properties.FEATURE_SOURCES``) in lower case.
 SOURCES = ("drawn", "tracks", "annotation", "imported", "tracked")
 _FAR_IMAGES = 10  # image and principal point coordinates this many image sizes off the image are refused
@@ -49,12 +61,14 @@ class Origin:
 @dataclass(frozen=True)
 class FeatureFile:
     """image_size: (W, H) pixels; camera: the file's camera or None; features: ``Feature``s;
-    origins: one ``Origin`` per feature, or None when no feature says where it came from."""
+    origins: one ``Origin`` per feature, or None when no feature says where it came from; hints:
+    the depth hints (``DepthHint``, bones by name)."""
 
     image_size: tuple
     camera: Camera | None
     features: tuple
     origins: tuple | None = None
+    hints: tuple = ()
 
     def origin(self, index) -> Origin:
         """The ``Origin`` of feature ``index``."""
@@ -153,7 +167,7 @@ def _header(data):
                                                               for v in size)):
         _fail("Feature file", f"'image_size' must be two whole numbers of pixels from 1 to {_MAX_IMAGE_PX} [width, height], "
               f"got {_quoted(size)}")
-    return tuple(size)
+    return tuple(size), version
 
 
 def _camera(data, image_size):
@@ -174,28 +188,57 @@ def _camera(data, image_size):
     return Camera(focal_px=focal, principal_px=principal, image_size=image_size)
 
 
-def _feature(index, entry, bones, frames, image_size):
+@dataclass(frozen=True)
+class _Reading:
+    """What every entry is read against: the armature's bone names, the clip's (first, last)
+    frames, the image size and the file's version."""
+
+    bones: set
+    frames: tuple
+    image_size: tuple
+    version: int
+
+
+def _entry_start(index, entry, keys, reading):
+    """(where, frame, bone) of an entry, its keys, frame and bone checked (the part every kind shares)."""
     where = f"Feature {index + 1}"
-    if not isinstance(entry, dict):
-        _fail(where, f"must be a JSON object, got {_quoted(entry)}")
     frame, bone = entry.get("frame"), entry.get("bone")
     if isinstance(frame, int) and not isinstance(frame, bool) and isinstance(bone, str):
         where = f"Feature {index + 1} (frame {frame}, bone {_named(bone)})"
-    unknown = sorted(set(entry) - _KEYS)
+    unknown = sorted(set(entry) - keys)
     if unknown:
         more = f" and {len(unknown) - _QUOTED_ITEMS} more" if len(unknown) > _QUOTED_ITEMS else ""
         _fail(where, f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(_named(k) for k in unknown[:_QUOTED_ITEMS])}{more}")
     if isinstance(frame, bool) or not isinstance(frame, int):
         _fail(where, f"'frame' must be an integer scene frame, got {_quoted(frame)}")
+    frames = reading.frames
     if not frames[0] <= frame <= frames[1]:
         _fail(where, f"frame {frame} is outside the clip's frames {frames[0]}-{frames[1]}")
     if not isinstance(bone, str):
         _fail(where, f"'bone' must be a bone name, got {_quoted(bone)}")
-    if bone not in bones:
+    if bone not in reading.bones:
         _fail(where, f"the armature has no bone {_named(bone)}; rename the bone in the file or in the armature")
+    return where, frame, bone
+
+
+def _depth_hint(index, entry, reading):
+    """A "depth" entry: a ``DepthHint``."""
+    where, frame, bone = _entry_start(index, entry, _DEPTH_KEYS, reading)
+    if reading.version < HINTS_VERSION:
+        _fail(where, f"depth hints need a version {HINTS_VERSION} file, this one says version {reading.version}")
+    tail = entry.get("tail")
+    if tail not in _TAILS:
+        _fail(where, f"a depth hint's 'tail' must be \"nearer\" or \"farther\", got {_quoted(tail)}")
+    return DepthHint(frame, bone, _TAILS[tail])
+
+
+def _feature(index, entry, reading):
+    """A "line" or "point" entry: (``Feature``, ``Origin``)."""
+    where, frame, bone = _entry_start(index, entry, _KEYS, reading)
+    image_size = reading.image_size
     kind = entry.get("kind")
     if kind not in FEATURE_KINDS:
-        _fail(where, f"'kind' must be \"line\" or \"point\", got {_quoted(kind)}")
+        _fail(where, f"'kind' must be \"line\", \"point\" or \"{DEPTH_KIND}\", got {_quoted(kind)}")
     count = 2 if kind == "line" else 1
     if "image" not in entry:
         _fail(where, "'image' is missing: give the feature's pixel coordinates")
@@ -250,15 +293,26 @@ def parse(text, bones, frames):
     except RecursionError:
         raise FeatureFileError("Feature file nests its lists or objects too deeply to be a feature file. Nothing was imported; "
                                "choose a feature file (.json)") from None
-    image_size = _header(data)
+    image_size, version = _header(data)
     camera = _camera(data, image_size)
     entries = data.get("features")
     if not isinstance(entries, list):
         _fail("Feature file", f"'features' must be a list, got {_quoted(entries)}")
-    bones = set(bones)
-    read = [_feature(i, entry, bones, frames, image_size) for i, entry in enumerate(entries)]
-    origins = tuple(origin for _, origin in read)
-    return FeatureFile(image_size, camera, tuple(f for f, _ in read), origins if any(o != Origin() for o in origins) else None)
+    reading = _Reading(set(bones), tuple(frames), image_size, version)
+    read = {reader: [] for reader in set(_READERS.values())}
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, dict):
+            _fail(f"Feature {i + 1}", f"must be a JSON object, got {_quoted(entry)}")
+        reader = _READERS.get(entry.get("kind"), _feature)  # an unknown kind: the feature reader names it
+        read[reader].append(reader(i, entry, reading))
+    features = read[_feature]
+    origins = tuple(origin for _, origin in features)
+    return FeatureFile(image_size, camera, tuple(f for f, _ in features), origins if any(o != Origin() for o in origins) else None,
+                       tuple(read[_depth_hint]))
+
+
+# The reader of each entry kind (the feature reader reads every other kind, and refuses one it does not know).
+_READERS = {"line": _feature, "point": _feature, DEPTH_KIND: _depth_hint}
 
 
 def _rounded(points, decimals):
@@ -269,8 +323,10 @@ def _rounded(points, decimals):
 
 
 def dump(feature_file):
-    """The JSON text of a FeatureFile; optional fields are written only when they differ from their defaults."""
-    data = {"format": FORMAT, "version": VERSION, "image_size": list(feature_file.image_size)}
+    """The JSON text of a FeatureFile; optional fields are written only when they differ from their
+    defaults; version 1 unless it has depth hints (written after the features, so a feature's number
+    is its place in the list)."""
+    data = {"format": FORMAT, "version": HINTS_VERSION if feature_file.hints else 1, "image_size": list(feature_file.image_size)}
     camera = feature_file.camera
     if camera is not None:
         data["camera"] = {"focal_px": round(camera.focal_px, 6), "principal_px": [round(v, 6) for v in camera.principal_px]}
@@ -290,5 +346,7 @@ def dump(feature_file):
         if origin.confidence is not None:
             entry["confidence"] = round(float(origin.confidence), 6)
         entries.append(entry)
+    for hint in feature_file.hints:
+        entries.append({"frame": int(hint.frame), "bone": str(hint.bone), "kind": DEPTH_KIND, "tail": "nearer" if hint.tail_nearer else "farther"})
     data["features"] = entries
     return json.dumps(data, indent=1)

@@ -7,7 +7,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..solver import Camera
-from . import coords, draw_tool, feature_store, features_io, files, overlay, rig
+from . import coords, draw_tool, feature_store, features_io, files, hint_store, overlay, rig
 from .errors import UserError, reports_user_errors
 from .properties import active_armature, actor_clip
 
@@ -49,8 +49,11 @@ def import_features(context, armature, text, mode='REPLACE'):
     mode: 'REPLACE' removes the armature's features on the (frame, bone) pairs the file has
     features for first, so importing a file again changes nothing; 'APPEND' keeps them all;
     REPLACE_ALL removes every feature. Each feature keeps the source and confidence the file
-    gives it (else it is 'IMPORTED'). Nothing changes unless the whole file is valid. A camera in
-    the file sets the armature's camera lens and shift to match it.
+    gives it (else it is 'IMPORTED'). The file's depth hints (version 2) go to the armature's:
+    'REPLACE' replaces the armature's hints on the file's hints' frames and bones, 'APPEND' adds
+    those on frames and bones without one, REPLACE_ALL replaces every hint when the file has any.
+    Nothing changes unless the whole file is valid. A camera in the file sets the armature's camera
+    lens and shift to match it.
     """
     if mode not in {item[0] for item in IMPORT_MODES} | {REPLACE_ALL}:
         raise ValueError(f"unknown import mode {mode!r}")
@@ -84,6 +87,14 @@ def import_features(context, armature, text, mode='REPLACE'):
         origin = parsed.origin(index)
         source = 'IMPORTED' if origin.source is None else feature_store.source_item(origin.source)
         feature_store.add(features, feature, parsed.image_size, source, origin.confidence)
+    if parsed.hints:
+        hinted = {(h.frame, h.bone) for h in parsed.hints}
+        if mode == 'APPEND':
+            held = {(h.frame, h.bone) for h in hint_store.hints_of(armature)}
+            hint_store.replace_hints(armature, [h for h in parsed.hints if (h.frame, h.bone) not in held], set())
+        else:
+            hint_store.replace_hints(armature, parsed.hints, None if mode == REPLACE_ALL else hinted)
+        note += f"; {len(parsed.hints)} depth hints"
     return len(parsed.features), note
 
 
@@ -96,7 +107,7 @@ def export_features(context, armature):
     items = feature_store.features_of(armature)
     features = tuple(feature_store.read(item, size) for item in items)
     origins = tuple(features_io.Origin(feature_store.source_name(item), feature_store.confidence(item)) for item in items)
-    return features_io.dump(features_io.FeatureFile(size, camera, features, origins))
+    return features_io.dump(features_io.FeatureFile(size, camera, features, origins, tuple(hint_store.hints_of(armature))))
 
 
 class _ArmatureOperator:

@@ -106,3 +106,22 @@ def test_the_solve_report_lists_the_decisions_and_review_prints_and_writes_them(
     assert result.returncode == 0 and f"review: {len(later)} depth decisions" in result.stdout, result.stdout
     result = _cli("review", str(out), "--armature", "Nope", cwd=tmp_path)
     assert result.returncode == 1 and "no armature object 'Nope'" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_solve_takes_the_hints_from_its_feature_file(blender, movie_file, tmp_path):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    filmed_features(bpy, rig, FRAMES, _walk)
+    path, out, features = tmp_path / "scene.blend", tmp_path / "solved.blend", tmp_path / "features.json"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    taken = _tail_nearer(bpy, rig, "Shin.L", 3)
+    bpy.context.scene.frame_set(3)
+    bpy.ops.vas.set_depth_hint(bone="Shin.L", tail_nearer=not taken)
+    assert bpy.ops.vas.export_features(filepath=str(features)) == {"FINISHED"}
+    result = _cli("solve", str(path), "--features", str(features), "--frames", "1-8", "--output", str(out), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    rig = bpy.data.objects["Rig"]
+    assert [(h.frame, h.bone, h.tail_nearer) for h in installed("hint_store").hints_of(rig)] == [(3, "Shin.L", not taken)]
+    assert _tail_nearer(bpy, rig, "Shin.L", 3) == (not taken)

@@ -33,7 +33,7 @@ def _with(feature_index=None, **changes):
 BAD = [
     ("not json", "{ this is not json", "not valid JSON"),
     ("wrong format", _with(format="blender.tracks"), "'format' is \"blender.tracks\""),
-    ("newer version", _with(version=2), "version 2 is newer than this add-on reads"),
+    ("newer version", _with(version=3), "version 3 is newer than this add-on reads"),
     ("unknown bone", _with(0, bone="Tail"), "Feature 1 (frame 1, bone 'Tail'): the armature has no bone 'Tail'"),
     ("NaN", _with(2, image=[[100.0, float("nan")], [101.5, 250.0]]), "Feature 3 (frame 7, bone 'Spine'): 'image' must be a finite number"),
     ("missing image", _with(1, image=KeyError), "Feature 2 (frame 48, bone 'Head'): 'image' is missing"),
@@ -197,3 +197,77 @@ def test_source_and_confidence_go_out_and_come_back(blender, movie_file, tmp_pat
 def test_the_file_knows_every_source_the_data_model_has(installed_extension):
     properties, features_io = installed("properties"), installed("features_io")
     assert features_io.SOURCES == tuple(item[0].lower() for item in properties.FEATURE_SOURCES)
+
+
+def _hinted(version=2, **hint):
+    data = json.loads(_with(version=version))
+    data["features"].append({"frame": 7, "bone": "Shin.L", "kind": "depth", "tail": "nearer", **hint})
+    return json.dumps(data)
+
+
+def _hints(rig):
+    return [(h.frame, h.bone, h.tail_nearer) for h in installed("hint_store").hints_of(rig)]
+
+
+DEPTH_BAD = [
+    ("depth in version 1", _hinted(version=1), "Feature 4 (frame 7, bone 'Shin.L'): depth hints need a version 2 file"),
+    ("tail neither way", _hinted(tail="closer"), "Feature 4 (frame 7, bone 'Shin.L'): a depth hint's 'tail' must be \"nearer\" or \"farther\""),
+    ("tail missing", _hinted().replace(', "tail": "nearer"', ""), "'tail' must be \"nearer\" or \"farther\", got null"),
+    ("unknown key", _hinted(image=[1.0, 2.0]), "Feature 4 (frame 7, bone 'Shin.L'): unknown key 'image'"),
+    ("unknown bone", _hinted(bone="Tail"), "Feature 4 (frame 7, bone 'Tail'): the armature has no bone 'Tail'"),
+    ("frame past the clip", _hinted(frame=49), "Feature 4 (frame 49, bone 'Shin.L'): frame 49 is outside the clip's frames 1-48"),
+]
+
+
+@pytest.mark.parametrize("case, text, message", DEPTH_BAD, ids=[case for case, _, _ in DEPTH_BAD])
+def test_a_malformed_depth_entry_is_refused_naming_it_and_changes_nothing(blender, movie_file, tmp_path, case, text, message):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    add_feature(rig, 3, "Thigh.L", (0.4, 0.6, 0.45, 0.3))
+    bpy.context.scene.frame_set(7)
+    bpy.ops.vas.set_depth_hint(bone="Shin.L", tail_nearer=False)
+    before = _snapshot(rig), _hints(rig)
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.vas.import_features(filepath=_write(tmp_path, text), mode="REPLACE")
+    assert message in str(info.value) and "Nothing was imported" in str(info.value)
+    assert (_snapshot(rig), _hints(rig)) == before
+
+
+def test_hints_go_out_in_version_2_and_come_back(blender, movie_file, tmp_path):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    bpy.ops.vas.import_features(filepath=_write(tmp_path, _with(image_size=[320, 240])))
+    path = tmp_path / "plain.json"
+    bpy.ops.vas.export_features(filepath=str(path))
+    assert json.loads(path.read_text())["version"] == 1, "without hints, the file reads as version 1 everywhere"
+    for frame, bone, nearer in ((4, "Shin.L", True), (9, "Thigh.L", False)):
+        bpy.context.scene.frame_set(frame)
+        bpy.ops.vas.set_depth_hint(bone=bone, tail_nearer=nearer)
+    bpy.ops.vas.export_features(filepath=str(path))
+    data = json.loads(path.read_text())
+    assert data["version"] == 2
+    assert data["features"][3:] == [{"frame": 4, "bone": "Shin.L", "kind": "depth", "tail": "nearer"},
+                                    {"frame": 9, "bone": "Thigh.L", "kind": "depth", "tail": "farther"}]
+    features = _snapshot(rig)
+    rig.vas.features.clear()
+    bpy.ops.vas.clear_depth_hints()
+    bpy.ops.vas.import_features(filepath=str(path))
+    assert _snapshot(rig) == features and _hints(rig) == [(4, "Shin.L", True), (9, "Thigh.L", False)]
+
+
+def test_replace_replaces_the_hints_on_the_files_frames_and_bones_and_append_keeps_them(blender, movie_file, tmp_path):
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    bpy.context.scene.frame_set(7)
+    bpy.ops.vas.set_depth_hint(bone="Shin.L", tail_nearer=False)
+    bpy.ops.vas.set_depth_hint(bone="Thigh.L", tail_nearer=False)
+    file = _write(tmp_path, _hinted())
+    bpy.ops.vas.import_features(filepath=file, mode="APPEND")
+    assert _hints(rig) == [(7, "Shin.L", False), (7, "Thigh.L", False)], "Append keeps the armature's hints"
+    bpy.ops.vas.import_features(filepath=file, mode="REPLACE")
+    assert _hints(rig) == [(7, "Shin.L", True), (7, "Thigh.L", False)]
+    bpy.ops.vas.import_features(filepath=_write(tmp_path, json.dumps(GOOD), "v1.json"), mode="REPLACE")
+    assert _hints(rig) == [(7, "Shin.L", True), (7, "Thigh.L", False)], "a version 1 file leaves the hints alone"
+    ops_features = installed("ops_features")
+    ops_features.import_features(bpy.context, rig, _hinted(tail="farther"), ops_features.REPLACE_ALL)
+    assert _hints(rig) == [(7, "Shin.L", False)], "solve --features: the file's hints are the armature's"
