@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from scene_helpers import add_video_rig, filmed_features, installed, projected_bones
@@ -125,3 +126,23 @@ def test_solve_takes_the_hints_from_its_feature_file(blender, movie_file, tmp_pa
     rig = bpy.data.objects["Rig"]
     assert [(h.frame, h.bone, h.tail_nearer) for h in installed("hint_store").hints_of(rig)] == [(3, "Shin.L", not taken)]
     assert _tail_nearer(bpy, rig, "Shin.L", 3) == (not taken)
+
+
+def test_a_humanoid_lists_its_limbs_and_a_flip_holds_in_the_rigs_own_bone_frames(blender, movie_file):
+    """The walker with other bone rolls: the body model solves in its own frames, the decisions and
+    hints name the rig's bones, and a Flip puts the keyed limb on the other branch."""
+    from test_body_model import _rolled_walker
+
+    bpy = blender
+    rig, truth = _rolled_walker(bpy, movie_file, np.random.default_rng(3).uniform(-np.pi, np.pi, 21))
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    roles = installed("body").rig_body(rig, installed("rig").skeleton(rig)).roles
+    role = dict(zip(roles.names, roles.role))
+    listed = _decisions(rig)
+    assert listed and {role[d.bone] for d in listed} <= set(installed("ops_solve").LIMB_ROLES)
+    index = max(range(len(listed)), key=lambda i: (role[listed[i].bone] == "shin", listed[i].frame_end - listed[i].frame))
+    decision = listed[index]
+    taken = decision.taken == "nearer"
+    assert _tail_nearer(bpy, rig, decision.bone, decision.frame_clear) == taken
+    assert bpy.ops.vas.settle_depth_decision(index=index, keep=False) == {"FINISHED"}
+    assert _tail_nearer(bpy, rig, decision.bone, decision.frame_clear) == (not taken), decision
