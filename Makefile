@@ -1,5 +1,6 @@
 # Video & Animation Studio: `make test` sets up what is missing and runs every test on both
-# supported Blender lines; `make demo` films, solves and renders the sample walk.
+# supported Blender lines; `make demo` films, solves and renders the sample walk; `make demo-footage`
+# solves the shipped real walk.
 SHELL := /bin/bash
 .DEFAULT_GOAL := test
 
@@ -17,7 +18,7 @@ VENV45 := .venv-4.5
 STAMP := .installed
 BLENDER_TESTS := $(wildcard tests/addon tests/e2e)
 
-.PHONY: test test-solver test-blender-5.2 test-blender-4.5 dist bench demo venvs clean
+.PHONY: test test-solver test-blender-5.2 test-blender-4.5 dist bench demo demo-footage venvs clean
 
 # pip install -r the requirements and the project (editable) when the venv is missing or a requirement changed.
 define make_venv
@@ -71,6 +72,10 @@ bench: venvs
 
 demo: $(VENV)/$(STAMP)
 	$(VENV)/bin/python -m video_animation_studio demo --output output/demo
+
+# The real walk (tests/data/footage/): solved from its key-frame lines, drawn over the clip.
+demo-footage: $(VENV)/$(STAMP)
+	$(VENV)/bin/python -m video_animation_studio demo --footage --output output/demo-footage
 
 clean:
 	rm -rf dist build output .pytest_cache

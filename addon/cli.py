@@ -18,7 +18,7 @@ from .errors import UserError, logged
 
 PROG = "video_animation_studio"
 COMMANDS = {
-    "demo": "film the sample walker, solve it back and render the result",
+    "demo": "film the sample walker, solve it back and render the result (--footage: the real walk)",
     "solve": "solve the armature's pose from its feature lines and key it",
     "track": "track feature lines through the video between the frames you drew",
     "render": "render the scene (optionally with the feature overlay) to a video",
@@ -86,10 +86,21 @@ def _add_commands(subparsers):
                for name, help_text in COMMANDS.items()}
 
     demo = parsers["demo"]
-    demo.add_argument("--output", default="output/demo", help="folder for the demo's files (default: output/demo)")
+    demo.add_argument("--output", help="folder for the demo's files (default: output/demo, with --footage output/demo-footage)")
     demo.add_argument("--frames", type=int, default=72, help="number of frames to film (default: 72)")
     demo.add_argument("--leave-doubted-out", action="store_true",
                       help="track with Leave Doubted Lines Out: the solve leaves out the tracked lines the tracker doubts")
+    demo.add_argument("--footage", action="store_true",
+                      help="the real-footage demo instead: the shipped Sports2D walk (tests/data/footage/), solved from "
+                      "its key-frame lines, drawn over the clip beside a side view, scored against the labels")
+    demo.add_argument("--range", type=frame_range, metavar="A-B",
+                      help="with --footage: scene frames to solve and render, e.g. 1-31 (default: the key frames' "
+                      "stretch, 1-151); at least two key frames (every 10th from 1)")
+    demo.add_argument("--height", type=float, default=1.65,
+                      help="with --footage: her height in metres, the walker is scaled to it (default: 1.65)")
+    demo.add_argument("--focal-px", type=float,
+                      help="with --footage: the camera's focal length in pixels of the clip (default: the feature "
+                      "file's, Sports2D's guess 1260 px)")
 
     solve = parsers["solve"]
     _add_scene_and_armature(solve, "holding the armature, camera and clip")

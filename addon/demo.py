@@ -75,9 +75,10 @@ def _camera(bpy, scene, path_start, path_end):
     return obj
 
 
-def _check_folder(output_dir):
-    """Refuse a folder that holds files other than an earlier demo's: the demo would overwrite them."""
-    files.check_outputs([(f"demo output {name}", os.path.join(output_dir, name)) for name in OUTPUTS])
+def check_folder(output_dir, outputs=OUTPUTS, inputs=()):
+    """Refuse a folder that holds files other than an earlier demo's (a ``report.json`` with a
+    summary): the demo would overwrite them; and any of ``outputs`` that is one of ``inputs``."""
+    files.check_outputs([(f"demo output {name}", os.path.join(output_dir, name)) for name in outputs], inputs)
     held = sorted(os.listdir(output_dir))
     if not held:
         return
@@ -282,7 +283,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         raise UserError(f"Cannot make the demo's folder '{output_dir}' ({exc}): choose another --output") from None
     if not os.access(output_dir, os.W_OK):
         raise UserError(f"The demo's folder '{output_dir}' cannot be written to: choose another --output")
-    _check_folder(output_dir)
+    check_folder(output_dir)
     started = time.perf_counter()
     rng = np.random.default_rng(SEED)
     frame_numbers = list(range(1, frames + 1))

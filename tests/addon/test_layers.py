@@ -20,7 +20,7 @@ LAYERS = (
     ("addon.ops_video", "addon.ops_features", "addon.ops_keypoints", "addon.ops_solve", "addon.ops_track", "addon.ops_sample_rig",
      "addon.ops_retarget"),
     ("addon.panels", "addon.line_list", "addon.menus", "addon.keymaps"),
-    ("addon.demo",),
+    ("addon.demo", "addon.demo_footage"),
     ("addon.cli", "addon.commands", "addon", ""),
 )
 OPERATORS = LAYERS[5]
