@@ -22,7 +22,8 @@ from .flips import mirror_angles, mirror_poses
 from .geometry import Pose
 from .skeleton import Skeleton, SkeletonPose
 
-__all__ = ["BRANCH_ANGLE_DEG", "PROMINENCE_DEG", "branch_starts", "DepthHint", "checked_hints", "HintRows", "broken", "hint_depths", "hinted_start", "settled", "HINT_SIGMA_M", "HINT_MARGIN"]
+__all__ = ["BRANCH_ANGLE_DEG", "PROMINENCE_DEG", "HINT_SIGMA_M", "HINT_MARGIN", "DepthHint", "checked_hints", "branch_starts",
+           "hint_depths", "HintRows", "broken", "hinted_start", "settled"]
 
 # A local minimum of a bone's mirror angle under this is a branch point (degrees).
 BRANCH_ANGLE_DEG = 25.0
