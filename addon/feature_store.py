@@ -68,11 +68,13 @@ def read(item, image_size) -> Feature:
     )
 
 
-def add(features, feature: Feature, image_size, source, confidence=None):
+def add(features, feature: Feature, image_size, source, confidence=None, view=0):
     """Append ``feature`` (pixels of ``image_size``) to the collection ``features``, made by
-    ``source`` (an item of ``properties.FEATURE_SOURCES``), with the tracker's ``confidence`` when given."""
+    ``source`` (an item of ``properties.FEATURE_SOURCES``), with the tracker's ``confidence`` when
+    given, in ``view`` (its index in ``properties.actor_views``; 0 the first)."""
     item = features.add()
     write(item, feature, image_size, source)
+    item.view = view
     if confidence is not None:
         item[CONFIDENCE_KEY] = float(confidence)
     return item
@@ -86,6 +88,16 @@ def source_name(item) -> str:
 def source_item(name) -> str:
     """The data model's source item ('DRAWN') of a feature file's source name ("drawn")."""
     return name.upper()
+
+
+def view_of(item) -> int:
+    """The index of the view (``properties.actor_views``) the feature is drawn in."""
+    return item.view
+
+
+def views_used(armature) -> set:
+    """The view indices the armature's features are drawn in."""
+    return {item.view for item in features_of(armature)}
 
 
 def confidence(item):
@@ -168,10 +180,12 @@ def set_enabled(item, enabled):
     take_over(item)
 
 
-def remove_on(features, frame_bones):
-    """Remove the features on the (frame, bone) pairs ``frame_bones``; return how many went."""
+def remove_on(features, frame_bones, views=False):
+    """Remove the features on the (frame, bone) pairs ``frame_bones`` (with ``views``: (frame, bone,
+    view index) triples, so one view's features are replaced alone); return how many went."""
     frame_bones = set(frame_bones)
-    indices = [i for i, item in enumerate(features) if (item.frame, item.bone) in frame_bones]
+    key = (lambda item: (item.frame, item.bone, item.view)) if views else (lambda item: (item.frame, item.bone))
+    indices = [i for i, item in enumerate(features) if key(item) in frame_bones]
     remove(features, indices)
     return len(indices)
 
@@ -213,9 +227,10 @@ def counts_on_frame(armature, frame) -> dict:
     return dict(collections.Counter(f.bone for f in features_of(armature) if f.frame == frame))
 
 
-def _solved_items(armature):
-    """[(collection index, item)] of the features the solve uses: enabled, with weight above 0."""
-    return [(i, f) for i, f in enumerate(features_of(armature)) if f.enabled and f.weight > 0.0]
+def _solved_items(armature, view=None):
+    """[(collection index, item)] of the features the solve uses: enabled, with weight above 0 (in
+    ``view`` only, when given)."""
+    return [(i, f) for i, f in enumerate(features_of(armature)) if f.enabled and f.weight > 0.0 and (view is None or f.view == view)]
 
 
 def solved_frames(armature) -> np.ndarray:
@@ -223,12 +238,13 @@ def solved_frames(armature) -> np.ndarray:
     return np.unique(np.array([f.frame for _, f in _solved_items(armature)], dtype=np.int64))
 
 
-def solver_features(armature, skeleton, image_size, scale=1.0) -> FeatureSet | None:
-    """The enabled features with weight above 0 as a FeatureSet in pixels of ``image_size`` (model
-    points in the solver's metres: ``scale`` per armature unit), numbered by their collection
-    indices (``FeatureSet.index``); None when there are none. UserError naming a feature whose
-    bone the armature does not have, or that the solver cannot use."""
-    items = _solved_items(armature)
+def solver_features(armature, skeleton, image_size, scale=1.0, view=None) -> FeatureSet | None:
+    """The enabled features with weight above 0 (of ``view`` alone, when given: an index of
+    ``properties.actor_views``) as a FeatureSet in pixels of ``image_size`` (model points in the
+    solver's metres: ``scale`` per armature unit), numbered by their collection indices
+    (``FeatureSet.index``); None when there are none. UserError naming a feature whose bone the
+    armature does not have, or that the solver cannot use."""
+    items = _solved_items(armature, view)
     for i, f in items:
         if f.bone not in skeleton.index:
             raise UserError(

@@ -14,8 +14,15 @@ which single precision, the scene's, holds; a message quotes at most a few value
 Version 2 adds depth hints as entries of the features list: ``{"frame": 12, "bone": "Shin.L",
 "kind": "depth", "tail": "nearer"}`` (the bone's tail nearer the camera than its head on that
 frame; "farther" the other way), read into ``FeatureFile.hints`` (``solver.depth_hints.DepthHint``).
-Each entry is read by the reader of its kind (``_READERS``); a file with no hints is written as
-version 1, which reads as before.
+Each entry is read by the reader of its kind (``_READERS``); a file with no hints and one view
+is written as version 1, which reads as before.
+
+Version 2 also has views (several cameras filming one performance): a feature may name the camera
+object of its view (``"view": "Camera.001"``; absent: the first view), its pixels then those of
+that view's image, and the document may describe each view (``"views": [{"camera": "Camera.001",
+"image_size": [W, H], "focal_px": f, "principal_px": [cx, cy], "frame_offset": 0}]``, read into
+``FeatureFile.views`` as ``ViewInfo``). A feature naming a view the armature lacks is refused
+with the name; version 1 files import into the first view.
 """
 import json
 import math
@@ -33,7 +40,11 @@ VERSION = 2
 # The first version with depth hints (the "depth" kind).
 HINTS_VERSION = 2
 _DECIMALS = 3
-_KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled", "source", "confidence"}
+_KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled", "source", "confidence", "view"}
+# The first version with views (the "view" key and the "views" list).
+VIEWS_VERSION = 2
+_VIEW_KEYS = {"camera", "image_size", "focal_px", "principal_px", "frame_offset"}
+_MAX_FRAME_OFFSET = 100000
 _DEPTH_KEYS = {"frame", "bone", "kind", "tail"}
 DEPTH_KIND = "depth"
 _TAILS = {"nearer": True, "farther": False}
@@ -59,20 +70,45 @@ class Origin:
 
 
 @dataclass(frozen=True)
+class ViewInfo:
+    """A view the file describes: its camera object's name, image size (W, H), camera (a ``Camera``
+    or None) and frame offset (frames added to its frame numbers to bring them onto the first view's)."""
+
+    camera: str
+    image_size: tuple
+    lens: Camera | None = None
+    frame_offset: int = 0
+
+
+@dataclass(frozen=True)
 class FeatureFile:
     """image_size: (W, H) pixels; camera: the file's camera or None; features: ``Feature``s;
     origins: one ``Origin`` per feature, or None when no feature says where it came from; hints:
-    the depth hints (``DepthHint``, bones by name)."""
+    the depth hints (``DepthHint``, bones by name); feature_views: per feature the camera name of
+    its view (None: the first view), or None when all are in the first view; views: ``ViewInfo``s."""
 
     image_size: tuple
     camera: Camera | None
     features: tuple
     origins: tuple | None = None
     hints: tuple = ()
+    feature_views: tuple | None = None
+    views: tuple = ()
 
     def origin(self, index) -> Origin:
         """The ``Origin`` of feature ``index``."""
         return Origin() if self.origins is None else self.origins[index]
+
+    def view(self, index):
+        """The camera name of feature ``index``'s view, None for the first view."""
+        return None if self.feature_views is None else self.feature_views[index]
+
+    def image_size_of(self, view):
+        """The image size the pixels of a feature in ``view`` (a camera name or None) are in."""
+        for info in self.views:
+            if info.camera == view:
+                return info.image_size
+        return self.image_size
 
 
 class FeatureFileError(UserError):
@@ -162,29 +198,37 @@ def _header(data):
         )
     if version < 1:
         _fail("Feature file", f"'version' {version} does not exist; versions start at 1")
-    size = data.get("image_size")
+    return _image_size("Feature file", data.get("image_size")), version
+
+
+def _image_size(where, size):
     if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and not isinstance(v, bool) and 0 < v <= _MAX_IMAGE_PX
                                                               for v in size)):
-        _fail("Feature file", f"'image_size' must be two whole numbers of pixels from 1 to {_MAX_IMAGE_PX} [width, height], "
+        _fail(where, f"'image_size' must be two whole numbers of pixels from 1 to {_MAX_IMAGE_PX} [width, height], "
               f"got {_quoted(size)}")
-    return tuple(size), version
+    return tuple(size)
 
 
-def _camera(data, image_size):
-    if "camera" not in data or data["camera"] is None:
-        return None
-    camera = data["camera"]
-    if not isinstance(camera, dict) or "focal_px" not in camera:
-        _fail("Feature file camera", "must be an object with 'focal_px' and optionally 'principal_px'")
-    focal = _number("Feature file camera", "focal_px", camera["focal_px"])
+def _camera(data, image_size, where=None):
+    """The document's camera (or, with ``where``, a view entry's focal_px and principal_px)."""
+    if where is None:
+        if "camera" not in data or data["camera"] is None:
+            return None
+        camera = data["camera"]
+        if not isinstance(camera, dict) or "focal_px" not in camera:
+            _fail("Feature file camera", "must be an object with 'focal_px' and optionally 'principal_px'")
+    else:
+        camera = data
+    where = where or "Feature file camera"
+    focal = _number(where, "focal_px", camera["focal_px"])
     low, high = (f * image_size[0] for f in _FOCAL_RANGE)
     if not low <= focal <= high:
-        _fail("Feature file camera", f"'focal_px' {focal:g} is not a focal length for a {image_size[0]} px wide image "
+        _fail(where, f"'focal_px' {focal:g} is not a focal length for a {image_size[0]} px wide image "
               f"(from {low:g} to {high:g} px)")
-    principal = _vector("Feature file camera", "principal_px", camera["principal_px"], 2) if "principal_px" in camera else None
+    principal = _vector(where, "principal_px", camera["principal_px"], 2) if "principal_px" in camera else None
     if principal is not None:
         # Within one image size of the image: the camera's shift (Blender's lens shift) stays in range.
-        _near_image("Feature file camera", "principal_px", [principal], image_size, far=1)
+        _near_image(where, "principal_px", [principal], image_size, far=1)
     return Camera(focal_px=focal, principal_px=principal, image_size=image_size)
 
 
@@ -197,6 +241,9 @@ class _Reading:
     frames: tuple
     image_size: tuple
     version: int
+    # The armature's view names, the first view's first (None: any name is taken), and the file's ViewInfo by camera.
+    views: tuple | None = None
+    described: dict = None
 
 
 def _entry_start(index, entry, keys, reading):
@@ -235,7 +282,8 @@ def _depth_hint(index, entry, reading):
 def _feature(index, entry, reading):
     """A "line" or "point" entry: (``Feature``, ``Origin``)."""
     where, frame, bone = _entry_start(index, entry, _KEYS, reading)
-    image_size = reading.image_size
+    view = _view_name(where, entry, reading)
+    image_size = reading.described[view].image_size if view in (reading.described or {}) else reading.image_size
     kind = entry.get("kind")
     if kind not in FEATURE_KINDS:
         _fail(where, f"'kind' must be \"line\", \"point\" or \"{DEPTH_KIND}\", got {_quoted(kind)}")
@@ -264,7 +312,59 @@ def _feature(index, entry, reading):
     if not 0.0 <= weight <= _MAX_WEIGHT:
         _fail(where, f"'weight' must be from 0 to {_MAX_WEIGHT:g}, got {weight:g}")
     feature = Feature(frame, bone, kind, image if count == 2 else image[0], model, flags["endpoints_are_joints"], weight, flags["enabled"])
-    return feature, _origin(where, entry)
+    return feature, _origin(where, entry), view
+
+
+def _view_name(where, entry, reading):
+    """The camera name of an entry's view, None for the first view (no "view" key, or the first view's name)."""
+    if "view" not in entry:
+        return None
+    view = entry["view"]
+    if reading.version < VIEWS_VERSION:
+        _fail(where, f"'view' needs a version {VIEWS_VERSION} file, this one says version {reading.version}")
+    if not isinstance(view, str) or not view:
+        _fail(where, f"'view' must be the name of a camera object, got {_quoted(view)}")
+    if reading.views is not None:
+        if view not in reading.views:
+            _fail(where, f"the armature has no view filmed by camera {_named(view)} (its views: "
+                  f"{', '.join(_named(v) for v in reading.views)}); load that camera's video for the armature first "
+                  "(Load Video with that camera)")
+        if view == reading.views[0]:
+            return None
+    return view
+
+
+def _views(data, image_size, version):
+    """The document's "views": {camera name: ViewInfo}."""
+    views = data.get("views")
+    if views is None:
+        return {}
+    if version < VIEWS_VERSION:
+        _fail("Feature file", f"'views' needs a version {VIEWS_VERSION} file, this one says version {version}")
+    if not isinstance(views, list):
+        _fail("Feature file", f"'views' must be a list of objects, got {_quoted(views)}")
+    read = {}
+    for i, entry in enumerate(views):
+        where = f"Feature file view {i + 1}"
+        if not isinstance(entry, dict):
+            _fail(where, f"must be a JSON object, got {_quoted(entry)}")
+        unknown = sorted(set(entry) - _VIEW_KEYS)
+        if unknown:
+            _fail(where, f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(_named(k) for k in unknown[:_QUOTED_ITEMS])}")
+        name = entry.get("camera")
+        if not isinstance(name, str) or not name:
+            _fail(where, f"'camera' must be the name of a camera object, got {_quoted(name)}")
+        if name in read:
+            _fail(where, f"camera {_named(name)} is described twice")
+        size = _image_size(where, entry.get("image_size", list(image_size)))
+        lens = _camera(entry, size, where) if "focal_px" in entry else None
+        if "principal_px" in entry and lens is None:
+            _fail(where, "'principal_px' needs 'focal_px'")
+        offset = entry.get("frame_offset", 0)
+        if isinstance(offset, bool) or not isinstance(offset, int) or abs(offset) > _MAX_FRAME_OFFSET:
+            _fail(where, f"'frame_offset' must be a whole number of frames (up to {_MAX_FRAME_OFFSET} either way), got {_quoted(offset)}")
+        read[name] = ViewInfo(name, size, lens, offset)
+    return read
 
 
 def _origin(where, entry):
@@ -279,11 +379,13 @@ def _origin(where, entry):
     return Origin(source, confidence)
 
 
-def parse(text, bones, frames):
+def parse(text, bones, frames, views=None):
     """Parse and validate a feature file.
 
     text: the file's content; bones: the armature's bone names; frames: (first, last) scene frames
-    the features may lie on. Returns a FeatureFile; raises FeatureFileError naming the first bad entry.
+    the features may lie on; views: the armature's view names (camera object names, the first
+    view's first), which a feature's "view" must be one of (None: any). Returns a FeatureFile;
+    raises FeatureFileError naming the first bad entry.
     """
     try:
         # NaN and Infinity parse to floats so the entry check can name where they are.
@@ -298,7 +400,8 @@ def parse(text, bones, frames):
     entries = data.get("features")
     if not isinstance(entries, list):
         _fail("Feature file", f"'features' must be a list, got {_quoted(entries)}")
-    reading = _Reading(set(bones), tuple(frames), image_size, version)
+    described = _views(data, image_size, version)
+    reading = _Reading(set(bones), tuple(frames), image_size, version, None if views is None else tuple(views), described)
     read = {reader: [] for reader in set(_READERS.values())}
     for i, entry in enumerate(entries):
         if not isinstance(entry, dict):
@@ -306,9 +409,11 @@ def parse(text, bones, frames):
         reader = _READERS.get(entry.get("kind"), _feature)  # an unknown kind: the feature reader names it
         read[reader].append(reader(i, entry, reading))
     features = read[_feature]
-    origins = tuple(origin for _, origin in features)
-    return FeatureFile(image_size, camera, tuple(f for f, _ in features), origins if any(o != Origin() for o in origins) else None,
-                       tuple(read[_depth_hint]))
+    origins = tuple(origin for _, origin, _ in features)
+    feature_views = tuple(view for _, _, view in features)
+    return FeatureFile(image_size, camera, tuple(f for f, _, _ in features), origins if any(o != Origin() for o in origins) else None,
+                       tuple(read[_depth_hint]), feature_views if any(v is not None for v in feature_views) else None,
+                       tuple(described.values()))
 
 
 # The reader of each entry kind (the feature reader reads every other kind, and refuses one it does not know).
@@ -326,10 +431,21 @@ def dump(feature_file):
     """The JSON text of a FeatureFile; optional fields are written only when they differ from their
     defaults; version 1 unless it has depth hints (written after the features, so a feature's number
     is its place in the list)."""
-    data = {"format": FORMAT, "version": HINTS_VERSION if feature_file.hints else 1, "image_size": list(feature_file.image_size)}
+    several = feature_file.feature_views is not None or bool(feature_file.views)
+    version = max(HINTS_VERSION if feature_file.hints else 1, VIEWS_VERSION if several else 1)
+    data = {"format": FORMAT, "version": version, "image_size": list(feature_file.image_size)}
     camera = feature_file.camera
     if camera is not None:
         data["camera"] = {"focal_px": round(camera.focal_px, 6), "principal_px": [round(v, 6) for v in camera.principal_px]}
+    if feature_file.views:
+        data["views"] = []
+        for info in feature_file.views:
+            entry = {"camera": info.camera, "image_size": list(info.image_size)}
+            if info.lens is not None:
+                entry["focal_px"] = round(info.lens.focal_px, 6)
+                entry["principal_px"] = [round(v, 6) for v in info.lens.principal_px]
+            entry["frame_offset"] = int(info.frame_offset)
+            data["views"].append(entry)
     entries = []
     for index, f in enumerate(feature_file.features):
         entry = {"frame": f.frame, "bone": f.bone, "kind": f.kind, "image": _rounded(f.image, _DECIMALS)}
@@ -345,6 +461,8 @@ def dump(feature_file):
             entry["source"] = origin.source
         if origin.confidence is not None:
             entry["confidence"] = round(float(origin.confidence), 6)
+        if feature_file.view(index) is not None:
+            entry["view"] = feature_file.view(index)
         entries.append(entry)
     for hint in feature_file.hints:
         entries.append({"frame": int(hint.frame), "bone": str(hint.bone), "kind": DEPTH_KIND, "tail": "nearer" if hint.tail_nearer else "farther"})

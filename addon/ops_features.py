@@ -9,7 +9,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..solver import Camera
 from . import coords, draw_tool, feature_store, features_io, files, hint_store, overlay, rig
 from .errors import UserError, reports_user_errors
-from .properties import active_armature, actor_clip
+from .properties import active_armature, actor_clip, actor_views, view_name
 
 _ASPECT_TOLERANCE = 1e-3
 
@@ -43,6 +43,14 @@ def _check_in_range(camera_data, **values):
                             "check the file's focal_px and principal_px. Nothing was imported")
 
 
+def _check_shape(image_size, clip):
+    file_w, file_h = image_size
+    clip_w, clip_h = clip.size
+    if abs(file_w * clip_h - file_h * clip_w) > _ASPECT_TOLERANCE * file_w * clip_h:
+        raise UserError(f"The feature file's image is {file_w}x{file_h} but clip '{clip.name}' is {clip_w}x{clip_h}: "
+                        "the shapes differ, so the file was made for another video. Nothing was imported")
+
+
 def import_features(context, armature, text, mode='REPLACE'):
     """Validate ``text`` as a feature file and add its features to ``armature``; return (count, note).
 
@@ -53,13 +61,22 @@ def import_features(context, armature, text, mode='REPLACE'):
     'REPLACE' replaces the armature's hints on the file's hints' frames and bones, 'APPEND' adds
     those on frames and bones without one, REPLACE_ALL replaces every hint when the file has any.
     Nothing changes unless the whole file is valid. A camera in the file sets the armature's camera
-    lens and shift to match it.
+    lens and shift to match it. Features naming a view (version 2) go to the armature's view filmed
+    by that camera (``properties.actor_views``), a file's "views" set those views' frame offsets;
+    a feature naming a camera none of the armature's views has refuses the file.
     """
     if mode not in {item[0] for item in IMPORT_MODES} | {REPLACE_ALL}:
         raise ValueError(f"unknown import mode {mode!r}")
     features = feature_store.writable(armature)
     clip = actor_clip(armature)
-    parsed = features_io.parse(text, armature.data.bones.keys(), coords.clip_frame_range(clip))
+    views = actor_views(armature)
+    names = [view_name(v) for v in views]
+    parsed = features_io.parse(text, armature.data.bones.keys(), coords.clip_frame_range(clip), names)
+    index_of = {name: i for i, name in enumerate(names)}
+    for info in parsed.views:
+        view = views[index_of[info.camera]] if info.camera in index_of else None
+        if view is not None and view.index > 0 and view.clip is not None:
+            _check_shape(info.image_size, view.clip)
     file_w, file_h = parsed.image_size
     clip_w, clip_h = clip.size
     if abs(file_w * clip_h - file_h * clip_w) > _ASPECT_TOLERANCE * file_w * clip_h:
@@ -80,13 +97,18 @@ def import_features(context, armature, text, mode='REPLACE'):
     if mode == REPLACE_ALL:
         features.clear()
     elif mode == 'REPLACE':
-        replaced = feature_store.remove_on(features, {(f.frame, f.bone) for f in parsed.features})
+        in_view = [0 if parsed.view(i) is None else index_of[parsed.view(i)] for i in range(len(parsed.features))]
+        replaced = feature_store.remove_on(features, {(f.frame, f.bone, v) for f, v in zip(parsed.features, in_view)}, views=True)
         if replaced:
             note += f"; {replaced} features on the file's frames and bones were replaced"
     for index, feature in enumerate(parsed.features):
         origin = parsed.origin(index)
         source = 'IMPORTED' if origin.source is None else feature_store.source_item(origin.source)
-        feature_store.add(features, feature, parsed.image_size, source, origin.confidence)
+        name = parsed.view(index)
+        feature_store.add(features, feature, parsed.image_size_of(name), source, origin.confidence, 0 if name is None else index_of[name])
+    for info in parsed.views:
+        if info.camera in index_of and index_of[info.camera] > 0:
+            armature.vas.views[index_of[info.camera] - 1].frame_offset = info.frame_offset
     if parsed.hints:
         hinted = {(h.frame, h.bone) for h in parsed.hints}
         if mode == 'APPEND':
@@ -105,9 +127,28 @@ def export_features(context, armature):
     camera_obj = armature.vas.camera
     camera = None if camera_obj is None else coords.solver_camera(camera_obj.data, context.scene.render, size)
     items = feature_store.features_of(armature)
-    features = tuple(feature_store.read(item, size) for item in items)
+    views = actor_views(armature)
+    sizes = [size] + [tuple(v.clip.size) if v.clip is not None else size for v in views[1:]]
+
+    def view_of(item):
+        index = feature_store.view_of(item)
+        if index >= len(views):
+            raise UserError(f"Armature '{armature.name}' has features in view {index + 1}, which it does not have "
+                            f"(it has {len(views)}): load that view's video again or delete those features")
+        return index
+
+    indices = [view_of(item) for item in items]
+    features = tuple(feature_store.read(item, sizes[v]) for item, v in zip(items, indices))
     origins = tuple(features_io.Origin(feature_store.source_name(item), feature_store.confidence(item)) for item in items)
-    return features_io.dump(features_io.FeatureFile(size, camera, features, origins, tuple(hint_store.hints_of(armature))))
+    several = any(indices)
+    infos = ()
+    if len(views) > 1 and several:
+        infos = tuple(features_io.ViewInfo(view_name(v), sizes[v.index],
+                                           None if v.camera is None else coords.solver_camera(v.camera.data, context.scene.render, sizes[v.index]),
+                                           v.frame_offset) for v in views[1:])
+    feature_views = tuple(None if v == 0 else view_name(views[v]) for v in indices) if several else None
+    return features_io.dump(features_io.FeatureFile(size, camera, features, origins, tuple(hint_store.hints_of(armature)),
+                                                    feature_views, infos))
 
 
 class _ArmatureOperator:

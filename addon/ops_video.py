@@ -72,11 +72,18 @@ def _match_lenses(camera_obj, clip):
         tracking.focal_length = lens.lens
 
 
-def load_video(context, filepath):
-    """Load ``filepath`` as the active clip and set the scene up around it; return the clip.
+def _named_camera(name):
+    obj = bpy.data.objects.get(name)
+    if obj is None or obj.type != 'CAMERA':
+        cameras = sorted(o.name for o in bpy.data.objects if o.type == 'CAMERA')
+        raise UserError(f"No camera object '{name}' in the file (cameras: {', '.join(cameras) or 'none'}): "
+                        "name the camera that filmed the video")
+    if obj.data is None:
+        raise UserError(f"Camera object '{name}' has no camera data: give it a camera or choose another")
+    return obj
 
-    Raises UserError when the file is missing or Blender cannot read frames from it.
-    """
+
+def _read_clip(filepath):
     path = bpy.path.abspath(filepath)
     if not filepath or not os.path.isfile(path):
         raise UserError(f"Video file not found: '{filepath}'. Choose an existing movie file or image sequence")
@@ -88,19 +95,54 @@ def load_video(context, filepath):
         if clip.users == 0:
             bpy.data.movieclips.remove(clip)
         raise UserError(f"'{filepath}' has no readable frames. Re-encode it (for example to H.264 MP4) and load it again")
+    return clip
+
+
+def _add_view(armature, clip, camera_obj):
+    """Make ``clip`` filmed by ``camera_obj`` a further view of ``armature`` (the view of that camera
+    when it has one already); return the view's index (``properties.actor_views``)."""
+    for index, view in enumerate(armature.vas.views):
+        if view.camera == camera_obj:
+            view.clip = clip
+            return index + 1
+    view = armature.vas.views.add()
+    view.clip, view.camera = clip, camera_obj
+    return len(armature.vas.views)
+
+
+def load_video(context, filepath, camera=""):
+    """Load ``filepath`` as the active clip and set the scene up around it; return the clip.
+
+    camera: the name of the camera object that filmed it (default: the scene camera). When the
+    active armature has a first view (its Clip and Camera) filmed by another camera, the video
+    becomes a further view of it (``VAS_PG_view``), shown behind that camera, and the scene's
+    frames and size stay the first view's. Raises UserError when the file is missing, Blender
+    cannot read frames from it, or there is no such camera.
+    """
+    camera_obj = _named_camera(camera) if camera else None
+    clip = _read_clip(filepath)
     scene = context.scene
+    target = context.active_object
+    armature = target if target is not None and target.type == 'ARMATURE' else None
+    further = (camera_obj is not None and armature is not None and armature.vas.clip is not None
+               and armature.vas.camera is not None and armature.vas.camera != camera_obj)
+    if further:
+        _show_clip_behind(camera_obj, clip)
+        _match_lenses(camera_obj, clip)
+        _add_view(armature, clip, camera_obj)
+        return clip
     scene.active_clip = clip
-    camera_obj = _scene_camera(scene)
+    if camera_obj is None:
+        camera_obj = _scene_camera(scene)
     _show_clip_behind(camera_obj, clip)
     _match_scene_to_clip(scene, clip)
     _match_lenses(camera_obj, clip)
     for area in (context.screen.areas if context.screen else ()):
         if area.type == 'CLIP_EDITOR':
             area.spaces.active.clip = clip
-    target = context.active_object
-    if target is not None and target.type == 'ARMATURE':
-        target.vas.clip = clip
-        target.vas.camera = camera_obj
+    if armature is not None:
+        armature.vas.clip = clip
+        armature.vas.camera = camera_obj
     return clip
 
 
@@ -112,6 +154,8 @@ class VAS_OT_load_video(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     filepath: StringProperty(name="File Path", subtype='FILE_PATH')
+    camera: StringProperty(name="Camera", description="Camera object that filmed the video (default: the scene camera); "
+                           "another camera than the active armature's adds the video as a further view of it")
     filter_movie: BoolProperty(default=True, options={'HIDDEN', 'SKIP_SAVE'})
     filter_image: BoolProperty(default=True, options={'HIDDEN', 'SKIP_SAVE'})
     filter_folder: BoolProperty(default=True, options={'HIDDEN', 'SKIP_SAVE'})
@@ -126,8 +170,11 @@ class VAS_OT_load_video(bpy.types.Operator):
 
     @reports_user_errors
     def execute(self, context):
-        clip = load_video(context, self.filepath)
-        self.report({'INFO'}, f"Loaded '{clip.name}': {clip.frame_duration} frames, {clip.size[0]}x{clip.size[1]}")
+        clip = load_video(context, self.filepath, self.camera)
+        armature = context.active_object
+        views = len(armature.vas.views) + 1 if armature is not None and armature.type == 'ARMATURE' else 1
+        self.report({'INFO'}, f"Loaded '{clip.name}': {clip.frame_duration} frames, {clip.size[0]}x{clip.size[1]}"
+                    + (f" (view {views} of '{armature.name}')" if views > 1 and self.camera else ""))
         return {'FINISHED'}
 
 

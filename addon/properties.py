@@ -5,6 +5,8 @@ carries a ``vas`` property group with its clip, camera, solve settings and featu
 Image coordinates are stored normalised like tracking markers (0..1, origin bottom-left), so they
 survive a change of proxy or render size; ``addon.coords`` converts them to solver pixels.
 """
+import collections
+
 import bpy
 from bpy.props import (
     BoolProperty,
@@ -89,6 +91,10 @@ class VAS_PG_feature(bpy.types.PropertyGroup):
     weight: FloatProperty(name="Weight", default=1.0, min=0.0, soft_max=10.0)
     enabled: BoolProperty(name="Enabled", default=True)
     source: EnumProperty(name="Source", items=FEATURE_SOURCES, default='DRAWN')
+    view: IntProperty(
+        name="View", description="The view (camera) the feature is drawn in: 0 the armature's Clip and Camera, "
+        "1 on its further views in order (``actor_views``)", default=0, min=0,
+    )
     residual_px: FloatProperty(
         name="Residual", description="How far the line lies from the solved bone on its frame (pixels); "
         "below zero: its frame was not solved since the line was made", default=-1.0, subtype='PIXEL',
@@ -112,6 +118,19 @@ def _choose_listed_bone(settings, _context):
 
 def _poll_camera(_self, obj):
     return obj.type == 'CAMERA'
+
+
+class VAS_PG_view(bpy.types.PropertyGroup):
+    """A further view of the actor: another clip of the same performance, filmed by another camera."""
+
+    clip: PointerProperty(name="Clip", type=bpy.types.MovieClip, description="Video this view's features are drawn on")
+    camera: PointerProperty(
+        name="Camera", type=bpy.types.Object, poll=_poll_camera, description="Camera that filmed this view's video"
+    )
+    frame_offset: IntProperty(
+        name="Frame Offset", description="Frames added to this view's frame numbers to bring them onto the first view's "
+        "(the scene's)", default=0,
+    )
 
 
 class VAS_PG_actor(bpy.types.PropertyGroup):
@@ -207,6 +226,7 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         name="Active Bone Index", description="Row of the bone list; choosing a row chooses the bone to draw for",
         default=-1, update=_choose_listed_bone,
     )
+    views: CollectionProperty(type=VAS_PG_view, description="The further views (the first is Clip and Camera)")
     features: CollectionProperty(type=VAS_PG_feature)
     active_feature_index: IntProperty(name="Active Feature", default=-1)
     depth_hints: CollectionProperty(type=VAS_PG_depth_hint)
@@ -220,6 +240,22 @@ def active_armature(context):
     return obj if obj is not None and obj.type == 'ARMATURE' else None
 
 
+ActorView = collections.namedtuple("ActorView", "index clip camera frame_offset")
+
+
+def actor_views(armature):
+    """The armature's views: [ActorView(index, clip, camera, frame_offset)], the first its Clip and
+    Camera (offset 0), then its further views in order (a feature's ``view`` is the index)."""
+    settings = armature.vas
+    return [ActorView(0, settings.clip, settings.camera, 0)] + [
+        ActorView(i + 1, v.clip, v.camera, v.frame_offset) for i, v in enumerate(settings.views)]
+
+
+def view_name(view):
+    """The name a view goes by (its camera object's, as the feature file names it), or 'view N'."""
+    return view.camera.name if view.camera is not None else f"view {view.index + 1}"
+
+
 def actor_clip(armature):
     """The armature's clip; UserError when it has none."""
     clip = armature.vas.clip
@@ -228,7 +264,7 @@ def actor_clip(armature):
     return clip
 
 
-classes = (VAS_PG_feature, VAS_PG_depth_hint, VAS_PG_actor)
+classes = (VAS_PG_feature, VAS_PG_depth_hint, VAS_PG_view, VAS_PG_actor)
 
 
 def register():
