@@ -24,6 +24,7 @@ COMMANDS = {
     "render": "render the scene (optionally with the feature overlay) to a video",
     "features": "import or export feature lines as a JSON file",
     "retarget": "key a character rig with an armature's motion, its bones paired by body part",
+    "calibrate": "estimate the cameras of the armature's further views from the person itself (keys nothing)",
     "review": "list the depth decisions of the armature's last solve, most doubtful first",
 }
 # Blender's own messages (a "Saved: ...png" line per rendered frame, the software renderer's EGL
@@ -154,6 +155,15 @@ def _add_commands(subparsers):
     retarget.add_argument("--frames", type=frame_range, help="scene frames to retarget, e.g. 1-72 (default: the armature's "
                           "solved frames, else its action's, else the scene's frame range)")
     retarget.add_argument("--output", required=True, help="the .blend file to save the keyed character to")
+
+    calibrate = parsers["calibrate"]
+    _add_scene_and_armature(calibrate, "holding the armature and its views (the first view's camera stays as it is)")
+    calibrate.add_argument("--frames", type=frame_range, help="scene frames to calibrate over, e.g. 1-60 (default: the scene's "
+                           "frame range); 30 to 60 frames of varied motion with lines in every view do")
+    calibrate.add_argument("--synchronise", action="store_true",
+                           help="also estimate each further view's frame offset (whole frames) and set it")
+    calibrate.add_argument("--output", required=True, help="the .blend file to save the calibrated cameras to")
+    calibrate.add_argument("--report", help="write each view's calibration (status, rms, frame offset) to this JSON file")
 
     review = parsers["review"]
     _add_scene_and_armature(review, "holding the solved armature")

@@ -16,7 +16,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from . import body, coords, feature_store, hint_store, keying, rig, status
 from ..solver.depth_hints import DepthHint
 from .errors import UserError, reports_user_errors
-from .properties import SOLVE_MODE_ITEMS, active_armature, actor_clip, solver_mode
+from .properties import SOLVE_MODE_ITEMS, active_armature, actor_clip, actor_views, solver_mode, view_name
 
 # Ranges at least this long solve in the background with a progress bar when run interactively.
 MODAL_MIN_FRAMES = 8
@@ -53,9 +53,18 @@ class SolveJob:
     warning: str = ""
     # The armature's depth hints on the frames to solve (``solver.depth_hints.DepthHint``, bones by name).
     hints: tuple = ()
+    # With several views: camera, camera_from_armature and features are lists, one entry per view with
+    # features, named here (``properties.view_name``); () for one view.
+    view_names: tuple = ()
+
+    @property
+    def several(self):
+        return len(self.view_names) > 1
 
     def view_at(self, frame):
-        """(Camera, camera_from_armature) on ``frame``."""
+        """(Camera, camera_from_armature) on ``frame`` (one view only)."""
+        if self.several:
+            raise UserError("Flipping a bone works on one view only for now: solve again, or use a depth hint")
         return tuple(v[frame] if isinstance(v, dict) else v for v in (self.camera, self.camera_from_armature))
 
     def to_solver(self, pose):
@@ -80,6 +89,16 @@ class SolveSummary:
     asked: tuple = None  # the range asked for, when it was cut to the frames with lines (``SolveJob.asked``)
     warning: str = ""  # ``SolveJob.warning``
     decisions: list = None  # the depth decisions of the solve (``solver.depth_review.Decision``), None when not reviewed
+    view_names: tuple = ()  # ``SolveJob.view_names``
+
+    def view_rms(self):
+        """{view name: median rms (px) of its features over the solved frames that view sees}, with several views."""
+        out = {}
+        for index, name in enumerate(self.view_names):
+            rms = [r.view_rms_px[index] for r in self.results if r.solved and r.view_rms_px and index in r.view_rms_px]
+            if rms:
+                out[name] = float(np.median(rms))
+        return out
 
     @property
     def recovered(self):
@@ -94,7 +113,10 @@ class SolveSummary:
                          "the frames with lines)")
         if self.keyed:
             rms = [r.rms_px for r in self.results if r.solved]
-            parts[0] += f" (median residual {np.median(rms):.2f} px)"
+            parts[0] += f" (median residual {np.median(rms):.2f} px"
+            if len(self.view_names) > 1:
+                parts[0] += "; " + ", ".join(f"{name} {value:.2f} px" for name, value in self.view_rms().items())
+            parts[0] += ")"
         if self.no_features:
             parts.append(f"no features on frames {frame_ranges(self.no_features)} (left untouched)")
         if self.failed:
@@ -311,6 +333,9 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     # The scale before the lines (they are read in the armature's units); checked per frame below.
     scale = coords.camera_from_armature(settings.camera, armature)[1]
     rig_skeleton = rig.skeleton(armature, scale)
+    views = _views_with_features(armature)
+    if len(views) > 1 or (views and views[0].index > 0):
+        return _prepare_views(context, armature, frame_start, frame_end, mode, views, scale, rig_skeleton)
     features = feature_store.solver_features(armature, rig_skeleton, size, scale)
     if features is None:
         if len(settings.features):
@@ -342,6 +367,71 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     return job
 
 
+def _views_with_features(armature):
+    """The armature's views (``properties.actor_views``) its features are drawn in, in order; UserError
+    naming a feature's view the armature does not have, or a view without its clip or camera."""
+    views = actor_views(armature)
+    used = sorted(feature_store.views_used(armature))
+    if used and used[-1] >= len(views):
+        raise UserError(f"Armature '{armature.name}' has features in view {used[-1] + 1}, but only {len(views)} views: "
+                        "load that view's video again (Load Video with its camera) or delete those features")
+    chosen = [views[i] for i in used]
+    for view in chosen:
+        if view.clip is None:
+            raise UserError(f"View {view.index + 1} ('{view_name(view)}') of armature '{armature.name}' has no clip: load its video again")
+        if view.camera is None or view.camera.data is None:
+            raise UserError(f"View {view.index + 1} of armature '{armature.name}' has no camera: load its video with the camera that filmed it")
+    return chosen
+
+
+def _shifted(features, offset):
+    import dataclasses
+
+    return features if not offset else dataclasses.replace(features, frame=features.frame + int(offset))
+
+
+def _prepare_views(context, armature, frame_start, frame_end, mode, views, scale, rig_skeleton):
+    """``prepare`` for features in several views: lists of cameras, transforms and FeatureSets, one per view."""
+    settings = armature.vas
+    sets = []
+    for view in views:
+        fs = feature_store.solver_features(armature, rig_skeleton, tuple(view.clip.size), scale, view=view.index)
+        if fs is None:
+            raise UserError(f"View '{view_name(view)}' of armature '{armature.name}' has no feature lines enabled with a weight "
+                            "above 0: enable some or delete them")
+        sets.append(_shifted(fs, view.frame_offset))
+    every = np.concatenate([fs.frame for fs in sets])
+    asked = (frame_start, frame_end)
+    frame_start, frame_end = lined_range(armature, frame_start, frame_end, every)
+    asked = None if asked == (frame_start, frame_end) else asked
+    lined = np.unique(every[(every >= frame_start) & (every <= frame_end)])
+    if not len(lined):
+        raise UserError(f"The views' frame offsets leave no frame with lines in {frame_start}-{frame_end}")
+    cameras, poses, worlds = [], [], []
+    for view, fs in zip(views, sets):
+        mine = np.unique(fs.frame[(fs.frame >= frame_start) & (fs.frame <= frame_end)])
+        camera, pose, moved_scale, view_worlds = transforms(context.scene, view.camera, armature, tuple(view.clip.size),
+                                                            mine if len(mine) else lined[:1])
+        if abs(moved_scale - scale) > 1e-6 * scale:
+            raise UserError(f"Armature '{armature.name}' changes scale over the frames with lines: keep its scale constant to solve")
+        cameras.append(camera)
+        poses.append(pose)
+        worlds += view_worlds
+    mode = solver_mode(mode or settings.solve_mode)
+    rig_body = body.rig_body(armature, rig_skeleton)
+    skel = rig_skeleton if rig_body.model is None else rig_body.model.skeleton
+    bones = set(rig_skeleton.names[b] for fs in sets for b in np.unique(fs.bone))
+    if len(views) == 1:  # one further view alone: solved as one view through its camera
+        cameras, poses, sets = cameras[0], poses[0], sets[0]
+    return SolveJob(
+        armature.name, skel, cameras, poses, scale, sets,
+        np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale, worlds), None,
+        smooth=settings.use_smoothing, restarts=settings.solve_restarts, both_ways=settings.solve_both_ways, body=rig_body,
+        asked=asked, warning=overriding_constraints(armature, bones), hints=tuple(hint_store.hints_on(armature, lined)),
+        view_names=tuple(view_name(v) for v in views),
+    )
+
+
 def run(job, progress=None):
     """The solve itself: pure NumPy, no bpy. Returns a SequenceResult."""
     from ..solver.sequence import solve_sequence
@@ -363,11 +453,11 @@ def limb_bones(job):
 
 def review(job, results):
     """The depth decisions of ``results`` (FrameResults of ``job``): pure NumPy, no bpy. [] when the
-    camera or the armature moves (the review reads one view)."""
+    camera or the armature moves, or with several views (the review reads one view)."""
     from ..solver.depth_review import depth_decisions
 
     solved = [r for r in results if r.solved]
-    if not solved or isinstance(job.camera, dict) or isinstance(job.camera_from_armature, dict):
+    if not solved or job.several or isinstance(job.camera, dict) or isinstance(job.camera_from_armature, dict):
         return []
     return depth_decisions(job.skeleton, job.camera, job.camera_from_armature, job.features, [r.frame for r in solved],
                            [r.pose for r in solved], bones=limb_bones(job), settings=job.settings)
@@ -393,7 +483,7 @@ def apply(armature, job, results, decisions=None):
         hint_store.store_decisions(armature, decisions, [r.frame for r in solved])
     by_status = {status: [r.frame for r in results if r.status == status] for status in ("solved", "no_features", "failed")}
     return SolveSummary(list(results), by_status["solved"], by_status["no_features"], by_status["failed"], skel.names,
-                        "" if job.body is None else job.body.summary, job.asked, job.warning, decisions)
+                        "" if job.body is None else job.body.summary, job.asked, job.warning, decisions, job.view_names)
 
 
 def solve(context, armature, frame_start, frame_end, mode=None, progress=None, reviewed=True):
@@ -407,6 +497,70 @@ def run_and_apply(armature, job, progress=None, reviewed=True):
     """Run ``job``, review its depth decisions (with ``reviewed``) and key it."""
     results = run(job, progress).results
     return apply(armature, job, results, review(job, results) if reviewed else None)
+
+
+@dataclass
+class Calibrated:
+    """One further view's calibration (``calibrate_views``): the view's name, the solver's
+    ``CalibrationResult``, the frame offset it holds at (found when synchronising) and whether its
+    camera was set."""
+
+    view: str
+    result: object
+    frame_offset: int
+    applied: bool
+
+
+def camera_matrix(camera_obj, armature, camera_from_armature, scale):
+    """The camera object's world matrix that gives ``camera_from_armature`` (the solver's Pose, the
+    inverse of ``coords.camera_from_armature``) for ``armature``, keeping the camera's own scale."""
+    D = coords.R_CV_FROM_BLENDER_CAMERA
+    relative = np.eye(4)
+    relative[:3, :3] = D @ (scale * np.asarray(camera_from_armature.R))
+    relative[:3, 3] = D @ np.asarray(camera_from_armature.t)
+    world = np.array(armature.matrix_world) @ np.linalg.inv(relative)
+    world[:3, :3] /= np.linalg.norm(world[:3, :3], axis=0)
+    world[:3, :3] *= np.linalg.norm(np.array(camera_obj.matrix_world)[:3, :3], axis=0)
+    return world
+
+
+def calibrate_views(context, armature, frame_start, frame_end, synchronise=False):
+    """Estimate every further view's camera pose (and, with ``synchronise``, its frame offset) from the
+    person over the frames (``solver.calibration``), the first view's camera fixed; set the cameras
+    (and offsets) whose calibration fits, keying nothing. Returns [Calibrated]; UserError when the
+    armature has no further view with features, or a camera moves."""
+    from mathutils import Matrix
+
+    from ..solver.calibration import calibrate_and_synchronise, calibrate_camera
+
+    job = prepare(context, armature, frame_start, frame_end)
+    if not job.several or job.view_names[0] != view_name(actor_views(armature)[0]):
+        raise UserError(f"Armature '{armature.name}' has no further view with feature lines besides its first: load the "
+                        "second camera's video (Load Video with that camera) and draw, track or import its lines")
+    if any(isinstance(v, dict) for v in list(job.camera) + list(job.camera_from_armature)):
+        raise UserError("Calibration needs cameras and an armature that stay still over the frames: remove their animation first")
+    views = {view_name(v): v for v in actor_views(armature)}
+    frames = job.frames
+    out = []
+    for k in range(1, len(job.view_names)):
+        name = job.view_names[k]
+        view = views[name]
+        try:
+            if synchronise:
+                result, offset, _ = calibrate_and_synchronise(job.skeleton, job.camera[0], job.camera_from_armature[0], job.features[0],
+                                                              job.camera[k], job.features[k], frames, settings=job.settings)
+            else:
+                result, offset = calibrate_camera(job.skeleton, job.camera[0], job.camera_from_armature[0], job.features[0],
+                                                  job.camera[k], job.features[k], frames, settings=job.settings), 0
+        except ValueError as exc:
+            raise UserError(f"View '{name}' cannot be calibrated over frames {frame_start}-{frame_end} ({exc})") from None
+        if result.usable:
+            view.camera.matrix_world = Matrix(camera_matrix(view.camera, armature, result.camera_from_armature, job.scale).tolist())
+            if offset:
+                armature.vas.views[view.index - 1].frame_offset += offset
+        out.append(Calibrated(name, result, view.frame_offset + offset, result.usable))
+    context.view_layer.update()
+    return out
 
 
 class _RangeOperator:

@@ -60,7 +60,8 @@ def report(summary):
     """The --report file: per-frame status, RMS in pixels, whether the frame was recovered after
     losing track, per-bone statuses, and each feature's residual in pixels by its number (its place
     in the armature's feature list, as ``features export`` writes them), and the depth decisions
-    of the solve, most doubtful first (``solver.depth_review.Decision.as_dict``)."""
+    of the solve, most doubtful first (``solver.depth_review.Decision.as_dict``); with several views,
+    each view's median rms ("views") and each frame's rms per view (its "views")."""
     return {
         "keyed": summary.keyed,
         "no_features": summary.no_features,
@@ -68,6 +69,7 @@ def report(summary):
         "recovered": summary.recovered,
         "body_model": summary.body,
         "decisions": [d.as_dict() for d in summary.decisions or ()],
+        **({"views": summary.view_rms()} if len(summary.view_names) > 1 else {}),
         "frames": [
             {
                 "frame": r.frame,
@@ -77,6 +79,8 @@ def report(summary):
                 "message": r.message,
                 "bones": dict(zip(summary.bone_names, r.bone_status.tolist())),
                 "features": {str(int(i)): float(res) for i, res in zip(r.feature_index, r.residuals_px)} if r.solved else {},
+                **({"views": {name: float(r.view_rms_px[k]) for k, name in enumerate(summary.view_names)
+                              if r.solved and r.view_rms_px and k in r.view_rms_px}} if len(summary.view_names) > 1 else {}),
             }
             for r in summary.results
         ],

@@ -69,10 +69,12 @@ def add_feature(rig, frame, bone, image, kind="LINE"):
     return item
 
 
-def filmed_features(bpy, rig, frames, pose_at_frame, moving=False):
+def filmed_features(bpy, rig, frames, pose_at_frame, moving=False, view=0):
     """Film the rig: pose it with ``pose_at_frame(frame) -> {bone: (x, y, z) rotation vector}``, project
     every bone through the rig's camera into joint lines on each frame, and return the rig to rest.
-    moving: go to each frame first (the scene's animation: a moving parent or camera, a lens).
+    moving: go to each frame first (the scene's animation: a moving parent or camera, a lens);
+    view: film through that view's camera and clip instead (1: the first of ``rig.vas.views``), the
+    lines in that view.
 
     Returns {frame: {bone: (head_px, tail_px)}} for checking solves against.
     """
@@ -81,7 +83,8 @@ def filmed_features(bpy, rig, frames, pose_at_frame, moving=False):
 
     coords = installed("coords")
     scene = bpy.context.scene
-    size = tuple(rig.vas.clip.size)
+    source = rig.vas if view == 0 else rig.vas.views[view - 1]
+    camera_obj, size = source.camera, tuple(source.clip.size)
     truth = {}
     for frame in frames:
         if moving:
@@ -91,14 +94,15 @@ def filmed_features(bpy, rig, frames, pose_at_frame, moving=False):
             w = Vector(pose_at_frame(frame).get(bone.name, (0.0, 0.0, 0.0)))
             bone.rotation_quaternion = (1.0, 0.0, 0.0, 0.0) if w.length == 0 else Quaternion(w.normalized(), w.length)
         bpy.context.view_layer.update()
-        camera = coords.solver_camera(rig.vas.camera.data, scene.render, size)
-        pose, scale = coords.camera_from_armature(rig.vas.camera, rig)
+        camera = coords.solver_camera(camera_obj.data, scene.render, size)
+        pose, scale = coords.camera_from_armature(camera_obj, rig)
         truth[frame] = {}
         for bone in rig.pose.bones:
             ends = coords.project(camera, pose, scale, np.array([tuple(bone.head), tuple(bone.tail)]))
             truth[frame][bone.name] = ends
             item = add_feature(rig, frame, bone.name, tuple(coords.pixels_to_normalised(ends, size).ravel()))
             item.endpoints_are_joints = True
+            item.view = view
     for bone in rig.pose.bones:
         bone.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
     bpy.context.view_layer.update()
