@@ -12,8 +12,10 @@ Stages (each prints a progress line):
    added as the Add menu adds it (``vas.add_sample_rig``), the solve of the scene's range with the
    Actor's settings (``vas.solve``, Solve Scene Range).
 5. ``result.mp4``: the input with the solved Actor and the feature lines drawn over it;
-   ``contact_sheet.png``: six frames, input above result.
-6. ``report.json`` (summary and per-frame figures) and ``walk.blend``.
+   ``side.mp4``: Truth and Actor seen from the side (orthographic, at 90 degrees to the video
+   camera), bodies and bones in their colours; ``contact_sheet.png``: six frames, input above
+   result; ``curves.png``: the per-frame errors and the residual over time.
+6. ``report.json`` (summary, settings, the outputs and per-frame figures) and ``walk.blend``.
 
 Everything goes through the extension's public operators with the settings a Sample Walker has
 when added from the Add menu, so the demo's figures are what a user gets; the report's
@@ -30,7 +32,8 @@ import numpy as np
 from . import coords, draw_tool, feature_store, files, ops_features
 from .errors import UserError
 from .ops_track import tracking_frame_range
-from .rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
+from .rendering import (aim_side_camera, camera_view_pixels, draw_lines, mark_side_view, mp4_writer, overlay_lines,
+                        render_frame, side_camera, use_engine)
 
 FPS = 24
 IMAGE_SIZE = (640, 360)
@@ -43,8 +46,25 @@ CAMERA_AZIMUTH_DEG = 45.0
 CAMERA_DISTANCE_M = 7.5
 CAMERA_HEIGHT_M = 1.3
 LENS_MM = 50.0
-# What the demo writes into its folder.
-OUTPUTS = ("input.mp4", "result.mp4", "contact_sheet.png", "walk.blend", "report.json")
+# The side view: an orthographic camera at 90 degrees to the video camera's, following Truth's hips,
+# this many metres top to bottom; Truth and Actor in these colours (RGB; Workbench object colours).
+SIDE_VIEW_SIZE = (360, 360)
+SIDE_VIEW_SPAN_M = 2.4
+TRUTH_RGB = (0.35, 0.6, 0.95)
+ACTOR_RGB = (1.0, 0.55, 0.15)
+CURVES_SIZE = (960, 600)
+# What the demo writes into its folder, and what each is (the report lists them).
+OUTPUTS = ("input.mp4", "result.mp4", "side.mp4", "contact_sheet.png", "curves.png", "walk.blend", "report.json")
+OUTPUT_NOTES = {
+    "input.mp4": "Truth filmed by the video camera: the footage the Actor is solved from",
+    "result.mp4": "the input with the solved Actor and its feature lines drawn over it",
+    "side.mp4": f"Truth (blue) and Actor (orange) seen from the side, at 90 degrees to the video camera, "
+                f"{SIDE_VIEW_SIZE[0]}x{SIDE_VIEW_SIZE[1]} px, orthographic, following Truth: the depth error runs left-right",
+    "contact_sheet.png": "six frames, input above result",
+    "curves.png": "per frame: mean and worst joint error (mm), foot slide (mm a frame) and reprojection rms (px)",
+    "walk.blend": "the scene: Truth, Actor with its feature lines and solve, the video and side cameras",
+    "report.json": "summary, settings and per-frame figures",
+}
 
 
 def _log(message):
@@ -259,11 +279,135 @@ def _contact_sheet(inputs, results, masks, path, crop=(200, 320)):
             raise OSError("OpenCV could not write it")
 
 
-def _write_video(path, images):
+def _write_video(path, images, size=IMAGE_SIZE):
     with files.replacing(path, "the video", files.check_video(len(images))) as temporary:
-        with mp4_writer(temporary, FPS, IMAGE_SIZE, "OpenCV cannot start an MP4 video there") as writer:
+        with mp4_writer(temporary, FPS, size, "OpenCV cannot start an MP4 video there") as writer:
             for image in images:
                 writer.write(image)
+
+
+def _bgr(rgb):
+    return tuple(int(round(255 * c)) for c in reversed(rgb))
+
+
+def _side_view(bpy, scene, video_camera, truth, actor, frame_numbers, directory):
+    """[BGR frame] of Truth and Actor seen from the side (``SIDE_VIEW_SIZE``): their bodies in their
+    colours (Workbench object colours; grey under Cycles), each rig's bones drawn over them as lines
+    in the same colours, the floor's line and which way the video camera is. Leaves the scene's
+    camera, resolution and shading as it found them; the side camera stays in the scene."""
+    shading = scene.display.shading
+    saved = scene.camera, scene.render.resolution_x, scene.render.resolution_y, shading.color_type
+    camera = side_camera(bpy, scene, SIDE_VIEW_SPAN_M, np.radians(CAMERA_AZIMUTH_DEG + 90.0))
+    rigs = ((truth, TRUTH_RGB, "Truth"), (actor, ACTOR_RGB, "Actor"))
+    for obj in scene.objects:
+        if obj.type == 'MESH':
+            obj.hide_render = obj.parent not in (truth, actor)
+            for rig, rgb, _ in rigs:
+                if obj.parent is rig:
+                    obj.color = (*rgb, 1.0)
+    shading.color_type = 'OBJECT'
+    scene.camera = camera
+    scene.render.resolution_x, scene.render.resolution_y = SIDE_VIEW_SIZE
+    frames = []
+    try:
+        for frame in frame_numbers:
+            scene.frame_set(frame)
+            aim_side_camera(camera, np.array(truth.matrix_world @ truth.pose.bones[0].head))
+            rgba = render_frame(bpy, scene, frame, directory)
+            image = _composite(rgba, BACKGROUND_BGR)
+            camera_x = camera_view_pixels(scene, camera, [tuple(video_camera.location)], SIDE_VIEW_SIZE)[0, 0]
+            mark_side_view(image, camera, scene, "<- to the camera" if camera_x < SIDE_VIEW_SIZE[0] / 2 else "to the camera ->")
+            for row, (rig, rgb, name) in enumerate(rigs):
+                ends = camera_view_pixels(scene, camera, _joints(rig), SIDE_VIEW_SIZE).reshape(-1, 2, 2)
+                draw_lines(image, [(a, b, _bgr(rgb)) for a, b in ends])
+                _text(image, name, (SIDE_VIEW_SIZE[0] - 60, 18 + 18 * row), _bgr(rgb))
+            frames.append(image)
+    finally:
+        scene.camera, scene.render.resolution_x, scene.render.resolution_y, shading.color_type = saved
+    return frames
+
+
+def _text(image, text, origin, colour=(220, 220, 220), scale=0.45):
+    import cv2
+
+    cv2.putText(image, text, tuple(int(v) for v in origin), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 1, cv2.LINE_AA)
+
+
+def _ticks(top):
+    """Round tick values from 0 to at least ``top`` (at most 7 of them)."""
+    top = max(float(top), 1e-6)
+    step = 10.0 ** np.floor(np.log10(top / 5.0))
+    step *= next(m for m in (1, 2, 5, 10) if top / (step * m) <= 6)
+    return np.arange(0.0, top + step * 0.999, step)
+
+
+# (report key, legend, BGR) of each panel of curves.png, top to bottom, with its axis label.
+CURVE_PANELS = (
+    ("millimetres", (("mpjpe_mm", "mean joint error (mm)", (80, 180, 255)),
+                     ("max_joint_error_mm", "worst joint error (mm)", (60, 60, 230)),
+                     ("foot_slide_mm", "foot slide (mm a frame, planted feet)", (90, 200, 90)))),
+    ("pixels", (("reprojection_rms_px", "reprojection rms (px)", (230, 160, 60)),)),
+)
+
+
+def _plot_panel(image, rect, frames, series, y_label):
+    """Draw a panel of curves over ``frames`` into ``rect`` (left, top, right, bottom) of ``image``:
+    axes with ticks and labels, a line per (values, legend, BGR) of ``series`` (None: no point), a legend."""
+    import cv2
+
+    left, top, right, bottom = rect
+    values = [v for vs, _, _ in series for v in vs if v is not None and np.isfinite(v)]
+    ticks = _ticks(max(values) if values else 1.0)
+    first, last = frames[0], max(frames[-1], frames[0] + 1)
+
+    def at(frame, value):
+        return (int(round(left + (frame - first) / (last - first) * (right - left))),
+                int(round(bottom - value / ticks[-1] * (bottom - top))))
+
+    grid, axis = (78, 74, 72), (200, 200, 200)
+    for tick in ticks:
+        y = at(first, tick)[1]
+        cv2.line(image, (left, y), (right, y), grid, 1)
+        _text(image, f"{tick:g}", (left - 8 - 8 * len(f"{tick:g}"), y + 4))
+    for frame in _ticks(last)[::1]:
+        if first <= frame <= last:
+            x = at(frame, 0)[0]
+            cv2.line(image, (x, bottom), (x, bottom + 5), axis, 1)
+            _text(image, f"{frame:g}", (x - 4 * len(f"{frame:g}"), bottom + 20))
+    cv2.line(image, (left, top), (left, bottom), axis, 1)
+    cv2.line(image, (left, bottom), (right, bottom), axis, 1)
+    _text(image, y_label, (left - 55, top - 10))
+    for k, (vs, legend, colour) in enumerate(series):
+        points = [at(f, v) if v is not None and np.isfinite(v) else None for f, v in zip(frames, vs)]
+        for a, b in zip(points, points[1:]):
+            if a is not None and b is not None:
+                cv2.line(image, a, b, colour, 2, cv2.LINE_AA)
+        for p in points:
+            if p is not None:
+                cv2.circle(image, p, 2, colour, -1, cv2.LINE_AA)
+        y = top + 16 + 20 * k
+        cv2.line(image, (right - 300, y - 4), (right - 270, y - 4), colour, 2, cv2.LINE_AA)
+        _text(image, legend, (right - 262, y))
+
+
+def _curves(per_frame, path, size=CURVES_SIZE):
+    """curves.png: ``CURVE_PANELS`` over the frames of ``per_frame``, drawn with OpenCV."""
+    import cv2
+
+    w, h = size
+    image = np.full((h, w, 3), BACKGROUND_BGR, np.uint8)
+    _text(image, "The demo's errors per frame (Actor against Truth)", (20, 24), scale=0.6)
+    frames = [p["frame"] for p in per_frame]
+    panel_h = (h - 70 - 50 * len(CURVE_PANELS)) // len(CURVE_PANELS)
+    top = 60
+    for label, series in CURVE_PANELS:
+        _plot_panel(image, (90, top, w - 30, top + panel_h), frames,
+                    [([p.get(key) for p in per_frame], legend, colour) for key, legend, colour in series], label)
+        top += panel_h + 50
+    _text(image, "frame", (w // 2 - 20, h - 8))
+    with files.replacing(path, "the curves") as temporary:
+        if not cv2.imwrite(temporary, image):
+            raise OSError("OpenCV could not write it")
 
 
 def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False):
@@ -365,12 +509,17 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
                 "reprojection_rms_px": float(actor.get("vas_residual_px", float("nan"))),
                 "silhouette_iou": _iou(truth_masks[f], _mask(rgba)),
             })
+        side_started = time.perf_counter()
+        sides = _side_view(bpy, scene, camera_obj, truth, actor, frame_numbers, tmp)
+        side_s = time.perf_counter() - side_started
     slides = [None] + _foot_slides(actor, truth_joints, solved_joints)
     for entry, slide in zip(per_frame, slides):
         entry["foot_slide_mm"] = slide
     _write_video(os.path.join(output_dir, "result.mp4"), results)
+    _write_video(os.path.join(output_dir, "side.mp4"), sides, SIDE_VIEW_SIZE)
     _contact_sheet(inputs, results, truth_masks, os.path.join(output_dir, "contact_sheet.png"))
-    _log("5/6 result.mp4 and contact_sheet.png written")
+    _curves(per_frame, os.path.join(output_dir, "curves.png"))
+    _log(f"5/6 result.mp4, side.mp4 (side view rendered in {side_s:.1f} s), contact_sheet.png and curves.png written")
 
     for obj in scene.objects:
         obj.hide_render = False
@@ -397,9 +546,10 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         "engine": used_engine,
         "track_s": round(track_s, 3),
         "solve_s": round(solve_s, 3),
+        "side_view_s": round(side_s, 3),
         "total_s": round(time.perf_counter() - started, 3),
     }
-    report = {"summary": summary, "settings": settings_of(actor), "frames": per_frame}
+    report = {"summary": summary, "settings": settings_of(actor), "outputs": dict(OUTPUT_NOTES), "frames": per_frame}
     files.write_text(os.path.join(output_dir, "report.json"), json.dumps(report, indent=2),
                      "the demo's report")
     _log(f"6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm "

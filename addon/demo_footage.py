@@ -30,7 +30,8 @@ import numpy as np
 from . import coords, feature_store, files, ops_features
 from .demo import check_folder, settings_of
 from .errors import UserError
-from .rendering import draw_lines, mp4_writer, overlay_lines, render_frame, use_engine
+from .rendering import aim_side_camera, draw_lines, mark_side_view, mp4_writer, overlay_lines, render_frame, use_engine
+from .rendering import side_camera as ortho_side_camera
 
 PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FOOTAGE_DIR = os.path.join(PACKAGE_ROOT, "tests", "data", "footage")
@@ -238,28 +239,9 @@ def _look_along_y(bpy, scene, name, location):
 
 def _side_camera(bpy, scene, depth_y, middle_x):
     """An orthographic camera looking along -X at the walk (her depth runs left-right in it)."""
-    data = bpy.data.cameras.new("Side View")
-    data.type, data.ortho_scale = 'ORTHO', SIDE_VIEW_SPAN_M
-    obj = bpy.data.objects.new("Side View", data)
-    scene.collection.objects.link(obj)
-    obj.location = (middle_x + 20.0, depth_y, 1.0)
-    obj.rotation_euler = (math.pi / 2.0, 0.0, math.pi / 2.0)
-    data.clip_end = 100.0
+    obj = ortho_side_camera(bpy, scene, SIDE_VIEW_SPAN_M, math.pi / 2.0)
+    aim_side_camera(obj, (middle_x, depth_y, 0.0))
     return obj
-
-
-def _mark_side_view(image, camera_obj, scene):
-    """The floor's line (z = 0) and which way the video camera is, drawn on a side-view frame."""
-    import cv2
-    from bpy_extras.object_utils import world_to_camera_view
-    from mathutils import Vector
-
-    image = np.ascontiguousarray(image)
-    h, w = image.shape[:2]
-    row = int(round((1.0 - world_to_camera_view(scene, camera_obj, Vector((camera_obj.location.x - 20.0, camera_obj.location.y, 0.0))).y) * h))
-    cv2.line(image, (0, row), (w, row), (150, 150, 150), 1, cv2.LINE_AA)
-    cv2.putText(image, "<- to the camera", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (200, 200, 200), 1, cv2.LINE_AA)
-    return image
 
 
 def _floor(bpy, scene, centre, size):
@@ -469,8 +451,8 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
         for frame in range(first, last + 1):
             # The side camera follows her along the walk, so only her depth moves her left or right.
             scene.frame_set(frame)
-            side_camera.location.x = np.array(walker.matrix_world @ walker.pose.bones[0].head)[0] + 20.0
-            sides.append(_mark_side_view(render_frame(bpy, scene, frame, tmp)[..., :3], side_camera, scene))
+            aim_side_camera(side_camera, (np.array(walker.matrix_world @ walker.pose.bones[0].head)[0], depth_y, 0.0))
+            sides.append(mark_side_view(render_frame(bpy, scene, frame, tmp)[..., :3], side_camera, scene))
     render_s = time.perf_counter() - render_started
     _log(f"4/5 side view rendered with {used_engine} in {render_s:.1f} s")
 

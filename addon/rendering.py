@@ -7,12 +7,15 @@ context; without one (no EGL) Blender aborts the whole process instead of raisin
 tried in a throw-away subprocess, and Cycles on the CPU takes over when that dies.
 """
 import contextlib
+import math
 import os
 import subprocess
 import sys
 import tempfile
 
 import numpy as np
+
+from .errors import UserError
 
 _PROBE = (
     "import bpy; s = bpy.context.scene; s.render.engine = 'BLENDER_WORKBENCH'; "
@@ -103,6 +106,63 @@ def only_armature_rendered(scene, armature):
         owners = {obj} if obj.type == 'ARMATURE' else belongs_to(obj)
         if owners and armature not in owners:
             obj.hide_render = True
+
+
+# How far behind what it looks at a side camera stands (it is orthographic: only its direction counts).
+SIDE_CAMERA_BACK_M = 20.0
+
+
+def side_camera(bpy, scene, span_m, yaw, name="Side View"):
+    """An orthographic camera showing ``span_m`` metres across its longer side, looking level along
+    (-sin yaw, cos yaw, 0) (yaw in radians about Z: 0 looks along +Y, pi/2 along -X); place it with
+    ``aim_side_camera``."""
+    data = bpy.data.cameras.new(name)
+    data.type, data.ortho_scale = 'ORTHO', span_m
+    data.clip_end = 5.0 * SIDE_CAMERA_BACK_M
+    obj = bpy.data.objects.new(name, data)
+    scene.collection.objects.link(obj)
+    obj.rotation_mode = 'XYZ'
+    obj.rotation_euler = (math.pi / 2.0, 0.0, yaw)
+    return obj
+
+
+def side_camera_axis(camera_obj):
+    """The world direction (3,) a level camera from ``side_camera`` looks along."""
+    yaw = camera_obj.rotation_euler[2]
+    return np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+
+
+def aim_side_camera(camera_obj, target, height_m=1.0):
+    """Stand the side camera ``SIDE_CAMERA_BACK_M`` behind ``target`` (world (3,); its height is
+    ``height_m``, the middle of its picture)."""
+    back = np.asarray(target, dtype=float) - SIDE_CAMERA_BACK_M * side_camera_axis(camera_obj)
+    camera_obj.location = (back[0], back[1], height_m)
+
+
+def camera_view_pixels(scene, camera_obj, points, size):
+    """(N, 2) pixels (x right, y down) of the world ``points`` in the ``size`` (w, h) picture of
+    ``camera_obj`` (the scene's render resolution must have that aspect)."""
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    w, h = size
+    view = np.array([tuple(world_to_camera_view(scene, camera_obj, Vector(tuple(p))))[:2] for p in np.asarray(points)])
+    return np.column_stack([view[:, 0] * w, (1.0 - view[:, 1]) * h]).reshape(-1, 2)
+
+
+def mark_side_view(image, camera_obj, scene, towards_camera="<- to the camera"):
+    """The floor's line (z = 0) under the side camera's target and which way the video camera is
+    (``towards_camera``), drawn on a side-view frame; returns the frame."""
+    import cv2
+
+    image = np.ascontiguousarray(image)
+    h, w = image.shape[:2]
+    floor = np.array(camera_obj.location) + SIDE_CAMERA_BACK_M * side_camera_axis(camera_obj)
+    floor[2] = 0.0
+    row = int(round(camera_view_pixels(scene, camera_obj, [floor], (w, h))[0, 1]))
+    cv2.line(image, (0, row), (w, row), (150, 150, 150), 1, cv2.LINE_AA)
+    cv2.putText(image, towards_camera, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (200, 200, 200), 1, cv2.LINE_AA)
+    return image
 
 
 # The codecs as OpenCV reads them back from a video (CAP_PROP_FOURCC).

@@ -3,6 +3,7 @@ import importlib
 import json
 
 import cv2
+import numpy as np
 import pytest
 
 FRAMES = 24
@@ -137,3 +138,27 @@ def test_a_run_with_the_ui_defaults_reaches_the_demos_figure(demo, blender, inst
     mpjpe = float(np.mean(errors))
     print(f"\nUI defaults on {FRAMES} frames: {mpjpe:.1f} mm against the demo's {summary['mpjpe_mm']:.1f} mm")
     assert abs(mpjpe - summary["mpjpe_mm"]) <= 0.1 * summary["mpjpe_mm"], (mpjpe, summary["mpjpe_mm"])
+
+
+def test_demo_writes_the_side_view_and_the_curves(demo, installed_extension):
+    out, summary = demo
+    module = importlib.import_module(installed_extension + ".addon.demo")
+    report = json.loads((out / "report.json").read_text())
+    assert {"side.mp4", "curves.png"} <= set(report["outputs"]) and set(report["outputs"]) == set(module.OUTPUTS)
+    video = cv2.VideoCapture(str(out / "side.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES
+    assert (video.get(cv2.CAP_PROP_FRAME_WIDTH), video.get(cv2.CAP_PROP_FRAME_HEIGHT)) == module.SIDE_VIEW_SIZE
+    ok, frame = video.read()
+    video.release()
+    # Both rigs are drawn in their colours (the bone lines at least, under any engine).
+    for rgb in (module.TRUTH_RGB, module.ACTOR_RGB):
+        near = np.abs(frame.astype(int) - np.array(module._bgr(rgb))).max(axis=-1) < 40
+        assert ok and near.sum() > 100, rgb
+    curves = cv2.imread(str(out / "curves.png"))
+    assert curves is not None and curves.shape[:2] == module.CURVES_SIZE[::-1]
+    # Not blank: the background with axes, labels and a line per curve in its colour.
+    assert curves.std() > 5.0
+    for _, series in module.CURVE_PANELS:
+        for _, _, colour in series:
+            assert (np.abs(curves.astype(int) - np.array(colour)).max(axis=-1) < 30).sum() > 200, colour
+    assert summary["side_view_s"] > 0.0
