@@ -296,7 +296,8 @@ def _side_view(bpy, scene, video_camera, truth, actor, frame_numbers, directory)
     in the same colours, the floor's line and which way the video camera is. Leaves the scene's
     camera, resolution and shading as it found them; the side camera stays in the scene."""
     shading = scene.display.shading
-    saved = scene.camera, scene.render.resolution_x, scene.render.resolution_y, shading.color_type
+    saved = (scene.camera, scene.render.resolution_x, scene.render.resolution_y, shading.color_type,
+             shading.show_cavity, scene.display.render_aa)
     camera = side_camera(bpy, scene, SIDE_VIEW_SPAN_M, np.radians(CAMERA_AZIMUTH_DEG + 90.0))
     rigs = ((truth, TRUTH_RGB, "Truth"), (actor, ACTOR_RGB, "Actor"))
     for obj in scene.objects:
@@ -305,7 +306,8 @@ def _side_view(bpy, scene, video_camera, truth, actor, frame_numbers, directory)
             for rig, rgb, _ in rigs:
                 if obj.parent is rig:
                     obj.color = (*rgb, 1.0)
-    shading.color_type = 'OBJECT'
+    # Flat colours and one sample: the side view is for where the rigs are, and stays cheap.
+    shading.color_type, shading.show_cavity, scene.display.render_aa = 'OBJECT', False, 'FXAA'
     scene.camera = camera
     scene.render.resolution_x, scene.render.resolution_y = SIDE_VIEW_SIZE
     frames = []
@@ -323,7 +325,8 @@ def _side_view(bpy, scene, video_camera, truth, actor, frame_numbers, directory)
                 _text(image, name, (SIDE_VIEW_SIZE[0] - 60, 18 + 18 * row), _bgr(rgb))
             frames.append(image)
     finally:
-        scene.camera, scene.render.resolution_x, scene.render.resolution_y, shading.color_type = saved
+        (scene.camera, scene.render.resolution_x, scene.render.resolution_y, shading.color_type,
+         shading.show_cavity, scene.display.render_aa) = saved
     return frames
 
 
