@@ -221,7 +221,7 @@ def settings_of(armature):
     return used
 
 
-def _add_walker(bpy, scene, name):
+def add_walker(bpy, scene, name):
     """A Sample Walker added as the Add menu adds it (at the 3D cursor, its settings the menu's), made
     active and named ``name``."""
     scene.cursor.location = (0.0, 0.0, 0.0)
@@ -464,7 +464,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
             scene.frame_set(frame)
             truth_joints.append(_joints(truth))
 
-        actor = _add_walker(bpy, scene, "Actor")
+        actor = add_walker(bpy, scene, "Actor")
         if bpy.ops.vas.load_video(filepath=input_path) != {'FINISHED'}:
             raise UserError("Loading the rendered video failed")
         actor.vas.camera = camera_obj

@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from . import coords, feature_store, files, ops_features
-from .demo import check_folder, settings_of
+from .demo import add_walker, check_folder, settings_of
 from .errors import UserError
 from .rendering import aim_side_camera, draw_lines, mark_side_view, mp4_writer, overlay_lines, render_frame, use_engine
 from .rendering import side_camera as ortho_side_camera
@@ -260,13 +260,7 @@ def _add_walker(bpy, scene, name, height_m, x0):
     to left, with her left side towards a camera looking along +Y) and standing at ``x0``."""
     from ..sample_rigs import humanoid
 
-    scene.cursor.location = (0.0, 0.0, 0.0)
-    if bpy.ops.vas.add_sample_rig() != {'FINISHED'}:
-        raise UserError("Adding the Sample Walker did not finish")
-    walker = bpy.context.active_object
-    walker.name = walker.data.name = name
-    for child in walker.children:
-        child.name = f"{name} Body"
+    walker = add_walker(bpy, scene, name)
     rest_height = max(b.tail[2] for b in humanoid.BONES)
     walker.scale = (height_m / rest_height,) * 3
     walker.rotation_euler = (0.0, 0.0, -math.pi / 2.0)
