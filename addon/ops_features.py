@@ -9,7 +9,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..solver import Camera
 from . import coords, draw_tool, feature_store, features_io, files, hint_store, overlay, rig
 from .errors import UserError, reports_user_errors
-from .properties import active_armature, actor_clip, actor_views, view_name
+from .properties import ArmatureOperator, active_armature, actor_clip, actor_views, view_name
 
 _ASPECT_TOLERANCE = 1e-3
 
@@ -151,13 +151,8 @@ def export_features(context, armature):
                                                     feature_views, infos))
 
 
-class _ArmatureOperator:
-    @classmethod
-    def poll(cls, context):
-        if active_armature(context) is None:
-            cls.poll_message_set("Select the armature the feature lines belong to (make it the active object)")
-            return False
-        return True
+class _ArmatureOperator(ArmatureOperator):
+    no_armature = "Select the armature the feature lines belong to (make it the active object)"
 
 
 def _bone_for_new_lines(armature):

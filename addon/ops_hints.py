@@ -11,7 +11,7 @@ from bpy.props import BoolProperty, IntProperty, StringProperty
 from ..solver.depth_hints import DepthHint
 from . import hint_store
 from .errors import UserError, reports_user_errors
-from .properties import active_armature
+from .properties import ArmatureOperator, active_armature
 
 
 def chosen_bone(context, armature, bone=""):
@@ -23,16 +23,7 @@ def chosen_bone(context, armature, bone=""):
     return name
 
 
-class _HintOperator:
-    @classmethod
-    def poll(cls, context):
-        if active_armature(context) is None:
-            cls.poll_message_set("Select the armature (make it the active object)")
-            return False
-        return True
-
-
-class VAS_OT_set_depth_hint(_HintOperator, bpy.types.Operator):
+class VAS_OT_set_depth_hint(ArmatureOperator, bpy.types.Operator):
     """Say which end of the bone is nearer the camera on the current frame: every solve keeps it (solve again to see it)"""
 
     bl_idname = "vas.set_depth_hint"
@@ -53,7 +44,7 @@ class VAS_OT_set_depth_hint(_HintOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-class VAS_OT_remove_depth_hint(_HintOperator, bpy.types.Operator):
+class VAS_OT_remove_depth_hint(ArmatureOperator, bpy.types.Operator):
     """Remove the bone's depth hint on the frame (default: the active bone's on the current frame)"""
 
     bl_idname = "vas.remove_depth_hint"
@@ -75,7 +66,7 @@ class VAS_OT_remove_depth_hint(_HintOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-class VAS_OT_clear_depth_hints(_HintOperator, bpy.types.Operator):
+class VAS_OT_clear_depth_hints(ArmatureOperator, bpy.types.Operator):
     """Remove every depth hint of the armature (or of one bone)"""
 
     bl_idname = "vas.clear_depth_hints"
@@ -94,7 +85,7 @@ class VAS_OT_clear_depth_hints(_HintOperator, bpy.types.Operator):
         return {'FINISHED'} if removed else {'CANCELLED'}
 
 
-class VAS_OT_go_to_depth_decision(_HintOperator, bpy.types.Operator):
+class VAS_OT_go_to_depth_decision(ArmatureOperator, bpy.types.Operator):
     """Go to the frame where the decision's two branches lie furthest apart and make its bone the active one"""
 
     bl_idname = "vas.go_to_depth_decision"

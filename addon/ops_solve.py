@@ -16,7 +16,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from . import body, coords, feature_store, hint_store, keying, rig, status
 from ..solver.depth_hints import DepthHint
 from .errors import UserError, reports_user_errors
-from .properties import SOLVE_MODE_ITEMS, active_armature, actor_clip, actor_views, solver_mode, view_name
+from .properties import SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, solver_mode, view_name
 
 # Ranges at least this long solve in the background with a progress bar when run interactively.
 MODAL_MIN_FRAMES = 8
@@ -742,19 +742,13 @@ class VAS_OT_settle_depth_decision(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class VAS_OT_clear_solve(_RangeOperator, bpy.types.Operator):
+class VAS_OT_clear_solve(ArmatureOperator, _RangeOperator, bpy.types.Operator):
     """Delete the keys the solve wrote in its own action (bone rotations, root location, residual) on the frames (default: the scene's range); the animation's own keys stay"""
 
     bl_idname = "vas.clear_solve"
     bl_label = "Clear Solve"
     bl_options = {'REGISTER', 'UNDO'}
-
-    @classmethod
-    def poll(cls, context):
-        if active_armature(context) is None:
-            cls.poll_message_set("Select the armature whose solve to clear (make it the active object)")
-            return False
-        return True
+    no_armature = "Select the armature whose solve to clear (make it the active object)"
 
     def frame_range(self, context):
         scene = context.scene

@@ -26,7 +26,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty
 
 from . import coords, feature_store, keying, rig, status
 from .errors import UserError, reports_user_errors
-from .properties import active_armature, actor_clip
+from .properties import ArmatureOperator, active_armature, actor_clip
 
 # How long one modal step may keep the interface waiting, in seconds.
 _STEP_BUDGET_S = 0.1
@@ -331,7 +331,7 @@ def doubted_frame(armature, frame, direction):
     return later[0] if later else None
 
 
-class VAS_OT_jump_to_doubted_line(bpy.types.Operator):
+class VAS_OT_jump_to_doubted_line(ArmatureOperator, bpy.types.Operator):
     """Go to the next (or previous) frame with a tracked line the tracker doubts, to check or redraw it"""
 
     bl_idname = "vas.jump_to_doubted_line"
@@ -344,12 +344,7 @@ class VAS_OT_jump_to_doubted_line(bpy.types.Operator):
         default='NEXT',
     )
 
-    @classmethod
-    def poll(cls, context):
-        if active_armature(context) is None:
-            cls.poll_message_set("Select the armature whose tracked lines to check")
-            return False
-        return True
+    no_armature = "Select the armature whose tracked lines to check"
 
     def execute(self, context):
         scene = context.scene

@@ -240,6 +240,19 @@ def active_armature(context):
     return obj if obj is not None and obj.type == 'ARMATURE' else None
 
 
+class ArmatureOperator:
+    """An operator on the active armature: greyed out without one, saying ``no_armature``."""
+
+    no_armature = "Select the armature (make it the active object)"
+
+    @classmethod
+    def poll(cls, context):
+        if active_armature(context) is None:
+            cls.poll_message_set(cls.no_armature)
+            return False
+        return True
+
+
 ActorView = collections.namedtuple("ActorView", "index clip camera frame_offset")
 
 
