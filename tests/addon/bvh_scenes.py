@@ -17,7 +17,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "solver"))
 
 from scene_helpers import MODULE, installed  # noqa: E402
-from skeleton_scenes import WALK_BVH, look_at_camera, walk_camera  # noqa: E402
+from skeleton_scenes import WALK_BVH, walk_camera  # noqa: E402
 
 # The tests' cameras (skeleton_scenes.walk_camera) are 1800 px on a 1920 px wide image: a 33.75 mm
 # lens on a 36 mm sensor fitted horizontally, whatever the clip's size.
@@ -106,6 +106,15 @@ def _joints(armature):
     heads = [tuple(b.head) for b in bones]
     tails = [tuple(b.tail) for b in bones if not b.children]
     return np.array(heads + tails)
+
+
+def keyed_error_mm(bpy, scene):
+    """Mean distance (mm) of the actor's keyed joints from the truth's over the scene's frames."""
+    solved = []
+    for frame in scene.frames:
+        bpy.context.scene.frame_set(int(frame))
+        solved.append(_joints(scene.actor))
+    return 1000 * np.linalg.norm(np.array(solved) - scene.joints, axis=-1).mean()
 
 
 def _place_camera(bpy, camera_from_armature, armature):

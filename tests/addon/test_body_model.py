@@ -123,7 +123,7 @@ def test_the_cmu_walk_through_blenders_importer_solves_from_rest_with_its_anatom
     closer to the capture than with the rig's own (no) limits; nothing taken from the capture."""
     import os
 
-    from bvh_scenes import bvh_scene
+    from bvh_scenes import bvh_scene, keyed_error_mm
     from skeleton_scenes import WALK_BVH
 
     if not os.path.exists(WALK_BVH):
@@ -140,13 +140,7 @@ def test_the_cmu_walk_through_blenders_importer_solves_from_rest_with_its_anatom
         actor.vas.body_model = setting
         summary = ops_solve.solve(bpy.context, actor, 1, 24)
         assert summary.keyed == list(range(1, 25)), summary.message()
-        solved = []
-        for frame in scene.frames:
-            bpy.context.scene.frame_set(int(frame))
-            heads = np.array([tuple(b.head) for b in actor.pose.bones])
-            leaves = [b for b in actor.pose.bones if not b.children]
-            solved.append(np.concatenate([heads, np.array([tuple(b.tail) for b in leaves])]))
-        errors[setting] = 1000 * np.linalg.norm(np.array(solved) - scene.joints, axis=-1).mean()
+        errors[setting] = keyed_error_mm(bpy, scene)
     print(f"\nCMU walk, 24 frames from rest, mean joint error: body model off {errors['OFF']:.1f} mm, on {errors['AUTO']:.1f} mm")
     # Measured 661.3 mm off, 72.7 mm on (67.1 mm solved one way only; Blender 5.2 and 4.5 alike, seed 2); held with a margin.
     assert errors['AUTO'] < 0.6 * errors['OFF'] and errors['AUTO'] < 120.0, errors

@@ -125,17 +125,13 @@ def _direct_lines(bpy, scene, points, confidence, with_weights=True):
 
 
 def _solved_error_mm(bpy, scene):
+    from bvh_scenes import keyed_error_mm
+
     actor = scene.actor
     actor.animation_data_clear()
     summary = installed("ops_solve").solve(bpy.context, actor, 1, FRAMES)
     assert summary.keyed == list(range(1, FRAMES + 1)), summary.message()
-    solved = []
-    for frame in scene.frames:
-        bpy.context.scene.frame_set(int(frame))
-        heads = np.array([tuple(b.head) for b in actor.pose.bones])
-        leaves = [b for b in actor.pose.bones if not b.children]
-        solved.append(np.concatenate([heads, np.array([tuple(b.tail) for b in leaves])]))
-    return 1000 * np.linalg.norm(np.array(solved) - scene.joints, axis=-1).mean()
+    return keyed_error_mm(bpy, scene)
 
 
 @pytest.mark.parametrize("fmt", ["coco", "body_25", "coco_18", "trc"])
