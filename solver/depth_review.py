@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .depth_hints import BRANCH_ANGLE_DEG, PROMINENCE_DEG, branch_starts, hint_depths
+from .depth_hints import BRANCH_ANGLE_DEG, PROMINENCE_DEG, branch_starts
 from .features import FeatureSet, bone_equations
 from .flip_search import mirrors
 from .flips import mirror_angles
@@ -78,8 +78,10 @@ def depth_decisions(skeleton: Skeleton, camera, camera_from_armature, features, 
         bones = np.array([skeleton.bone_index(b) for b in bones], dtype=np.intp)
     if not len(frames) or not len(bones):
         return []
-    angles = np.stack([mirror_angles(skeleton, p, camera_from_armature)[bones] for p in poses])  # (F, B)
-    depths = np.stack([hint_depths(skeleton, p, view.R, view.t, bones) for p in poses])  # (F, B)
+    # Each pose's bone frames in camera axes, once: the mirror angles and the tails' depths come from them.
+    cams = [skeleton.forward(p, (view.R, view.t)) for p in poses]
+    angles = np.stack([mirror_angles(skeleton, p, camera_from_armature, c)[bones] for p, c in zip(poses, cams)])  # (F, B)
+    depths = np.stack([W[bones, 2, 1] * skeleton.lengths[bones] for W, _ in cams])  # (F, B): tail z - head z
     runs = np.split(np.arange(len(frames)), np.flatnonzero(np.diff(frames) != 1) + 1)
     limit = np.radians(BRANCH_ANGLE_DEG)
     frames_at = {}
