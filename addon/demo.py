@@ -250,6 +250,19 @@ def _mask(rgba):
     return rgba[..., 3] > 127
 
 
+def _correlation(a, b):
+    """Pearson r of two per-frame series over the frames where both are finite (None if undefined)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    both = np.isfinite(a) & np.isfinite(b)
+    if both.sum() < 3 or np.std(a[both]) == 0.0 or np.std(b[both]) == 0.0:
+        return None
+    return float(np.corrcoef(a[both], b[both])[0, 1])
+
+
+def _r_text(r):
+    return "undefined" if r is None else f"{r:.2f}"
+
+
 def _iou(a, b):
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
@@ -349,7 +362,8 @@ CURVE_PANELS = (
     ("millimetres", (("mpjpe_mm", "mean joint error (mm)", (80, 180, 255)),
                      ("max_joint_error_mm", "worst joint error (mm)", (60, 60, 230)),
                      ("foot_slide_mm", "foot slide (mm a frame, planted feet)", (90, 200, 90)))),
-    ("pixels", (("reprojection_rms_px", "reprojection rms (px)", (230, 160, 60)),)),
+    ("pixels", (("reprojection_rms_px", "reprojection rms (px)", (230, 160, 60)),
+                ("doubt_px", "doubt (px)", (200, 80, 200)))),
 )
 
 
@@ -510,6 +524,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
                 "max_joint_error_mm": float(joint_error_mm.max()),
                 **_error_parts(error, view_axis),
                 "reprojection_rms_px": float(actor.get("vas_residual_px", float("nan"))),
+                "doubt_px": float(actor.get("vas_doubt_px", float("nan"))),
                 "silhouette_iou": _iou(truth_masks[f], _mask(rgba)),
             })
         side_started = time.perf_counter()
@@ -536,6 +551,9 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         "silhouette_iou": float(np.mean([p["silhouette_iou"] for p in per_frame])),
         # How far a planted foot slides a frame (``_foot_slides``), over the frames with one planted.
         "foot_slide_mm": float(np.mean([s for s in slides if s is not None])) if any(s is not None for s in slides) else None,
+        # How well each per-frame signal follows the frame's worst joint error (Pearson r).
+        **{f"{key}_worst_joint_r": _correlation([p[key] for p in per_frame], [p["max_joint_error_mm"] for p in per_frame])
+           for key in ("doubt_px", "reprojection_rms_px")},
         "frames": frames,
         "tracked_lines": int(tracking_error_px.size // 2),
         "tracking_median_px": float(np.median(tracking_error_px)) if tracking_error_px.size else None,
@@ -558,5 +576,6 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
     _log(f"6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm "
          f"(along the line of sight {summary['depth_error_mm']:.1f} mm, root {summary['root_error_mm']:.1f} mm), "
          f"reprojection {summary['reprojection_rms_px']:.2f} px, silhouette IoU {summary['silhouette_iou']:.3f}, "
-         f"{summary['total_s']:.0f} s in all")
+         f"{summary['total_s']:.0f} s in all; r with the worst joint: doubt {_r_text(summary['doubt_px_worst_joint_r'])}, "
+         f"residual {_r_text(summary['reprojection_rms_px_worst_joint_r'])}")
     return summary

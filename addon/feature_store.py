@@ -294,6 +294,24 @@ def residual(item):
     return None if item.residual_px < 0.0 else item.residual_px
 
 
+def bone_doubts(armature, frames):
+    """(bone names, (len(frames), B) pixels): each bone's doubt on ``frames`` (``solver.doubt``)
+    from the residuals the solves left on the lines the solve uses, over the frames that have them."""
+    from ..solver.doubt import WINDOW
+    from ..solver.doubt import bone_doubts as doubts_of
+
+    frames = np.asarray(frames, dtype=np.int64)
+    low, high = (int(frames.min()) - WINDOW, int(frames.max()) + WINDOW) if len(frames) else (0, -1)
+    items = [f for _, f in _solved_items(armature) if low <= f.frame <= high and f.residual_px >= 0.0]
+    names = sorted({f.bone for f in items})
+    column = {name: b for b, name in enumerate(names)}
+    numbers = np.array([f.frame for f in items], dtype=np.int64)
+    # Frames the window may reach: those with residuals, and the ones asked for.
+    reached = np.union1d(numbers, frames)
+    doubts = doubts_of(reached, numbers, [column[f.bone] for f in items], [f.residual_px for f in items], len(names))
+    return names, doubts[np.searchsorted(reached, frames)]
+
+
 def doubted_lines(armature, threshold=LOW_CONFIDENCE):
     """Tracked lines whose confidence is below ``threshold``, sorted by frame: [DoubtedLine(frame,
     bone, confidence, index into the features)]."""

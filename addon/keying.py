@@ -20,6 +20,16 @@ from .errors import UserError
 
 RESIDUAL_PROPERTY = "vas_residual_px"
 RESIDUAL_PATH = f'["{RESIDUAL_PROPERTY}"]'
+# Each frame's doubt (``solver.doubt``), keyed beside the residual.
+DOUBT_PROPERTY = "vas_doubt_px"
+DOUBT_PATH = f'["{DOUBT_PROPERTY}"]'
+# The solve's own curves that are not a bone's channels.
+FRAME_PATHS = (RESIDUAL_PATH, DOUBT_PATH)
+_FRAME_PROPERTIES = {
+    RESIDUAL_PROPERTY: "Solve residual of this frame (RMS, pixels): high values show where the solve is weak",
+    DOUBT_PROPERTY: "Doubt of this frame (pixels): its worst-fitting bone's line residual over the frames around it; "
+    "high values show where a line was lost or the pose could not follow it",
+}
 
 EULER_ORDERS = ('XYZ', 'XZY', 'YXZ', 'YZX', 'ZXY', 'ZYX')
 _KEYED_CHANNELS = ("rotation_euler", "rotation_axis_angle", "rotation_quaternion", "location")
@@ -219,14 +229,16 @@ def bone_path(name):
     return f'pose.bones["{bpy.utils.escape_identifier(name)}"].'
 
 
-def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=(), residual_px=None, mask=None, bag=None):
+def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=(), residual_px=None, mask=None, bag=None,
+             doubt_px=None):
     """Key a pose sequence on armature ``obj``, in the solve's action (or in channelbag ``bag``).
 
     frames: (F,) scene frames; bone_names: B pose bones; rotations: (F, B, 3, 3) local rotations
     (``pose_bone.matrix_basis``); locations: (F, B, 3) local locations, keyed only for the bones in
     ``location_bones``; residual_px: (F,) per-frame residual, keyed as the object's custom property
     ``vas_residual_px`` so the Graph Editor shows where the solve is weak; mask: (F, B) bool, key
-    bone b on frame f only where True (default: everywhere).
+    bone b on frame f only where True (default: everywhere); doubt_px: (F,) per-frame doubt, keyed
+    as ``vas_doubt_px`` beside it.
     """
     frames = np.asarray(frames)
     if len(frames) == 0:
@@ -248,19 +260,19 @@ def key_pose(obj, frames, bone_names, rotations, locations=None, location_bones=
         if name in location_bones:
             for c in range(3):
                 write_keys(bag, prefix + "location", c, frames[keyed], locations[keyed, b, c], group=name)
-    if residual_px is not None:
-        if RESIDUAL_PROPERTY not in obj:
-            obj[RESIDUAL_PROPERTY] = 0.0
-            obj.id_properties_ui(RESIDUAL_PROPERTY).update(
-                min=0.0, description="Solve residual of this frame (RMS, pixels): high values show where the solve is weak"
-            )
-        write_keys(bag, RESIDUAL_PATH, 0, frames, residual_px)
+    for name, path, values in ((RESIDUAL_PROPERTY, RESIDUAL_PATH, residual_px), (DOUBT_PROPERTY, DOUBT_PATH, doubt_px)):
+        if values is None:
+            continue
+        if name not in obj:
+            obj[name] = 0.0
+            obj.id_properties_ui(name).update(min=0.0, description=_FRAME_PROPERTIES[name])
+        write_keys(bag, path, 0, frames, values)
     if solve:
         fit_strip(obj)
 
 
 def remove_keys(obj, frames, bone_names):
-    """Delete the keys ``key_pose`` wrote on ``frames`` for ``bone_names`` (and the residual) from
+    """Delete the keys ``key_pose`` wrote on ``frames`` for ``bone_names`` (and the residual and doubt) from
     the solve's action; return how many. An emptied solve action goes with its strip, and the
     animation pushed down under it is the active action again."""
     bag = channelbag(obj, create=False)
@@ -271,7 +283,7 @@ def remove_keys(obj, frames, bone_names):
     removed = 0
     for fcurve in list(bag.fcurves):
         path = fcurve.data_path
-        if path != RESIDUAL_PATH and not (path.startswith(prefixes) and path.rsplit(".", 1)[-1] in _KEYED_CHANNELS):
+        if path not in FRAME_PATHS and not (path.startswith(prefixes) and path.rsplit(".", 1)[-1] in _KEYED_CHANNELS):
             continue
         points = fcurve.keyframe_points
         co = np.empty(2 * len(points), dtype=np.float32)
@@ -292,7 +304,7 @@ def remove_keys(obj, frames, bone_names):
 
 
 def _remove_solve(obj):
-    """Remove the empty solve action, its track and the residual property, and make the animation
+    """Remove the empty solve action, its track and the residual and doubt properties, and make the animation
     the solve pushed down the active action again (when nothing took its place)."""
     import bpy
 
@@ -301,8 +313,9 @@ def _remove_solve(obj):
     action = strip.action
     anim.nla_tracks.remove(next(t for t in anim.nla_tracks if strip in t.strips[:]))
     bpy.data.actions.remove(action)
-    if RESIDUAL_PROPERTY in obj:
-        del obj[RESIDUAL_PROPERTY]
+    for name in _FRAME_PROPERTIES:
+        if name in obj:
+            del obj[name]
     top = anim.nla_tracks[-1] if len(anim.nla_tracks) else None
     if anim.action is None and top is not None and top.name == PUSHED_TRACK and len(top.strips) == 1:
         pushed = top.strips[0]

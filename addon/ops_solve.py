@@ -15,6 +15,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from . import body, coords, feature_store, hint_store, keying, rig, status
 from ..solver.depth_hints import DepthHint
+from ..solver.doubt import frame_doubts
 from .errors import UserError, reports_user_errors
 from .properties import SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, solver_mode, view_name
 
@@ -223,7 +224,7 @@ def _animated(id_data, transform_only=False):
         return bool(played)
     for action, slot in played:
         curves = _fcurves(action, slot)
-        if curves is None or any(not (c.data_path.startswith("pose.bones[") or c.data_path == keying.RESIDUAL_PATH) for c in curves):
+        if curves is None or any(not (c.data_path.startswith("pose.bones[") or c.data_path in keying.FRAME_PATHS) for c in curves):
             return True
     return False
 
@@ -471,13 +472,14 @@ def apply(armature, job, results, decisions=None):
     skel = job.skeleton
     feature_store.set_residuals(armature, solved)
     if solved:
+        _, doubts = feature_store.bone_doubts(armature, [r.frame for r in solved])
         keyed = [job.to_rig(r.pose) for r in solved]
         keying.key_pose(
             armature, [r.frame for r in solved], skel.names, np.stack([p.rotations for p in keyed]),
             rig.unscaled_locations(np.stack([p.locations for p in keyed]), job.scale),
             {skel.names[r] for r in skel.roots}, np.array([r.rms_px for r in solved]),
             # A bone no feature sees keeps its own animation rather than the prior's guess.
-            np.isin(np.stack([r.bone_status for r in solved]), _KEYED_BONE_STATUSES),
+            np.isin(np.stack([r.bone_status for r in solved]), _KEYED_BONE_STATUSES), doubt_px=frame_doubts(doubts),
         )
     if decisions is not None and solved:
         hint_store.store_decisions(armature, decisions, [r.frame for r in solved])

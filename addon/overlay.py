@@ -1,6 +1,6 @@
 """The Clip Editor overlay: feature lines coloured per bone with their names (and each line's
-residual once its frame is solved), and after a solve the projected model bones coloured by the
-frame's residual.
+residual once its frame is solved), and after a solve the projected model bones, each coloured by
+its doubt (``solver.doubt``).
 
 Coordinates: the Clip Editor's main region keeps a View2D whose view space is the frame in pixels
 times the clip's display aspect, origin bottom left (``movieclip_main_area_set_view2d``), so
@@ -134,6 +134,18 @@ def model_bones(context, armature):
     )
 
 
+# A solved bone with no line on the frames around it: nothing says how well it sits.
+UNSEEN_COLOUR = (0.6, 0.6, 0.6, 1.0)
+
+
+def bone_colours(armature, frame):
+    """[RGBA] per pose bone (``model_bones``' order): its doubt on ``frame`` (``feature_store.bone_doubts``)
+    from green to red, grey for a bone without lines around it."""
+    names, doubts = feature_store.bone_doubts(armature, [frame])
+    doubt = dict(zip(names, doubts[0]))
+    return [residual_colour(doubt[b.name]) if b.name in doubt else UNSEEN_COLOUR for b in armature.pose.bones]
+
+
 HintMarker = collections.namedtuple("HintMarker", "image text")
 
 
@@ -217,8 +229,8 @@ def _draw():
     solved = model_bones(context, armature) if RESIDUAL_PROPERTY in armature else None
     if solved is not None:
         heads, tails = solved
-        colour = residual_colour(float(armature[RESIDUAL_PROPERTY]))
-        lines(region_points(np.stack([heads, tails], axis=1)), colour[:3] + (0.8,), 3.0)
+        for head, tail, colour in zip(heads, tails, bone_colours(armature, frame)):
+            lines(region_points(np.stack([head, tail])), colour[:3] + (0.8,), 3.0)
 
     for label in feature_labels(armature, frame):
         ends = region_points(label.image)

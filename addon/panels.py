@@ -11,7 +11,7 @@ import textwrap
 import bpy
 
 from . import body, feature_store, hint_store, line_list
-from .keying import RESIDUAL_PROPERTY
+from .keying import DOUBT_PROPERTY, RESIDUAL_PROPERTY
 from .ops_track import tracking_frame_range, tracking_unavailable_reason
 from .properties import active_armature
 
@@ -135,6 +135,8 @@ class _SolvePanel(_ArmaturePanel):
         row.operator("vas.clear_solve", icon='X')
         if RESIDUAL_PROPERTY in armature:
             layout.label(text=f"Residual on frame {frame}: {armature[RESIDUAL_PROPERTY]:.2f} px", icon='DRIVER_DISTANCE')
+        if DOUBT_PROPERTY in armature:
+            layout.label(text=f"Doubt on frame {frame}: {armature[DOUBT_PROPERTY]:.2f} px", icon='ERROR')
         col = layout.column(align=True)
         col.prop(settings, "body_model")
         if settings.body_model == 'AUTO':

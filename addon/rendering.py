@@ -67,8 +67,7 @@ def overlay_lines(bpy, scene, frame, size, armature=None):
             lines.append((*coords.normalised_to_pixels(label.image, size), (b * 255, g * 255, r * 255)))
         solved = overlay.model_bones(bpy.context, armature) if RESIDUAL_PROPERTY in armature else None
         if solved is not None:
-            r, g, b, _ = overlay.residual_colour(float(armature[RESIDUAL_PROPERTY]))
-            for head, tail in zip(*solved):
+            for head, tail, (r, g, b, _) in zip(*solved, overlay.bone_colours(armature, frame)):
                 lines.append((*coords.normalised_to_pixels(np.stack([head, tail]), size), (b * 255, g * 255, r * 255)))
     return lines
 

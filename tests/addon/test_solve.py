@@ -64,6 +64,35 @@ def test_each_line_keeps_its_residual_for_the_overlay_and_a_disabled_line_none(f
     assert shin not in result.feature_index and set(result.feature_index) == {i for i, f in enumerate(features) if f.frame == 2} - {shin}
 
 
+def test_a_line_pushed_off_makes_its_bone_the_doubted_one_keyed_and_drawn(filmed):
+    """A thigh line on frame 3 moved 12 px off its joints, as a lost track leaves it: the frame's doubt
+    (keyed as vas_doubt_px beside the residual) stands above the frames away from it and is that
+    thigh's, the overlay colours the thigh by it there and the bones with lines on frame 8 green (the
+    others grey), and Clear Solve takes the doubt's keys and property with the solve's."""
+    bpy, rig, _ = filmed
+    keying, overlay = installed("keying"), installed("overlay")
+    features = rig.vas.features
+    moved = next(i for i, f in enumerate(features) if f.frame == 3 and f.bone == "Thigh.L")
+    size = tuple(rig.vas.clip.size)
+    features[moved].image = tuple(np.asarray(features[moved].image) + np.array([12.0, 0.0, 12.0, 0.0]) / size[0])
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    fcurve = keying.channelbag(rig).fcurves.find(keying.DOUBT_PATH)
+    doubt = {int(k.co[0]): k.co[1] for k in fcurve.keyframe_points}
+    assert sorted(doubt) == FILMED
+    assert doubt[3] > 2.0 * max(doubt[7], doubt[8]) and doubt[3] > overlay.BAD_RESIDUAL_PX / 3, doubt
+    names, doubts = installed("feature_store").bone_doubts(rig, [3])
+    by_bone = dict(zip(names, doubts[0]))
+    assert max(by_bone, key=by_bone.get) == "Thigh.L" and by_bone["Thigh.L"] == pytest.approx(doubt[3], rel=1e-5), by_bone
+    colours = dict(zip([b.name for b in rig.pose.bones], overlay.bone_colours(rig, 3)))
+    assert colours["Thigh.L"] == overlay.residual_colour(by_bone["Thigh.L"]) != overlay.residual_colour(0.0)
+    seen = {f.bone for f in features if f.frame == 8}
+    far = dict(zip([b.name for b in rig.pose.bones], overlay.bone_colours(rig, 8)))
+    assert all(far[b] == overlay.residual_colour(0.0) for b in seen), far
+    assert all(far[b.name] == overlay.UNSEEN_COLOUR for b in rig.pose.bones if b.name not in seen)
+    assert bpy.ops.vas.clear_solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    assert keying.DOUBT_PROPERTY not in rig and keying.RESIDUAL_PROPERTY not in rig
+
+
 def test_solve_reports_the_frames_without_features(filmed):
     bpy, rig, _ = filmed
     ops_solve = installed("ops_solve")
