@@ -182,6 +182,26 @@ def ground_contact(armature, skel, scale, worlds=None):
     return GroundContact(tuple(bones), plane=(planes[0][:3], planes[0][3]))
 
 
+def floor_offer(scene, armature):
+    """Why to turn Feet on Floor on, or None: it is off, the rig has bones on the floor (Floor Bones,
+    or named like a foot, toe or ankle) and its camera, above the floor, sees it (a bottom corner
+    of the frame looks down onto it in front of the camera)."""
+    settings = armature.vas
+    camera = settings.camera or scene.camera
+    if settings.use_ground or camera is None or camera.type != 'CAMERA':
+        return None
+    if not settings.ground_bones.strip() and not any(word in b.name.lower() for b in armature.data.bones for word in _GROUND_WORDS):
+        return None
+    M = np.array(camera.matrix_world)
+    height = M[2, 3] - settings.ground_height
+    corners = np.array([tuple(c) for c in camera.data.view_frame(scene=scene)])  # camera space, -Z ahead
+    bottom = corners[corners[:, 1] <= corners[:, 1].min() + 1e-9]
+    down = (M[:3, :3] @ bottom.T)[2]  # the rays' world Z
+    if height <= 0.0 or not np.any(down < 0.0):
+        return None
+    return f"Camera '{camera.name}' looks down onto the floor: Feet on Floor keeps the feet of '{armature.name}' on it"
+
+
 def was_solved(armature, frame):
     """True when a solve keyed ``frame`` (its residual has a key there)."""
     bag = keying.channelbag(armature, create=False)

@@ -12,6 +12,7 @@ import bpy
 
 from . import body, feature_store, hint_store, line_list
 from .keying import DOUBT_PROPERTY, RESIDUAL_PROPERTY
+from .ops_solve import floor_offer
 from .ops_track import tracking_frame_range, tracking_unavailable_reason
 from .properties import active_armature
 
@@ -120,6 +121,9 @@ class _SolvePanel(_ArmaturePanel):
         row.prop(scene, "frame_end", text="")
         col = layout.column(align=True)
         col.prop(settings, "use_ground")
+        offer = floor_offer(scene, armature)
+        if offer:
+            col.label(text=offer, icon='INFO')
         if settings.use_ground:
             col.prop(settings, "ground_bones")
             col.prop(settings, "ground_height")

@@ -342,6 +342,35 @@ def test_feet_on_floor_reach_the_solver_in_armature_space(filmed):
     assert "'Foot'" in _solve_error(bpy)
 
 
+def test_feet_on_floor_is_offered_where_the_camera_looks_down_onto_the_floor(filmed):
+    """Off, with bones on the floor (Floor Bones here: the chain has no foot) and a camera above
+    the floor looking down onto it, the panel offers Feet on Floor; not with it on, not with no
+    bone on the floor, not from a camera looking up or standing under the floor."""
+    import mathutils
+
+    bpy, rig, _ = filmed
+    ops_solve = installed("ops_solve")
+    scene, camera = bpy.context.scene, rig.vas.camera
+
+    def offer(location, pitch_deg):
+        camera.location = location
+        # Blender cameras look down their -Z: 90 degrees about X looks level along +Y.
+        camera.rotation_euler = mathutils.Euler((np.radians(90.0 + pitch_deg), 0.0, 0.0))
+        bpy.context.view_layer.update()
+        return ops_solve.floor_offer(scene, rig)
+
+    assert offer((0.0, -6.0, 1.5), -5.0) is None, "no bone on the floor"
+    rig.vas.ground_bones = "Shin.L"
+    assert "Feet on Floor" in offer((0.0, -6.0, 1.5), -5.0)
+    assert "Feet on Floor" in offer((0.0, -6.0, 1.5), 0.0), "level: the bottom of the frame still sees the floor"
+    assert offer((0.0, -6.0, 1.5), 60.0) is None, "looking up"
+    rig.vas.ground_height = 2.0
+    assert offer((0.0, -6.0, 1.5), -5.0) is None, "under the floor"
+    rig.vas.ground_height = 0.0
+    rig.vas.use_ground = True
+    assert offer((0.0, -6.0, 1.5), -5.0) is None, "already on"
+
+
 def _solve_error(bpy):
     ops_solve = installed("ops_solve")
     errors = installed("errors")
