@@ -18,11 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .depth_hints import BRANCH_ANGLE_DEG, PROMINENCE_DEG, branch_starts
+from .blas import single_threaded
+from .depth_hints import BRANCH_ANGLE_DEG, PROMINENCE_DEG, DepthHint, HintRows, branch_starts
 from .features import FeatureSet, bone_equations
 from .flip_search import mirrors
 from .flips import mirror_angles
-from .frame import Frame, View, frame_problem
+from .objective import Problem
+from .frame import Frame, frame_problem
+from .sequence import frame_views, views
 from .settings import SolveSettings
 from .skeleton import Skeleton, SkeletonPose
 
@@ -51,40 +54,46 @@ class Decision:
                 "taken": self.taken, "other_cost": self.other_cost, "doubt": self.doubt}
 
 
+@single_threaded
 def depth_decisions(skeleton: Skeleton, camera, camera_from_armature, features, frames, poses, *, bones=None,
                     settings: SolveSettings | None = None, focal=None) -> list:
     """The decisions of a solve, most doubtful first.
 
     frames: (F,) the solved frame numbers, consecutive runs of them; poses: their solved poses
-    (a list of SkeletonPose, or one stacked (F, N) SkeletonPose); features: the FeatureSet (or
-    Features) solved; camera, camera_from_armature: one Camera and Pose (the first view);
-    bones: the limb bones to review (names or indices; default every bone with features of at
-    least a tenth of the longest bone's length); focal: (F,) the focal lengths solved (default the
+    (a list of SkeletonPose, or one stacked (F, N) SkeletonPose); camera, camera_from_armature,
+    features: as ``solve_sequence`` takes them (one view, or lists with one entry per view; each
+    camera and transform one value or a per-frame mapping for a camera or armature that moves):
+    each frame's mirrors are its lead view's (``frame``), its costs sum every view that sees it,
+    so with several views a mirror mostly costs far more and the doubt falls; bones: the limb
+    bones to review (names or indices; default every bone with features of at least a tenth of
+    the longest bone's length); focal: (F,) the focal lengths solved (default each frame's lead
     camera's). A stretch breaks at a gap in the frame numbers too.
     """
     settings = SolveSettings() if settings is None else settings
-    fs = features if isinstance(features, FeatureSet) else FeatureSet.from_features(skeleton, features)
     frames = np.asarray(frames, dtype=np.int64)
     if isinstance(poses, SkeletonPose):
         poses = [SkeletonPose(poses.rotations[i], poses.locations[i]) for i in range(len(frames))]
     if len(poses) != len(frames):
         raise ValueError(f"depth_decisions needs one pose per frame, got {len(poses)} poses for {len(frames)} frames")
-    focal = np.full(len(frames), camera.focal_px) if focal is None else np.asarray(focal, dtype=float)
-    view = View.of(camera, camera_from_armature, False)
+    views_at, _ = frame_views(skeleton, settings, camera, camera_from_armature, features, frames)
+    leads = [views_at(int(k), True)[0] for k in frames]
+    focal = np.array([v.camera.focal_px for v in leads]) if focal is None else np.asarray(focal, dtype=float)
     if bones is None:
-        seen = bone_equations(skeleton, fs) > 0
+        _, _, every = views(camera, camera_from_armature, features)
+        seen = sum(bone_equations(skeleton, f if isinstance(f, FeatureSet) else FeatureSet.from_features(skeleton, f))
+                   for f in every) > 0
         bones = np.flatnonzero(seen & (skeleton.lengths >= 0.1 * skeleton.lengths.max()) & (skeleton.parents >= 0))
     else:
         bones = np.array([skeleton.bone_index(b) for b in bones], dtype=np.intp)
     if not len(frames) or not len(bones):
         return []
-    # Each pose's bone frames in camera axes, once: the mirror angles and the tails' depths come from them.
-    cams = [skeleton.forward(p, (view.R, view.t)) for p in poses]
-    angles = np.stack([mirror_angles(skeleton, p, camera_from_armature, c)[bones] for p, c in zip(poses, cams)])  # (F, B)
+    # Each pose's bone frames in its lead camera's axes, once: the mirror angles and the tails' depths come from them.
+    cams = [skeleton.forward(p, (v.R, v.t)) for p, v in zip(poses, leads)]
+    angles = np.stack([mirror_angles(skeleton, p, v.camera_from_armature, c)[bones] for p, v, c in zip(poses, leads, cams)])  # (F, B)
     depths = np.stack([W[bones, 2, 1] * skeleton.lengths[bones] for W, _ in cams])  # (F, B): tail z - head z
     runs = np.split(np.arange(len(frames)), np.flatnonzero(np.diff(frames) != 1) + 1)
     limit = np.radians(BRANCH_ANGLE_DEG)
-    frames_at = {}
+    frames_at = {}  # frame number -> (Frame, its problem, the taken pose's brief re-fit cost)
     decisions = []
     for run in runs:
         for column, b in enumerate(bones):
@@ -93,17 +102,25 @@ def depth_decisions(skeleton: Skeleton, camera, camera_from_armature, features, 
                 stretch = run[a:z]
                 clear = int(stretch[np.argmax(angles[stretch, column])])
                 k = int(frames[clear])
-                if k not in frames_at:
-                    frames_at[k] = Frame(skeleton, settings, "articulated", (view.with_features(fs.select(fs.frame == k)),), k)
-                frame = frames_at[k]
                 pose = poses[clear]
-                problem = frame_problem(frame, pose)
-                if np.any(frame.features.weight > 0.0):
+                if k not in frames_at:
+                    frame = Frame(skeleton, settings, "articulated", views_at(k, True), k)
+                    frames_at[k] = [frame, frame_problem(frame, pose), None]
+                entry = frames_at[k]
+                frame, problem = entry[0], entry[1]
+                if np.any(frame.all_features.weight > 0.0):
                     mirrored = mirrors(frame, problem, pose, focal[clear], np.array([b]), reach=np.inf)[0]
                     other = SkeletonPose(mirrored.rotations[0], mirrored.locations[0])
+                    if entry[2] is None:  # the taken pose's re-fit is the same for every bone of the frame
+                        entry[2] = problem.minimise(pose, focal[clear], _REFIT_ITERATIONS)[2]
+                    # Seen by several views, the other branch is re-fitted held on its side (a hint's
+                    # row): the other views see the depth, and a free re-fit slides back onto the
+                    # branch taken (then both cost the same and every decision looked doubtful).
+                    held = problem if len(frame.views) == 1 else Problem(
+                        skeleton, frame.view, problem.rows + [HintRows(skeleton, frame.view, [
+                            DepthHint(k, int(b), bool(depths[clear, column] >= 0.0))])], problem.priors, settings)
                     # Both re-fitted alike: the smoothed pose is not at its frame's own minimum.
-                    extra = float(problem.minimise(other, focal[clear], _REFIT_ITERATIONS)[2]
-                                  - problem.minimise(pose, focal[clear], _REFIT_ITERATIONS)[2])
+                    extra = float(held.minimise(other, focal[clear], _REFIT_ITERATIONS)[2] - entry[2])
                 else:
                     extra = 0.0
                 # Worth asking: the frame cannot tell the branches apart, and they lie apart in depth.

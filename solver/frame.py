@@ -13,12 +13,13 @@ view (``FrameResult.feature_view``).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from .depth_hints import HintRows, checked_hints
-from .features import FeatureSet, frame_features
+from .features import FeatureSet, checked_features, frame_features
 from .geometry import Camera, Pose
 from .objective import GroundRows, ImageRows, Priors, Problem
 from .per_bone import per_bone_problem
@@ -85,9 +86,39 @@ class Frame:
         those of this frame kept."""
         settings = SolveSettings() if settings is None else settings
         checked_mode(mode)
-        view = View.of(camera, camera_from_armature, settings.solve_focal if solve_focal is None else solve_focal)
+        solve_focal = settings.solve_focal if solve_focal is None else solve_focal
+        if isinstance(features, (list, tuple)) and len(features) and all(isinstance(f, (FeatureSet, list, tuple)) for f in features):
+            return cls._of_views(skeleton, camera, camera_from_armature, features, frame, mode, settings, solve_focal, hints)
+        view = View.of(camera, camera_from_armature, solve_focal)
         fs, number = frame_features(skeleton, features, frame)
         return cls(skeleton, settings, mode, (view.with_features(fs),), number, checked_hints(skeleton, hints, number))
+
+    @classmethod
+    def _of_views(cls, skeleton, cameras, poses, features, frame, mode, settings, solve_focal, hints) -> "Frame":
+        """``of`` for several cameras, as ``sequence.solve_sequence`` takes them (lists, one entry per
+        view, a camera or transform one value or a per-frame mapping): the views with features on
+        the frame, those with some weight first (the lead), else the first view; only the first
+        camera's focal length is solved."""
+        for name, value in (("camera", cameras), ("camera_from_armature", poses)):
+            if not isinstance(value, (list, tuple)) or len(value) != len(features):
+                raise ValueError(f"features are given for {len(features)} views: {name} must be a list of {len(features)}, one per view")
+        sets = [checked_features(skeleton, f) for f in features]
+        if frame is None:
+            numbers = np.unique(np.concatenate([fs.frame for fs in sets]))
+            if len(numbers) > 1:
+                raise ValueError(f"features span frames {numbers[0]}..{numbers[-1]}: say which frame to solve")
+            frame = int(numbers[0]) if len(numbers) else 0
+        number = int(frame)
+        views = []
+        for v, (camera, pose, fs) in enumerate(zip(cameras, poses, sets)):
+            here = fs.select(fs.frame == number)
+            if len(here) or v == 0:
+                camera = camera.get(number) if isinstance(camera, Mapping) else camera
+                pose = pose.get(number) if isinstance(pose, Mapping) else pose
+                views.append(View.of(camera, pose, solve_focal and v == 0, here, v))
+        seeing = [view for view in views if len(view.features)] or views[:1]
+        seeing.sort(key=lambda view: not np.any(view.features.weight > 0.0))
+        return cls(skeleton, settings, mode, tuple(seeing), number, checked_hints(skeleton, hints, number))
 
     @property
     def view(self) -> View:

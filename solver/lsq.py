@@ -367,17 +367,16 @@ def covariance(A, residual_variance):
     return np.asarray(residual_variance, dtype=float)[..., None, None] * scaled_inverse(A)[0]
 
 
-def levenberg_marquardt(state, cost, linearise, step, evaluate, converged, max_iterations, tick=None):
+def levenberg_marquardt(state, cost, linearise, step, evaluate, converged, max_iterations, tick=None, lam=LAMBDA_INITIAL):
     """Levenberg-Marquardt on one problem whose state is whatever the callables pass around.
 
     linearise(state) -> the system at state; step(state, system, lam) -> (h, new state), the damped
     step (``solve_damped`` or a structured solver using ``damping``); evaluate(state) -> its
     objective; converged(h, cost, new_cost) -> True to stop after taking this step; tick(): called
-    after each accepted step, True stops. A rejected step raises lam and is retried; past
+    after each accepted step, True stops; lam: the damping to start from. A rejected step raises lam and is retried; past
     LAMBDA_MAX no step is left to try and the iteration ends where it is. Returns (state, cost,
     iterations: the systems built, stopped: True when tick stopped it).
     """
-    lam = LAMBDA_INITIAL
     iterations = 0
     for _ in range(max_iterations):
         system = linearise(state)

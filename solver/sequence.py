@@ -54,15 +54,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .blas import single_threaded
-from .depth_hints import checked_hints, settled
-from .features import FeatureSet, checked_features
+from .depth_hints import DepthHint, broken, checked_hints, hinted_start, settled
+from .features import FeatureSet, checked_features, seen_bones
 from .flips import mirror_angles, mirror_poses
 from .frame import Frame, View, frame_problem
 from .geometry import Camera, Pose, rotation_from_vector, vector_from_rotation
 from .result import FrameResult, report_frame
 from .settings import SolveSettings, checked_mode
 from .skeleton import Skeleton, SkeletonPose, quaternion_from_matrix
-from .smoothing import Acceleration, run_objective, smoothed
+from .foot_lock import FootLock
+from .smoothing import Acceleration, run_objective, smooth_run, smoothed
 from .strategy import solve as solve_one, solve_from
 
 # A frame that loses track looks this many solved frames back for the depth flip that lost it:
@@ -82,7 +83,15 @@ _RESTART_DAMPING_STEP = 0.1
 # The range of restarts the add-on offers (its Restarts setting and the command line's --restarts).
 RESTARTS = (1, 9)
 
-__all__ = ["RESTARTS", "SequenceResult", "solve_sequence", "extrapolate", "jitter_mm", "continuous_quaternions"]
+# Smoothing rounds of a stretch put on a hint's branch (``flip_stretch``): it starts from the solve's
+# poses mirrored, every joint's image kept (docs/decisions/solver.md: accuracy against time).
+FLIP_ITERATIONS = 2
+# Its Levenberg-Marquardt damping to start from: the mirrored starts are far from the run's minimum,
+# and from the usual 1e-3 a long stretch spent three rejected steps to get here.
+_FLIP_LAMBDA = 1.0
+
+__all__ = ["RESTARTS", "FLIP_ITERATIONS", "SequenceResult", "solve_sequence", "flip_stretch", "frame_views", "extrapolate",
+           "jitter_mm", "continuous_quaternions"]
 
 
 @dataclass(frozen=True)
@@ -264,29 +273,8 @@ def solve_sequence(
     # Frames are recovered from track_recover_factor; lost (backtracking, restarts) from recover_factor.
     tracking = settings if track_recover_factor is None else dataclasses.replace(
         settings, recover_factor=min(settings.recover_factor, float(track_recover_factor)))
-    by_view = []  # per view: (frame -> View, frame -> View with the focal length held, {frame: its features})
-    for v, (cam, pose, fs) in enumerate(zip(cameras_in, poses_in, sets)):
-        fs = fs.select(np.isin(fs.frame, frames))
-        named = (lambda what: f"{what} of view {v}") if several else (lambda what: what)
-        cameras = by_frame(cam, Camera, named("camera"), np.unique(fs.frame))
-        poses = by_frame(pose, Pose, named("camera_from_armature"), np.unique(fs.frame))
-        # Only the first view's focal length is ever solved.
-        view = _views(cameras, poses, settings.solve_focal and v == 0, v)
-        view(int(frames[0]) if len(frames) else None)  # the camera checked before the features
-        # Checked once here, each solved frame's features, not again per frame and pass.
-        fs = checked_features(skeleton, fs)
-        by_view.append((view, _views(cameras, poses, False, v), {int(k): fs.select(fs.frame == k) for k in frames}, fs))
-
-    def frame_views(k, held):
-        """Frame k's views: those with features on it, the ones with some weight first (the
-        first is the lead: ``frame``); none: the first view, empty."""
-        seeing = [(view, fixed, sub[k]) for view, fixed, sub, _ in by_view if len(sub[k])]
-        if not several or not seeing:
-            view, fixed, sub, _ = by_view[0]
-            seeing = [(view, fixed, sub[k])]
-        seeing.sort(key=lambda entry: not np.any(entry[2].weight > 0.0))
-        return tuple((fixed if held else view)(k).with_features(f) for view, fixed, f in seeing)
-
+    by_view = _by_view(skeleton, settings, cameras_in, poses_in, sets, frames, several)
+    frame_views = _frame_views(by_view, several)
     hinted = {}
     for hint in checked_hints(skeleton, hints):
         hinted.setdefault(int(hint.frame), []).append(hint)
@@ -409,6 +397,65 @@ def solve_sequence(
     return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections, restarts=scored)
 
 
+@single_threaded
+def flip_stretch(skeleton: Skeleton, camera, camera_from_armature, features, frames, poses, hint, *, before=None, after=None,
+                 hints=(), mode: str = "articulated", settings: SolveSettings | None = None, smooth_sigma_rad: float = 0.05,
+                 smooth_sigma_m: float = 0.01, iterations: int = FLIP_ITERATIONS) -> SequenceResult:
+    """A solved stretch put on ``hint``'s branch without solving it again: the Depth Review's Flip.
+
+    frames: consecutive frame numbers (a depth decision's ``frame``..``frame_end``); poses: their
+    solved poses (SkeletonPoses, or one stacked); hint: a ``DepthHint`` on one of them; camera,
+    camera_from_armature, features: as ``solve_sequence`` takes them (one view or several). Every
+    frame whose pose breaks the hint has its bone put on its mirror in the frame's lead camera
+    (every joint's image kept, ``depth_hints.hinted_start``), then the stretch is smoothed as one
+    run (``smoothing.smooth_run``, ``iterations`` rounds: each frame's image rows and priors, the
+    acceleration prior, ``hint`` and ``hints`` on the stretch's frames held as rows), the solved
+    poses of the frames just outside it (``before``, ``after``; None: none) held so it joins
+    them. A hint the poses keep changes nothing: the result then has no frames. Returns a
+    SequenceResult of the stretch's frames.
+    """
+    settings = SolveSettings() if settings is None else settings
+    checked_mode(mode)
+    frames = np.asarray(frames, dtype=np.int64)
+    if frames.ndim != 1 or not len(frames) or np.any(np.diff(frames) != 1):
+        raise ValueError("flip_stretch needs a stretch of consecutive frame numbers, such as a depth decision's frame..frame_end")
+    if isinstance(poses, SkeletonPose):
+        poses = [SkeletonPose(poses.rotations[i], poses.locations[i]) for i in range(len(frames))]
+    if len(poses) != len(frames):
+        raise ValueError(f"flip_stretch needs one pose per frame, got {len(poses)} poses for {len(frames)} frames")
+    if not isinstance(hint, DepthHint) or int(hint.frame) not in set(frames.tolist()):
+        raise ValueError(f"flip_stretch's hint must be a DepthHint on one of frames {frames[0]}..{frames[-1]}, got {hint!r}")
+    hinted = {}
+    for h in checked_hints(skeleton, [hint, *hints]):
+        if int(h.frame) in set(frames.tolist()):
+            hinted.setdefault(int(h.frame), []).append(h)
+    bone = skeleton.bone_index(hint.bone)
+    views_at, _ = frame_views(skeleton, settings, camera, camera_from_armature, features, frames)
+    still = [Frame(skeleton, settings, mode, views_at(int(k), True), int(k), tuple(hinted.get(int(k), ()))) for k in frames]
+    lead = [frame.view.camera_from_armature for frame in still]
+    at = int(np.flatnonzero(frames == int(hint.frame))[0])
+    if not broken(skeleton, poses[at], lead[at], [hint]).any():
+        return _stacked(frames[:0], [], len(skeleton))
+    starts = [hinted_start(skeleton, pose, cfa, [DepthHint(int(k), bone, hint.tail_nearer)], limit_sigma_rad=0.02)
+              for k, pose, cfa in zip(frames, poses, lead)]
+    problems = [frame_problem(frame, pose) for frame, pose in zip(still, starts)]
+    focals = [frame.view.camera.focal_px for frame in still]
+    if len(frames) + (before is not None) + (after is not None) >= 3:  # an acceleration to hold
+        lock = FootLock.of(skeleton, settings.ground, np.stack([p.rotations for p in starts]), np.stack([p.locations for p in starts]))
+        smoothed_poses = smooth_run(skeleton, problems, starts, focals, Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m),
+                                    iterations, settings.cost_tolerance, before, None, lock, after, _FLIP_LAMBDA)
+    else:
+        smoothed_poses = [problem.minimise(start, focal)[0] for problem, start, focal in zip(problems, starts, focals)]
+    # The user chose the branch: the results report no depth-flip alternatives (no bone ambiguous).
+    none = (np.zeros(0, dtype=np.intp), (SkeletonPose(np.zeros((0, len(skeleton), 3, 3)), np.zeros((0, len(skeleton), 3))),
+                                         np.zeros(0), np.zeros(0)))
+    results = []
+    for frame, problem, pose, focal in zip(still, problems, smoothed_poses, focals):
+        method = np.where(seen_bones(skeleton, frame.all_features), "articulated", "prior").astype(object)
+        results.append(report_frame(frame, problem, pose, focal, iterations, method, mirrors=none))
+    return _stacked(frames, results, len(skeleton))
+
+
 def _either_way(skeleton, cameras, poses, sets, several, frames, still, acceleration, progress, options):
     """``solve_sequence`` from the first frame and, on the frames' numbers negated (which runs them
     from the last), from the last; the pass with the fewer unsolved frames, then the lower
@@ -461,6 +508,50 @@ def by_frame(value, kind, name, frames):
         raise ValueError(f"{name} has no entry for frame {missing[0]} (of {len(missing)} frames with features without one)")
     first = value[min(value)]
     return lambda frame: value.get(frame, first)
+
+
+def _by_view(skeleton, settings, cameras_in, poses_in, sets, frames, several):
+    """Per view: (frame -> View, frame -> View with the focal length held, {frame: its features},
+    the view's checked features on ``frames``). ValueError naming a bad camera or feature."""
+    by_view = []
+    for v, (cam, pose, fs) in enumerate(zip(cameras_in, poses_in, sets)):
+        fs = fs.select(np.isin(fs.frame, frames))
+        named = (lambda what: f"{what} of view {v}") if several else (lambda what: what)
+        cameras = by_frame(cam, Camera, named("camera"), np.unique(fs.frame))
+        poses = by_frame(pose, Pose, named("camera_from_armature"), np.unique(fs.frame))
+        # Only the first view's focal length is ever solved.
+        view = _views(cameras, poses, settings.solve_focal and v == 0, v)
+        view(int(frames[0]) if len(frames) else None)  # the camera checked before the features
+        # Checked once here, each solved frame's features, not again per frame and pass.
+        fs = checked_features(skeleton, fs)
+        by_view.append((view, _views(cameras, poses, False, v), {int(k): fs.select(fs.frame == k) for k in frames}, fs))
+    return by_view
+
+
+def _frame_views(by_view, several):
+    """frame_views(k, held): frame k's views (held: with the focal length held), those with
+    features on it, the ones with some weight first (the first is the lead: ``frame``); none: the
+    first view, empty."""
+
+    def frame_views(k, held):
+        seeing = [(view, fixed, sub[k]) for view, fixed, sub, _ in by_view if len(sub[k])]
+        if not several or not seeing:
+            view, fixed, sub, _ = by_view[0]
+            seeing = [(view, fixed, sub[k])]
+        seeing.sort(key=lambda entry: not np.any(entry[2].weight > 0.0))
+        return tuple((fixed if held else view)(k).with_features(f) for view, fixed, f in seeing)
+    return frame_views
+
+
+def frame_views(skeleton, settings, camera, camera_from_armature, features, frames):
+    """``solve_sequence``'s cameras, transforms and features (one view or lists, each entry one
+    value or a per-frame mapping) as frame_views(k, held) -> the tuple of ``View`` of frame k, the
+    lead view first (held: the focal length held, as the smoothing pass holds it), and whether
+    there are several views. ValueError naming what does not match."""
+    cameras_in, poses_in, features_in = views(camera, camera_from_armature, features)
+    several = len(features_in) > 1
+    sets = [f if isinstance(f, FeatureSet) else FeatureSet.from_features(skeleton, f) for f in features_in]
+    return _frame_views(_by_view(skeleton, settings, cameras_in, poses_in, sets, frames, several), several), several
 
 
 def views(camera, camera_from_armature, features):

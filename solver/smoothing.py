@@ -104,40 +104,46 @@ class Acceleration:
             g[p : p + F - 2, 3 * n :] += self.loc_precision * coeff[p] * la.reshape(F - 2, -1)
 
 
-def smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, tolerance, anchor=None, tick=None, lock=None):
+def smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, tolerance, anchor=None, tick=None, lock=None,
+               after=None, lam=lsq.LAMBDA_INITIAL):
     """Gauss-Newton / Levenberg-Marquardt over consecutive frames jointly: every frame's objective
     (image rows, rest pull, limits) plus the acceleration prior. anchor: the pose of the frame just
     before the run, held fixed (a solve continued from a solved or flipped frame), so the run joins
     it smoothly. tick: called after each iteration; True stops the pass. lock: a ``FootLock`` of
-    the run's frames, or None. Returns the smoothed poses, or None when stopped."""
+    the run's frames, or None. after: the pose of the frame just after the run, held fixed too (a
+    stretch re-solved inside a solved range, ``sequence.flip_stretch``); lam: the damping to start
+    from (``lsq.levenberg_marquardt``). Returns the smoothed
+    poses, or None when stopped."""
     P = skeleton.parameter_count
     F = len(poses)
     fixed = 0 if anchor is None else 1
-    R = np.stack(([anchor.rotations] if fixed else []) + [p.rotations for p in poses])
-    loc = np.stack(([anchor.locations] if fixed else []) + [p.locations for p in poses])
+    held = [] if after is None else [after]
+    R = np.stack(([anchor.rotations] if fixed else []) + [p.rotations for p in poses] + [p.rotations for p in held])
+    loc = np.stack(([anchor.locations] if fixed else []) + [p.locations for p in poses] + [p.locations for p in held])
+    end = fixed + F  # the run's frames are R[fixed:end]
 
     def total(R, loc):
         frames = sum(float(pr.objective(SkeletonPose(R[fixed + k], loc[fixed + k]), focals[k])) for k, pr in enumerate(problems))
-        held = 0.0 if lock is None else lock.cost(R[fixed:], loc[fixed:])
-        return frames + acceleration.cost(R, loc) + held
+        locked = 0.0 if lock is None else lock.cost(R[fixed:end], loc[fixed:end])
+        return frames + acceleration.cost(R, loc) + locked
 
     n = len(skeleton)
 
     def linearise(state):
         R, loc = state
-        D = np.zeros((fixed + F, P, P))
-        g = np.zeros((fixed + F, P))
+        D = np.zeros((len(R), P, P))
+        g = np.zeros((len(R), P))
         for k, pr in enumerate(problems):
             A, gk = pr.normal_equations(SkeletonPose(R[fixed + k], loc[fixed + k]), focals[k])
             D[fixed + k], g[fixed + k] = A[:P, :P], gk[:P]
-        U1 = np.zeros((fixed + F - 1, P, P))
-        U2 = np.zeros((fixed + F - 2, P, P))
+        U1 = np.zeros((len(R) - 1, P, P))
+        U2 = np.zeros((len(R) - 2, P, P))
         acceleration.add(D, U1, U2, g, R, loc)
         if lock is not None:
-            lock.add(D[fixed:], U1[fixed:], g[fixed:], R[fixed:], loc[fixed:])
-        # The anchor does not move: its rows and columns leave the system (its acceleration terms
-        # stay in the other frames' blocks and gradients).
-        D, U1, U2, g = D[fixed:], U1[fixed:], U2[fixed:], g[fixed:]
+            lock.add(D[fixed:end], U1[fixed:end - 1], g[fixed:end], R[fixed:end], loc[fixed:end])
+        # The held frames do not move: their rows and columns leave the system (their acceleration
+        # terms stay in the other frames' blocks and gradients).
+        D, U1, U2, g = D[fixed:end], U1[fixed:end - 1], U2[fixed:max(end - 2, fixed)], g[fixed:end]
         diag = np.diagonal(D, axis1=1, axis2=2)
         return D, U1, U2, g, diag, diag.max()
 
@@ -148,14 +154,14 @@ def smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, 
         damped[:, np.arange(P), np.arange(P)] += lsq.damping(diag, lam, largest)
         h = banded_solve(damped, U1, U2, -g)
         R_new = R.copy()
-        R_new[fixed:] = R[fixed:] @ rotation_from_vector(h[:, : 3 * n].reshape(F, n, 3))
+        R_new[fixed:end] = R[fixed:end] @ rotation_from_vector(h[:, : 3 * n].reshape(F, n, 3))
         loc_new = loc.copy()
-        loc_new[fixed:, skeleton.roots] += h[:, 3 * n :].reshape(F, -1, 3)
+        loc_new[fixed:end, skeleton.roots] += h[:, 3 * n :].reshape(F, -1, 3)
         return h, (R_new, loc_new)
 
     (R, loc), _, _, stopped = lsq.levenberg_marquardt(
         (R, loc), total(R, loc), linearise, step, lambda state: total(*state),
-        lambda h, cost, new_cost: cost - new_cost <= tolerance * F, max_iterations, tick)
+        lambda h, cost, new_cost: cost - new_cost <= tolerance * F, max_iterations, tick, lam)
     if stopped:
         return None
     return [SkeletonPose(R[fixed + k], loc[fixed + k]) for k in range(F)]

@@ -211,7 +211,9 @@ def solve_frame(
 ) -> FrameResult:
     """Solve one frame.
 
-    features: a FeatureSet or a list of Feature (``frame`` picks one frame when they span more).
+    features: a FeatureSet or a list of Feature (``frame`` picks one frame when they span more);
+    several views: camera, camera_from_armature and features lists, one entry per view, each camera
+    or transform one value or a per-frame mapping (``Frame.of``, as ``sequence.solve_sequence``).
     prior: the pose to stabilise towards (the previous frame extrapolated by its velocity, as
     ``sequence`` does), or None: then the rest pose anchors the bones, the root is free, and the
     iteration starts from four headings placed on the features. start: where to start iterating
@@ -265,7 +267,8 @@ def flip_bone(
     mirrors on this frame, see ``flip_search.mirrors``) is the start and the prior, so the other bones stay
     where they were and the iteration keeps the flipped bone on its new branch. Solve the frames
     after it with this result as their prior (``sequence.solve_sequence(initial=...)``) to carry
-    the flip through a range.
+    the flip through a range. Several views: camera, camera_from_armature and features lists, one
+    entry per view, as ``solve_frame`` takes them (the mirrors are the lead view's, ``frame``).
     """
     i = skeleton.bone_index(bone)
     here = Frame.of(skeleton, camera, camera_from_armature, features, result.frame, mode=mode, settings=settings)
@@ -276,5 +279,5 @@ def flip_bone(
     else:
         flip = np.zeros((1, len(skeleton)), dtype=bool)
         flip[0, i] = True
-        mirrored = mirror_poses(skeleton, result.pose, camera_from_armature, flip)[0][0]
+        mirrored = mirror_poses(skeleton, result.pose, here.view.camera_from_armature, flip)[0][0]
     return _solve(here, here.priors(mirrored), mirrored, choose_flips=False)

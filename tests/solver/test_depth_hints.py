@@ -10,7 +10,7 @@ from video_animation_studio.solver.depth_review import depth_decisions
 from video_animation_studio.solver.flips import mirror_poses
 from video_animation_studio.solver.frame import View
 from video_animation_studio.solver.objective import Priors, Problem
-from video_animation_studio.solver.sequence import solve_sequence
+from video_animation_studio.solver.sequence import flip_stretch, solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
 from video_animation_studio.solver.strategy import solve_frame
 
@@ -118,3 +118,90 @@ def test_the_decisions_of_a_solve_are_listed_most_doubtful_first(rig):
         mine = sorted((d.frame, d.frame_end) for d in decisions if d.bone == bone)
         assert mine[0][0] == frames[0] and mine[-1][1] == frames[-1]
         assert all(b[0] == a[1] + 1 for a, b in zip(mine, mine[1:]))
+
+
+def test_two_views_list_the_same_decisions_with_less_doubt(rig):
+    """A second camera 90 degrees round sees every limb's depth: listed through both views, the
+    same stretches of the same solve (the lead view's mirrors) cost far more on the other branch,
+    so the doubt falls; a camera given per frame (as for one that moves) lists the same."""
+    sk, camera, cfa, fs, _ = rig
+    user = cmu_user_rig(step=3)
+    camera2, cfa2 = walk_camera(user, "three_quarter")
+    fs2 = walk_features(user, camera2, cfa2, "joints", noise_px=1.0, seed=1)
+    frames = fs.frames[:30]
+    both = ([camera, camera2], [cfa, cfa2], [fs, fs2])
+    poses = [r.pose for r in solve_sequence(sk, *both, frames, smooth=True).results]
+    limbs = ["LeftHip", "LeftKnee", "RightHip", "RightKnee", "LeftShoulder", "LeftElbow", "RightShoulder", "RightElbow"]
+    one = depth_decisions(sk, camera, cfa, fs, frames, poses, bones=limbs)
+    two = depth_decisions(sk, *both, frames, poses, bones=limbs)
+    key = lambda d: (d.bone, d.frame, d.frame_end, d.frame_clear, d.taken)  # noqa: E731
+    assert sorted(map(key, one)) == sorted(map(key, two))
+    cost_one = {key(d): d.other_cost for d in one}
+    assert np.mean([d.other_cost - cost_one[key(d)] for d in two]) > 50.0, "the second view makes every mirror cost more"
+    assert np.mean([d.doubt for d in two]) < 0.5 * np.mean([d.doubt for d in one])
+    assert sum(d.doubt > 0.5 for d in two) < sum(d.doubt > 0.5 for d in one)
+    moving = depth_decisions(sk, [camera, {int(k): camera2 for k in frames}], [{int(k): cfa for k in frames}, cfa2], [fs, fs2],
+                             frames, poses, bones=limbs)
+    assert [d.as_dict() for d in moving] == [d.as_dict() for d in two]
+
+
+@pytest.mark.parametrize("several", [False, True])
+def test_a_flip_puts_a_decisions_stretch_on_the_other_branch(rig, several):
+    """``flip_stretch`` (the Depth Review's Flip): the stretch's frames all take the hinted branch,
+    the image still fits, the frames either side are joined (no jump at the stretch's ends); a
+    Keep (the branch the solve took) changes nothing. With two views the second sees the elbow's
+    depth (36 mm, the tail farther): a hint against both images moves it towards the hinted side
+    only as far as they let it, every frame fitted in both."""
+    sk, camera, cfa, fs, _ = rig
+    args = (camera, cfa, fs)
+    if several:
+        user = cmu_user_rig(step=3)
+        camera2, cfa2 = walk_camera(user, "three_quarter")
+        args = ([camera, camera2], [cfa, cfa2], [fs, walk_features(user, camera2, cfa2, "joints", noise_px=1.0, seed=1)])
+    frames = fs.frames[:30]
+    poses = [r.pose for r in solve_sequence(sk, *args, frames, smooth=True).results]
+    elbow = sk.bone_index("LeftElbow")
+    span = slice(10, 20)
+    depth = hint_depths(sk, poses[15], cfa.R, cfa.t, np.array([elbow]))[0]
+    keep = DepthHint(int(frames[15]), "LeftElbow", bool(depth < 0.0))
+    kept = flip_stretch(sk, *args, frames[span], poses[span], keep, before=poses[9], after=poses[20])
+    assert len(kept.frames) == 0, "a hint the solve keeps changes nothing"
+    flip = DepthHint(int(frames[15]), "LeftElbow", bool(depth >= 0.0))
+    flipped = flip_stretch(sk, *args, frames[span], poses[span], flip, before=poses[9], after=poses[20])
+    assert list(flipped.frames) == list(frames[span])
+    after_depth = hint_depths(sk, flipped.results[5].pose, cfa.R, cfa.t, np.array([elbow]))[0]
+    if several:
+        assert after_depth < depth - 0.01 and all(set(r.view_rms_px) == {0, 1} for r in flipped.results)
+    else:
+        assert not broken(sk, flipped.results[5].pose, cfa, [flip]).any()
+    assert np.all(flipped.rms_px < 1.8) and np.all(flipped.status == "solved")
+    # The stretch joins its neighbours: its first and last frames move the root no more than a frame does.
+    steps = np.linalg.norm(np.diff(np.stack([p.locations[sk.roots[0]] for p in poses]), axis=0), axis=-1)
+    for inside, outside in ((flipped.results[0].pose, poses[9]), (flipped.results[-1].pose, poses[20])):
+        assert np.linalg.norm(inside.locations[sk.roots[0]] - outside.locations[sk.roots[0]]) < 3.0 * steps.max() + 0.005
+    if several:
+        return
+    with pytest.raises(ValueError, match="consecutive"):
+        flip_stretch(sk, *args, frames[[10, 12]], [poses[10], poses[12]], flip)
+    with pytest.raises(ValueError, match="DepthHint on one of frames"):
+        flip_stretch(sk, *args, frames[0:5], poses[0:5], flip)
+
+
+def test_flip_bone_and_solve_frame_take_several_views(rig):
+    """One frame through two cameras (the add-on's Flip Bone), one given per frame: solved and
+    flipped through both views, each reported."""
+    from video_animation_studio.solver.strategy import flip_bone
+
+    sk, camera, cfa, fs, _ = rig
+    user = cmu_user_rig(step=3)
+    camera2, cfa2 = walk_camera(user, "three_quarter")
+    fs2 = walk_features(user, camera2, cfa2, "joints", noise_px=1.0, seed=1)
+    k = int(fs.frames[5])
+    args = ([camera, {k: camera2}], [cfa, cfa2], [fs.select(fs.frame == k), fs2.select(fs2.frame == k)])
+    solved = solve_frame(sk, *args, frame=k)
+    assert solved.solved and set(solved.view_rms_px) == {0, 1} and solved.rms_px < 2.0
+    flipped = flip_bone(sk, *args, solved, "LeftElbow")
+    assert flipped.solved and set(flipped.view_rms_px) == {0, 1}
+    assert not np.allclose(flipped.pose.rotations, solved.pose.rotations)
+    with pytest.raises(ValueError, match="list of 2"):
+        solve_frame(sk, camera, [cfa, cfa2], args[2], frame=k)
