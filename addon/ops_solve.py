@@ -62,10 +62,17 @@ class SolveJob:
         return len(self.view_names) > 1
 
     def view_at(self, frame):
-        """(Camera, camera_from_armature) on ``frame`` (one view only)."""
+        """(Camera, camera_from_armature) on ``frame``; with several views a list of each, one per view
+        (a view that does not see the frame: its first entry, as the solver takes it)."""
+        def at(value):
+            return value.get(frame, next(iter(value.values()))) if isinstance(value, dict) else value
         if self.several:
-            raise UserError("Flipping a bone works on one view only for now: solve again, or use a depth hint")
-        return tuple(v[frame] if isinstance(v, dict) else v for v in (self.camera, self.camera_from_armature))
+            return [at(c) for c in self.camera], [at(p) for p in self.camera_from_armature]
+        return at(self.camera), at(self.camera_from_armature)
+
+    def features_at(self, frame):
+        """The features on ``frame``: a FeatureSet, or with several views a list of them, one per view."""
+        return [fs.at_frame(frame) for fs in self.features] if self.several else self.features.at_frame(frame)
 
     def to_solver(self, pose):
         """A pose in the rig's own bone frames -> the solver's (the body model's frames)."""
@@ -190,10 +197,18 @@ def was_solved(armature, frame):
 
 def pose_at(scene, armature, frame, skel, scale):
     """The armature's evaluated pose on ``frame``, leaving the scene on its current frame."""
+    return poses_at(scene, armature, [frame], skel, scale)[0]
+
+
+def poses_at(scene, armature, frames, skel, scale):
+    """The armature's evaluated pose on each of ``frames``, leaving the scene on its current frame."""
     current = scene.frame_current
-    scene.frame_set(frame)
     try:
-        return rig.current_pose(armature, skel, scale)
+        out = []
+        for frame in frames:
+            scene.frame_set(frame)
+            out.append(rig.current_pose(armature, skel, scale))
+        return out
     finally:
         scene.frame_set(current)
 
@@ -452,12 +467,12 @@ def limb_bones(job):
 
 
 def review(job, results):
-    """The depth decisions of ``results`` (FrameResults of ``job``): pure NumPy, no bpy. [] when the
-    camera or the armature moves, or with several views (the review reads one view)."""
+    """The depth decisions of ``results`` (FrameResults of ``job``) through every view, a camera or
+    armature that moves too: pure NumPy, no bpy."""
     from ..solver.depth_review import depth_decisions
 
     solved = [r for r in results if r.solved]
-    if not solved or job.several or isinstance(job.camera, dict) or isinstance(job.camera_from_armature, dict):
+    if not solved:
         return []
     return depth_decisions(job.skeleton, job.camera, job.camera_from_armature, job.features, [r.frame for r in solved],
                            [r.pose for r in solved], bones=limb_bones(job), settings=job.settings)
@@ -670,7 +685,7 @@ def flip(context, armature, bone, frame_start, frame_end):
     if job.frames[0] != frame_start:
         raise UserError(f"Frame {frame_start} has no feature lines: add lines there before flipping")
     current = job.to_solver(pose_at(context.scene, armature, frame_start, job.skeleton, job.scale))
-    args = (job.skeleton, *job.view_at(frame_start), job.features.at_frame(frame_start))
+    args = (job.skeleton, *job.view_at(frame_start), job.features_at(frame_start))
     here = solve_frame(*args, current, frame=frame_start, start=current, mode=job.mode, settings=job.settings, hints=job.hints)
     if not here.solved:
         raise UserError(f"Frame {frame_start} does not solve ({here.message}): add feature lines there before flipping")
@@ -714,9 +729,33 @@ def settle(context, armature, index, keep):
     nearer = (decision.taken == "nearer") == keep
     hint = DepthHint(decision.frame_clear, decision.bone, nearer)
     hint_store.set_hint(armature, hint)
-    summary = solve(context, armature, decision.frame, decision.frame_end, reviewed=False)
+    summary = _flipped_stretch(context, armature, decision, hint)
+    if summary is None:
+        summary = solve(context, armature, decision.frame, decision.frame_end, reviewed=False)
     hint_store.replace_decision(armature, decision, type(decision)(**{**decision.as_dict(), "taken": "nearer" if nearer else "farther"}))
     return hint, summary
+
+
+def _flipped_stretch(context, armature, decision, hint):
+    """The decision's keyed frames put on ``hint``'s branch without solving them again
+    (``solver.sequence.flip_stretch``: mirrored, smoothed with the solved frames either side held),
+    through every view; a hint the keys already keep keys nothing. None when a frame of the range
+    was not keyed by a solve or has no lines (then the range is solved again with the hint)."""
+    from ..solver.sequence import flip_stretch
+
+    frames = list(range(decision.frame, decision.frame_end + 1))
+    if not all(was_solved(armature, k) for k in frames):
+        return None
+    job = prepare(context, armature, decision.frame, decision.frame_end)
+    if list(job.frames) != frames:
+        return None
+    ends = [k for k in (decision.frame - 1, decision.frame_end + 1) if was_solved(armature, k)]
+    keyed = dict(zip(frames + ends, (job.to_solver(p) for p in poses_at(context.scene, armature, frames + ends, job.skeleton, job.scale))))
+    others = [h for h in job.hints if (int(h.frame), h.bone) != (hint.frame, hint.bone)]
+    result = flip_stretch(job.skeleton, job.camera, job.camera_from_armature, job.features, frames, [keyed[k] for k in frames], hint,
+                          before=keyed.get(decision.frame - 1), after=keyed.get(decision.frame_end + 1), hints=others,
+                          mode=job.mode, settings=job.settings)
+    return apply(armature, job, result.results)
 
 
 class VAS_OT_settle_depth_decision(bpy.types.Operator):
@@ -738,7 +777,7 @@ class VAS_OT_settle_depth_decision(bpy.types.Operator):
         armature = active_armature(context)
         hint, summary = settle(context, armature, self.index, self.keep)
         self.report({'INFO'}, f"{'Kept' if self.keep else 'Flipped'} '{hint.bone}' (tail {'nearer' if hint.tail_nearer else 'farther'} "
-                    f"on frame {hint.frame}). " + summary.message())
+                    f"on frame {hint.frame}). " + (summary.message() if summary.results else "The keys already hold it"))
         return {'FINISHED'}
 
 

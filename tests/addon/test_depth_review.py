@@ -10,6 +10,7 @@ import pytest
 from scene_helpers import add_video_rig, filmed_features, installed, projected_bones
 from scene_helpers import swinging_walk as _walk
 from test_depth_hints import _tail_nearer
+from test_views import two_views  # noqa: F401  (the fixture)
 
 FRAMES = list(range(1, 9))
 
@@ -146,3 +147,59 @@ def test_a_humanoid_lists_its_limbs_and_a_flip_holds_in_the_rigs_own_bone_frames
     assert _tail_nearer(bpy, rig, decision.bone, decision.frame_clear) == taken
     assert bpy.ops.vas.settle_depth_decision(index=index, keep=False) == {"FINISHED"}
     assert _tail_nearer(bpy, rig, decision.bone, decision.frame_clear) == (not taken), decision
+
+
+def test_two_views_list_decisions_and_keep_flip_and_flip_bone_solve_through_both(two_views):
+    """A rig filmed by two cameras: its solve lists the limbs' decisions (through both views, the
+    second seeing each limb's depth: little doubt); Keep keys nothing, Flip keys the decision's
+    frames through both views, and Flip Bone re-solves its range through both."""
+    from scene_helpers import swinging_walk
+
+    bpy, rig, side = two_views
+    filmed_features(bpy, rig, FRAMES, swinging_walk)
+    filmed_features(bpy, rig, FRAMES, swinging_walk, view=1)
+    ops_solve = installed("ops_solve")
+    names = (bpy.context.scene.camera.name, side.name)
+    summary = ops_solve.solve(bpy.context, rig, 1, 8)
+    listed = _decisions(rig)
+    assert listed and len(listed) == len(summary.decisions) and summary.view_names == names
+    assert "Shin.L" in {d.bone for d in listed}
+    index = next(i for i, d in enumerate(listed) if d.bone == "Shin.L")
+    decision = listed[index]
+    hint, kept = ops_solve.settle(bpy.context, rig, index, keep=True)
+    assert kept.results == [] and hint.tail_nearer == (decision.taken == "nearer"), "the keys hold the branch already"
+    rig = bpy.data.objects["Rig"]
+    installed("hint_store").clear_hints(rig)
+    hint, flipped = ops_solve.settle(bpy.context, rig, index, keep=False)
+    span = list(range(decision.frame, decision.frame_end + 1))
+    assert flipped.keyed == span and flipped.view_names == names
+    assert set(flipped.view_rms()) == set(names) and max(flipped.view_rms().values()) < 2.0, flipped.view_rms()
+    assert [(h.frame, h.bone, h.tail_nearer) for h in installed("hint_store").hints_of(rig)] == [(decision.frame_clear, "Shin.L",
+                                                                                                 decision.taken != "nearer")]
+    bpy.context.scene.frame_set(3)
+    assert bpy.ops.vas.flip_bone(bone="Thigh.L", frame_start=3, frame_end=5) == {"FINISHED"}
+    summary = ops_solve.flip(bpy.context, rig, "Thigh.L", 3, 5)
+    assert summary.keyed == [3, 4, 5] and set(summary.view_rms()) == set(names) and max(summary.view_rms().values()) < 2.0
+
+
+def test_a_moving_camera_lists_its_decisions_and_flips(blender, movie_file):
+    """The camera moves and turns over the shot (read on every frame): the decisions are listed
+    through it, and a Flip puts the keyed shin on the other branch there."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    camera = rig.vas.camera
+    start, turn = tuple(camera.location), tuple(camera.rotation_euler)
+    for frame, location, rotation in ((1, start, turn), (8, (start[0] - 0.6, start[1] + 0.8, start[2]), (turn[0], turn[1], turn[2] + 0.15))):
+        camera.location, camera.rotation_euler = location, rotation
+        camera.keyframe_insert("location", frame=frame)
+        camera.keyframe_insert("rotation_euler", frame=frame)
+    filmed_features(bpy, rig, FRAMES, _walk, moving=True)
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    listed = _decisions(rig)
+    assert listed and "Shin.L" in {d.bone for d in listed}
+    index = max((i for i, d in enumerate(listed) if d.bone == "Shin.L"), key=lambda i: listed[i].frame_end - listed[i].frame)
+    decision = listed[index]
+    taken = decision.taken == "nearer"
+    assert _tail_nearer(bpy, rig, "Shin.L", decision.frame_clear) == taken
+    assert bpy.ops.vas.settle_depth_decision(index=index, keep=False) == {"FINISHED"}
+    assert _tail_nearer(bpy, rig, "Shin.L", decision.frame_clear) == (not taken), decision
