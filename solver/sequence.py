@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .blas import single_threaded
-from .depth_hints import HINT_MARGIN, DepthHint, broken, checked_hints, hint_depths, settled
+from .depth_hints import DepthHint, broken, checked_hints, hinted_start, settled
 from .features import FeatureSet, checked_features, seen_bones
 from .flips import mirror_angles, mirror_poses
 from .frame import Frame, View, frame_problem, frame_rows
@@ -408,16 +408,16 @@ def flip_stretch(skeleton: Skeleton, camera, camera_from_armature, features, fra
 
     frames: consecutive frame numbers (a depth decision's ``frame``..``frame_end``); poses: their
     solved poses (SkeletonPoses, or one stacked); hint: a ``DepthHint`` on one of them; camera,
-    camera_from_armature, features: as ``solve_sequence`` takes them (one view or several). Every
-    hint's frame breaks it, every frame of the stretch has the hinted bone put on its mirror in its
-    lead camera (every joint's image kept, a hinge's parent turned so it still bends in its plane:
-    ``flips.mirror_poses``), then the stretch is smoothed as one
-    run (``smoothing.smooth_run``, ``iterations`` rounds: each frame's image rows and priors, the
-    acceleration prior, ``hint`` and ``hints`` on the stretch's frames held as rows, and every
-    other frame of it held on its mirror's side as by a hint unless the sides meet there), the solved
-    poses of the frames just outside it (``before``, ``after``; None: none) held so it joins
-    them. A hint the poses keep changes nothing: the result then has no frames. Returns a
-    SequenceResult of the stretch's frames.
+    camera_from_armature, features: as ``solve_sequence`` takes them (one view or several). When
+    the hint's frame breaks it, every frame of the stretch that breaks it has the hinted bone put
+    on its mirror in its lead camera (every joint's image kept, a hinge's parent turned so it still
+    bends in its plane: ``depth_hints.hinted_start``), each re-fitted briefly held to that mirror
+    (as ``strategy.solve_from`` holds it), then the stretch is smoothed as one run
+    (``smoothing.smooth_run``, ``iterations`` rounds: each frame's image rows and priors, the
+    acceleration prior, ``hint`` and ``hints`` on the stretch's frames held as rows), the solved
+    poses of the frames just outside it (``before``, ``after``; None: none) held so it joins them.
+    A hint the poses keep changes nothing: the result then has no frames. Returns a
+    SequenceResult of the stretch's frames (their depth flips not searched: no bone ambiguous).
     """
     settings = SolveSettings() if settings is None else settings
     checked_mode(mode)
@@ -440,26 +440,16 @@ def flip_stretch(skeleton: Skeleton, camera, camera_from_armature, features, fra
     at = int(np.flatnonzero(frames == int(hint.frame))[0])
     if not broken(skeleton, poses[at], lead[at], [hint]).any():
         return _stacked(frames[:0], [], len(skeleton))
-    # The whole stretch changes branch (a frame near the branch point may already lie on the hinted
-    # side by its sign: mirrored only where broken, the stretch came apart at those frames).
-    flips = np.zeros((1, len(skeleton)), dtype=bool)
-    flips[0, bone] = True
-    starts = [SkeletonPose(m.rotations[0], m.locations[0]) for m in
-              (mirror_poses(skeleton, pose, cfa, flips, 0.02, hinges=True)[0] for pose, cfa in zip(poses, lead))]
-    # Every frame of the stretch is held on its mirror's side, as a hint would hold it (frames
-    # by the branch points, where the sides meet, left free): from raw mirrors, which are not at
-    # their own minimum, the smoothing otherwise slid whole stretches back across.
-    margin = 2.0 * HINT_MARGIN * skeleton.lengths[bone]
-    for k, start, cfa in zip(frames, starts, lead):
-        depth = float(hint_depths(skeleton, start, cfa.R, cfa.t, np.array([bone]))[0])
-        if int(k) != int(hint.frame) and abs(depth) >= margin:
-            hinted.setdefault(int(k), []).append(DepthHint(int(k), bone, depth < 0.0))
+    # Only the frames that break the hint are mirrored, as ``depth_hints.settled`` does: mirroring
+    # every frame of a long stretch also flipped frames where the truth had already crossed over.
+    starts = [hinted_start(skeleton, pose, cfa, [DepthHint(int(k), bone, hint.tail_nearer)], 0.02) for k, pose, cfa in zip(frames, poses, lead)]
     still = [Frame(skeleton, settings, mode, views_at(int(k), True), int(k), tuple(hinted.get(int(k), ()))) for k in frames]
     focals = [frame.view.camera.focal_px for frame in still]
     # Each mirror re-fitted on its own, held to itself as to a prior (``strategy.solve_from``): a raw
     # mirror is not at its minimum, and the joint smoothing from it slid back across.
-    starts = [Problem(skeleton, frame.view, frame_rows(frame), frame.priors(start), settings).minimise(start, focal, _FLIP_REFIT)[0]
-              for frame, start, focal in zip(still, starts, focals)]
+    starts = [start if start is pose else
+              Problem(skeleton, frame.view, frame_rows(frame), frame.priors(start), settings).minimise(start, focal, _FLIP_REFIT)[0]
+              for frame, start, pose, focal in zip(still, starts, poses, focals)]
     problems = [frame_problem(frame, pose) for frame, pose in zip(still, starts)]
     if len(frames) + (before is not None) + (after is not None) >= 3:  # an acceleration to hold
         lock = FootLock.of(skeleton, settings.ground, np.stack([p.rotations for p in starts]), np.stack([p.locations for p in starts]))
