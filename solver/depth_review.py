@@ -23,8 +23,8 @@ from .depth_hints import BRANCH_ANGLE_DEG, PROMINENCE_DEG, DepthHint, HintRows, 
 from .features import FeatureSet, bone_equations
 from .flip_search import mirrors
 from .flips import mirror_angles
-from .objective import Problem
 from .frame import Frame, frame_problem
+from .objective import Problem
 from .sequence import frame_views, views
 from .settings import SolveSettings
 from .skeleton import Skeleton, SkeletonPose

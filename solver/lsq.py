@@ -373,9 +373,9 @@ def levenberg_marquardt(state, cost, linearise, step, evaluate, converged, max_i
     linearise(state) -> the system at state; step(state, system, lam) -> (h, new state), the damped
     step (``solve_damped`` or a structured solver using ``damping``); evaluate(state) -> its
     objective; converged(h, cost, new_cost) -> True to stop after taking this step; tick(): called
-    after each accepted step, True stops; lam: the damping to start from. A rejected step raises lam and is retried; past
-    LAMBDA_MAX no step is left to try and the iteration ends where it is. Returns (state, cost,
-    iterations: the systems built, stopped: True when tick stopped it).
+    after each accepted step, True stops; lam: the damping to start from. A rejected step raises
+    lam and is retried; past LAMBDA_MAX no step is left to try and the iteration ends where it is.
+    Returns (state, cost, iterations: the systems built, stopped: True when tick stopped it).
     """
     iterations = 0
     for _ in range(max_iterations):

@@ -112,8 +112,7 @@ def smooth_run(skeleton, problems, poses, focals, acceleration, max_iterations, 
     it smoothly. tick: called after each iteration; True stops the pass. lock: a ``FootLock`` of
     the run's frames, or None. after: the pose of the frame just after the run, held fixed too (a
     stretch re-solved inside a solved range, ``sequence.flip_stretch``); lam: the damping to start
-    from (``lsq.levenberg_marquardt``). Returns the smoothed
-    poses, or None when stopped."""
+    from (``lsq.levenberg_marquardt``). Returns the smoothed poses, or None when stopped."""
     P = skeleton.parameter_count
     F = len(poses)
     fixed = 0 if anchor is None else 1
