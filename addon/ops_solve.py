@@ -15,6 +15,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from . import body, coords, feature_store, hint_store, keying, rig, status
 from ..solver.depth_hints import DepthHint
+from ..solver.doubt import frame_doubts
 from .errors import UserError, reports_user_errors
 from .properties import SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, solver_mode, view_name
 
@@ -188,6 +189,26 @@ def ground_contact(armature, skel, scale, worlds=None):
     return GroundContact(tuple(bones), plane=(planes[0][:3], planes[0][3]))
 
 
+def floor_offer(scene, armature):
+    """Why to turn Feet on Floor on, or None: it is off, the rig has bones on the floor (Floor Bones,
+    or named like a foot, toe or ankle) and its camera, above the floor, sees it (a bottom corner
+    of the frame looks down onto it in front of the camera)."""
+    settings = armature.vas
+    camera = settings.camera or scene.camera
+    if settings.use_ground or camera is None or camera.type != 'CAMERA':
+        return None
+    if not settings.ground_bones.strip() and not any(word in b.name.lower() for b in armature.data.bones for word in _GROUND_WORDS):
+        return None
+    M = np.array(camera.matrix_world)
+    height = M[2, 3] - settings.ground_height
+    corners = np.array([tuple(c) for c in camera.data.view_frame(scene=scene)])  # camera space, -Z ahead
+    bottom = corners[corners[:, 1] <= corners[:, 1].min() + 1e-9]
+    down = (M[:3, :3] @ bottom.T)[2]  # the rays' world Z
+    if height <= 0.0 or not np.any(down < 0.0):
+        return None
+    return f"Camera '{camera.name}' looks down onto the floor: Feet on Floor keeps the feet of '{armature.name}' on it"
+
+
 def was_solved(armature, frame):
     """True when a solve keyed ``frame`` (its residual has a key there)."""
     bag = keying.channelbag(armature, create=False)
@@ -238,7 +259,7 @@ def _animated(id_data, transform_only=False):
         return bool(played)
     for action, slot in played:
         curves = _fcurves(action, slot)
-        if curves is None or any(not (c.data_path.startswith("pose.bones[") or c.data_path == keying.RESIDUAL_PATH) for c in curves):
+        if curves is None or any(not (c.data_path.startswith("pose.bones[") or c.data_path in keying.FRAME_PATHS) for c in curves):
             return True
     return False
 
@@ -486,13 +507,14 @@ def apply(armature, job, results, decisions=None):
     skel = job.skeleton
     feature_store.set_residuals(armature, solved)
     if solved:
+        _, doubts = feature_store.bone_doubts(armature, [r.frame for r in solved])
         keyed = [job.to_rig(r.pose) for r in solved]
         keying.key_pose(
             armature, [r.frame for r in solved], skel.names, np.stack([p.rotations for p in keyed]),
             rig.unscaled_locations(np.stack([p.locations for p in keyed]), job.scale),
             {skel.names[r] for r in skel.roots}, np.array([r.rms_px for r in solved]),
             # A bone no feature sees keeps its own animation rather than the prior's guess.
-            np.isin(np.stack([r.bone_status for r in solved]), _KEYED_BONE_STATUSES),
+            np.isin(np.stack([r.bone_status for r in solved]), _KEYED_BONE_STATUSES), doubt_px=frame_doubts(doubts),
         )
     if decisions is not None and solved:
         hint_store.store_decisions(armature, decisions, [r.frame for r in solved])
