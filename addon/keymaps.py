@@ -4,7 +4,8 @@ no key is added.
 
 The keys are chosen free in Blender's default keymap for those editors (checked against
 ``keymap_data/blender_default.py`` of 4.5 and 5.2): Ctrl Shift plus a letter, Ctrl Shift Alt T
-because Ctrl Shift T tracks markers backwards in the Clip Editor.
+because Ctrl Shift T tracks markers backwards in the Clip Editor; Ctrl Shift (Alt) PgUp / PgDn step
+through the doubted lines (the depth decisions), which Blender leaves free there.
 """
 import bpy
 
@@ -19,8 +20,12 @@ KEYS = (
     (_CLIP, "vas.flip_bone", 'F', _CTRL_SHIFT, {}),
     (_CLIP, "vas.jump_to_doubted_line", 'PAGE_DOWN', _CTRL_SHIFT, {"direction": 'NEXT'}),
     (_CLIP, "vas.jump_to_doubted_line", 'PAGE_UP', _CTRL_SHIFT, {"direction": 'PREVIOUS'}),
+    (_CLIP, "vas.jump_to_depth_decision", 'PAGE_DOWN', {**_CTRL_SHIFT, "alt": True}, {"direction": 'NEXT'}),
+    (_CLIP, "vas.jump_to_depth_decision", 'PAGE_UP', {**_CTRL_SHIFT, "alt": True}, {"direction": 'PREVIOUS'}),
     (_POSE, "vas.solve", 'E', _CTRL_SHIFT, {}),
     (_POSE, "vas.flip_bone", 'F', _CTRL_SHIFT, {}),
+    (_POSE, "vas.jump_to_depth_decision", 'PAGE_DOWN', {**_CTRL_SHIFT, "alt": True}, {"direction": 'NEXT'}),
+    (_POSE, "vas.jump_to_depth_decision", 'PAGE_UP', {**_CTRL_SHIFT, "alt": True}, {"direction": 'PREVIOUS'}),
 )
 
 _added = []  # (keymap, item) as added, removed on unregister

@@ -51,6 +51,8 @@ _SOLVE = (
     ("vas.solve", "Solve Scene Range", 'ARMATURE_DATA', _scene_range),
     ("vas.flip_bone", None, 'ARROW_LEFTRIGHT', None),
     ("vas.clear_solve", None, 'X', None),
+    ("vas.jump_to_depth_decision", "Next Depth Decision", 'TRIA_RIGHT', _direction('NEXT')),
+    ("vas.jump_to_depth_decision", "Previous Depth Decision", 'TRIA_LEFT', _direction('PREVIOUS')),
     ("vas.set_depth_hint", "Tail Nearer", 'TRIA_DOWN', _tail(True)),
     ("vas.set_depth_hint", "Tail Farther", 'TRIA_UP', _tail(False)),
     ("vas.remove_depth_hint", None, 'REMOVE', None),

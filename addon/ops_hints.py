@@ -1,12 +1,12 @@
 """Depth hints and the Depth Review: vas.set_depth_hint, vas.remove_depth_hint, vas.clear_depth_hints,
-vas.go_to_depth_decision (Keep and Flip, which re-solve, are ``ops_solve``'s vas.settle_depth_decision).
+vas.go_to_depth_decision, vas.jump_to_depth_decision (Keep and Flip, which re-solve, are ``ops_solve``'s vas.settle_depth_decision).
 
 A hint says which end of a bone is nearer the camera on one frame; every solve keeps it
 (``solver.depth_hints``). The Depth Review lists the depth decisions of the last solve
 (``hint_store.decisions``).
 """
 import bpy
-from bpy.props import BoolProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from ..solver.depth_hints import DepthHint
 from . import hint_store
@@ -100,14 +100,53 @@ class VAS_OT_go_to_depth_decision(ArmatureOperator, bpy.types.Operator):
         listed = hint_store.decisions(armature)
         if self.index >= len(listed):
             raise UserError(f"Armature '{armature.name}' has no depth decision {self.index + 1}: solve again to list them")
-        decision = listed[self.index]
-        context.scene.frame_set(decision.frame_clear)
-        bone = armature.data.bones.get(decision.bone)
-        if bone is not None:
-            for other in armature.pose.bones:
-                _selectable(other).select = other.name == bone.name
-            armature.data.bones.active = bone
-            armature.vas.active_bone = bone.name
+        _go_to(context, armature, listed[self.index])
+        return {'FINISHED'}
+
+
+def _go_to(context, armature, decision):
+    """Put the scene on the decision's ``frame_clear`` and make its bone the selected, active one."""
+    context.scene.frame_set(decision.frame_clear)
+    bone = armature.data.bones.get(decision.bone)
+    if bone is not None:
+        for other in armature.pose.bones:
+            _selectable(other).select = other.name == bone.name
+        armature.data.bones.active = bone
+        armature.vas.active_bone = bone.name
+
+
+def next_decision(decisions, frame, direction):
+    """The decision to check after (``'NEXT'``) or before (``'PREVIOUS'``) ``frame``: the nearest
+    ``frame_clear`` that way, the most doubtful of those on it (the list's order); None at the end."""
+    later = [d for d in decisions if (d.frame_clear > frame if direction == 'NEXT' else d.frame_clear < frame)]
+    if not later:
+        return None
+    nearest = min(later, key=lambda d: abs(d.frame_clear - frame)).frame_clear
+    return next(d for d in later if d.frame_clear == nearest)
+
+
+class VAS_OT_jump_to_depth_decision(ArmatureOperator, bpy.types.Operator):
+    """Go to the next (or previous) frame where the last solve made a depth decision, with its bone active, to Keep or Flip it"""
+
+    bl_idname = "vas.jump_to_depth_decision"
+    bl_label = "Jump to Depth Decision"
+    bl_options = {'REGISTER'}
+
+    direction: EnumProperty(
+        name="Direction",
+        items=(('NEXT', "Next", "The next frame with a depth decision"), ('PREVIOUS', "Previous", "The previous frame with one")),
+        default='NEXT',
+    )
+
+    def execute(self, context):
+        armature = active_armature(context)
+        scene = context.scene
+        decision = next_decision(hint_store.decisions(armature), scene.frame_current, self.direction)
+        if decision is None:
+            where = "after" if self.direction == 'NEXT' else "before"
+            self.report({'INFO'}, f"No depth decision of '{armature.name}' {where} frame {scene.frame_current} (solve to list them)")
+            return {'CANCELLED'}
+        _go_to(context, armature, decision)
         return {'FINISHED'}
 
 
@@ -116,5 +155,6 @@ def _selectable(pose_bone):
     return pose_bone if hasattr(pose_bone, "select") else pose_bone.bone
 
 
-classes = (VAS_OT_set_depth_hint, VAS_OT_remove_depth_hint, VAS_OT_clear_depth_hints, VAS_OT_go_to_depth_decision)
+classes = (VAS_OT_set_depth_hint, VAS_OT_remove_depth_hint, VAS_OT_clear_depth_hints, VAS_OT_go_to_depth_decision,
+           VAS_OT_jump_to_depth_decision)
 register, unregister = bpy.utils.register_classes_factory(classes)

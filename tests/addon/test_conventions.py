@@ -61,12 +61,13 @@ def test_the_repeated_tools_have_keys_in_the_addon_keymap(blender):
     keymaps = installed("keymaps")
     keyconfig = bpy.context.window_manager.keyconfigs.addon
     assert keyconfig is not None, "this Blender has an add-on key configuration; the test needs it"
-    wanted = {"vas.draw_feature_line", "vas.track_features", "vas.solve", "vas.flip_bone", "vas.jump_to_doubted_line"}
+    wanted = {"vas.draw_feature_line", "vas.track_features", "vas.solve", "vas.flip_bone", "vas.jump_to_doubted_line",
+              "vas.jump_to_depth_decision"}
     found = set()
     for (name, space), idname, key, modifiers, properties in keymaps.KEYS:
         keymap = keyconfig.keymaps[name]
         assert keymap.space_type == space
-        items = [i for i in keymap.keymap_items if i.idname == idname and i.type == key]
+        items = [i for i in keymap.keymap_items if i.idname == idname and i.type == key and i.alt == bool(modifiers.get("alt"))]
         assert len(items) == 1, (name, idname, key)
         item = items[0]
         assert (item.ctrl, item.shift, item.alt) == tuple(bool(modifiers.get(m)) for m in ("ctrl", "shift", "alt"))
@@ -203,3 +204,23 @@ def test_jump_to_doubted_line_goes_to_the_next_and_previous_frame_with_one(blend
     assert bpy.ops.vas.jump_to_doubted_line(direction='NEXT') == {'FINISHED'} and scene.frame_current == 9
     assert bpy.ops.vas.jump_to_doubted_line(direction='NEXT') == {'CANCELLED'} and scene.frame_current == 9
     assert bpy.ops.vas.jump_to_doubted_line(direction='PREVIOUS') == {'FINISHED'} and scene.frame_current == 5
+
+
+def test_jump_to_depth_decision_goes_to_the_next_and_previous_one_with_its_bone_active(blender):
+    """Decisions stored by a solve (two on frame 6, the more doubtful first): Next from frame 1 goes
+    to 6 with that one's bone active, then 12; past the last it stays; Previous comes back."""
+    from video_animation_studio.solver.depth_review import Decision
+
+    hint_store = installed("hint_store")
+    rig = add_rig(bpy)
+    listed = [Decision("Shin.L", 1, 8, 6, "nearer", 0.5, 0.4), Decision("Thigh.L", 2, 9, 6, "farther", 0.1, 0.9),
+              Decision("Shin.L", 9, 14, 12, "farther", 2.0, 0.1)]
+    hint_store.store_decisions(rig, listed, range(1, 15))
+    scene = bpy.context.scene
+    scene.frame_set(1)
+    assert bpy.ops.vas.jump_to_depth_decision(direction='NEXT') == {'FINISHED'}
+    assert scene.frame_current == 6 and rig.data.bones.active.name == "Thigh.L"
+    assert bpy.ops.vas.jump_to_depth_decision(direction='NEXT') == {'FINISHED'}
+    assert scene.frame_current == 12 and rig.data.bones.active.name == "Shin.L"
+    assert bpy.ops.vas.jump_to_depth_decision(direction='NEXT') == {'CANCELLED'} and scene.frame_current == 12
+    assert bpy.ops.vas.jump_to_depth_decision(direction='PREVIOUS') == {'FINISHED'} and scene.frame_current == 6
