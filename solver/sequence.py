@@ -30,7 +30,9 @@ solved frames, not true ones, and drifts off before the image stops fitting; re-
 frames from fewer sigmas of image rms catches it on clean lines, but on lines tracked through a
 video frames pass the threshold because the lines are off, and their free re-solves jump.
 
-Smoothing (``smooth=True``): ``smoothing``. Restarts (``restarts=K``): which limb lands on its
+Smoothing (``smooth=True``): ``smoothing``; with the floor's plant pass on
+(``GroundContact.plant_sigma_m``), the kept poses (after restarts and Solve Both Ways chose them)
+are smoothed once more with their planted feet held (``foot_lock.planted``). Restarts (``restarts=K``): which limb lands on its
 mirror branch, and when, is chaotic over a long run, and a run that took a wrong branch pays for it
 later, in frames its image no longer fits. So when the forward pass loses track (or fails a
 frame), it is run again, up to K passes in all, at other velocity damping (``velocity_damping`` and
@@ -58,6 +60,7 @@ from .depth_hints import checked_hints, settled
 from .features import FeatureSet, checked_features
 from .flips import mirror_angles, mirror_poses
 from .frame import Frame, View, frame_problem
+from .objective import contact_points
 from .geometry import Camera, Pose, rotation_from_vector, vector_from_rotation
 from .result import FrameResult, report_frame
 from .settings import SolveSettings, checked_mode
@@ -99,7 +102,9 @@ class SequenceResult:
     ``restarts``; one entry, objective None, without restarts or when the first pass never lost
     track; empty when stopped in the first pass); the pass kept is the one with the fewest
     unsolved frames and then the lowest objective. backward: the frames were solved from the last
-    to the first (a cold start solved both ways, ``solve_sequence``'s ``both_ways``).
+    to the first (a cold start solved both ways, ``solve_sequence``'s ``both_ways``). planted: (F, K)
+    bool, the floor's contact point k (``objective.contact_points`` of ``settings.ground``) held
+    still from the frame before into this one by the plant pass; None when it did not run.
     """
 
     frames: np.ndarray
@@ -114,6 +119,7 @@ class SequenceResult:
     corrections: list = field(default_factory=list)
     restarts: list = field(default_factory=list)
     backward: bool = False
+    planted: np.ndarray | None = None
 
     @property
     def solved(self) -> np.ndarray:
@@ -237,8 +243,9 @@ def solve_sequence(
     far); each pass counts as many steps as the frames, and with ``smooth`` the smoothing pass
     counts as many again (total is (passes + 1) times the frames; passes is ``restarts``, or
     fewer when the dampings inside [0, 1] run out, and 1 from the end of a first pass that never
-    lost track: the total then shrinks), and True there too returns the frames unsmoothed.
-    Returns a SequenceResult.
+    lost track: the total then shrinks), and True there too returns the frames unsmoothed (True
+    during the plant pass, which reports the end of the smoothing again, returns them smoothed,
+    without it). Returns a SequenceResult.
     """
     settings = SolveSettings() if settings is None else settings
     checked_mode(mode)
@@ -296,12 +303,25 @@ def solve_sequence(
     # The smoothing pass and the restarts' scores hold the focal length as each frame solved it.
     still = [Frame(skeleton, settings, mode, frame_views(int(k), True), int(k), hinted.get(int(k), ())) for k in frames]
     if both_ways and initial is None and len(frames) >= 3:
-        options = dict(mode=mode, settings=settings, velocity_damping=velocity_damping, smooth=smooth, smooth_sigma_rad=smooth_sigma_rad,
+        # Each direction is smoothed without the plant pass: the kept one gets it below.
+        options = dict(mode=mode, settings=_without_plants(settings), velocity_damping=velocity_damping, smooth=smooth, smooth_sigma_rad=smooth_sigma_rad,
                        smooth_sigma_m=smooth_sigma_m, backtrack=backtrack, initial_sigma_scale=initial_sigma_scale, restarts=restarts,
                        track_recover_factor=track_recover_factor, both_ways=False, hints=hints)
         checked = [fs for *_, fs in by_view]
-        return _either_way(skeleton, cameras_in, poses_in, checked, several, frames, still,
-                           Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m), progress, options)
+        acceleration = Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m)
+        last = []  # the last (done, total) reported, and whether it asked to stop
+
+        def watched(done, total):
+            stop = bool(progress(done, total))
+            last[:] = [done, total, stop]
+            return stop
+
+        kept = _either_way(skeleton, cameras_in, poses_in, checked, several, frames, still, acceleration,
+                           None if progress is None else watched, options)
+        if not smooth or (last and last[2]) or not _plants_on(settings):
+            return kept
+        tick = None if not last else (lambda fraction: bool(progress(last[0], last[1])))
+        return _planted(skeleton, settings, still, kept, acceleration, None, tick)
 
     def lead_pose(k):
         """camera_from_armature of frame k's first view: the camera its depth mirrors are in."""
@@ -406,7 +426,40 @@ def solve_sequence(
         refined = smoothed(still, results, acceleration, start[0] if start else None, tick)
         if refined is not None:
             results = refined
+            # Then the plant pass (off in each direction of ``both_ways``: the kept one gets it).
+            if _plants_on(settings):
+                sequence = dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections, restarts=scored)
+                return _planted(skeleton, settings, still, sequence, acceleration, start[0] if start else None,
+                                tick and (lambda fraction: tick(1.0)))
     return dataclasses.replace(_stacked(frames, results, len(skeleton)), corrections=corrections, restarts=scored)
+
+
+def _plants_on(settings: SolveSettings) -> bool:
+    return settings.ground is not None and settings.ground.plant_sigma_m is not None
+
+
+def _planted(skeleton, settings, still, sequence, acceleration, anchor, tick) -> SequenceResult:
+    """``sequence`` (smoothed) after the plant pass (``smoothing.smoothed``'s ``plants``), with its
+    ``planted``; as it was when ``tick`` stops the pass."""
+    held = []
+    planted = smoothed(still, sequence.results, acceleration, anchor, tick, plants=True, held=held)
+    if planted is None:
+        return sequence
+    mask = np.zeros((len(planted), len(contact_points(skeleton, settings.ground)[0])), dtype=bool)
+    for run, lock in held:
+        if lock is not None:
+            # A pair (k, j) holds point j from the run's frame k to k + 1: marked on the later frame.
+            mask[np.asarray(run)[lock.pairs[:, 0] + 1], lock.pairs[:, 1]] = True
+    return dataclasses.replace(_stacked(sequence.frames, planted, len(skeleton)), corrections=sequence.corrections,
+                               restarts=sequence.restarts, backward=sequence.backward, planted=mask)
+
+
+def _without_plants(settings: SolveSettings) -> SolveSettings:
+    """``settings`` with the plant pass off (``GroundContact.plant_sigma_m`` None)."""
+    ground = settings.ground
+    if ground is None or ground.plant_sigma_m is None:
+        return settings
+    return dataclasses.replace(settings, ground=dataclasses.replace(ground, plant_sigma_m=None))
 
 
 def _either_way(skeleton, cameras, poses, sets, several, frames, still, acceleration, progress, options):

@@ -32,7 +32,11 @@ class GroundContact:
     Foot lock (the smoothing pass, ``foot_lock``): a contact point within ``lock_height_m`` of the
     floor on two consecutive frames, having moved less than ``lock_speed_m`` between them in the
     poses the pass starts from, is planted there and held still (``lock_sigma_m`` per frame; None
-    turns the lock off).
+    turns the lock off). The plant pass (after it and the choice between passes, ``foot_lock.planted``):
+    in the smoothed poses, a contact point moving under ``plant_speed_m`` a frame across the line
+    of sight is planted once within ``plant_height_m`` of the floor, stays planted while that slow
+    and within ``plant_release_m``, gaps of up to ``plant_gap_frames`` bridged, and is held still
+    (``plant_sigma_m`` per frame; None turns the plant pass off).
     """
 
     bones: tuple
@@ -43,6 +47,11 @@ class GroundContact:
     lock_sigma_m: float | None = 0.005
     lock_height_m: float = 0.02
     lock_speed_m: float = 0.15
+    plant_sigma_m: float | None = 0.005
+    plant_height_m: float = 0.04
+    plant_speed_m: float = 0.02
+    plant_release_m: float = 0.12
+    plant_gap_frames: int = 3
 
     def __post_init__(self):
         if len(self.bones) == 0:
@@ -53,10 +62,14 @@ class GroundContact:
         normal = as_finite_array("GroundContact plane normal", normal, (3,))
         if not np.linalg.norm(normal) > 0.0 or not np.isfinite(float(offset)):
             raise ValueError(f"GroundContact plane must be a non-zero normal and a finite offset, got {self.plane!r}")
-        for name in ("sigma_m", "penetration_sigma_m", "lock_height_m", "lock_speed_m") + (("lock_sigma_m",) if self.lock_sigma_m is not None else ()):
+        optional = tuple(name for name in ("lock_sigma_m", "plant_sigma_m") if getattr(self, name) is not None)
+        for name in ("sigma_m", "penetration_sigma_m", "lock_height_m", "lock_speed_m", "plant_height_m", "plant_speed_m",
+                     "plant_release_m") + optional:
             value = float(getattr(self, name))
             if not value > 0.0:
                 raise ValueError(f"GroundContact {name} must be positive, got {value!r}")
+        if isinstance(self.plant_gap_frames, bool) or not isinstance(self.plant_gap_frames, (int, np.integer)) or self.plant_gap_frames < 0:
+            raise ValueError(f"GroundContact plant_gap_frames must be a whole number of frames, 0 or more, got {self.plant_gap_frames!r}")
 
 
 @dataclass(frozen=True)

@@ -199,13 +199,15 @@ def runs(frames, solved):
     return runs
 
 
-def smoothed(frames, results, acceleration, anchor=None, tick=None):
+def smoothed(frames, results, acceleration, anchor=None, tick=None, plants=False, held=None):
     """The smoothing pass over each run of three or more consecutive solved frames (frames: the
     Frames of the pass, results their FrameResults, ``acceleration`` the prior); FrameResults
     rebuilt at the smoothed poses. anchor: (frame, pose) taken as solved before the first frame
     (``solve_sequence``'s ``initial``): a run starting right after it joins it smoothly. tick:
     called as tick(fraction of the pass done) after each iteration and each rebuilt frame; True
-    stops the pass, which then returns None."""
+    stops the pass, which then returns None. plants: the plant pass (``FootLock.plants``: the
+    planted feet of ``results`` held) in place of the foot lock, a run with nothing planted left
+    as it is; held: a list to which each run's (frame indices, FootLock or None) is appended."""
     numbers = [frame.number for frame in frames]
     results = list(results)
     long_runs = [run for run in runs(numbers, np.array([r.solved for r in results])) if len(run) >= 3]
@@ -227,14 +229,25 @@ def smoothed(frames, results, acceleration, anchor=None, tick=None):
             iterated += 1
             return step(per_iteration)
 
+        start = [results[i].pose for i in run]
+        ground, R, L = frames[run[0]].settings.ground, np.stack([p.rotations for p in start]), np.stack([p.locations for p in start])
+        if plants:
+            # Each camera's centre in armature space: a planted foot is told by what the image sees.
+            eyes = np.stack([[-view.R.T @ view.t for view in frames[i].views] for i in run])
+            lock = FootLock.plants(acceleration.skeleton, ground, R, L, eyes)
+        else:
+            lock = FootLock.of(acceleration.skeleton, ground, R, L)
+        if held is not None:
+            held.append((run, lock))
+        if plants and lock is None:  # nothing planted: the run stays as it is
+            if step(2 * len(run)):
+                return None
+            continue
         problems = [frame_problem(frames[i], results[i].pose) for i in run]
         focals = [results[i].camera.focal_px for i in run]
-        held = anchor[1] if anchor is not None and numbers[run[0]] == anchor[0] + 1 else None
-        start = [results[i].pose for i in run]
-        lock = FootLock.of(acceleration.skeleton, frames[run[0]].settings.ground, np.stack([p.rotations for p in start]),
-                           np.stack([p.locations for p in start]))
+        before = anchor[1] if anchor is not None and numbers[run[0]] == anchor[0] + 1 else None
         poses = smooth_run(acceleration.skeleton, problems, start, focals, acceleration,
-                           SMOOTH_ITERATIONS, frames[run[0]].settings.cost_tolerance, held, iteration, lock)
+                           SMOOTH_ITERATIONS, frames[run[0]].settings.cost_tolerance, before, iteration, lock)
         # A run that converged early still counts its iterations in full.
         if poses is None or step((SMOOTH_ITERATIONS - iterated) * per_iteration):
             return None

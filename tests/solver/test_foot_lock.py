@@ -1,8 +1,10 @@
 """Foot lock (``solver.foot_lock``): planted contact points held still in the smoothing pass."""
+import dataclasses
+
 import numpy as np
 
 from video_animation_studio.solver import GroundContact, SolveSettings
-from video_animation_studio.solver.foot_lock import FootLock, _points
+from video_animation_studio.solver.foot_lock import FootLock, _points, planted as planted_pairs
 from video_animation_studio.solver.objective import contact_points
 from video_animation_studio.solver.sequence import solve_sequence
 
@@ -52,8 +54,8 @@ def test_lock_rows_match_finite_differences(walker):
 def test_planted_feet_stop_sliding(walker):
     """The sample walk from 7.5 m with the floor (``test_ground``'s scene), four draws: where the
     true foot is planted (a contact point within 2 cm of the floor moving under 5 mm a frame) the
-    solved one slid 20.9 mm a frame without the lock (mean of the draws) and 6.6 with it, at the
-    same joint error (48.0 and 47.6 mm)."""
+    solved one slid 20.9 mm a frame with neither the lock nor the plant pass (mean of the draws),
+    6.6 with the lock alone and 3.0 with both, at the same joint error (48.0, 47.6, 47.5 mm)."""
     sk, truth, camera, cfa = walker
     F = len(truth.rotations)
     bones, local, normal, offset = contact_points(sk, GroundContact(FEET))
@@ -61,19 +63,31 @@ def test_planted_feet_stop_sliding(walker):
     height = X @ normal - offset
     planted = (height[1:] < 0.02) & (height[:-1] < 0.02) & (np.linalg.norm(X[1:] - X[:-1], axis=-1) < 0.005)
     assert planted.sum() > 40
-    slides, errors = {}, {}
-    for label, sigma in (("off", None), ("on", GroundContact(FEET).lock_sigma_m)):
+    # The truth's contacts, which the plant pass should find: under 5 mm a frame, within 4 cm of the floor.
+    contact = (height[1:] < 0.04) & (height[:-1] < 0.04) & (np.linalg.norm(X[1:] - X[:-1], axis=-1) < 0.005)
+    slides, errors, found = {}, {}, []
+    on = GroundContact(FEET)
+    for label, lock, plant in (("off", None, None), ("lock", on.lock_sigma_m, None), ("on", on.lock_sigma_m, on.plant_sigma_m)):
         for seed in FLOOR_SEEDS:
             fs = joint_lines(sk, truth, camera, cfa, np.arange(F), 1.0, seed=seed)
-            settings = SolveSettings(ground=GroundContact(FEET, lock_sigma_m=sigma))
+            settings = SolveSettings(ground=GroundContact(FEET, lock_sigma_m=lock, plant_sigma_m=plant))
             result = solve_sequence(sk, camera, cfa, fs, np.arange(1, F + 1), settings=settings, initial=truth[0], smooth=True)
             solved = _points(sk, bones, local, *_stacked([r.pose for r in result.results]))
+            if plant is None:
+                assert result.planted is None
+            else:
+                held = result.planted[1:]
+                found.append(((held & contact).sum() / held.sum(), (held & contact).sum() / contact.sum()))
             slides.setdefault(label, []).append(1000.0 * np.linalg.norm(solved[1:] - solved[:-1], axis=-1)[planted].mean())
             errors.setdefault(label, []).append(mpjpe_mm(sk, result, truth))
     for label in slides:
         print(f"foot lock {label}: planted feet slide {np.mean(slides[label]):.1f} mm a frame, MPJPE {np.mean(errors[label]):.1f} mm")
-    assert np.mean(slides["on"]) < 0.4 * np.mean(slides["off"])
-    assert np.mean(slides["on"]) < 8.0
+    precision, recall = np.mean(found, axis=0)
+    print(f"plant pass: precision {precision:.2f}, recall {recall:.2f} against the truth's contacts")
+    assert precision > 0.8 and recall > 0.8
+    assert np.mean(slides["lock"]) < 0.4 * np.mean(slides["off"])
+    assert np.mean(slides["on"]) < 0.6 * np.mean(slides["lock"])
+    assert np.mean(slides["on"]) < 5.0
     assert np.mean(errors["on"]) < 1.05 * np.mean(errors["off"])
 
 
@@ -87,3 +101,42 @@ def test_no_floor_or_no_planted_pair_means_no_lock(walker):
     lifted[:, sk.roots] += np.einsum("rji,j->ri", sk.offset_rotations[sk.roots], [0.0, 0.0, 0.5])
     assert FootLock.of(sk, GroundContact(FEET), R, lifted) is None
     assert FootLock.of(sk, GroundContact(FEET), R, loc) is not None
+
+
+def test_planted_is_what_the_image_sees(walker):
+    """``planted`` finds the truth's contacts; it still does with the whole walk sliding 3 cm a
+    frame along the line of sight (what a single view leaves loose), not across it, and it
+    bridges a frame the solve lost."""
+    sk, truth, camera, cfa = walker
+    ground = GroundContact(FEET)
+    bones, local, normal, offset = contact_points(sk, ground)
+    X = _points(sk, bones, local, truth.rotations, truth.locations)
+    height = X @ normal - offset
+    contact = (height[1:] < 0.04) & (height[:-1] < 0.04) & (np.linalg.norm(X[1:] - X[:-1], axis=-1) < 0.005)
+    eye = -cfa.R.T @ cfa.t
+    eyes = np.broadcast_to(eye, (len(X), 1, 3))
+
+    def found(locations):
+        held = planted_pairs(sk, ground, truth.rotations, locations, eyes)
+        return (held & contact).sum() / max(held.sum(), 1), (held & contact).sum() / contact.sum()
+
+    def slid(direction, metres):
+        moved = truth.locations.copy()
+        step = np.einsum("rji,j->ri", sk.offset_rotations[sk.roots], direction / np.linalg.norm(direction))
+        moved[:, sk.roots] += np.arange(len(X))[:, None, None] * metres * step
+        return moved
+
+    precision, recall = found(truth.locations)
+    assert precision > 0.8 and recall > 0.95
+    middle = X.reshape(-1, 3).mean(axis=0)
+    along, across = middle - eye, np.cross(middle - eye, normal)
+    assert found(slid(along, 0.03))[1] > 0.95
+    assert found(slid(across, 0.03))[1] == 0.0
+    # Without the cameras the whole speed counts: the slide along the line of sight is not planted.
+    assert not planted_pairs(sk, ground, truth.rotations, slid(along, 0.03)).any()
+    # One frame knocked 10 cm sideways (two pairs of the plant lost) is bridged.
+    k = int(np.flatnonzero(contact.any(axis=1))[5]) + 1
+    knocked = truth.locations.copy()
+    knocked[k, sk.roots] += np.einsum("rji,j->ri", sk.offset_rotations[sk.roots], 0.1 * across / np.linalg.norm(across))
+    assert planted_pairs(sk, ground, truth.rotations, knocked, eyes)[k - 1 : k + 1].any(axis=1).all()
+    assert not planted_pairs(sk, dataclasses.replace(ground, plant_gap_frames=0), truth.rotations, knocked, eyes)[k - 1 : k + 1].any()

@@ -95,6 +95,11 @@ def test_ground_contact_refuses_bad_input(walker):
         GroundContact(FEET, plane=((0.0, 0.0, 0.0), 0.0))
     with pytest.raises(ValueError, match="sigma_m must be positive"):
         GroundContact(FEET, sigma_m=0.0)
+    with pytest.raises(ValueError, match="plant_release_m must be positive"):
+        GroundContact(FEET, plant_release_m=-0.1)
+    for gap in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="plant_gap_frames must be a whole number"):
+            GroundContact(FEET, plant_gap_frames=gap)
     with pytest.raises(ValueError, match="GroundContact"):
         SolveSettings(ground=FEET)
     with pytest.raises(ValueError, match="Knee"):
