@@ -233,7 +233,10 @@ def smoothed(frames, results, acceleration, anchor=None, tick=None, plants=False
         ground, R, L = frames[run[0]].settings.ground, np.stack([p.rotations for p in start]), np.stack([p.locations for p in start])
         if plants:
             # Each camera's centre in armature space: a planted foot is told by what the image sees.
-            eyes = np.stack([[-view.R.T @ view.t for view in frames[i].views] for i in run])
+            # A frame seen by fewer views repeats its first (the speed is the largest across any).
+            centres = [[-view.R.T @ view.t for view in frames[i].views] for i in run]
+            most = max(len(c) for c in centres)
+            eyes = np.array([c + c[:1] * (most - len(c)) for c in centres])
             lock = FootLock.plants(acceleration.skeleton, ground, R, L, eyes)
         else:
             lock = FootLock.of(acceleration.skeleton, ground, R, L)

@@ -223,3 +223,17 @@ def test_the_walk_from_two_cameras_thirty_degrees_apart_meets_the_target(walk):
     mean, worst = walk_errors(walk, turned_camera(walk[0], 30.0), 60, 4)
     print(f"three-quarter + 30 degrees round, 60 frames, 4 draws: main joints {mean:.1f} mm mean, {worst:.0f} mm worst")
     assert mean <= 25.0
+
+
+def test_the_plant_pass_takes_frames_seen_by_one_view_of_two():
+    """Feet on Floor with smoothing when the views take turns: each frame's cameras are its own."""
+    from video_animation_studio.solver import GroundContact
+
+    sk = stick_figure()
+    motion = stick_motion(sk, 12)
+    cameras, cfas, (f1, f2) = two_views(sk, motion)
+    ground = GroundContact(("shin.L", "shin.R"), plane=((0.0, 0.0, 1.0), 0.0))
+    sets = [f1, f2.select(f2.frame % 2 == 1)]
+    result = solve_sequence(sk, cameras, cfas, sets, initial=motion[0], smooth=True, settings=SolveSettings(ground=ground))
+    assert np.all(result.solved)
+    assert result.planted.shape == (len(result.frames), 4)
