@@ -30,9 +30,7 @@ solved frames, not true ones, and drifts off before the image stops fitting; re-
 frames from fewer sigmas of image rms catches it on clean lines, but on lines tracked through a
 video frames pass the threshold because the lines are off, and their free re-solves jump.
 
-Smoothing (``smooth=True``): ``smoothing``; with the floor's plant pass on
-(``GroundContact.plant_sigma_m``), the kept poses (after restarts and Solve Both Ways chose them)
-are smoothed once more with their planted feet held (``foot_lock.planted``). Restarts (``restarts=K``): which limb lands on its
+Smoothing (``smooth=True``): ``smoothing``. Restarts (``restarts=K``): which limb lands on its
 mirror branch, and when, is chaotic over a long run, and a run that took a wrong branch pays for it
 later, in frames its image no longer fits. So when the forward pass loses track (or fails a
 frame), it is run again, up to K passes in all, at other velocity damping (``velocity_damping`` and
@@ -40,6 +38,9 @@ then 0.1 below and above it, 0.2 ..., within [0, 1] and none twice), and the pas
 score lowest under the smoothing pass's objective is kept, among those that leave the fewest frames
 unsolved. A first pass that never lost track is kept as it is: passes that fit every frame differ
 by mirror choices the image does not show, and there the objective picks at random.
+
+The plant pass (with ``GroundContact.plant_sigma_m``): the kept poses, after the restarts and Solve
+Both Ways chose them, are smoothed once more with their planted feet held (``foot_lock.planted``).
 
 Jitter (``jitter_mm``) is the mean norm of the frame-to-frame joint acceleration
 ``x[k+1] - 2 x[k] + x[k-1]`` over consecutive solved frames, in millimetres per frame squared.
@@ -60,8 +61,8 @@ from .depth_hints import checked_hints, settled
 from .features import FeatureSet, checked_features
 from .flips import mirror_angles, mirror_poses
 from .frame import Frame, View, frame_problem
-from .objective import contact_points
 from .geometry import Camera, Pose, rotation_from_vector, vector_from_rotation
+from .objective import contact_points
 from .result import FrameResult, report_frame
 from .settings import SolveSettings, checked_mode
 from .skeleton import Skeleton, SkeletonPose, quaternion_from_matrix
@@ -304,8 +305,9 @@ def solve_sequence(
     still = [Frame(skeleton, settings, mode, frame_views(int(k), True), int(k), hinted.get(int(k), ())) for k in frames]
     if both_ways and initial is None and len(frames) >= 3:
         # Each direction is smoothed without the plant pass: the kept one gets it below.
-        options = dict(mode=mode, settings=_without_plants(settings), velocity_damping=velocity_damping, smooth=smooth, smooth_sigma_rad=smooth_sigma_rad,
-                       smooth_sigma_m=smooth_sigma_m, backtrack=backtrack, initial_sigma_scale=initial_sigma_scale, restarts=restarts,
+        options = dict(mode=mode, settings=_without_plants(settings), velocity_damping=velocity_damping, smooth=smooth,
+                       smooth_sigma_rad=smooth_sigma_rad, smooth_sigma_m=smooth_sigma_m, backtrack=backtrack,
+                       initial_sigma_scale=initial_sigma_scale, restarts=restarts,
                        track_recover_factor=track_recover_factor, both_ways=False, hints=hints)
         checked = [fs for *_, fs in by_view]
         acceleration = Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m)
