@@ -135,6 +135,8 @@ def _add_commands(subparsers):
     track.add_argument("--frames", type=frame_range, help="scene frames to track, e.g. 1-72 (default: the scene's preview "
                        "range when it is on, else its frame range, as the Track button does)")
     track.add_argument("--output", required=True, help="the .blend file to save the tracked lines to")
+    track.add_argument("--view", metavar="CAMERA", help="track only the view filmed by this camera object "
+                       "(default: every view of the armature with lines drawn, each on its own clip)")
     track.add_argument("--leave-doubted-out", action="store_true",
                        help="write the lines the tracker doubts (confidence below 0.5) disabled, so the solve leaves them "
                        "out (the armature's Leave Doubted Lines Out; default: its setting in the scene; saved with --output)")

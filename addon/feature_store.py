@@ -123,11 +123,11 @@ def write(item, feature: Feature, image_size, source):
     item.source = source
 
 
-def add_line(features, frame, bone, image, source, endpoints_are_joints=False):
-    """Append a feature line on ``frame`` for ``bone``: image (4,) normalised clip coordinates."""
+def add_line(features, frame, bone, image, source, endpoints_are_joints=False, view=0):
+    """Append a feature line on ``frame`` for ``bone`` in ``view``: image (4,) normalised clip coordinates."""
     item = features.add()
     item.frame, item.bone, item.kind, item.image, item.source = frame, bone, ITEMS["line"], tuple(image), source
-    item.endpoints_are_joints = endpoints_are_joints
+    item.endpoints_are_joints, item.view = endpoints_are_joints, view
     return item
 
 
@@ -137,10 +137,10 @@ def line_template(item) -> LineTemplate:
     return LineTemplate(item.bone, item.use_bone_axis, tuple(item.model), item.endpoints_are_joints, item.weight)
 
 
-def add_tracked(features, frame, template: LineTemplate, image, confidence, enabled):
-    """Append the tracker's line on ``frame`` following ``template`` (``line_template``): image (4,)
-    normalised; its weight is the template's times the confidence."""
-    item = add_line(features, frame, template.bone, image, 'TRACKED')
+def add_tracked(features, frame, template: LineTemplate, image, confidence, enabled, view=0):
+    """Append the tracker's line on ``frame`` in ``view`` following ``template`` (``line_template``):
+    image (4,) normalised; its weight is the template's times the confidence."""
+    item = add_line(features, frame, template.bone, image, 'TRACKED', view=view)
     item.use_bone_axis, item.model, item.endpoints_are_joints = template.use_bone_axis, tuple(template.model), template.endpoints_are_joints
     item.weight = template.weight * confidence
     item.enabled = enabled
@@ -212,19 +212,39 @@ def imported_on(features, pairs):
     return [i for i, item in enumerate(features) if item.source == 'IMPORTED' and (item.frame, item.bone) in pairs]
 
 
-def on_frame(armature, frame):
-    """Indices and (K, 2, 2) normalised endpoints of the armature's features on ``frame`` (points as
-    zero-length lines)."""
-    items = [(i, f) for i, f in enumerate(features_of(armature)) if f.frame == frame]
+def on_frame(armature, frame, view=0):
+    """Indices and (K, 2, 2) normalised endpoints of the armature's features on ``frame`` in ``view``
+    (points as zero-length lines)."""
+    items = [(i, f) for i, f in enumerate(features_of(armature)) if f.frame == frame and f.view == view]
     if not items:
         return [], np.zeros((0, 2, 2))
     image = np.array([tuple(f.image) for _, f in items]).reshape(-1, 2, 2)
     return [i for i, _ in items], image
 
 
-def counts_on_frame(armature, frame) -> dict:
-    """{bone name: number of features on ``frame``}."""
-    return dict(collections.Counter(f.bone for f in features_of(armature) if f.frame == frame))
+def counts_on_frame(armature, frame, view=0) -> dict:
+    """{bone name: number of features on ``frame`` in ``view``}."""
+    return dict(collections.Counter(f.bone for f in features_of(armature) if f.frame == frame and f.view == view))
+
+
+def count_in_view(armature, view) -> int:
+    """How many of the armature's features are drawn in ``view``."""
+    features = features_of(armature)
+    views = np.empty(len(features), dtype=np.int32)
+    features.foreach_get("view", views)  # in bulk: the Video panel counts on every redraw
+    return int(np.count_nonzero(views == view))
+
+
+def remove_view(armature, view):
+    """Remove the features of ``view`` and number the later views' one lower (the view itself goes
+    from ``vas.views``); return how many features went."""
+    features = features_of(armature)
+    gone = [i for i, f in enumerate(features) if f.view == view]
+    remove(features, gone)
+    for item in features:
+        if item.view > view:
+            item.view -= 1
+    return len(gone)
 
 
 def _solved_items(armature, view=None):
@@ -311,9 +331,9 @@ def tracked_lines(armature) -> list:
             for item in features_of(armature) if item.source == 'TRACKED']
 
 
-def tracked_on(features, first, last):
-    """Indices of the tracker's lines on frames first..last (the ones a new track replaces)."""
-    return [i for i, item in enumerate(features) if item.source == 'TRACKED' and first <= item.frame <= last]
+def tracked_on(features, first, last, view=0):
+    """Indices of the tracker's lines on frames first..last in ``view`` (the ones a new track replaces)."""
+    return [i for i, item in enumerate(features) if item.source == 'TRACKED' and first <= item.frame <= last and item.view == view]
 
 
 def _line_key(item):
@@ -321,15 +341,15 @@ def _line_key(item):
     return item.bone, model, item.endpoints_are_joints
 
 
-def left_out_by_user(features, first, last) -> set:
-    """{(frame, line key)} of the lines the user left out (disabled) on frames first..last: a
-    track writes no line there (``drawn_lines``' track keys, without their number)."""
+def left_out_by_user(features, first, last, view=0) -> set:
+    """{(frame, line key)} of the lines the user left out (disabled) on frames first..last in
+    ``view``: a track writes no line there (``drawn_lines``' track keys, without their number)."""
     return {(item.frame,) + _line_key(item) for item in features
-            if item.source != 'TRACKED' and not item.enabled and first <= item.frame <= last}
+            if item.source != 'TRACKED' and not item.enabled and first <= item.frame <= last and item.view == view}
 
 
-def drawn_lines(features, first, last):
-    """Group the user's lines on frames first..last into tracks.
+def drawn_lines(features, first, last, view=0):
+    """Group the user's lines on frames first..last in ``view`` into tracks.
 
     Returns (tracks, drawn): tracks is a list of (key, template feature index) and drawn maps
     (frame, track number) -> feature index.
@@ -337,7 +357,8 @@ def drawn_lines(features, first, last):
     tracks, numbers, drawn = [], {}, {}
     seen_on_frame = collections.Counter()
     for index, item in enumerate(features):
-        if KINDS[item.kind] != "line" or item.source == 'TRACKED' or not item.enabled or not first <= item.frame <= last:
+        if (KINDS[item.kind] != "line" or item.source == 'TRACKED' or not item.enabled or not first <= item.frame <= last
+                or item.view != view):
             continue
         key = _line_key(item)
         ordinal = seen_on_frame[item.frame, key]

@@ -5,6 +5,7 @@ import bpy
 import numpy as np
 
 from . import feature_store
+from .properties import context_view
 
 
 def line_text(item) -> str:
@@ -18,14 +19,22 @@ def line_text(item) -> str:
     return text if residual is None else f"{text}, {residual:.1f} px"
 
 
+def rows_shown(features, frame, view):
+    """(N,) bool: the features on ``frame`` in ``view`` (an index of ``properties.actor_views``;
+    None, a clip that is no view of the armature: none)."""
+    frames, views = np.empty(len(features), dtype=np.int32), np.empty(len(features), dtype=np.int32)
+    features.foreach_get("frame", frames)  # in bulk: a tracked armature holds thousands
+    features.foreach_get("view", views)
+    return (frames == frame) & (views == (-1 if view is None else view))
+
+
 class VAS_UL_feature_lines(bpy.types.UIList):
-    """The armature's feature lines on the current frame"""
+    """The armature's feature lines on the current frame in the view shown (``properties.context_view``)"""
 
     def filter_items(self, context, data, propname):
         features = getattr(data, propname)
-        frames = np.empty(len(features), dtype=np.int32)
-        features.foreach_get("frame", frames)  # in bulk: a tracked armature holds thousands
-        on_frame = frames == context.scene.frame_current
+        view = context_view(context, data.id_data)
+        on_frame = rows_shown(features, context.scene.frame_current, None if view is None else view.index)
         if self.filter_name:
             named = bpy.types.UI_UL_list.filter_items_by_name(self.filter_name, self.bitflag_filter_item, features, "bone")
             on_frame &= np.array(named, dtype=bool) if named else True

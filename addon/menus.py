@@ -41,7 +41,7 @@ def _draw_mode(mode):
 
 # (operator, text (None: its label), icon, sets its properties or None); None draws a separator.
 # Not listed: the buttons of one line's row in the line and doubted lists, and of one decision's row
-# in the Depth Review (``ROW_OPERATORS``), which act on that row.
+# in the Depth Review, and of one view's row in the Video panel (``ROW_OPERATORS``), which act on that row.
 _VIDEO = (("vas.load_video", None, 'FILE_MOVIE', None),)
 _FILES = (("vas.import_features", None, 'IMPORT', None), ("vas.import_keypoints", None, 'IMPORT', None),
           ("vas.export_features", None, 'EXPORT', None))
@@ -69,7 +69,8 @@ CLIP_ENTRIES = (
     None,
     *_SOLVE,
 )
-ROW_OPERATORS = ("vas.enable_feature_line", "vas.go_to_feature_line", "vas.go_to_depth_decision", "vas.settle_depth_decision")
+ROW_OPERATORS = ("vas.enable_feature_line", "vas.go_to_feature_line", "vas.go_to_depth_decision", "vas.settle_depth_decision",
+                 "vas.show_view", "vas.remove_view")
 _RETARGET = (("vas.retarget", None, 'ARMATURE_DATA', None),)
 VIEW3D_ENTRIES = (*_VIDEO, None, *_FILES, None, *_TRACK, None, *_SOLVE, None, *_RETARGET)
 

@@ -9,7 +9,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..solver import Camera
 from . import coords, draw_tool, feature_store, features_io, files, hint_store, overlay, rig
 from .errors import UserError, reports_user_errors
-from .properties import ArmatureOperator, active_armature, actor_clip, actor_views, view_name
+from .properties import ArmatureOperator, active_armature, actor_clip, actor_views, context_view, view_name, view_shown
 
 _ASPECT_TOLERANCE = 1e-3
 
@@ -345,12 +345,12 @@ def _follow_active_bone(_scene, _depsgraph=None):
         follow_active_bone(obj)
 
 
-def apply_edit(features, frame, edit):
-    """Make the change a draw tool press asked for (``draw_tool.press``) on ``frame``: return the
-    index of the line an ``AddLine`` added, or None."""
+def apply_edit(features, frame, edit, view=0):
+    """Make the change a draw tool press asked for (``draw_tool.press``) on ``frame`` in ``view`` (an
+    index of ``properties.actor_views``): return the index of the line an ``AddLine`` added, or None."""
     if not isinstance(edit, draw_tool.AddLine):
         return None
-    feature_store.add_line(features, frame, edit.bone, (*edit.start, *edit.end), 'DRAWN', endpoints_are_joints=edit.joints)
+    feature_store.add_line(features, frame, edit.bone, (*edit.start, *edit.end), 'DRAWN', endpoints_are_joints=edit.joints, view=view)
     return len(features) - 1
 
 
@@ -359,19 +359,24 @@ def _region_to_normalised(context, region_xy):
     return tuple(overlay.view_to_normalised(view, overlay.view_size(context.space_data.clip)))
 
 
-def _draw_unavailable_reason(context):
-    """Why feature lines cannot be drawn here, or None."""
-    space = context.space_data
-    armature = active_armature(context)
+def draw_unavailable_reason(space, armature):
+    """Why feature lines cannot be drawn in editor ``space`` for ``armature``, or None: they go into
+    the view whose clip the Clip Editor shows (``properties.view_shown``), never into another."""
     if space is None or space.type != 'CLIP_EDITOR':
         return "Feature lines are drawn in the Clip Editor, over the video"
     if space.clip is None:
         return "Load the video first: the Clip Editor shows no clip"
     if armature is None:
         return "Select the armature to draw feature lines for (make it the active object)"
-    if armature.vas.clip != space.clip:
-        return f"The Clip Editor shows '{space.clip.name}', not armature '{armature.name}''s clip: show its clip or choose this one in the Video panel"
+    if view_shown(armature, space.clip, in_clip_editor=True) is None:
+        return (f"The Clip Editor shows '{space.clip.name}', which is none of armature '{armature.name}''s views: show one of "
+                "its views (Video panel) or load this video for it with Load Video")
     return None
+
+
+def _draw_unavailable_reason(context):
+    """Why feature lines cannot be drawn here, or None."""
+    return draw_unavailable_reason(context.space_data, active_armature(context))
 
 
 class VAS_OT_draw_feature_line(bpy.types.Operator):
@@ -399,13 +404,14 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
         self._chains = draw_tool.chains_of(rig.children_at_tail(armature))
         self._state = draw_tool.begin(self.mode, bone, context.scene.frame_current, armature.vas.draw_joint_lines)
         self._changed = False
+        self._view = context_view(context, armature).index  # the view the lines go into, held while drawing
         context.window_manager.modal_handler_add(self)
         context.workspace.status_text_set(draw_tool.status(self._state))
         return {'RUNNING_MODAL'}
 
     def _frame_lines(self, context, armature):
         """Indices, (K, 2, 2) normalised ends and (K, 2, 2) region pixels of the lines on the frame."""
-        indices, image = feature_store.on_frame(armature, context.scene.frame_current)
+        indices, image = feature_store.on_frame(armature, context.scene.frame_current, self._view)
         size = overlay.view_size(context.space_data.clip)
         view2d = context.region.view2d
         region = [[view2d.view_to_region(*p, clip=False) for p in overlay.normalised_to_view(line, size)] for line in image]
@@ -419,8 +425,8 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
 
     def modal(self, context, event):
         armature = active_armature(context)
-        if armature is None or context.space_data is None or context.space_data.type != 'CLIP_EDITOR':
-            return self._finish(context)
+        if draw_unavailable_reason(context.space_data, armature) is not None or context_view(context, armature).index != self._view:
+            return self._finish(context)  # another armature, editor or view's clip: the lines drawn so far stay
         context.area.tag_redraw()
         follow_active_bone(armature)
         self._state = draw_tool.sync(self._state, armature.vas.active_bone, context.scene.frame_current, armature.vas.draw_joint_lines)
@@ -447,9 +453,9 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
         if event.type == 'LEFTMOUSE' and event.value == 'PRESS':
             hit = self._hit(context, armature, region_xy)
             uv = _region_to_normalised(context, region_xy)
-            drawn = feature_store.counts_on_frame(armature, context.scene.frame_current)
+            drawn = feature_store.counts_on_frame(armature, context.scene.frame_current, self._view)
             self._state, edit = draw_tool.press(self._state, uv, hit, event.ctrl, self._chains, drawn)
-            index = apply_edit(features, context.scene.frame_current, edit)
+            index = apply_edit(features, context.scene.frame_current, edit, self._view)
             if index is not None and edit.drag:
                 self._state = draw_tool.dragging(self._state, index)
             elif index is not None and feature_store.has_no_length(features[index], context.space_data.clip.size):
@@ -462,7 +468,8 @@ class VAS_OT_draw_feature_line(bpy.types.Operator):
             if drag.new and feature_store.has_no_length(features[drag.index], context.space_data.clip.size):
                 feature_store.remove(features, [drag.index])
                 kept = False
-            self._state = draw_tool.release(self._state, kept, self._chains, feature_store.counts_on_frame(armature, context.scene.frame_current))
+            self._state = draw_tool.release(self._state, kept, self._chains,
+                                            feature_store.counts_on_frame(armature, context.scene.frame_current, self._view))
             return {'RUNNING_MODAL'}
         if event.type in {'X', 'DEL'} and event.value == 'PRESS':
             indices, _, region = self._frame_lines(context, armature)

@@ -16,7 +16,8 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from . import body, coords, feature_store, hint_store, keying, rig, status
 from ..solver.depth_hints import DepthHint
 from .errors import UserError, reports_user_errors
-from .properties import SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, solver_mode, view_name
+from .properties import (SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, check_view, solver_mode,
+                         view_name)
 
 # Ranges at least this long solve in the background with a progress bar when run interactively.
 MODAL_MIN_FRAMES = 8
@@ -328,6 +329,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     clip = actor_clip(armature)
     if settings.camera is None:
         raise UserError(f"Armature '{armature.name}' has no camera: choose the camera that filmed the video in the Video panel")
+    check_view(armature, actor_views(armature)[0])
     context.view_layer.update()
     size = tuple(clip.size)
     # The scale before the lines (they are read in the armature's units); checked per frame below.
@@ -377,10 +379,7 @@ def _views_with_features(armature):
                         "load that view's video again (Load Video with its camera) or delete those features")
     chosen = [views[i] for i in used]
     for view in chosen:
-        if view.clip is None:
-            raise UserError(f"View {view.index + 1} ('{view_name(view)}') of armature '{armature.name}' has no clip: load its video again")
-        if view.camera is None or view.camera.data is None:
-            raise UserError(f"View {view.index + 1} of armature '{armature.name}' has no camera: load its video with the camera that filmed it")
+        check_view(armature, view)
     return chosen
 
 
@@ -388,6 +387,23 @@ def _shifted(features, offset):
     import dataclasses
 
     return features if not offset else dataclasses.replace(features, frame=features.frame + int(offset))
+
+
+def _check_common_frames(armature, views, sets):
+    """UserError when a view's lines (their frames moved by its frame offset) share no frame with the
+    other views' lines: its offset is off, and solved together the views would not meet."""
+    if len(sets) < 2:
+        return
+    for k, (view, fs) in enumerate(zip(views, sets)):
+        if view.index == 0:
+            continue  # the first view's frames are the scene's: a further view's offset moves onto them
+        others = np.concatenate([other.frame for j, other in enumerate(sets) if j != k])
+        if not np.isin(fs.frame, others).any():
+            raise UserError(
+                f"View '{view_name(view)}' of armature '{armature.name}' has lines on frames {int(fs.frame.min())}-"
+                f"{int(fs.frame.max())} (after its frame offset {view.frame_offset}), none of them a frame the other views "
+                f"have lines on ({int(others.min())}-{int(others.max())}): set its Frame Offset in the Video panel so the "
+                "views' frames meet. Nothing was solved")
 
 
 def _prepare_views(context, armature, frame_start, frame_end, mode, views, scale, rig_skeleton):
@@ -400,6 +416,7 @@ def _prepare_views(context, armature, frame_start, frame_end, mode, views, scale
             raise UserError(f"View '{view_name(view)}' of armature '{armature.name}' has no feature lines enabled with a weight "
                             "above 0: enable some or delete them")
         sets.append(_shifted(fs, view.frame_offset))
+    _check_common_frames(armature, views, sets)
     every = np.concatenate([fs.frame for fs in sets])
     asked = (frame_start, frame_end)
     frame_start, frame_end = lined_range(armature, frame_start, frame_end, every)

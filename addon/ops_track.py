@@ -18,15 +18,16 @@ disabled is the user's (``feature_store.take_over``): a drawn line the next Trac
 for a line left out, a frame and bone where it writes none.
 """
 import collections
+import os
 import time
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from . import coords, feature_store, keying, rig, status
 from .errors import UserError, reports_user_errors
-from .properties import ArmatureOperator, active_armature, actor_clip
+from .properties import ArmatureOperator, active_armature, actor_views, context_view, view_name
 
 # How long one modal step may keep the interface waiting, in seconds.
 _STEP_BUDGET_S = 0.1
@@ -99,15 +100,17 @@ def frame_source(clip):
     return FrameSource(path, is_sequence=clip.source == 'SEQUENCE', frame_start=clip.frame_start, frame_offset=clip.frame_offset)
 
 
-def solved_pose_segments(scene, armature, bones, frames, image_size):
+def solved_pose_segments(scene, armature, bones, frames, image_size, view=None):
     """Where the keyed pose puts each bone on each frame: (F, L, 2, 2) pixels, NaN for unknown bones.
 
     Evaluates the armature's animation frame by frame (the scene's frame is restored) and projects
-    each bone's head and tail through the armature's camera. None when the armature has no
-    animation or no camera.
+    each bone's head and tail through the camera of ``view`` (an ``properties.ActorView``; default
+    the first, the armature's Camera), its frames moved by the view's frame offset onto the
+    animation's. None when the armature has no animation or the view no camera.
     """
-    camera_obj = armature.vas.camera
-    if camera_obj is None or not keying.is_animated(armature):
+    view = actor_views(armature)[0] if view is None else view
+    camera_obj = view.camera
+    if camera_obj is None or camera_obj.type != 'CAMERA' or not keying.is_animated(armature):
         return None
     camera = coords.solver_camera(camera_obj.data, scene.render, image_size)
     out = np.full((len(frames), len(bones), 2, 2), np.nan)
@@ -115,7 +118,7 @@ def solved_pose_segments(scene, armature, bones, frames, image_size):
     current = scene.frame_current
     try:
         for f, frame in enumerate(frames):
-            scene.frame_set(int(frame))
+            scene.frame_set(int(frame) + view.frame_offset)
             pose, scale = coords.camera_from_armature(camera_obj, armature)
             ends = np.array([[armature.pose.bones[bones[i]].head, armature.pose.bones[bones[i]].tail] for i in known], float)
             if known:
@@ -125,19 +128,39 @@ def solved_pose_segments(scene, armature, bones, frames, image_size):
     return out
 
 
+def view_clip(armature, view):
+    """The clip of ``view`` (an ``properties.ActorView``) to track on; UserError when it has none or
+    its file is gone."""
+    where = f"view {view.index + 1} ('{view_name(view)}') of armature '{armature.name}'"
+    if view.clip is None:
+        raise UserError(f"The {where} has no clip: load its video (Load Video with its camera) or choose its clip in "
+                        "the Video panel")
+    path = bpy.path.abspath(view.clip.filepath, library=view.clip.library)
+    if view.clip.source == 'MOVIE' and not os.path.isfile(path):
+        raise UserError(f"The video of the {where}, '{path}', is not there: put the file back or load the video again "
+                        "(Load Video with its camera)")
+    return view.clip
+
+
 class TrackingJob:
-    """Everything one tracking run needs, gathered before any data changes.
+    """Everything one tracking run needs, gathered before any data changes: the lines of one view
+    (``view``, an index of ``properties.actor_views``) tracked on that view's clip.
 
     ``steps()`` advances the tracker and yields (done, total); ``apply()`` then writes the result
     in one go, so an error or a cancel before it leaves the features as they were.
     """
 
-    def __init__(self, scene, armature, first, last, use_solved_pose=True):
+    def __init__(self, scene, armature, first, last, use_solved_pose=True, view=0):
         from .tracker import LineTracker
 
         if last < first:
             raise UserError(f"The frame range {first}-{last} ends before it starts")
-        clip = actor_clip(armature)
+        views = actor_views(armature)
+        if not 0 <= view < len(views):
+            raise UserError(f"Armature '{armature.name}' has no view {view + 1} (it has {len(views)}): choose one of its views")
+        self.view = views[view]
+        self.several = len(views) > 1
+        clip = view_clip(armature, self.view)
         # Checked before any work: the solved pose of every frame of a range far past the clip
         # is slow to compute before the video says it has ended (docs/decisions/addon.md).
         start, end = coords.clip_frame_range(clip)
@@ -147,16 +170,20 @@ class TrackingJob:
         self.armature_name = armature.name
         self.first, self.last = first, last
         features = feature_store.writable(armature)
-        self.tracks, drawn = feature_store.drawn_lines(features, first, last)
+        self.tracks, drawn = feature_store.drawn_lines(features, first, last, view)
+        in_view = f" in view '{view_name(self.view)}'" if self.several else ""
         if not self.tracks:
-            raise UserError(f"No feature lines are drawn on frames {first}-{last}: draw the lines on at least one frame of the range first")
+            raise UserError(f"No feature lines are drawn on frames {first}-{last}{in_view}: draw the lines on at least one "
+                            "frame of the range first")
+        # Read now: another view's track applied first moves the items after its lines.
+        self.templates = [feature_store.line_template(features[index]) for _key, index in self.tracks]
         self.source = frame_source(clip)
         size = self.source.size
         drawn_px = np.full((last - first + 1, len(self.tracks), 2, 2), np.nan)
         for (frame, number), index in drawn.items():
             drawn_px[frame - first, number] = feature_store.image_px(features[index], size)
         bones = [key[0] for key, _ in self.tracks]
-        prediction = solved_pose_segments(scene, armature, bones, range(first, last + 1), size) if use_solved_pose else None
+        prediction = solved_pose_segments(scene, armature, bones, range(first, last + 1), size, self.view) if use_solved_pose else None
         joints = joint_groups(armature, self.tracks, features)
         self.tracker = LineTracker(self.source, first, last, drawn_px, prediction=prediction, joints=joints or None)
 
@@ -178,9 +205,8 @@ class TrackingJob:
         armature = bpy.data.objects[self.armature_name]
         features = feature_store.features_of(armature)
         leave_out = armature.vas.track_leave_doubted_out
-        # Read before the old tracked lines go: removing items moves the ones after them.
-        templates = [feature_store.line_template(features[index]) for _key, index in self.tracks]
-        users_left_out = feature_store.left_out_by_user(features, self.first, self.last)
+        view = self.view.index
+        users_left_out = feature_store.left_out_by_user(features, self.first, self.last, view)
         new = []
         size = self.source.size
         for f, number in zip(*np.nonzero(result.tracked_mask())):
@@ -190,27 +216,72 @@ class TrackingJob:
             confidence = float(result.confidence[f, number])
             image = coords.pixels_to_normalised(result.endpoints_px[f, number], size).ravel()
             new.append((int(result.frames[f]), number, tuple(image), confidence))
-        feature_store.remove(features, feature_store.tracked_on(features, self.first, self.last))
+        feature_store.remove(features, feature_store.tracked_on(features, self.first, self.last, view))
         for frame, number, image, confidence in new:
-            feature_store.add_tracked(features, frame, templates[number], image, confidence,
-                                      enabled=not (leave_out and confidence < feature_store.LOW_CONFIDENCE))
+            feature_store.add_tracked(features, frame, self.templates[number], image, confidence,
+                                      enabled=not (leave_out and confidence < feature_store.LOW_CONFIDENCE), view=view)
         armature.vas.active_feature_index = min(armature.vas.active_feature_index, len(features) - 1)
         return len(new)
 
     def summary(self, written):
+        features = feature_store.features_of(bpy.data.objects[self.armature_name])
         marks = feature_store.doubted_lines(bpy.data.objects[self.armature_name])
-        low = sum(self.first <= mark.frame <= self.last for mark in marks)
-        return f"Tracked {len(self.tracks)} feature lines over frames {self.first}-{self.last}: {written} lines written, {low} doubted"
+        low = sum(self.first <= mark.frame <= self.last and features[mark.index].view == self.view.index for mark in marks)
+        in_view = f" in view '{view_name(self.view)}'" if self.several else ""
+        return (f"Tracked {len(self.tracks)} feature lines{in_view} over frames {self.first}-{self.last}: {written} lines "
+                f"written, {low} doubted")
 
 
-def track_armature(scene, armature, first, last, use_solved_pose=True):
-    """Track the armature's lines over scene frames first..last at once; return a summary sentence."""
-    job = TrackingJob(scene, armature, first, last, use_solved_pose)
+def views_to_track(armature, camera="", every=False, shown=None):
+    """The view indices a track covers: every view with lines drawn (``every``), the view filmed by
+    the camera object named ``camera``, or else ``shown`` (an ``properties.ActorView``, default the
+    first). UserError naming a camera none of the armature's views has, or a shown clip that is none."""
+    views = actor_views(armature)
+    if every:
+        drawn = sorted({feature_store.view_of(f) for f in feature_store.features_of(armature) if f.source != 'TRACKED'})
+        return [v for v in drawn if v < len(views)] or [0]
+    if camera:
+        for view in views:
+            if view.camera is not None and view.camera.name == camera:
+                return [view.index]
+        raise UserError(f"Armature '{armature.name}' has no view filmed by '{camera}' (its views: "
+                        f"{', '.join(view_name(v) for v in views)}): name one of them")
+    if shown is None:
+        return [0]
+    return [shown.index]
+
+
+def tracking_jobs(scene, armature, first, last, use_solved_pose, views):
+    """One ``TrackingJob`` per view index of ``views``, all made before any runs (none is applied
+    unless every one could be made). With several views each covers the part of first..last its
+    clip has."""
+    jobs = []
     try:
-        job.run()
+        for index in views:
+            view = actor_views(armature)[index]
+            start, end = first, last
+            if len(views) > 1:
+                clip_first, clip_last = coords.clip_frame_range(view_clip(armature, view))
+                start, end = max(first, clip_first), min(last, clip_last)
+            jobs.append(TrackingJob(scene, armature, start, end, use_solved_pose, index))
+    except UserError:
+        for job in jobs:
+            job.close()
+        raise
+    return jobs
+
+
+def track_armature(scene, armature, first, last, use_solved_pose=True, views=(0,)):
+    """Track the armature's lines in ``views`` (indices of ``properties.actor_views``) over frames
+    first..last at once; return a summary sentence. Nothing is written unless every view tracked."""
+    jobs = tracking_jobs(scene, armature, first, last, use_solved_pose, views)
+    try:
+        for job in jobs:
+            job.run()
     finally:
-        job.close()
-    return job.summary(job.apply())
+        for job in jobs:
+            job.close()
+    return "; ".join(job.summary(job.apply()) for job in jobs)
 
 
 def tracking_frame_range(context):
@@ -235,6 +306,10 @@ class VAS_OT_track_features(bpy.types.Operator):
         description="Let the armature's keyed pose guide the lines where it is animated",
         default=True,
     )
+    camera: StringProperty(name="View", description="Track the view filmed by this camera object "
+                           "(default: the view whose clip the Clip Editor shows)")
+    all_views: BoolProperty(name="Every View", description="Track the lines of every view of the armature, each on its own clip",
+                            default=False)
 
     @classmethod
     def poll(cls, context):
@@ -245,6 +320,10 @@ class VAS_OT_track_features(bpy.types.Operator):
                 reason = "Select the armature whose feature lines to track"
             elif armature.vas.clip is None:
                 reason = "The armature has no clip: load the video first"
+            elif context_view(context, armature) is None:
+                clip = context.space_data.clip
+                shows = "no clip" if clip is None else f"'{clip.name}', which is none of armature '{armature.name}''s views"
+                reason = f"The Clip Editor shows {shows}: show one of its views (Video panel)"
         if reason is not None:
             cls.poll_message_set(reason)
         return reason is None
@@ -263,29 +342,42 @@ class VAS_OT_track_features(bpy.types.Operator):
         self.frame_start, self.frame_end = first, last
         return first, last
 
-    def _job(self, context):
-        return TrackingJob(context.scene, active_armature(context), *self._range(context), self.use_solved_pose)
+    def _jobs(self, context):
+        armature = active_armature(context)
+        views = views_to_track(armature, self.camera, self.all_views, context_view(context, armature))
+        return tracking_jobs(context.scene, armature, *self._range(context), self.use_solved_pose, views)
+
+    def _steps(self, jobs):
+        """(done, total) over every job's steps in turn."""
+        for number, job in enumerate(jobs):
+            for done, total in job.steps():
+                yield number * total + done, len(jobs) * total
+
+    @staticmethod
+    def _apply(jobs):
+        return "; ".join(job.summary(job.apply()) for job in jobs)
 
     @reports_user_errors
     def execute(self, context):
         wm = context.window_manager
-        job = self._job(context)
+        jobs = self._jobs(context)
         wm.progress_begin(0, 1)
         try:
-            for done, total in job.steps():
+            for done, total in self._steps(jobs):
                 wm.progress_update(done / total)
         finally:
             wm.progress_end()
-            job.close()
-        self.report({'INFO'}, job.summary(job.apply()))
+            for job in jobs:
+                job.close()
+        self.report({'INFO'}, self._apply(jobs))
         return {'FINISHED'}
 
     @reports_user_errors
     def invoke(self, context, _event):
         if context.window is None:
             return self.execute(context)
-        self._tracking = self._job(context)
-        self._steps = self._tracking.steps()
+        self._tracking = self._jobs(context)
+        self._stepping = self._steps(self._tracking)
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.01, window=context.window)
         wm.progress_begin(0, 1)
@@ -294,7 +386,8 @@ class VAS_OT_track_features(bpy.types.Operator):
         return {'RUNNING_MODAL'}
 
     def _stop(self, context):
-        self._tracking.close()
+        for job in self._tracking:
+            job.close()
         wm = context.window_manager
         wm.event_timer_remove(self._timer)
         wm.progress_end()
@@ -310,7 +403,7 @@ class VAS_OT_track_features(bpy.types.Operator):
             return {'RUNNING_MODAL'}
         deadline = time.perf_counter() + _STEP_BUDGET_S
         try:
-            for done, total in self._steps:
+            for done, total in self._stepping:
                 if time.perf_counter() > deadline:
                     context.window_manager.progress_update(done / total)
                     status.show(context, "Tracking feature lines", done / total)
@@ -320,7 +413,7 @@ class VAS_OT_track_features(bpy.types.Operator):
             self._stop(context)
             raise
         self._stop(context)
-        self.report({'INFO'}, self._tracking.summary(self._tracking.apply()))
+        self.report({'INFO'}, self._apply(self._tracking))
         return {'FINISHED'}
 
 

@@ -2,9 +2,11 @@
 import os
 
 import bpy
-from bpy.props import BoolProperty, StringProperty
+from bpy.props import BoolProperty, IntProperty, StringProperty
 
+from . import feature_store
 from .errors import UserError, reports_user_errors
+from .properties import ArmatureOperator, active_armature, actor_views, view_name
 
 # A freshly loaded clip's tracking camera holds Blender's defaults (24 mm on a 35 mm sensor);
 # only values the user (or a camera solve) changed say anything about the real lens.
@@ -178,5 +180,106 @@ class VAS_OT_load_video(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (VAS_OT_load_video,)
+def _view_at(armature, index):
+    """The armature's view ``index`` (``properties.actor_views``); UserError when it has none."""
+    views = actor_views(armature)
+    if not 0 <= index < len(views):
+        raise UserError(f"Armature '{armature.name}' has no view {index + 1} (it has {len(views)}): the list changed, "
+                        "choose the view again")
+    return views[index]
+
+
+def show_view(context, armature, index):
+    """Make view ``index`` the armature's Shown View and put its clip in every Clip Editor of the
+    screen (drawing, tracking, the overlay and the lists then work on it); return the view.
+    UserError when the view has no clip."""
+    view = _view_at(armature, index)
+    if view.clip is None:
+        raise UserError(f"View {index + 1} ('{view_name(view)}') of armature '{armature.name}' has no clip: choose its clip "
+                        "in the Video panel or load its video with Load Video and its camera")
+    feature_store.writable(armature)
+    armature.vas.shown_view = index
+    for area in (context.screen.areas if context.screen else ()):
+        if area.type == 'CLIP_EDITOR':
+            area.spaces.active.clip = view.clip
+    return view
+
+
+def remove_view(armature, index, delete_features=False):
+    """Remove further view ``index`` from the armature with its features (only with
+    ``delete_features`` when it has any: nothing goes unasked); return how many features went.
+    The first view is the armature's Clip and Camera and is not removed."""
+    view = _view_at(armature, index)
+    if index == 0:
+        raise UserError(f"View 1 is armature '{armature.name}''s own Clip and Camera: choose another clip or camera for it "
+                        "in the Video panel instead")
+    feature_store.writable(armature)
+    count = feature_store.count_in_view(armature, index)
+    if count and not delete_features:
+        raise UserError(f"View {index + 1} ('{view_name(view)}') has {count} feature lines: remove them with the view "
+                        "(Delete Features, or confirm in the Video panel) or export them first. Nothing was removed")
+    removed = feature_store.remove_view(armature, index)
+    armature.vas.views.remove(index - 1)
+    settings = armature.vas
+    if settings.shown_view == index:
+        settings.shown_view = 0
+    elif settings.shown_view > index:
+        settings.shown_view -= 1
+    settings.active_feature_index = min(settings.active_feature_index, len(settings.features) - 1)
+    return removed
+
+
+class VAS_OT_show_view(ArmatureOperator, bpy.types.Operator):
+    """Show this view's clip in the Clip Editor: drawing, tracking, the overlay and the line list work on that view"""
+
+    bl_idname = "vas.show_view"
+    bl_label = "Show View"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    index: IntProperty(name="View", description="The view's number, from 0 (the armature's Clip and Camera)", min=0)
+    no_armature = "Select the armature whose view to show"
+
+    @reports_user_errors
+    def execute(self, context):
+        armature = active_armature(context)
+        view = show_view(context, armature, self.index)
+        self.report({'INFO'}, f"Showing view {view.index + 1} ('{view_name(view)}'): clip '{view.clip.name}'")
+        return {'FINISHED'}
+
+
+class VAS_OT_remove_view(ArmatureOperator, bpy.types.Operator):
+    """Remove this further view (its clip and camera stay in the file); its feature lines go with it once you confirm"""
+
+    bl_idname = "vas.remove_view"
+    bl_label = "Remove View"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    index: IntProperty(name="View", description="The view's number, from 1 (0 is the armature's Clip and Camera)", min=0)
+    delete_features: BoolProperty(name="Delete Features", description="Remove the view's feature lines with it "
+                                  "(without: a view with lines is not removed)", default=False)
+    no_armature = "Select the armature whose view to remove"
+
+    @reports_user_errors
+    def invoke(self, context, event):
+        armature = active_armature(context)
+        view = _view_at(armature, self.index)
+        count = feature_store.count_in_view(armature, self.index)
+        if not count or self.index == 0:
+            return self.execute(context)
+        # The user confirms the loss of the lines here; a script says so with delete_features.
+        self.delete_features = True
+        return context.window_manager.invoke_confirm(
+            self, event, title="Remove View", message=f"Remove view '{view_name(view)}' and its {count} feature lines?",
+            confirm_text="Remove", icon='WARNING')
+
+    @reports_user_errors
+    def execute(self, context):
+        armature = active_armature(context)
+        name = view_name(_view_at(armature, self.index))
+        removed = remove_view(armature, self.index, self.delete_features)
+        self.report({'INFO'}, f"Removed view '{name}' of '{armature.name}'" + (f" and its {removed} feature lines" if removed else ""))
+        return {'FINISHED'}
+
+
+classes = (VAS_OT_load_video, VAS_OT_show_view, VAS_OT_remove_view)
 register, unregister = bpy.utils.register_classes_factory(classes)

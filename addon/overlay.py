@@ -99,11 +99,11 @@ def pending_joint():
     return _pending_joint[0] if _pending_joint else None
 
 
-def feature_labels(armature, frame):
-    """What the overlay draws of each feature on ``frame``: its (2, 2) normalised ends, whether it
-    is a point, its bone's colour, and its label: the bone, and the line's residual in the last
-    solve of the frame."""
-    indices, image = feature_store.on_frame(armature, frame)
+def feature_labels(armature, frame, view=0):
+    """What the overlay draws of each feature on ``frame`` in ``view`` (an index of
+    ``properties.actor_views``): its (2, 2) normalised ends, whether it is a point, its bone's
+    colour, and its label: the bone, and the line's residual in the last solve of the frame."""
+    indices, image = feature_store.on_frame(armature, frame, view)
     features = feature_store.features_of(armature)
     labels = []
     for i, ends in zip(indices, image):
@@ -114,20 +114,23 @@ def feature_labels(armature, frame):
     return labels
 
 
-def model_bones(context, armature):
-    """(heads, tails) of the posed bones in normalised clip coordinates, or None without a usable camera."""
-    settings = armature.vas
-    if settings.camera is None or settings.clip is None:
+def model_bones(context, armature, view=None):
+    """(heads, tails) of the posed bones in normalised clip coordinates of ``view`` (an
+    ``properties.ActorView``; default the first: Clip and Camera), or None without a usable camera."""
+    from .properties import actor_views
+
+    view = actor_views(armature)[0] if view is None else view
+    if view.camera is None or view.camera.type != 'CAMERA' or view.clip is None or min(view.clip.size) < 1:
         return None
     try:
-        camera = coords.solver_camera(settings.camera.data, context.scene.render, tuple(settings.clip.size))
-        pose, scale = coords.camera_from_armature(settings.camera, armature)
+        camera = coords.solver_camera(view.camera.data, context.scene.render, tuple(view.clip.size))
+        pose, scale = coords.camera_from_armature(view.camera, armature)
     except UserError:  # a camera the solver cannot use has nothing to overlay; solving says why
         return None
     bones = armature.pose.bones
     heads = np.array([tuple(b.head) for b in bones]).reshape(-1, 3)
     tails = np.array([tuple(b.tail) for b in bones]).reshape(-1, 3)
-    size = settings.clip.size
+    size = view.clip.size
     return (
         coords.pixels_to_normalised(coords.project(camera, pose, scale, heads), size),
         coords.pixels_to_normalised(coords.project(camera, pose, scale, tails), size),
@@ -190,12 +193,13 @@ def _draw():
     from gpu_extras.batch import batch_for_shader
 
     from .keying import RESIDUAL_PROPERTY
-    from .properties import active_armature
+    from .properties import active_armature, context_view
 
     context = bpy.context
     space, region = context.space_data, context.region
     armature = active_armature(context)
-    if armature is None or space.clip is None or armature.vas.clip != space.clip:
+    view = None if armature is None or space.clip is None else context_view(context, armature)
+    if view is None:  # the clip is none of the armature's views: nothing of it to draw
         return
     size = view_size(space.clip)
     frame = context.scene.frame_current
@@ -214,13 +218,13 @@ def _draw():
         shader.uniform_float("color", colour)
         batch_for_shader(shader, 'LINES', {"pos": [tuple(p) for p in points]}).draw(shader)
 
-    solved = model_bones(context, armature) if RESIDUAL_PROPERTY in armature else None
+    solved = model_bones(context, armature, view) if RESIDUAL_PROPERTY in armature else None
     if solved is not None:
         heads, tails = solved
         colour = residual_colour(float(armature[RESIDUAL_PROPERTY]))
         lines(region_points(np.stack([heads, tails], axis=1)), colour[:3] + (0.8,), 3.0)
 
-    for label in feature_labels(armature, frame):
+    for label in feature_labels(armature, frame, view.index):
         ends = region_points(label.image)
         if label.is_point:
             ends = ends[0] + np.array([[-5, -5], [5, 5], [-5, 5], [5, -5]])
@@ -229,7 +233,7 @@ def _draw():
         blf.position(0, ends[0, 0] + 6, ends[0, 1] + 6, 0)
         blf.size(0, 12)
         blf.draw(0, label.text)
-    for marker in hint_markers(context, armature):
+    for marker in (hint_markers(context, armature) if view.index == 0 else ()):  # hints are the first view's
         centre = region_points(np.array(marker.image))[0]
         lines(centre + np.array([[-6, -6], [6, 6], [-6, 6], [6, -6]]), (1.0, 1.0, 1.0, 1.0), 2.0)
         blf.color(0, 1.0, 1.0, 1.0, 1.0)

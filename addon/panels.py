@@ -13,7 +13,7 @@ import bpy
 from . import body, feature_store, hint_store, line_list
 from .keying import RESIDUAL_PROPERTY
 from .ops_track import tracking_frame_range, tracking_unavailable_reason
-from .properties import active_armature
+from .properties import active_armature, actor_views, context_view, view_name
 
 CATEGORY = "Video & Animation"
 
@@ -47,9 +47,29 @@ class _VideoPanel(_Panel):
         if armature is None:
             layout.label(text="Select the armature to animate", icon='ARMATURE_DATA')
             return
-        settings = armature.vas
-        layout.prop(settings, "clip")
-        layout.prop(settings, "camera")
+        _draw_views(layout, context, armature)
+
+
+def _draw_views(layout, context, armature):
+    """The armature's views, each with its clip, camera and (further views) frame offset; the one
+    shown has its eye open (Show View puts a view's clip in the Clip Editor), further views can go."""
+    settings = armature.vas
+    shown = context_view(context, armature)
+    layout.label(text=f"Views of '{armature.name}'" if settings.views else "View", icon='CAMERA_DATA')
+    for view in actor_views(armature):
+        box = layout.box()
+        row = box.row(align=True)
+        is_shown = shown is not None and shown.index == view.index
+        row.operator("vas.show_view", text="", icon='HIDE_OFF' if is_shown else 'HIDE_ON', depress=is_shown).index = view.index
+        row.label(text=f"{view.index + 1}: {view_name(view)} ({feature_store.count_in_view(armature, view.index)} features)")
+        if view.index > 0:
+            row.operator("vas.remove_view", text="", icon='X').index = view.index
+        col = box.column(align=True)
+        data = settings if view.index == 0 else settings.views[view.index - 1]
+        col.prop(data, "clip")
+        col.prop(data, "camera")
+        if view.index > 0:
+            col.prop(data, "frame_offset")
 
 
 def bone_filter(bones, pattern, shown_flag, alphabetical=False):
@@ -71,7 +91,8 @@ class VAS_UL_bones(bpy.types.UIList):
         # Counted once per redraw here rather than once per row in draw_item.
         armature = data.id_data
         frame = context.scene.frame_current
-        self.counts = feature_store.counts_on_frame(armature, frame)
+        view = context_view(context, armature)
+        self.counts = {} if view is None else feature_store.counts_on_frame(armature, frame, view.index)
         return bone_filter(getattr(data, propname), self.filter_name, self.bitflag_filter_item, self.use_filter_sort_alpha)
 
     def draw_item(self, _context, layout, _data, item, _icon, _active_data, _active_propname, _index=0):
@@ -88,7 +109,9 @@ class _FeaturesPanel(_ArmaturePanel):
         layout = self.layout
         armature = active_armature(context)
         settings = armature.vas
-        layout.label(text=f"Bones (features on frame {context.scene.frame_current})")
+        view = context_view(context, armature)
+        where = "" if not settings.views else (" in no view of it" if view is None else f" in {view_name(view)}")
+        layout.label(text=f"Bones (features on frame {context.scene.frame_current}{where})")
         layout.template_list("VAS_UL_bones", "", armature.data, "bones", settings, "active_bone_index", rows=5)
         layout.prop_search(settings, "active_bone", armature.data, "bones", text="Draw For")
         layout.prop(settings, "draw_joint_lines")

@@ -227,6 +227,10 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         default=-1, update=_choose_listed_bone,
     )
     views: CollectionProperty(type=VAS_PG_view, description="The further views (the first is Clip and Camera)")
+    shown_view: IntProperty(
+        name="Shown View", description="The view (0 the first) whose clip the Clip Editor shows when two views share "
+        "a clip, and that the 3D View's bone and line lists count", default=0, min=0,
+    )
     features: CollectionProperty(type=VAS_PG_feature)
     active_feature_index: IntProperty(name="Active Feature", default=-1)
     depth_hints: CollectionProperty(type=VAS_PG_depth_hint)
@@ -264,9 +268,54 @@ def actor_views(armature):
         ActorView(i + 1, v.clip, v.camera, v.frame_offset) for i, v in enumerate(settings.views)]
 
 
+def view_shown(armature, clip=None, in_clip_editor=False):
+    """The ActorView drawing, tracking, the overlay and the lists work on. In the Clip Editor
+    (``in_clip_editor``, showing ``clip``): the armature's Shown View when its clip is that one, else
+    the first view with that clip, None when the clip is none of the armature's views; elsewhere its
+    Shown View (the first when that is gone)."""
+    views = actor_views(armature)
+    shown = armature.vas.shown_view
+    chosen = views[shown] if shown < len(views) else views[0]
+    if not in_clip_editor:
+        return chosen
+    if clip is None:
+        return None
+    if chosen.clip == clip:
+        return chosen
+    return next((v for v in views if v.clip == clip), None)
+
+
+def context_view(context, armature):
+    """``view_shown`` for the editor of ``context`` (the Clip Editor's clip there)."""
+    space = getattr(context, "space_data", None)
+    in_clip_editor = space is not None and space.type == 'CLIP_EDITOR'
+    return view_shown(armature, space.clip if in_clip_editor else None, in_clip_editor)
+
+
 def view_name(view):
     """The name a view goes by (its camera object's, as the feature file names it), or 'view N'."""
     return view.camera.name if view.camera is not None else f"view {view.index + 1}"
+
+
+def check_view(armature, view):
+    """``view`` (an ActorView) when the solve can use it; UserError naming what is missing and the
+    fix: no clip, a clip Blender cannot size (its file gone before it was ever read), no camera, or
+    a camera slot holding an object that is not a camera (a script can put one there)."""
+    where = f"View {view.index + 1} ('{view_name(view)}') of armature '{armature.name}'"
+    if view.clip is None:
+        raise UserError(f"{where} has no clip: load its video again (Load Video with its camera) or choose its clip in the "
+                        "Video panel")
+    if min(view.clip.size) < 1:
+        raise UserError(f"{where} has clip '{view.clip.name}', whose file '{view.clip.filepath}' Blender cannot read: put the "
+                        "file back or load the video again")
+    camera = view.camera
+    if camera is None:
+        raise UserError(f"{where} has no camera: choose the camera that filmed its video in the Video panel")
+    if camera.type != 'CAMERA' or camera.data is None:
+        raise UserError(f"{where} is filmed by '{camera.name}', a{'n' if camera.type[0] in 'AEIOU' else ''} "
+                        f"{camera.type.lower()} object, not a camera: choose the camera object that filmed the video in "
+                        "the Video panel")
+    return view
 
 
 def actor_clip(armature):

@@ -53,19 +53,22 @@ def use_engine(scene, engine):
     return "cycles"
 
 
-def overlay_lines(bpy, scene, frame, size, armature=None):
+def overlay_lines(bpy, scene, frame, size, armature=None, view=0):
     """[(start px, end px, BGR colour)] of the features and solved bones on ``frame`` of ``armature``
-    (default: every armature with a clip), in output pixels."""
+    (default: every armature with a clip) in ``view`` (an index of ``properties.actor_views``), in output pixels."""
     from . import coords, overlay
     from .keying import RESIDUAL_PROPERTY
+    from .properties import actor_views
 
     lines = []
     chosen = [armature] if armature is not None else [o for o in scene.objects if o.type == 'ARMATURE']
     for armature in (o for o in chosen if o.vas.clip is not None):
-        for label in overlay.feature_labels(armature, frame):
+        if view >= len(actor_views(armature)):
+            continue
+        for label in overlay.feature_labels(armature, frame, view):
             r, g, b, _ = label.colour
             lines.append((*coords.normalised_to_pixels(label.image, size), (b * 255, g * 255, r * 255)))
-        solved = overlay.model_bones(bpy.context, armature) if RESIDUAL_PROPERTY in armature else None
+        solved = overlay.model_bones(bpy.context, armature, actor_views(armature)[view]) if RESIDUAL_PROPERTY in armature else None
         if solved is not None:
             r, g, b, _ = overlay.residual_colour(float(armature[RESIDUAL_PROPERTY]))
             for head, tail in zip(*solved):

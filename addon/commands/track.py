@@ -1,5 +1,5 @@
-"""``track SCENE.blend [--armature NAME] [--frames A-B] --output OUT.blend``: track the armature's feature
-lines through its clip and save the result."""
+"""``track SCENE.blend [--armature NAME] [--frames A-B] [--view CAMERA] --output OUT.blend``: track the
+armature's feature lines through its clips (every view's, or the one view filmed by CAMERA) and save the result."""
 from ..errors import UserError
 from . import _scene
 
@@ -15,6 +15,7 @@ def run(args):
     if args.leave_doubted_out:
         armature.vas.track_leave_doubted_out = True
     first, last = args.frames or ops_track.tracking_frame_range(bpy.context)
-    _scene.say(f"track: {ops_track.track_armature(bpy.context.scene, armature, first, last)}")
+    views = ops_track.views_to_track(armature, args.view or "", every=not args.view)
+    _scene.say(f"track: {ops_track.track_armature(bpy.context.scene, armature, first, last, views=views)}")
     _scene.save_scene(bpy, args.output)
     return 0
