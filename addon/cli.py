@@ -90,6 +90,9 @@ def _add_commands(subparsers):
     demo = parsers["demo"]
     demo.add_argument("--output", help="folder for the demo's files (default: output/demo, with --footage output/demo-footage)")
     demo.add_argument("--frames", type=int, default=72, help="number of frames to film (default: 72)")
+    demo.add_argument("--views", type=int, choices=(1, 2), default=1,
+                      help="2: film the walker from a second camera too, placed 90 degrees round, solve both views "
+                      "together and report the figures beside the first view's alone (default: 1)")
     demo.add_argument("--leave-doubted-out", action="store_true",
                       help="track with Leave Doubted Lines Out: the solve leaves out the tracked lines the tracker doubts")
     demo.add_argument("--footage", action="store_true",

@@ -17,6 +17,12 @@ Stages (each prints a progress line):
    result; ``curves.png``: the per-frame errors and the residual over time.
 6. ``report.json`` (summary, settings, the outputs and per-frame figures) and ``walk.blend``.
 
+With two views (``demo --views 2``) a second camera, placed ``SECOND_AZIMUTH_DEG`` round from the
+first and known to the solve, films Truth too (``input_view2.mp4``); its video is the Actor's second
+view (``vas.load_video`` with its camera), its key-frame lines are drawn the same way and every view
+is tracked (the Track operator's Every View). The first view alone is solved first (the second
+view's lines set aside), then both together; the report gives both solves' figures side by side.
+
 Everything goes through the extension's public operators with the settings a Sample Walker has
 when added from the Add menu, so the demo's figures are what a user gets; the report's
 ``settings`` block lists the settings the solve and the tracker used.
@@ -55,6 +61,9 @@ ACTOR_RGB = (1.0, 0.55, 0.15)
 CURVES_SIZE = (960, 600)
 # What the demo writes into its folder, and what each is (the report lists them).
 OUTPUTS = ("input.mp4", "result.mp4", "side.mp4", "contact_sheet.png", "curves.png", "walk.blend", "report.json")
+# The second view (``--views 2``): a camera like the first, this far round the walk (ahead and to the walker's right).
+SECOND_AZIMUTH_DEG = CAMERA_AZIMUTH_DEG - 90.0
+SECOND_INPUT = "input_view2.mp4"
 OUTPUT_NOTES = {
     "input.mp4": "Truth filmed by the video camera: the footage the Actor is solved from",
     "result.mp4": "the input with the solved Actor and its feature lines drawn over it",
@@ -79,15 +88,15 @@ def _look_at(obj, target):
     obj.rotation_quaternion = direction.to_track_quat('-Z', 'Y')
 
 
-def _camera(bpy, scene, path_start, path_end):
-    """The three-quarter camera aimed at the middle of the walk."""
+def _camera(bpy, scene, path_start, path_end, azimuth_deg=CAMERA_AZIMUTH_DEG, name="Video Camera"):
+    """The three-quarter camera (or another at ``azimuth_deg``) aimed at the middle of the walk, made the scene's."""
     middle = (np.asarray(path_start) + np.asarray(path_end)) / 2.0 + np.array([0.0, 0.0, 0.9])
-    azimuth = np.radians(CAMERA_AZIMUTH_DEG)
+    azimuth = np.radians(azimuth_deg)
     # The walker faces -Y; its left is +X. The camera stands ahead-left, looking back at it.
     offset = CAMERA_DISTANCE_M * np.array([np.sin(azimuth), -np.cos(azimuth), 0.0])
-    data = bpy.data.cameras.new("Video Camera")
+    data = bpy.data.cameras.new(name)
     data.lens, data.sensor_width, data.sensor_fit = LENS_MM, 36.0, 'HORIZONTAL'
-    obj = bpy.data.objects.new("Video Camera", data)
+    obj = bpy.data.objects.new(name, data)
     scene.collection.objects.link(obj)
     obj.location = tuple(middle + offset + np.array([0.0, 0.0, CAMERA_HEIGHT_M - 0.9]))
     _look_at(obj, tuple(middle))
@@ -176,11 +185,12 @@ def _error_parts(error, view_axis):
     }
 
 
-def _tracking_errors(actor, exact):
-    """Pixel distances of every tracked endpoint from Truth's exact projection, and whether its
-    line is doubted (below the confidence the Feature Tracking panel lists), per endpoint."""
+def _tracking_errors(actor, exact, view=None):
+    """Pixel distances of every tracked endpoint (of ``view``, when given) from Truth's exact
+    projection, and whether its line is doubted (below the confidence the Feature Tracking panel
+    lists), per endpoint."""
     bones = {b.name: i for i, b in enumerate(actor.data.bones)}
-    tracked = feature_store.tracked_lines(actor)
+    tracked = feature_store.tracked_lines(actor, view)
     if not tracked:
         return np.zeros(0), np.zeros(0, bool)
     got = np.stack([f.image for f in tracked])
@@ -189,21 +199,23 @@ def _tracking_errors(actor, exact):
     return np.linalg.norm((got - want) * IMAGE_SIZE, axis=-1).ravel(), doubted
 
 
-def _add_lines(actor, lines):
-    """The user's lines, one per bone dragged from its head to its tail, on each frame of ``lines``:
-    made as the draw tool makes a drag (``ops_features.apply_edit``) with its Lines End at Joints setting."""
+def _add_lines(actor, lines, view=0):
+    """The user's lines, one per bone dragged from its head to its tail, on each frame of ``lines`` in
+    ``view``: made as the draw tool makes a drag (``ops_features.apply_edit``) with its Lines End at
+    Joints setting."""
     bones = [b.name for b in actor.data.bones]
     features = feature_store.features_of(actor)
     for frame, ends in lines.items():
         for bone, (head, tail) in zip(bones, ends):
             state = draw_tool.begin(draw_tool.DRAG_LINES, bone, frame, actor.vas.draw_joint_lines)
-            ops_features.apply_edit(features, frame, draw_tool.AddLine(bone, tuple(head), tuple(tail), state.joints, True))
+            ops_features.apply_edit(features, frame, draw_tool.AddLine(bone, tuple(head), tuple(tail), state.joints, True), view)
 
 
 # The settings the report always names, whether or not they are the defaults.
 NAMED_SETTINGS = ("use_ground", "use_smoothing", "solve_both_ways", "body_model", "solve_mode")
 # The actor's properties that are not solve or track settings: data, and where the panels are.
-_NOT_SETTINGS = {"clip", "camera", "features", "active_bone", "active_bone_index", "active_feature_index", "depth_hints", "depth_decisions"}
+_NOT_SETTINGS = {"clip", "camera", "features", "active_bone", "active_bone_index", "active_feature_index", "depth_hints", "depth_decisions",
+                 "views", "shown_view"}
 
 
 def settings_of(armature):
@@ -413,10 +425,74 @@ def _curves(per_frame, path, size=CURVES_SIZE):
             raise OSError("OpenCV could not write it")
 
 
-def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False):
+def _view_reprojection(actor, view, frames):
+    """Per frame, the rms (px) of the last solve's residuals of the lines in ``view`` it used, None
+    on frames where it used none (every line counted alike: the tracked lines the robust loss
+    discounts too, so above the frame's residual)."""
+    by_frame = {}
+    for item in feature_store.features_of(actor):
+        if item.view == view and item.enabled and item.weight > 0.0 and feature_store.residual(item) is not None:
+            by_frame.setdefault(item.frame, []).append(item.residual_px)
+    return [float(np.sqrt(np.mean(np.square(by_frame[f])))) if f in by_frame else None for f in frames]
+
+
+def _mm(value):
+    return "n/a" if value is None else f"{value:.1f} mm"
+
+
+def _rms(values):
+    kept = [v for v in values if v is not None]
+    return float(np.sqrt(np.mean(np.square(kept)))) if kept else None
+
+
+def _set_aside(actor, view, size):
+    """Take the lines of ``view`` off the Actor: [(Feature, source, confidence)] to put back (``_put_back``)."""
+    features = feature_store.features_of(actor)
+    held = [(feature_store.read(item, size), item.source, feature_store.confidence(item)) for item in features if item.view == view]
+    feature_store.remove(features, [i for i, item in enumerate(features) if item.view == view])
+    return held
+
+
+def _put_back(actor, held, size, view):
+    features = feature_store.features_of(actor)
+    for feature, source, confidence in held:
+        feature_store.add(features, feature, size, source, confidence, view)
+
+
+def _one_view_solve(bpy, scene, actor, frame_numbers, truth_joints, view_axis, size):
+    """Solve the first view alone (the second view's lines set aside, then put back, the solve
+    cleared): its figures, as ``run_demo``'s summary names them."""
+    held = _set_aside(actor, 1, size)
+    started = time.perf_counter()
+    try:
+        if bpy.ops.vas.solve(frame_start=scene.frame_start, frame_end=scene.frame_end) != {'FINISHED'}:
+            raise UserError("Solving the demo's first view alone did not finish")
+        solve_s = time.perf_counter() - started
+        joints, residuals, depth = [], [], []
+        for f, frame in enumerate(frame_numbers):
+            scene.frame_set(frame)
+            joints.append(_joints(actor))
+            residuals.append(float(actor.get("vas_residual_px", float("nan"))))
+            depth.append(_error_parts(joints[-1] - truth_joints[f], view_axis)["depth_error_mm"])
+        lines_rms = _rms(_view_reprojection(actor, 0, frame_numbers))
+        bpy.ops.vas.clear_solve(frame_start=scene.frame_start, frame_end=scene.frame_end)
+    finally:
+        _put_back(actor, held, size, 1)
+    slides = [s for s in _foot_slides(actor, truth_joints, joints) if s is not None]
+    return {
+        "mpjpe_mm": float(np.mean([np.linalg.norm(j - t, axis=1).mean() * 1000.0 for j, t in zip(joints, truth_joints)])),
+        "depth_error_mm": float(np.mean(depth)),
+        "reprojection_rms_px": float(np.sqrt(np.nanmean(np.square(residuals)))),
+        "first_view_lines_rms_px": lines_rms,
+        "foot_slide_mm": float(np.mean(slides)) if slides else None,
+        "solve_s": round(solve_s, 3),
+    }
+
+
+def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False, views=1):
     """Run the whole demo into ``output_dir``; return the report's summary dict. leave_doubted_out:
     track with the Actor's Leave Doubted Lines Out (``ops_track``), so the solve leaves out the
-    tracked lines the tracker doubts."""
+    tracked lines the tracker doubts. views: 1, or 2 for a second camera (the module's docstring)."""
     import bpy
 
     from ..sample_rigs.walk import walk_cycle
@@ -424,13 +500,15 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
 
     if frames < KEY_EVERY + 1:
         raise UserError(f"The demo needs at least {KEY_EVERY + 1} frames (lines are drawn every {KEY_EVERY}), got {frames}")
+    if views not in (1, 2):
+        raise UserError(f"The demo films one or two views, not {views}: give --views 1 or 2")
     try:
         os.makedirs(output_dir, exist_ok=True)
     except OSError as exc:
         raise UserError(f"Cannot make the demo's folder '{output_dir}' ({exc}): choose another --output") from None
     if not os.access(output_dir, os.W_OK):
         raise UserError(f"The demo's folder '{output_dir}' cannot be written to: choose another --output")
-    check_folder(output_dir)
+    check_folder(output_dir, OUTPUTS + ((SECOND_INPUT,) if views == 2 else ()))
     started = time.perf_counter()
     rng = np.random.default_rng(SEED)
     frame_numbers = list(range(1, frames + 1))
@@ -453,12 +531,21 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
             truth_masks.append(_mask(rgba))
             inputs.append(_composite(rgba, BACKGROUND_BGR))
         _write_video(input_path, inputs)
-        _log(f"2/6 input.mp4: {frames} frames rendered with {used_engine}")
+        second, second_path = None, os.path.join(output_dir, SECOND_INPUT)
+        if views == 2:
+            second = _camera(bpy, scene, (0.0, 0.0, 0.0), path_end, SECOND_AZIMUTH_DEG, "Second Camera")
+            _write_video(second_path, [_composite(render_frame(bpy, scene, frame, tmp), BACKGROUND_BGR) for frame in frame_numbers])
+            scene.camera = camera_obj
+        _log(f"2/6 input.mp4{' and ' + SECOND_INPUT if views == 2 else ''}: {frames} frames rendered with {used_engine}")
 
         # Every 12th frame and the last: every tracked frame then lies between two drawn ones.
         key_frames = sorted(set(frame_numbers[::KEY_EVERY]) | {frame_numbers[-1]})
         exact = _truth_lines(bpy, scene, truth, camera_obj, frame_numbers)
         drawn = {frame: exact[frame] + rng.normal(0.0, NOISE_PX, exact[frame].shape) / IMAGE_SIZE for frame in key_frames}
+        if views == 2:
+            exact_second = _truth_lines(bpy, scene, truth, second, frame_numbers)
+            drawn_second = {frame: exact_second[frame] + rng.normal(0.0, NOISE_PX, exact_second[frame].shape) / IMAGE_SIZE
+                            for frame in key_frames}
         truth_joints = []
         for frame in frame_numbers:
             scene.frame_set(frame)
@@ -472,28 +559,38 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         actor.vas.track_leave_doubted_out = leave_doubted_out
         scene.camera = camera_obj
         _add_lines(actor, drawn)
+        if views == 2:
+            if bpy.ops.vas.load_video(filepath=second_path, camera=second.name) != {'FINISHED'}:
+                raise UserError("Loading the second view's video did not finish")
+            _add_lines(actor, drawn_second, view=1)
         tracked_started = time.perf_counter()
         first, last = tracking_frame_range(bpy.context)
-        if bpy.ops.vas.track_features(frame_start=first, frame_end=last) != {'FINISHED'}:
+        if bpy.ops.vas.track_features(frame_start=first, frame_end=last, all_views=views == 2) != {'FINISHED'}:
             raise UserError("Tracking the demo's feature lines did not finish")
         track_s = time.perf_counter() - tracked_started
-        tracking_error_px, doubted = _tracking_errors(actor, exact)
+        tracking_error_px, doubted = _tracking_errors(actor, exact, view=0 if views == 2 else None)
+        if views == 2:
+            second_error_px, _ = _tracking_errors(actor, exact_second, view=1)
         trusted_p95 = float(np.percentile(tracking_error_px[~doubted], 95)) if (~doubted).any() else None
         _log(f"3/6 feature lines: drawn on frames {key_frames}, tracked in between in {track_s:.1f} s "
              f"({len(actor.vas.features)} lines; tracked endpoints off the truth by {np.median(tracking_error_px):.2f} px "
              f"median, {np.percentile(tracking_error_px, 95):.2f} px p95; {100 * doubted.mean():.0f} % doubted and listed for "
              f"redrawing" + (")" if trusted_p95 is None else f", the others {trusted_p95:.2f} px p95)"))
 
+        # The camera's viewing direction in world space (Blender cameras look down their -Z).
+        view_axis = -np.array(camera_obj.matrix_world)[:3, 2]
+        view_axis /= np.linalg.norm(view_axis)
+        one_view = None
+        if views == 2:
+            one_view = _one_view_solve(bpy, scene, actor, frame_numbers, truth_joints, view_axis, IMAGE_SIZE)
+            _log(f"4/6 the first view alone: MPJPE {one_view['mpjpe_mm']:.1f} mm in {one_view['solve_s']:.1f} s")
         solve_started = time.perf_counter()
         if bpy.ops.vas.solve(frame_start=scene.frame_start, frame_end=scene.frame_end) != {'FINISHED'}:
             raise UserError("Solving the demo's walk did not finish")
         solve_s = time.perf_counter() - solve_started
-        _log(f"4/6 solved frames 1-{frames} on Actor in {solve_s:.1f} s")
+        _log(f"4/6 solved frames 1-{frames} on Actor{' from both views' if views == 2 else ''} in {solve_s:.1f} s")
 
         _only_visible(scene, actor)
-        # The camera's viewing direction in world space (Blender cameras look down their -Z).
-        view_axis = -np.array(camera_obj.matrix_world)[:3, 2]
-        view_axis /= np.linalg.norm(view_axis)
         results, per_frame, solved_joints = [], [], []
         for f, frame in enumerate(frame_numbers):
             rgba = render_frame(bpy, scene, frame, tmp)
@@ -552,11 +649,35 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False)
         "side_view_s": round(side_s, 3),
         "total_s": round(time.perf_counter() - started, 3),
     }
-    report = {"summary": summary, "settings": settings_of(actor), "outputs": dict(OUTPUT_NOTES), "frames": per_frame}
+    outputs = dict(OUTPUT_NOTES)
+    if views == 2:
+        names = (camera_obj.name, second.name)
+        by_view = {name: _view_reprojection(actor, v, frame_numbers) for v, name in enumerate(names)}
+        for f, entry in enumerate(per_frame):
+            entry["lines_rms_px_by_view"] = {name: values[f] for name, values in by_view.items()}
+        summary.update({
+            "views": 2,
+            "second_camera": {"name": second.name, "degrees_round": abs(CAMERA_AZIMUTH_DEG - SECOND_AZIMUTH_DEG),
+                              "pose": "placed: the solve is given the camera that filmed the view"},
+            # Each view's lines' residuals, rms per frame then over the frames (``_view_reprojection``).
+            "lines_rms_px_by_view": {name: _rms(values) for name, values in by_view.items()},
+            "second_view_tracking_median_px": float(np.median(second_error_px)) if second_error_px.size else None,
+            "one_view": one_view,
+        })
+        outputs[SECOND_INPUT] = f"Truth filmed by the second camera, {summary['second_camera']['degrees_round']:g} degrees round: the second view"
+    report = {"summary": summary, "settings": settings_of(actor), "outputs": outputs, "frames": per_frame}
     files.write_text(os.path.join(output_dir, "report.json"), json.dumps(report, indent=2),
                      "the demo's report")
     _log(f"6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm "
          f"(along the line of sight {summary['depth_error_mm']:.1f} mm, root {summary['root_error_mm']:.1f} mm), "
          f"reprojection {summary['reprojection_rms_px']:.2f} px, silhouette IoU {summary['silhouette_iou']:.3f}, "
          f"{summary['total_s']:.0f} s in all")
+    if views == 2:
+        per_view = ", ".join(f"{name} {value:.2f} px" for name, value in summary["lines_rms_px_by_view"].items())
+        print(f"demo --views 2: mean joint error {summary['mpjpe_mm']:.1f} mm (first view alone {one_view['mpjpe_mm']:.1f} mm), "
+              f"along its line of sight {summary['depth_error_mm']:.1f} mm (alone {one_view['depth_error_mm']:.1f} mm); "
+              f"reprojection {summary['reprojection_rms_px']:.2f} px (alone {one_view['reprojection_rms_px']:.2f} px), its lines "
+              f"{per_view} (alone {camera_obj.name} {one_view['first_view_lines_rms_px']:.2f} px); foot slide "
+              f"{_mm(summary['foot_slide_mm'])} a frame (alone {_mm(one_view['foot_slide_mm'])}); second camera placed, "
+              f"{summary['second_camera']['degrees_round']:g} degrees round; {summary['total_s']:.0f} s")
     return summary

@@ -325,10 +325,11 @@ def doubted_lines(armature, threshold=LOW_CONFIDENCE):
     return sorted(marks, key=lambda mark: (mark.frame, mark.bone))
 
 
-def tracked_lines(armature) -> list:
-    """The tracker's lines: [TrackedLine(frame, bone, (2, 2) normalised image, confidence, enabled)]."""
+def tracked_lines(armature, view=None) -> list:
+    """The tracker's lines (in ``view`` only, when given): [TrackedLine(frame, bone, (2, 2) normalised
+    image, confidence, enabled)]."""
     return [TrackedLine(item.frame, item.bone, np.reshape(tuple(item.image), (2, 2)), float(item.get(CONFIDENCE_KEY, 1.0)), item.enabled)
-            for item in features_of(armature) if item.source == 'TRACKED']
+            for item in features_of(armature) if item.source == 'TRACKED' and (view is None or item.view == view)]
 
 
 def tracked_on(features, first, last, view=0):

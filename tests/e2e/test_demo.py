@@ -162,3 +162,28 @@ def test_demo_writes_the_side_view_and_the_curves(demo, installed_extension):
         for _, _, colour in series:
             assert (np.abs(curves.astype(int) - np.array(colour)).max(axis=-1) < 30).sum() > 200, colour
     assert summary["side_view_s"] > 0.0
+
+
+def test_two_views_solve_the_walk_far_better_than_one_and_keep_its_figures(demo, installed_extension, tmp_path, capsys):
+    """``demo --views 2`` (issue 23): a second camera 90 degrees round, both views drawn and tracked,
+    the first view solved alone and then both together, the figures side by side."""
+    _, one = demo
+    cli = importlib.import_module(installed_extension + ".addon.cli")
+    assert cli.main(["demo", "--views", "2", "--frames", str(FRAMES), "--output", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    summary = json.loads((tmp_path / "report.json").read_text())["summary"]
+    print(f"\ndemo --views 2 on {FRAMES} frames: {summary}")
+    assert "demo --views 2: mean joint error" in printed and "second camera placed" in printed
+    # The first view alone is the one-view demo: the same lines, tracks and solve, the same figures.
+    for key in ("mpjpe_mm", "depth_error_mm", "reprojection_rms_px", "foot_slide_mm"):
+        assert summary["one_view"][key] == pytest.approx(one[key], rel=1e-6), key
+    # Measured 11.0 mm against 53.3 mm alone, 6.0 mm along the first camera's line of sight against
+    # 50.1, each view's lines 2.2 / 2.1 px (Blender 5.2); guards with a margin.
+    assert summary["views"] == 2 and summary["second_camera"]["pose"].startswith("placed")
+    assert summary["mpjpe_mm"] <= 25.0 and summary["mpjpe_mm"] <= 0.5 * one["mpjpe_mm"], summary
+    assert set(summary["lines_rms_px_by_view"]) == {"Video Camera", "Second Camera"}
+    assert max(summary["lines_rms_px_by_view"].values()) <= 4.0 and summary["second_view_tracking_median_px"] <= 1.5, summary
+    assert summary["foot_slide_mm"] < summary["one_view"]["foot_slide_mm"], summary
+    video = cv2.VideoCapture(str(tmp_path / "input_view2.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES
+    video.release()
