@@ -93,6 +93,9 @@ def _add_commands(subparsers):
     demo.add_argument("--views", type=int, choices=(1, 2), default=1,
                       help="2: film the walker from a second camera too, placed 90 degrees round, solve both views "
                       "together and report the figures beside the first view's alone (default: 1)")
+    demo.add_argument("--calibrate", action="store_true",
+                      help="with --views 2: start the second camera 10 degrees and 10 %% off and calibrate it from the "
+                      "person (as the calibrate command does) instead of giving it to the solve")
     demo.add_argument("--leave-doubted-out", action="store_true",
                       help="track with Leave Doubted Lines Out: the solve leaves out the tracked lines the tracker doubts")
     demo.add_argument("--footage", action="store_true",
@@ -167,6 +170,9 @@ def _add_commands(subparsers):
                            "frame range); 30 to 60 frames of varied motion with lines in every view do")
     calibrate.add_argument("--synchronise", action="store_true",
                            help="also estimate each further view's frame offset (whole frames) and set it")
+    calibrate.add_argument("--from-camera", action="store_true",
+                           help="start from each further view's camera as it stands (placed by hand, roughly) instead of "
+                           "from the views' single-view solves")
     calibrate.add_argument("--output", required=True, help="the .blend file to save the calibrated cameras to")
     calibrate.add_argument("--report", help="write each view's calibration (status, rms, frame offset) to this JSON file")
 

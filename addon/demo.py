@@ -22,6 +22,9 @@ first and known to the solve, films Truth too (``input_view2.mp4``); its video i
 view (``vas.load_video`` with its camera), its key-frame lines are drawn the same way and every view
 is tracked (the Track operator's Every View). The first view alone is solved first (the second
 view's lines set aside), then both together; the report gives both solves' figures side by side.
+With ``--calibrate`` the second camera is moved off first (``CALIBRATION_START_DEG``) and
+calibrated from the person (``ops_solve.calibrate_views``, the ``calibrate`` command's) before the
+two-view solve; the report says how far from the placed camera the calibration ended.
 
 Everything goes through the extension's public operators with the settings a Sample Walker has
 when added from the Add menu, so the demo's figures are what a user gets; the report's
@@ -64,6 +67,9 @@ OUTPUTS = ("input.mp4", "result.mp4", "side.mp4", "contact_sheet.png", "curves.p
 # The second view (``--views 2``): a camera like the first, this far round the walk (ahead and to the walker's right).
 SECOND_AZIMUTH_DEG = CAMERA_AZIMUTH_DEG - 90.0
 SECOND_INPUT = "input_view2.mp4"
+# With --calibrate the solve is not given the second camera: it starts turned this many degrees
+# where it stands and this much further from the walk's middle, and is calibrated from the person.
+CALIBRATION_START_DEG, CALIBRATION_START_FARTHER = 10.0, 0.10
 OUTPUT_NOTES = {
     "input.mp4": "Truth filmed by the video camera: the footage the Actor is solved from",
     "result.mp4": "the input with the solved Actor and its feature lines drawn over it",
@@ -489,10 +495,54 @@ def _one_view_solve(bpy, scene, actor, frame_numbers, truth_joints, view_axis, s
     }
 
 
-def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False, views=1):
+def _move_off(camera_obj, middle, degrees, farther):
+    """Turn the camera ``degrees`` about the vertical where it stands and take it ``farther`` (a
+    fraction of its distance) back from ``middle``: the guess a calibration starts from, as the
+    solver's benchmark moves it (``tests/bench/views_bench.py``)."""
+    from mathutils import Matrix
+
+    turn = np.array(Matrix.Rotation(np.radians(degrees), 4, 'Z'))
+    world = np.array(camera_obj.matrix_world)
+    world[:3, :3] = turn[:3, :3] @ world[:3, :3]
+    world[:3, 3] = middle + (world[:3, 3] - middle) * (1.0 + farther)
+    camera_obj.matrix_world = Matrix(world.tolist())
+
+
+def _camera_error(placed, camera_obj, middle):
+    """(degrees, fraction of the distance to ``middle``) the camera is from the ``placed`` world matrix."""
+    got = np.array(camera_obj.matrix_world)
+    turn = np.degrees(np.arccos(np.clip((np.trace(got[:3, :3].T @ placed[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    return float(turn), float(np.linalg.norm(got[:3, 3] - placed[:3, 3]) / np.linalg.norm(placed[:3, 3] - middle))
+
+
+def _calibrate_second(bpy, scene, actor, second, middle):
+    """Move the second camera off, calibrate it from the person over the scene's range; the report's entry."""
+    from . import ops_solve
+
+    placed = np.array(second.matrix_world)
+    _move_off(second, middle, CALIBRATION_START_DEG, CALIBRATION_START_FARTHER)
+    bpy.context.view_layer.update()
+    start_error = _camera_error(placed, second, middle)
+    started = time.perf_counter()
+    calibrated = ops_solve.calibrate_views(bpy.context, actor, scene.frame_start, scene.frame_end, from_camera=True)[0]
+    seconds = time.perf_counter() - started
+    degrees, distance = _camera_error(placed, second, middle)
+    return {
+        "pose": f"calibrated from the person over frames {scene.frame_start}-{scene.frame_end}, started "
+                f"{start_error[0]:.1f} degrees and {100 * start_error[1]:.1f} % of its distance off",
+        "status": "calibrated" if calibrated.applied else "did not fit: the solve used the camera moved off",
+        "rms_px": float(calibrated.result.rms_px),
+        "error_deg": degrees,
+        "error_distance_share": distance,
+        "calibrate_s": round(seconds, 3),
+    }
+
+
+def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False, views=1, calibrate=False):
     """Run the whole demo into ``output_dir``; return the report's summary dict. leave_doubted_out:
     track with the Actor's Leave Doubted Lines Out (``ops_track``), so the solve leaves out the
-    tracked lines the tracker doubts. views: 1, or 2 for a second camera (the module's docstring)."""
+    tracked lines the tracker doubts. views: 1, or 2 for a second camera (the module's docstring);
+    calibrate: with two views, calibrate the second camera from a guess instead of giving it."""
     import bpy
 
     from ..sample_rigs.walk import walk_cycle
@@ -502,6 +552,8 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False,
         raise UserError(f"The demo needs at least {KEY_EVERY + 1} frames (lines are drawn every {KEY_EVERY}), got {frames}")
     if views not in (1, 2):
         raise UserError(f"The demo films one or two views, not {views}: give --views 1 or 2")
+    if calibrate and views != 2:
+        raise UserError("--calibrate calibrates the second camera: give --views 2 with it")
     try:
         os.makedirs(output_dir, exist_ok=True)
     except OSError as exc:
@@ -580,10 +632,18 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False,
         # The camera's viewing direction in world space (Blender cameras look down their -Z).
         view_axis = -np.array(camera_obj.matrix_world)[:3, 2]
         view_axis /= np.linalg.norm(view_axis)
-        one_view = None
+        one_view = second_camera = None
         if views == 2:
             one_view = _one_view_solve(bpy, scene, actor, frame_numbers, truth_joints, view_axis, IMAGE_SIZE)
             _log(f"4/6 the first view alone: MPJPE {one_view['mpjpe_mm']:.1f} mm in {one_view['solve_s']:.1f} s")
+            second_camera = {"name": second.name, "degrees_round": abs(CAMERA_AZIMUTH_DEG - SECOND_AZIMUTH_DEG),
+                             "pose": "placed: the solve is given the camera that filmed the view"}
+            if calibrate:
+                middle = path_end / 2.0 + np.array([0.0, 0.0, 0.9])  # where _camera aims
+                second_camera.update(_calibrate_second(bpy, scene, actor, second, middle))
+                _log(f"4/6 second camera {second_camera['status']}: {second_camera['error_deg']:.2f} degrees and "
+                     f"{100 * second_camera['error_distance_share']:.2f} % off, {second_camera['rms_px']:.2f} px, "
+                     f"in {second_camera['calibrate_s']:.1f} s")
         solve_started = time.perf_counter()
         if bpy.ops.vas.solve(frame_start=scene.frame_start, frame_end=scene.frame_end) != {'FINISHED'}:
             raise UserError("Solving the demo's walk did not finish")
@@ -657,8 +717,7 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False,
             entry["lines_rms_px_by_view"] = {name: values[f] for name, values in by_view.items()}
         summary.update({
             "views": 2,
-            "second_camera": {"name": second.name, "degrees_round": abs(CAMERA_AZIMUTH_DEG - SECOND_AZIMUTH_DEG),
-                              "pose": "placed: the solve is given the camera that filmed the view"},
+            "second_camera": second_camera,
             # Each view's lines' residuals, rms per frame then over the frames (``_view_reprojection``).
             "lines_rms_px_by_view": {name: _rms(values) for name, values in by_view.items()},
             "second_view_tracking_median_px": float(np.median(second_error_px)) if second_error_px.size else None,
@@ -678,6 +737,8 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False,
               f"along its line of sight {summary['depth_error_mm']:.1f} mm (alone {one_view['depth_error_mm']:.1f} mm); "
               f"reprojection {summary['reprojection_rms_px']:.2f} px (alone {one_view['reprojection_rms_px']:.2f} px), its lines "
               f"{per_view} (alone {camera_obj.name} {one_view['first_view_lines_rms_px']:.2f} px); foot slide "
-              f"{_mm(summary['foot_slide_mm'])} a frame (alone {_mm(one_view['foot_slide_mm'])}); second camera placed, "
-              f"{summary['second_camera']['degrees_round']:g} degrees round; {summary['total_s']:.0f} s")
+              f"{_mm(summary['foot_slide_mm'])} a frame (alone {_mm(one_view['foot_slide_mm'])}); second camera "
+              f"{summary['second_camera']['degrees_round']:g} degrees round, {summary['second_camera']['pose']}"
+              + ("" if not calibrate else f" ({second_camera['status']}, {second_camera['error_deg']:.2f} degrees and "
+                 f"{100 * second_camera['error_distance_share']:.2f} % off)") + f"; {summary['total_s']:.0f} s")
     return summary

@@ -541,11 +541,13 @@ def camera_matrix(camera_obj, armature, camera_from_armature, scale):
     return world
 
 
-def calibrate_views(context, armature, frame_start, frame_end, synchronise=False):
+def calibrate_views(context, armature, frame_start, frame_end, synchronise=False, from_camera=False):
     """Estimate every further view's camera pose (and, with ``synchronise``, its frame offset) from the
     person over the frames (``solver.calibration``), the first view's camera fixed; set the cameras
-    (and offsets) whose calibration fits, keying nothing. Returns [Calibrated]; UserError when the
-    armature has no further view with features, or a camera moves."""
+    (and offsets) whose calibration fits, keying nothing. The calibration starts from the two views'
+    single-view solves aligned, or with ``from_camera`` from each camera as it stands (placed by
+    hand, roughly). Returns [Calibrated]; UserError when the armature has no further view with
+    features, or a camera moves."""
     from mathutils import Matrix
 
     from ..solver.calibration import calibrate_and_synchronise, calibrate_camera
@@ -562,13 +564,14 @@ def calibrate_views(context, armature, frame_start, frame_end, synchronise=False
     for k in range(1, len(job.view_names)):
         name = job.view_names[k]
         view = views[name]
+        start = job.camera_from_armature[k] if from_camera else None
         try:
             if synchronise:
                 result, offset, _ = calibrate_and_synchronise(job.skeleton, job.camera[0], job.camera_from_armature[0], job.features[0],
-                                                              job.camera[k], job.features[k], frames, settings=job.settings)
+                                                              job.camera[k], job.features[k], frames, start=start, settings=job.settings)
             else:
                 result, offset = calibrate_camera(job.skeleton, job.camera[0], job.camera_from_armature[0], job.features[0],
-                                                  job.camera[k], job.features[k], frames, settings=job.settings), 0
+                                                  job.camera[k], job.features[k], frames, start=start, settings=job.settings), 0
         except ValueError as exc:
             raise UserError(f"View '{name}' cannot be calibrated over frames {frame_start}-{frame_end} ({exc})") from None
         if result.usable:

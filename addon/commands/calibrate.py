@@ -1,4 +1,4 @@
-"""``calibrate SCENE.blend [--armature A] [--frames A-B] [--synchronise] --output OUT.blend [--report R.json]``.
+"""``calibrate SCENE.blend [--armature A] [--frames A-B] [--synchronise] [--from-camera] --output OUT.blend [--report R.json]``.
 
 Every further view's camera (all but the first view's) from the person (``ops_solve.calibrate_views``);
 keys nothing. A calibration that does not fit is reported and not applied, and the command fails."""
@@ -23,7 +23,8 @@ def run(args):
     armature = choose_armature(bpy, args.armature)
     frames = args.frames or scene_range(bpy)
     say(f"calibrate: armature {armature.name}, frames {frames[0]}-{frames[1]}")
-    calibrated = ops_solve.calibrate_views(bpy.context, armature, *frames, synchronise=args.synchronise)
+    calibrated = ops_solve.calibrate_views(bpy.context, armature, *frames, synchronise=args.synchronise,
+                                          from_camera=args.from_camera)
     for c in calibrated:
         say(f"calibrate: view {c.view}: {c.result.message}" + (f"; frame offset {c.frame_offset}" if args.synchronise else ""))
     if args.report:

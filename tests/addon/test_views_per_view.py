@@ -310,3 +310,33 @@ def test_a_bad_view_is_refused_by_the_solve_and_the_commands_with_nothing_lost(t
         err = capsys.readouterr().err
         assert len(re.findall(message, err)) == 1, (command[0], err)
     assert not (tmp_path / "solved.blend").exists() and not (tmp_path / "cal.blend").exists()
+
+
+def test_calibration_can_start_from_the_camera_as_it_stands(two_clips):
+    """``calibrate_views(from_camera=True)`` (``calibrate --from-camera``, the demo's --calibrate):
+    the bundle adjustment starts at the camera placed by hand, not at the single-view solves."""
+    bpy, rig, side = two_clips
+    from mathutils import Euler
+
+    coords = installed("coords")
+    truth = np.array(side.matrix_world)
+    side.location = side.location + type(side.location)((0.05, -0.04, 0.03))
+    side.rotation_euler = Euler((side.rotation_euler.x + math.radians(3.0), side.rotation_euler.y, side.rotation_euler.z - math.radians(2.0)))
+    bpy.context.view_layer.update()
+    moved = coords.camera_from_armature(side, rig)[0]
+    calibrated = installed("ops_solve").calibrate_views(bpy.context, rig, FRAMES[0], FRAMES[-1], from_camera=True)[0]
+    assert calibrated.applied, calibrated.result.message
+    assert np.allclose(calibrated.result.start.R, moved.R) and np.allclose(calibrated.result.start.t, moved.t)
+    got = np.array(side.matrix_world)
+    turn = np.degrees(np.arccos(np.clip((np.trace(got[:3, :3].T @ truth[:3, :3]) - 1) / 2, -1, 1)))
+    assert turn < 0.2 and np.linalg.norm(got[:3, 3] - truth[:3, 3]) < 0.01, (turn, got[:3, 3] - truth[:3, 3])
+
+
+def test_the_demos_calibration_start_is_ten_degrees_and_ten_percent_off(blender):
+    bpy = blender
+    demo = installed("demo")
+    camera = _camera(bpy, "Guess", (3.0, -6.0, 1.3), (85.0, 0.0, 30.0))
+    placed, middle = np.array(camera.matrix_world), np.array([0.5, -1.0, 0.9])
+    demo._move_off(camera, middle, demo.CALIBRATION_START_DEG, demo.CALIBRATION_START_FARTHER)
+    degrees, share = demo._camera_error(placed, camera, middle)
+    assert degrees == pytest.approx(10.0, abs=1e-4) and share == pytest.approx(0.10, abs=1e-6)

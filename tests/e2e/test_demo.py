@@ -173,7 +173,7 @@ def test_two_views_solve_the_walk_far_better_than_one_and_keep_its_figures(demo,
     printed = capsys.readouterr().out
     summary = json.loads((tmp_path / "report.json").read_text())["summary"]
     print(f"\ndemo --views 2 on {FRAMES} frames: {summary}")
-    assert "demo --views 2: mean joint error" in printed and "second camera placed" in printed
+    assert "demo --views 2: mean joint error" in printed and "placed: the solve is given the camera" in printed
     # The first view alone is the one-view demo: the same lines, tracks and solve, the same figures.
     for key in ("mpjpe_mm", "depth_error_mm", "reprojection_rms_px", "foot_slide_mm"):
         assert summary["one_view"][key] == pytest.approx(one[key], rel=1e-6), key
