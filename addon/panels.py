@@ -11,7 +11,8 @@ import textwrap
 import bpy
 
 from . import body, feature_store, hint_store, line_list
-from .keying import RESIDUAL_PROPERTY
+from .keying import DOUBT_PROPERTY, RESIDUAL_PROPERTY
+from .ops_solve import floor_offer
 from .ops_track import tracking_frame_range, tracking_unavailable_reason
 from .properties import active_armature, actor_views, context_view, view_name
 
@@ -143,6 +144,9 @@ class _SolvePanel(_ArmaturePanel):
         row.prop(scene, "frame_end", text="")
         col = layout.column(align=True)
         col.prop(settings, "use_ground")
+        offer = floor_offer(scene, armature)
+        if offer:
+            col.label(text=offer, icon='INFO')
         if settings.use_ground:
             col.prop(settings, "ground_bones")
             col.prop(settings, "ground_height")
@@ -158,6 +162,8 @@ class _SolvePanel(_ArmaturePanel):
         row.operator("vas.clear_solve", icon='X')
         if RESIDUAL_PROPERTY in armature:
             layout.label(text=f"Residual on frame {frame}: {armature[RESIDUAL_PROPERTY]:.2f} px", icon='DRIVER_DISTANCE')
+        if DOUBT_PROPERTY in armature:
+            layout.label(text=f"Doubt on frame {frame}: {armature[DOUBT_PROPERTY]:.2f} px", icon='ERROR')
         col = layout.column(align=True)
         col.prop(settings, "body_model")
         if settings.body_model == 'AUTO':
