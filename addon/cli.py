@@ -90,6 +90,12 @@ def _add_commands(subparsers):
     demo = parsers["demo"]
     demo.add_argument("--output", help="folder for the demo's files (default: output/demo, with --footage output/demo-footage)")
     demo.add_argument("--frames", type=int, default=72, help="number of frames to film (default: 72)")
+    demo.add_argument("--views", type=int, choices=(1, 2), default=1,
+                      help="2: film the walker from a second camera too, placed 90 degrees round, solve both views "
+                      "together and report the figures beside the first view's alone (default: 1)")
+    demo.add_argument("--calibrate", action="store_true",
+                      help="with --views 2: start the second camera 10 degrees and 10 %% off and calibrate it from the "
+                      "person (as the calibrate command does) instead of giving it to the solve")
     demo.add_argument("--leave-doubted-out", action="store_true",
                       help="track with Leave Doubted Lines Out: the solve leaves out the tracked lines the tracker doubts")
     demo.add_argument("--footage", action="store_true",
@@ -135,6 +141,8 @@ def _add_commands(subparsers):
     track.add_argument("--frames", type=frame_range, help="scene frames to track, e.g. 1-72 (default: the scene's preview "
                        "range when it is on, else its frame range, as the Track button does)")
     track.add_argument("--output", required=True, help="the .blend file to save the tracked lines to")
+    track.add_argument("--view", metavar="CAMERA", help="track only the view filmed by this camera object "
+                       "(default: every view of the armature with lines drawn, each on its own clip)")
     track.add_argument("--leave-doubted-out", action="store_true",
                        help="write the lines the tracker doubts (confidence below 0.5) disabled, so the solve leaves them "
                        "out (the armature's Leave Doubted Lines Out; default: its setting in the scene; saved with --output)")
@@ -162,6 +170,9 @@ def _add_commands(subparsers):
                            "frame range); 30 to 60 frames of varied motion with lines in every view do")
     calibrate.add_argument("--synchronise", action="store_true",
                            help="also estimate each further view's frame offset (whole frames) and set it")
+    calibrate.add_argument("--from-camera", action="store_true",
+                           help="start from each further view's camera as it stands (placed by hand, roughly) instead of "
+                           "from the views' single-view solves")
     calibrate.add_argument("--output", required=True, help="the .blend file to save the calibrated cameras to")
     calibrate.add_argument("--report", help="write each view's calibration (status, rms, frame offset) to this JSON file")
 

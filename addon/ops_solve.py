@@ -17,7 +17,8 @@ from . import body, coords, feature_store, hint_store, keying, rig, status
 from ..solver.depth_hints import DepthHint
 from ..solver.doubt import frame_doubts
 from .errors import UserError, reports_user_errors
-from .properties import SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, solver_mode, view_name
+from .properties import (SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, check_view, solver_mode,
+                         view_name)
 
 # Ranges at least this long solve in the background with a progress bar when run interactively.
 MODAL_MIN_FRAMES = 8
@@ -364,6 +365,7 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
     clip = actor_clip(armature)
     if settings.camera is None:
         raise UserError(f"Armature '{armature.name}' has no camera: choose the camera that filmed the video in the Video panel")
+    check_view(armature, actor_views(armature)[0])
     context.view_layer.update()
     size = tuple(clip.size)
     # The scale before the lines (they are read in the armature's units); checked per frame below.
@@ -413,10 +415,7 @@ def _views_with_features(armature):
                         "load that view's video again (Load Video with its camera) or delete those features")
     chosen = [views[i] for i in used]
     for view in chosen:
-        if view.clip is None:
-            raise UserError(f"View {view.index + 1} ('{view_name(view)}') of armature '{armature.name}' has no clip: load its video again")
-        if view.camera is None or view.camera.data is None:
-            raise UserError(f"View {view.index + 1} of armature '{armature.name}' has no camera: load its video with the camera that filmed it")
+        check_view(armature, view)
     return chosen
 
 
@@ -424,6 +423,23 @@ def _shifted(features, offset):
     import dataclasses
 
     return features if not offset else dataclasses.replace(features, frame=features.frame + int(offset))
+
+
+def _check_common_frames(armature, views, sets):
+    """UserError when a view's lines (their frames moved by its frame offset) share no frame with the
+    other views' lines: its offset is off, and solved together the views would not meet."""
+    if len(sets) < 2:
+        return
+    for k, (view, fs) in enumerate(zip(views, sets)):
+        if view.index == 0:
+            continue  # the first view's frames are the scene's: a further view's offset moves onto them
+        others = np.concatenate([other.frame for j, other in enumerate(sets) if j != k])
+        if not np.isin(fs.frame, others).any():
+            raise UserError(
+                f"View '{view_name(view)}' of armature '{armature.name}' has lines on frames {int(fs.frame.min())}-"
+                f"{int(fs.frame.max())} (after its frame offset {view.frame_offset}), none of them a frame the other views "
+                f"have lines on ({int(others.min())}-{int(others.max())}): set its Frame Offset in the Video panel so the "
+                "views' frames meet. Nothing was solved")
 
 
 def _prepare_views(context, armature, frame_start, frame_end, mode, views, scale, rig_skeleton):
@@ -436,6 +452,7 @@ def _prepare_views(context, armature, frame_start, frame_end, mode, views, scale
             raise UserError(f"View '{view_name(view)}' of armature '{armature.name}' has no feature lines enabled with a weight "
                             "above 0: enable some or delete them")
         sets.append(_shifted(fs, view.frame_offset))
+    _check_common_frames(armature, views, sets)
     every = np.concatenate([fs.frame for fs in sets])
     asked = (frame_start, frame_end)
     frame_start, frame_end = lined_range(armature, frame_start, frame_end, every)
@@ -561,11 +578,13 @@ def camera_matrix(camera_obj, armature, camera_from_armature, scale):
     return world
 
 
-def calibrate_views(context, armature, frame_start, frame_end, synchronise=False):
+def calibrate_views(context, armature, frame_start, frame_end, synchronise=False, from_camera=False):
     """Estimate every further view's camera pose (and, with ``synchronise``, its frame offset) from the
     person over the frames (``solver.calibration``), the first view's camera fixed; set the cameras
-    (and offsets) whose calibration fits, keying nothing. Returns [Calibrated]; UserError when the
-    armature has no further view with features, or a camera moves."""
+    (and offsets) whose calibration fits, keying nothing. The calibration starts from the two views'
+    single-view solves aligned, or with ``from_camera`` from each camera as it stands (placed by
+    hand, roughly). Returns [Calibrated]; UserError when the armature has no further view with
+    features, or a camera moves."""
     from mathutils import Matrix
 
     from ..solver.calibration import calibrate_and_synchronise, calibrate_camera
@@ -582,13 +601,14 @@ def calibrate_views(context, armature, frame_start, frame_end, synchronise=False
     for k in range(1, len(job.view_names)):
         name = job.view_names[k]
         view = views[name]
+        start = job.camera_from_armature[k] if from_camera else None
         try:
             if synchronise:
                 result, offset, _ = calibrate_and_synchronise(job.skeleton, job.camera[0], job.camera_from_armature[0], job.features[0],
-                                                              job.camera[k], job.features[k], frames, settings=job.settings)
+                                                              job.camera[k], job.features[k], frames, start=start, settings=job.settings)
             else:
                 result, offset = calibrate_camera(job.skeleton, job.camera[0], job.camera_from_armature[0], job.features[0],
-                                                  job.camera[k], job.features[k], frames, settings=job.settings), 0
+                                                  job.camera[k], job.features[k], frames, start=start, settings=job.settings), 0
         except ValueError as exc:
             raise UserError(f"View '{name}' cannot be calibrated over frames {frame_start}-{frame_end} ({exc})") from None
         if result.usable:
