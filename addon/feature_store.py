@@ -315,17 +315,25 @@ def residual(item):
 
 
 def bone_doubts(armature, frames):
-    """(bone names, (len(frames), B) pixels): each bone's doubt on ``frames`` (``solver.doubt``)
-    from the residuals the solves left on the lines the solve uses, over the frames that have them."""
+    """(bone names, (len(frames), B) pixels): each bone's doubt on the scene's ``frames``
+    (``solver.doubt``) from the residuals the solves left on the lines the solve uses (every view's,
+    each on the scene frame its offset puts it on), over the frames that have them."""
     from ..solver.doubt import WINDOW
     from ..solver.doubt import bone_doubts as doubts_of
 
     frames = np.asarray(frames, dtype=np.int64)
     low, high = (int(frames.min()) - WINDOW, int(frames.max()) + WINDOW) if len(frames) else (0, -1)
-    items = [f for _, f in _solved_items(armature) if low <= f.frame <= high and f.residual_px >= 0.0]
+    # A further view's frame numbers are its own: its offset brings them onto the scene's (the solve's).
+    offsets = [0] + [v.frame_offset for v in armature.vas.views]
+    items, numbers = [], []
+    for _, f in _solved_items(armature):
+        frame = f.frame + (offsets[f.view] if f.view < len(offsets) else 0)
+        if low <= frame <= high and f.residual_px >= 0.0:
+            items.append(f)
+            numbers.append(frame)
     names = sorted({f.bone for f in items})
     column = {name: b for b, name in enumerate(names)}
-    numbers = np.array([f.frame for f in items], dtype=np.int64)
+    numbers = np.array(numbers, dtype=np.int64)
     # Frames the window may reach: those with residuals, and the ones asked for.
     reached = np.union1d(numbers, frames)
     doubts = doubts_of(reached, numbers, [column[f.bone] for f in items], [f.residual_px for f in items], len(names))

@@ -139,3 +139,20 @@ def test_the_calibrate_command_sets_the_camera_or_refuses_a_fit_that_does_not_fi
     bad = tmp_path / "bad.blend"
     assert cli.main(["calibrate", str(scene), "--armature", name, "--frames", "1-24", "--output", str(bad)]) == 1
     assert "does not fit" in capsys.readouterr().err and not bad.exists()
+
+
+def test_a_further_views_line_counts_in_the_doubt_on_the_frame_its_offset_puts_it_on(blender, movie_file):
+    """A second view three frames behind (offset 3): its shin line on its own frame 7, 9 px off, is
+    the shin's doubt on scene frame 10 (the only solved frame in its window), not on frame 7."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    _second_camera(bpy, rig, movie_file)
+    rig.vas.views[0].frame_offset = 3
+    feature_store = installed("feature_store")
+    for frame, view, residual in ((7, 1, 9.0), (10, 0, 1.0)):
+        item = feature_store.features_of(rig).add()
+        item.frame, item.bone, item.view, item.image = frame, "Shin.L" if view else "Thigh.L", view, (0.1, 0.1, 0.2, 0.2)
+        item.residual_px = residual
+    names, doubts = feature_store.bone_doubts(rig, [7, 10])
+    by_bone = {name: doubts[:, b].tolist() for b, name in enumerate(names)}
+    assert by_bone == {"Shin.L": [0.0, 9.0], "Thigh.L": [0.0, 1.0]}, by_bone
