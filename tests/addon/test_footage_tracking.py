@@ -53,3 +53,22 @@ def test_the_doubted_threshold_is_the_add_ons():
     from video_animation_studio.addon import feature_store
 
     assert ft.DOUBTED == feature_store.LOW_CONFIDENCE
+
+
+def test_the_peer_is_the_given_lines_straight_between_their_keys():
+    footage = ft.clip_footage()
+    peer, keys = ft.interpolated(footage, 0, 60)
+    drawn, given_keys = ft.given_lines(footage.labels, 0, 60)
+    assert keys == given_keys == [0, 30, 60]
+    given = np.isfinite(drawn).all(axis=(2, 3))
+    assert np.array_equal(peer.endpoints_px[given], drawn[given])
+    both = given[30] & given[60]
+    assert both.sum() >= 5
+    np.testing.assert_allclose(peer.endpoints_px[45, both], 0.5 * (drawn[30, both] + drawn[60, both]))
+    np.testing.assert_allclose(peer.endpoints_px[40, both], (2 * drawn[30, both] + drawn[60, both]) / 3)
+    assert not np.isfinite(peer.endpoints_px[45, ~both]).any()
+    # Keys 30 frames apart are most of a stride apart: straight lines between them miss her
+    # limbs by tens of pixels, so what the tracker places has to come from the video.
+    s = ft.summary(ft.score(footage, peer, 0, keys)["all"])
+    print(f"\npeer on the shipped clip, frames 0-60: median {s['median_px']:.1f} px, p95 {s['p95_px']:.1f} px")
+    assert s["median_px"] > 30.0

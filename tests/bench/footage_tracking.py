@@ -15,6 +15,9 @@ frames without a given line each bone is scored:
 
     .venv/bin/python tests/bench/footage_tracking.py            # the full video in ../shared/data
     .venv/bin/python tests/bench/footage_tracking.py --clip     # the shipped half-size clip
+
+The peer, printed after the table: the given lines interpolated linearly in time between the
+keys before and after (``interpolated``), scored the same way: what the video must add.
 """
 import argparse
 import dataclasses
@@ -110,6 +113,21 @@ def track(footage, first, last, every=KEY_EVERY, bones=tuple(BONES), settings=tr
     return result, keys
 
 
+def interpolated(footage, first, last, every=KEY_EVERY, bones=tuple(BONES)):
+    """The peer: each line straight between its given lines on the keys before and after
+    (endpoints interpolated linearly in time), confidence 1; between keys NaN where either lacks it."""
+    drawn, keys = given_lines(footage.labels, first, last, every, bones)
+    ends = np.full(drawn.shape, np.nan)
+    for a, b in zip(keys, keys[1:]):
+        for i in range(a - first, b - first + 1):
+            t = (i - (a - first)) / (b - a)
+            ends[i] = (1.0 - t) * drawn[a - first] + t * drawn[b - first]
+    given = np.isfinite(drawn).all(axis=(2, 3))
+    ends[given] = drawn[given]  # a line given on one key only is still there on it
+    confidence = np.where(np.isfinite(ends).all(axis=(2, 3)), 1.0, 0.0)
+    return tracker.TrackResult(np.arange(first, last + 1), ends, confidence, np.isfinite(drawn).all(axis=(2, 3))), keys
+
+
 def score(footage, result, first, keys, bones=tuple(BONES)):
     """{bone: counts and errors} over the labelled frames in the result that had no given line."""
     table = {}
@@ -188,6 +206,13 @@ def main(argv=None):
     s = summary(table["all"])
     print("targets: carried >= 95 %, median <= 2 px (or 1.5 x the labels' 4.1 px), p95 <= 6 px (or 1.5 x 7.6 px), hidden >= 90 %")
     print(f"all: carried {100 * s['carried']:.1f} %, median {s['median_px']:.2f} px, p95 {s['p95_px']:.2f} px, hidden {100 * s['hidden']:.0f} %")
+    peer, _ = interpolated(footage, first, last, args.every)
+    peer_table = score(footage, peer, first, keys)
+    p = summary(peer_table["all"])
+    print("peer: the given lines interpolated linearly between their keys, no video (all bones):")
+    print(format_table({"tracker": table["all"], "peer": peer_table["all"]}))
+    print(f"peer: carried {100 * p['carried']:.1f} %, median {p['median_px']:.2f} px, p95 {p['p95_px']:.2f} px, hidden {100 * p['hidden']:.0f} %;"
+          f" tracker / peer, placed lines' error: median {s['placed_median_px'] / p['placed_median_px']:.2f}, p95 {s['placed_p95_px'] / p['placed_p95_px']:.2f}")
     return table
 
 
