@@ -317,17 +317,20 @@ def residual(item):
 def bone_doubts(armature, frames):
     """(bone names, (len(frames), B) pixels): each bone's doubt on the scene's ``frames``
     (``solver.doubt``) from the residuals the solves left on the lines the solve uses (every view's,
-    each on the scene frame its offset puts it on), over the frames that have them."""
+    each on the scene frame its view's clock puts it on, ``properties.view_clock``), over the frames that have them."""
     from ..solver.doubt import WINDOW
     from ..solver.doubt import bone_doubts as doubts_of
 
     frames = np.asarray(frames, dtype=np.int64)
     low, high = (int(frames.min()) - WINDOW, int(frames.max()) + WINDOW) if len(frames) else (0, -1)
-    # A further view's frame numbers are its own: its offset brings them onto the scene's (the solve's).
-    offsets = [0] + [v.frame_offset for v in armature.vas.views]
+    from .properties import actor_views, view_clock
+
+    # A further view's frame numbers are its own: its clock puts them on the scene's (the solve's).
+    clocks = [view_clock(armature, v) for v in actor_views(armature)]
     items, numbers = [], []
     for _, f in _solved_items(armature):
-        frame = f.frame + (offsets[f.view] if f.view < len(offsets) else 0)
+        rate, offset = clocks[f.view] if f.view < len(clocks) else (1.0, 0.0)
+        frame = int(round(rate * f.frame + offset))
         if low <= frame <= high and f.residual_px >= 0.0:
             items.append(f)
             numbers.append(frame)

@@ -20,8 +20,8 @@ is written as version 1, which reads as before.
 Version 2 also has views (several cameras filming one performance): a feature may name the camera
 object of its view (``"view": "Camera.001"``; absent: the first view), its pixels then those of
 that view's image, and the document may describe each view (``"views": [{"camera": "Camera.001",
-"image_size": [W, H], "focal_px": f, "principal_px": [cx, cy], "frame_offset": 0}]``, read into
-``FeatureFile.views`` as ``ViewInfo``). A feature naming a view the armature lacks is refused
+"image_size": [W, H], "focal_px": f, "principal_px": [cx, cy], "frame_offset": 0, "sub_frame": 0.0}]``
+(``sub_frame`` optional, -1..1), read into ``FeatureFile.views`` as ``ViewInfo``). A feature naming a view the armature lacks is refused
 with the name; version 1 files import into the first view.
 """
 import json
@@ -43,7 +43,7 @@ _DECIMALS = 3
 _KEYS = {"frame", "bone", "kind", "image", "model", "endpoints_are_joints", "weight", "enabled", "source", "confidence", "view"}
 # The first version with views (the "view" key and the "views" list).
 VIEWS_VERSION = 2
-_VIEW_KEYS = {"camera", "image_size", "focal_px", "principal_px", "frame_offset"}
+_VIEW_KEYS = {"camera", "image_size", "focal_px", "principal_px", "frame_offset", "sub_frame"}
 _MAX_FRAME_OFFSET = 100000
 _DEPTH_KEYS = {"frame", "bone", "kind", "tail"}
 DEPTH_KIND = "depth"
@@ -72,12 +72,14 @@ class Origin:
 @dataclass(frozen=True)
 class ViewInfo:
     """A view the file describes: its camera object's name, image size (W, H), camera (a ``Camera``
-    or None) and frame offset (frames added to its frame numbers to bring them onto the first view's)."""
+    or None), frame offset (frames added to its frame numbers to bring them onto the first view's)
+    and sub-frame shift (a fraction of a frame added to that, -1..1)."""
 
     camera: str
     image_size: tuple
     lens: Camera | None = None
     frame_offset: int = 0
+    sub_frame: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -363,7 +365,10 @@ def _views(data, image_size, version):
         offset = entry.get("frame_offset", 0)
         if isinstance(offset, bool) or not isinstance(offset, int) or abs(offset) > _MAX_FRAME_OFFSET:
             _fail(where, f"'frame_offset' must be a whole number of frames (up to {_MAX_FRAME_OFFSET} either way), got {_quoted(offset)}")
-        read[name] = ViewInfo(name, size, lens, offset)
+        sub_frame = _number(where, "sub_frame", entry.get("sub_frame", 0.0))
+        if not -1.0 <= sub_frame <= 1.0:
+            _fail(where, f"'sub_frame' must be a fraction of a frame between -1 and 1, got {sub_frame:g}")
+        read[name] = ViewInfo(name, size, lens, offset, sub_frame)
     return read
 
 
@@ -445,6 +450,8 @@ def dump(feature_file):
                 entry["focal_px"] = round(info.lens.focal_px, 6)
                 entry["principal_px"] = [round(v, 6) for v in info.lens.principal_px]
             entry["frame_offset"] = int(info.frame_offset)
+            if info.sub_frame:
+                entry["sub_frame"] = round(float(info.sub_frame), 6)
             data["views"].append(entry)
     entries = []
     for index, f in enumerate(feature_file.features):

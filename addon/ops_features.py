@@ -108,7 +108,8 @@ def import_features(context, armature, text, mode='REPLACE'):
         feature_store.add(features, feature, parsed.image_size_of(name), source, origin.confidence, 0 if name is None else index_of[name])
     for info in parsed.views:
         if info.camera in index_of and index_of[info.camera] > 0:
-            armature.vas.views[index_of[info.camera] - 1].frame_offset = info.frame_offset
+            view = armature.vas.views[index_of[info.camera] - 1]
+            view.frame_offset, view.sub_frame = info.frame_offset, info.sub_frame
     if parsed.hints:
         hinted = {(h.frame, h.bone) for h in parsed.hints}
         if mode == 'APPEND':
@@ -145,7 +146,7 @@ def export_features(context, armature):
     if len(views) > 1 and several:
         infos = tuple(features_io.ViewInfo(view_name(v), sizes[v.index],
                                            None if v.camera is None else coords.solver_camera(v.camera.data, context.scene.render, sizes[v.index]),
-                                           v.frame_offset) for v in views[1:])
+                                           v.frame_offset, armature.vas.views[v.index - 1].sub_frame) for v in views[1:])
     feature_views = tuple(None if v == 0 else view_name(views[v]) for v in indices) if several else None
     return features_io.dump(features_io.FeatureFile(size, camera, features, origins, tuple(hint_store.hints_of(armature)),
                                                     feature_views, infos))

@@ -16,9 +16,10 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from . import body, coords, feature_store, hint_store, keying, rig, status
 from ..solver.depth_hints import DepthHint
 from ..solver.doubt import frame_doubts
+from ..solver.resample import on_scene_frames
 from .errors import UserError, reports_user_errors
 from .properties import (SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, check_view, solver_mode,
-                         view_name)
+                         view_clock, view_name)
 
 # Ranges at least this long solve in the background with a progress bar when run interactively.
 MODAL_MIN_FRAMES = 8
@@ -419,12 +420,6 @@ def _views_with_features(armature):
     return chosen
 
 
-def _shifted(features, offset):
-    import dataclasses
-
-    return features if not offset else dataclasses.replace(features, frame=features.frame + int(offset))
-
-
 def _check_common_frames(armature, views, sets):
     """UserError when a view's lines (their frames moved by its frame offset) share no frame with the
     other views' lines: its offset is off, and solved together the views would not meet."""
@@ -451,7 +446,7 @@ def _prepare_views(context, armature, frame_start, frame_end, mode, views, scale
         if fs is None:
             raise UserError(f"View '{view_name(view)}' of armature '{armature.name}' has no feature lines enabled with a weight "
                             "above 0: enable some or delete them")
-        sets.append(_shifted(fs, view.frame_offset))
+        sets.append(on_scene_frames(fs, *view_clock(armature, view)))
     _check_common_frames(armature, views, sets)
     every = np.concatenate([fs.frame for fs in sets])
     asked = (frame_start, frame_end)

@@ -14,7 +14,7 @@ from . import body, feature_store, hint_store, line_list
 from .keying import DOUBT_PROPERTY, RESIDUAL_PROPERTY
 from .ops_solve import floor_offer
 from .ops_track import tracking_frame_range, tracking_unavailable_reason
-from .properties import active_armature, actor_views, context_view, view_name
+from .properties import active_armature, actor_views, context_view, view_clock, view_name
 
 CATEGORY = "Video & Animation"
 
@@ -70,7 +70,13 @@ def _draw_views(layout, context, armature):
         col.prop(data, "clip")
         col.prop(data, "camera")
         if view.index > 0:
-            col.prop(data, "frame_offset")
+            row = col.row(align=True)
+            row.prop(data, "frame_offset")
+            row.prop(data, "sub_frame", text="Sub-frame")
+            rate, _ = view_clock(armature, view)
+            if abs(rate - 1.0) > 1e-9:
+                col.label(text=f"{view.clip.fps:g} fps against the first view's {settings.clip.fps:g}: its lines are "
+                          "interpolated onto the first view's frames", icon='INFO')
 
 
 def bone_filter(bones, pattern, shown_flag, alphabetical=False):

@@ -131,6 +131,11 @@ class VAS_PG_view(bpy.types.PropertyGroup):
         name="Frame Offset", description="Frames added to this view's frame numbers to bring them onto the first view's "
         "(the scene's)", default=0,
     )
+    sub_frame: FloatProperty(
+        name="Sub-frame Shift", description="A fraction of a frame added to the frame offset, for a camera that started "
+        "between two of the first view's frames: its lines are interpolated onto the first view's frames",
+        default=0.0, min=-1.0, max=1.0,
+    )
 
 
 class VAS_PG_actor(bpy.types.PropertyGroup):
@@ -258,6 +263,18 @@ class ArmatureOperator:
 
 
 ActorView = collections.namedtuple("ActorView", "index clip camera frame_offset")
+
+
+def view_clock(armature, view):
+    """(rate, offset) of ``view`` (an ActorView): its frame j shows the scene's frame rate * j + offset.
+    rate: the first view's frame rate over this view's (1 when either clip has none); offset: its
+    Frame Offset plus its Sub-frame Shift (0 for the first view)."""
+    if view.index == 0:
+        return 1.0, 0.0
+    settings = armature.vas
+    first, own = settings.clip, view.clip
+    rate = first.fps / own.fps if first is not None and own is not None and first.fps > 0 and own.fps > 0 else 1.0
+    return float(rate), float(view.frame_offset + settings.views[view.index - 1].sub_frame)
 
 
 def actor_views(armature):

@@ -62,6 +62,51 @@ def test_a_solve_over_two_views_fits_each(two_views):
     assert set(report["views"]) == set(summary.view_names) and set(report["frames"][0]["views"]) == set(summary.view_names)
 
 
+def test_a_view_half_a_frame_out_of_step_solves_with_its_sub_frame_shift(two_views):
+    """The side camera started half a frame after the first (its frame j shows the walk at j + 0.5):
+    with Sub-frame Shift 0.5 its lines are interpolated onto the first view's frames and the two
+    fit together; taken frame for frame they do not."""
+    bpy, rig, side = two_views
+    filmed_features(bpy, rig, FRAMES, swinging_walk)
+    filmed_features(bpy, rig, range(FRAMES[0] - 1, FRAMES[-1] + 1), lambda j: swinging_walk(j + 0.5), view=1)
+    assert installed("properties").view_clock(rig, installed("properties").actor_views(rig)[1]) == (1.0, 0.0)
+    ops_solve = installed("ops_solve")
+    out_of_step = ops_solve.solve(bpy.context, rig, FRAMES[0], FRAMES[-1]).view_rms()
+    rig.vas.views[0].sub_frame = 0.5
+    in_step = ops_solve.solve(bpy.context, rig, FRAMES[0], FRAMES[-1])
+    assert in_step.keyed == FRAMES
+    rms = in_step.view_rms()
+    print(f"\nside view rms: {out_of_step[side.name]:.2f} px taken frame for frame, {rms[side.name]:.2f} px shifted half a frame")
+    assert max(rms.values()) < 0.5 < out_of_step[side.name], (rms, out_of_step)
+
+
+def test_a_view_filmed_at_twice_the_frame_rate_solves_on_the_first_views_frames(blender, movie_file, tmp_path):
+    """The side camera's video at 48 fps against the first view's 24: each of its frames is half a
+    scene frame (``view_clock``), its lines on the scene's frames are every other one of its own,
+    and the two views fit together."""
+    import cv2
+
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    fast = tmp_path / "fast.mp4"
+    writer = cv2.VideoWriter(str(fast), cv2.VideoWriter_fourcc(*"mp4v"), 48.0, (320, 240))
+    for i in range(96):
+        writer.write(np.full((240, 320, 3), 40 + i % 50, np.uint8))
+    writer.release()
+    camera = bpy.context.scene.camera
+    camera.location, camera.rotation_euler = (0.3, -4.0, 1.0), (math.radians(90.0), 0.0, 0.0)
+    bpy.context.view_layer.update()
+    side = _second_camera(bpy, rig, fast)
+    properties = installed("properties")
+    assert properties.view_clock(rig, properties.actor_views(rig)[1]) == (0.5, 0.0)
+    filmed_features(bpy, rig, FRAMES, swinging_walk)
+    filmed_features(bpy, rig, range(2 * FRAMES[0], 2 * FRAMES[-1] + 1), lambda j: swinging_walk(0.5 * j), view=1)
+    summary = installed("ops_solve").solve(bpy.context, rig, FRAMES[0], FRAMES[-1])
+    assert summary.keyed == FRAMES
+    rms = summary.view_rms()
+    assert max(rms.values()) < 0.5, rms
+
+
 def _file(views=None, feature_view=None, version=2):
     feature = {"frame": 1, "bone": "Shin.L", "kind": "line", "image": [[100.0, 100.0], [110.0, 200.0]], "model": "bone"}
     if feature_view is not None:
@@ -77,13 +122,15 @@ def test_features_go_to_their_view_and_an_unknown_view_is_refused(two_views):
     ops_features = installed("ops_features")
     ops_features.import_features(bpy.context, rig, _file(version=1))
     assert [f.view for f in rig.vas.features] == [0], "a version 1 file goes to the first view"
-    ops_features.import_features(bpy.context, rig, _file([{"camera": side.name, "image_size": [640, 480], "frame_offset": 2}],
-                                                         side.name))
+    ops_features.import_features(bpy.context, rig, _file([{"camera": side.name, "image_size": [640, 480], "frame_offset": 2,
+                                                           "sub_frame": 0.25}], side.name))
     assert sorted(f.view for f in rig.vas.features) == [0, 1], "the first view's line stays, the side view's is added"
     side_line = next(f for f in rig.vas.features if f.view == 1)
     assert np.allclose(tuple(side_line.image)[:2], (100.0 / 640, 1 - 100.0 / 480), atol=1e-6), "pixels of the view's own image size"
-    assert rig.vas.views[0].frame_offset == 2
+    assert rig.vas.views[0].frame_offset == 2 and rig.vas.views[0].sub_frame == pytest.approx(0.25)
     before = len(rig.vas.features)
+    with pytest.raises(installed("errors").UserError, match="'sub_frame' must be a fraction of a frame between -1 and 1, got 3"):
+        ops_features.import_features(bpy.context, rig, _file([{"camera": side.name, "sub_frame": 3}], side.name))
     with pytest.raises(installed("errors").UserError, match="no view filmed by camera 'Top Camera'"):
         ops_features.import_features(bpy.context, rig, _file(feature_view="Top Camera"))
     assert len(rig.vas.features) == before, "nothing imported"
@@ -91,7 +138,7 @@ def test_features_go_to_their_view_and_an_unknown_view_is_refused(two_views):
     text = ops_features.export_features(bpy.context, rig)
     data = json.loads(text)
     assert data["version"] == 2 and [f.get("view") for f in data["features"]] == [None, side.name]
-    assert data["views"][0]["camera"] == side.name and data["views"][0]["frame_offset"] == 2
+    assert data["views"][0]["camera"] == side.name and data["views"][0]["frame_offset"] == 2 and data["views"][0]["sub_frame"] == 0.25
 
 
 def test_calibrate_recovers_a_second_camera_moved_off(two_views, tmp_path):

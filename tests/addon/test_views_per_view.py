@@ -161,7 +161,7 @@ def test_a_further_view_with_lines_goes_only_when_asked_and_comes_back_on_undo(t
     assert _state(bpy.data.objects["Rig"]) == before, "undo brings the view and its lines back"
 
 
-def test_the_video_panel_draws_every_views_clip_camera_and_offset():
+def test_the_video_panel_draws_every_views_clip_camera_offset_and_sub_frame():
     import ast
     import inspect
 
@@ -170,7 +170,7 @@ def test_the_video_panel_draws_every_views_clip_camera_and_offset():
     calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)]
     props = {node.args[1].value for node in calls if node.func.attr == "prop" and len(node.args) > 1}
     operators = {node.args[0].value for node in calls if node.func.attr == "operator"}
-    assert props == {"clip", "camera", "frame_offset"} and operators == {"vas.show_view", "vas.remove_view"}
+    assert props == {"clip", "camera", "frame_offset", "sub_frame"} and operators == {"vas.show_view", "vas.remove_view"}
     assert "_draw_views" in inspect.getsource(panels._VideoPanel.draw)
 
 
