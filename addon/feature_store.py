@@ -195,9 +195,10 @@ def has_no_length(item, image_size) -> bool:
     return KINDS[item.kind] == "line" and bool(too_short(*coords.normalised_to_pixels(np.reshape(item.image, (2, 2)), image_size)))
 
 
-def has_line(features, frame, bone, image) -> bool:
-    """``features`` hold a line on ``frame`` for ``bone`` at normalised ``image`` (4,) already."""
-    return any(f.frame == frame and f.bone == bone and np.allclose(tuple(f.image), image, atol=1e-7) for f in features)
+def has_line(features, frame, bone, image, view=0) -> bool:
+    """``features`` hold a line on ``frame`` for ``bone`` at normalised ``image`` (4,) in ``view`` already."""
+    return any(f.frame == frame and f.bone == bone and f.view == view and np.allclose(tuple(f.image), image, atol=1e-7)
+               for f in features)
 
 
 def remove(features, indices):
@@ -343,13 +344,13 @@ def bone_doubts(armature, frames):
     return names, doubts[np.searchsorted(reached, frames)]
 
 
-def doubted_lines(armature, threshold=LOW_CONFIDENCE):
-    """Tracked lines whose confidence is below ``threshold``, sorted by frame: [DoubtedLine(frame,
-    bone, confidence, index into the features)]."""
+def doubted_lines(armature, threshold=LOW_CONFIDENCE, view=None):
+    """Tracked lines whose confidence is below ``threshold`` (in ``view`` only, when given), sorted
+    by frame: [DoubtedLine(frame, bone, confidence, index into the features)]."""
     marks = [
         DoubtedLine(item.frame, item.bone, float(item.get(CONFIDENCE_KEY, 1.0)), index)
         for index, item in enumerate(features_of(armature))
-        if item.source == 'TRACKED' and item.get(CONFIDENCE_KEY, 1.0) < threshold
+        if item.source == 'TRACKED' and item.get(CONFIDENCE_KEY, 1.0) < threshold and (view is None or item.view == view)
     ]
     return sorted(marks, key=lambda mark: (mark.frame, mark.bone))
 

@@ -194,9 +194,10 @@ def lines_from_tracks(clip, first, second):
     return lines
 
 
-def features_from_tracks(armature):
-    """Add a line for the chosen bone per frame where the two selected markers both exist; return (added, track names)."""
-    clip = actor_clip(armature)
+def features_from_tracks(armature, view=None):
+    """Add a line for the chosen bone per frame where the two selected markers of ``view``'s clip (an
+    ActorView; default the first) both exist, in that view; return (added, track names)."""
+    view, clip = _view_and_clip(armature, view)
     bone = _bone_for_new_lines(armature)
     first, second = _selected_track_pair(clip)
     lines = [(f, im) for f, im in lines_from_tracks(clip, first, second) if np.hypot(im[2] - im[0], im[3] - im[1]) > 0]
@@ -206,8 +207,8 @@ def features_from_tracks(armature):
     added = 0
     for frame, image in lines:
         # Running the operator again on the same tracks adds nothing twice.
-        if not feature_store.has_line(features, frame, bone, image):
-            feature_store.add_line(features, frame, bone, image, 'TRACKS')
+        if not feature_store.has_line(features, frame, bone, image, view.index):
+            feature_store.add_line(features, frame, bone, image, 'TRACKS', view=view.index)
             added += 1
     return added, (first.name, second.name)
 
@@ -249,12 +250,23 @@ def _stroke_to_normalised(stroke, size):
     return None
 
 
-def features_from_annotations(armature):
-    """Replace the armature's annotation lines with one per straight stroke; return (added, skipped strokes).
+def _view_and_clip(armature, view):
+    """(view, its clip): ``view`` (an ActorView), default the first; UserError when it has no clip."""
+    view = actor_views(armature)[0] if view is None else view
+    if view.index == 0:
+        return view, actor_clip(armature)
+    if view.clip is None:
+        raise UserError(f"View '{view_name(view)}' of armature '{armature.name}' has no clip: choose it in the Video panel")
+    return view, view.clip
+
+
+def features_from_annotations(armature, view=None):
+    """Replace the armature's annotation lines in ``view`` (an ActorView; default the first) with one
+    per straight stroke of its clip; return (added, skipped strokes).
 
     A stroke belongs to the bone its layer is named after, else to the chosen bone.
     """
-    clip = actor_clip(armature)
+    view, clip = _view_and_clip(armature, view)
     annotation = clip_annotation(clip)
     strokes = [(layer, frame, stroke) for layer in (annotation.layers if annotation else ()) for frame in layer.frames for stroke in frame.strokes]
     if not strokes:
@@ -275,9 +287,9 @@ def features_from_annotations(armature):
             "or with the bone chosen in the Video & Animation panel"
         )
     features = feature_store.writable(armature)
-    feature_store.remove(features, [i for i, item in enumerate(features) if item.source == 'ANNOTATION'])
+    feature_store.remove(features, [i for i, item in enumerate(features) if item.source == 'ANNOTATION' and item.view == view.index])
     for frame, bone, image in lines:
-        feature_store.add_line(features, frame, bone, image, 'ANNOTATION')
+        feature_store.add_line(features, frame, bone, image, 'ANNOTATION', view=view.index)
     return len(lines), skipped
 
 
@@ -291,7 +303,7 @@ class VAS_OT_features_from_tracks(_ArmatureOperator, bpy.types.Operator):
     @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
-        added, names = features_from_tracks(armature)
+        added, names = features_from_tracks(armature, context_view(context, armature))
         self.report({'INFO'}, f"Added {added} lines for '{armature.vas.active_bone}' from tracks '{names[0]}' and '{names[1]}'")
         return {'FINISHED'}
 
@@ -306,7 +318,7 @@ class VAS_OT_features_from_annotations(_ArmatureOperator, bpy.types.Operator):
     @reports_user_errors
     def execute(self, context):
         armature = active_armature(context)
-        added, skipped = features_from_annotations(armature)
+        added, skipped = features_from_annotations(armature, context_view(context, armature))
         note = f"; {skipped} strokes were not straight or had no bone" if skipped else ""
         self.report({'WARNING' if skipped else 'INFO'}, f"Made {added} feature lines from annotation strokes{note}")
         return {'FINISHED'}

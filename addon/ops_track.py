@@ -418,9 +418,10 @@ class VAS_OT_track_features(bpy.types.Operator):
         return {'FINISHED'}
 
 
-def doubted_frame(armature, frame, direction):
-    """The nearest frame after (direction 'NEXT') or before ('PREVIOUS') ``frame`` with a doubted line, or None."""
-    frames = sorted({mark.frame for mark in feature_store.doubted_lines(armature)})
+def doubted_frame(armature, frame, direction, view=None):
+    """The nearest frame after (direction 'NEXT') or before ('PREVIOUS') ``frame`` with a doubted
+    line (in ``view``, an index, when given), or None."""
+    frames = sorted({mark.frame for mark in feature_store.doubted_lines(armature, view=view)})
     later = [f for f in frames if f > frame] if direction == 'NEXT' else [f for f in reversed(frames) if f < frame]
     return later[0] if later else None
 
@@ -442,7 +443,8 @@ class VAS_OT_jump_to_doubted_line(ArmatureOperator, bpy.types.Operator):
 
     def execute(self, context):
         scene = context.scene
-        frame = doubted_frame(active_armature(context), scene.frame_current, self.direction)
+        armature = active_armature(context)
+        frame = doubted_frame(armature, scene.frame_current, self.direction, context_view(context, armature).index)
         if frame is None:
             where = "after" if self.direction == 'NEXT' else "before"
             self.report({'INFO'}, f"No doubted line {where} frame {scene.frame_current}")

@@ -152,11 +152,12 @@ def bone_colours(armature, frame):
 HintMarker = collections.namedtuple("HintMarker", "image text")
 
 
-def hint_markers(context, armature):
+def hint_markers(context, armature, view=None):
     """What the overlay draws of each depth hint on the current frame: its bone's tail in the
-    posed armature (normalised clip coordinates) and "N" (tail nearer) or "F" (farther)."""
+    posed armature (normalised clip coordinates of ``view``, default the first) and "N" (tail
+    nearer) or "F" (farther)."""
     hints = hint_store.hints_on(armature, [context.scene.frame_current])
-    solved = model_bones(context, armature) if hints else None
+    solved = model_bones(context, armature, view) if hints else None
     if solved is None:
         return []
     index = {b.name: i for i, b in enumerate(armature.pose.bones)}
@@ -245,7 +246,7 @@ def _draw():
         blf.position(0, ends[0, 0] + 6, ends[0, 1] + 6, 0)
         blf.size(0, 12)
         blf.draw(0, label.text)
-    for marker in (hint_markers(context, armature) if view.index == 0 else ()):  # hints are the first view's
+    for marker in hint_markers(context, armature, view):
         centre = region_points(np.array(marker.image))[0]
         lines(centre + np.array([[-6, -6], [6, 6], [-6, 6], [6, -6]]), (1.0, 1.0, 1.0, 1.0), 2.0)
         blf.color(0, 1.0, 1.0, 1.0, 1.0)

@@ -272,7 +272,7 @@ class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
         if armature is None:
             return
         layout.prop(armature.vas, "track_leave_doubted_out")
-        marks = feature_store.doubted_lines(armature)
+        marks = feature_store.doubted_lines(armature, view=context_view(context, armature).index)
         if not marks:
             return
         row = layout.row(align=True)

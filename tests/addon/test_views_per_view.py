@@ -340,3 +340,44 @@ def test_the_demos_calibration_start_is_ten_degrees_and_ten_percent_off(blender)
     demo._move_off(camera, middle, demo.CALIBRATION_START_DEG, demo.CALIBRATION_START_FARTHER)
     degrees, share = demo._camera_error(placed, camera, middle)
     assert degrees == pytest.approx(10.0, abs=1e-4) and share == pytest.approx(0.10, abs=1e-6)
+
+
+def test_lines_from_tracks_the_doubted_list_and_hint_marks_work_in_the_view_shown(blender, movie_file):
+    """With the second view shown: Lines from Tracks reads that view's clip's markers into that
+    view, the doubted list and its jumps hold that view's tracked lines only, and a hint's mark
+    sits at the bone's tail as that view's camera sees it."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    data = bpy.data.cameras.new("Side Camera")
+    side = bpy.data.objects.new("Side Camera", data)
+    bpy.context.scene.collection.objects.link(side)
+    side.location, side.rotation_euler = (4.0, 0.5, 1.0), (math.radians(90.0), 0.0, math.radians(90.0))
+    assert bpy.ops.vas.load_video(filepath=str(movie_file), camera=side.name) == {"FINISHED"}
+    # A clip of its own (the same file loaded twice shares one clip): its markers are this view's alone.
+    second_clip = bpy.data.movieclips.load(str(movie_file), check_existing=False)
+    rig.vas.views[0].clip = second_clip
+    rig.vas.shown_view = 1
+    properties, feature_store, overlay, ops_track = (installed(n) for n in ("properties", "feature_store", "overlay", "ops_track"))
+    view = properties.actor_views(rig)[1]
+    for name, start in (("Knee", (0.5, 0.5)), ("Ankle", (0.52, 0.2))):
+        track = second_clip.tracking.tracks.new(name=name, frame=1)
+        for frame in (1, 2, 3):
+            (track.markers.find_frame(frame, exact=True) or track.markers.insert_frame(frame, co=(0.0, 0.0))).co = start
+        track.select = True
+    second_clip.tracking.tracks.active = second_clip.tracking.tracks["Knee"]
+    rig.vas.active_bone = "Shin.L"
+    added, _ = installed("ops_features").features_from_tracks(rig, view)
+    assert added == 3 and {f.view for f in rig.vas.features} == {1}
+    for f, (frame, confidence, in_view) in zip([f for f in rig.vas.features], ((1, 0.2, 1), (2, 0.9, 1), (3, 0.3, 0))):
+        f.frame, f.view, f.source = frame, in_view, 'TRACKED'
+        f[feature_store.CONFIDENCE_KEY] = confidence
+    assert [(m.frame, m.bone) for m in feature_store.doubted_lines(rig, view=1)] == [(1, "Shin.L")]
+    assert ops_track.doubted_frame(rig, 0, 'NEXT', 1) == 1 and ops_track.doubted_frame(rig, 1, 'NEXT', 1) is None
+    assert ops_track.doubted_frame(rig, 1, 'NEXT') == 3, "without a view every view's lines count"
+    bpy.context.scene.frame_set(2)
+    bpy.ops.vas.set_depth_hint(bone="Shin.L", tail_nearer=True)
+    mark = overlay.hint_markers(bpy.context, rig, view)
+    tails = overlay.model_bones(bpy.context, rig, view)[1]
+    index = [b.name for b in rig.pose.bones].index("Shin.L")
+    assert [m.text for m in mark] == ["N"] and np.allclose(mark[0].image, tails[index])
+    assert not np.allclose(overlay.hint_markers(bpy.context, rig)[0].image, tails[index]), "the first view sees it elsewhere"
