@@ -30,8 +30,8 @@ def test_demo_fits_the_video(demo):
     assert summary["mpjpe_mm"] <= 150.0, summary
     # The confidence is what the panel lists lines by: the bad tracks must be among the doubted.
     assert summary["tracking_p95_trusted_px"] <= 2.5 and summary["tracking_doubted_share"] <= 0.3, summary
-    # The doubt follows the worst joint where the residual does not (measured r 0.31 / 0.46 against
-    # 0.09 / 0.08 on 5.2 / 4.5; 0.65 against 0.16 on the full 72 frames).
+    # The doubt follows the worst joint where the residual does not (on the full 72 frames r 0.61 /
+    # 0.51 against the residual's 0.11 / 0.06 on 5.2 / 4.5).
     assert summary["doubt_px_worst_joint_r"] > summary["reprojection_rms_px_worst_joint_r"] + 0.1, summary
 
 
