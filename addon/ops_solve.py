@@ -168,6 +168,12 @@ def solve_settings(armature, skel, scale, worlds=None):
     )
 
 
+def floor_bones(armature, names):
+    """The bones on the floor: Floor Bones as listed, else those of ``names`` named like a foot, toe or ankle."""
+    listed = [name.strip() for name in armature.vas.ground_bones.split(",") if name.strip()]
+    return listed or [name for name in names if any(word in name.lower() for word in _GROUND_WORDS)]
+
+
 def ground_contact(armature, skel, scale, worlds=None):
     """The panel's floor (world Z = ground_height) as a GroundContact in the solver's armature space;
     ``worlds``: the armature's world matrices on the frames to solve (default: the current one),
@@ -175,8 +181,7 @@ def ground_contact(armature, skel, scale, worlds=None):
     from ..solver import GroundContact
 
     settings = armature.vas
-    listed = [name.strip() for name in settings.ground_bones.split(",") if name.strip()]
-    bones = listed or [name for name in skel.names if any(word in name.lower() for word in _GROUND_WORDS)]
+    bones = floor_bones(armature, skel.names)
     if not bones:
         raise UserError(f"Armature '{armature.name}' has no bone named like a foot, toe or ankle: list the bones on the floor in Floor Bones")
     unknown = [name for name in bones if name not in skel.names]
@@ -199,7 +204,7 @@ def floor_offer(scene, armature):
     camera = settings.camera or scene.camera
     if settings.use_ground or camera is None or camera.type != 'CAMERA':
         return None
-    if not settings.ground_bones.strip() and not any(word in b.name.lower() for b in armature.data.bones for word in _GROUND_WORDS):
+    if not floor_bones(armature, [b.name for b in armature.data.bones]):
         return None
     M = np.array(camera.matrix_world)
     height = M[2, 3] - settings.ground_height
