@@ -6,12 +6,12 @@ A hint says which end of a bone is nearer the camera on one frame; every solve k
 (``hint_store.decisions``).
 """
 import bpy
-from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from ..solver.depth_hints import DepthHint
 from . import hint_store
 from .errors import UserError, reports_user_errors
-from .properties import ArmatureOperator, active_armature
+from .properties import ArmatureOperator, active_armature, direction_property, nearest_frame
 
 
 def chosen_bone(context, armature, bone=""):
@@ -118,11 +118,8 @@ def _go_to(context, armature, decision):
 def next_decision(decisions, frame, direction):
     """The decision to check after (``'NEXT'``) or before (``'PREVIOUS'``) ``frame``: the nearest
     ``frame_clear`` that way, the most doubtful of those on it (the list's order); None at the end."""
-    later = [d for d in decisions if (d.frame_clear > frame if direction == 'NEXT' else d.frame_clear < frame)]
-    if not later:
-        return None
-    nearest = min(later, key=lambda d: abs(d.frame_clear - frame)).frame_clear
-    return next(d for d in later if d.frame_clear == nearest)
+    nearest = nearest_frame({d.frame_clear for d in decisions}, frame, direction)
+    return None if nearest is None else next(d for d in decisions if d.frame_clear == nearest)
 
 
 class VAS_OT_jump_to_depth_decision(ArmatureOperator, bpy.types.Operator):
@@ -132,11 +129,7 @@ class VAS_OT_jump_to_depth_decision(ArmatureOperator, bpy.types.Operator):
     bl_label = "Jump to Depth Decision"
     bl_options = {'REGISTER'}
 
-    direction: EnumProperty(
-        name="Direction",
-        items=(('NEXT', "Next", "The next frame with a depth decision"), ('PREVIOUS', "Previous", "The previous frame with one")),
-        default='NEXT',
-    )
+    direction: direction_property("a depth decision")
 
     def execute(self, context):
         armature = active_armature(context)

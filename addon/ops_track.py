@@ -23,11 +23,12 @@ import time
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from . import coords, feature_store, keying, rig, status
 from .errors import UserError, reports_user_errors
-from .properties import ArmatureOperator, active_armature, actor_views, context_view, view_clock, view_name
+from .properties import (ArmatureOperator, active_armature, actor_views, context_view, direction_property, nearest_frame, view_clock,
+                         view_name)
 
 # How long one modal step may keep the interface waiting, in seconds.
 _STEP_BUDGET_S = 0.1
@@ -421,9 +422,7 @@ class VAS_OT_track_features(bpy.types.Operator):
 def doubted_frame(armature, frame, direction, view=None):
     """The nearest frame after (direction 'NEXT') or before ('PREVIOUS') ``frame`` with a doubted
     line (in ``view``, an index, when given), or None."""
-    frames = sorted({mark.frame for mark in feature_store.doubted_lines(armature, view=view)})
-    later = [f for f in frames if f > frame] if direction == 'NEXT' else [f for f in reversed(frames) if f < frame]
-    return later[0] if later else None
+    return nearest_frame({mark.frame for mark in feature_store.doubted_lines(armature, view=view)}, frame, direction)
 
 
 class VAS_OT_jump_to_doubted_line(ArmatureOperator, bpy.types.Operator):
@@ -433,11 +432,7 @@ class VAS_OT_jump_to_doubted_line(ArmatureOperator, bpy.types.Operator):
     bl_label = "Jump to Doubted Line"
     bl_options = {'REGISTER'}
 
-    direction: EnumProperty(
-        name="Direction",
-        items=(('NEXT', "Next", "The next frame with a doubted line"), ('PREVIOUS', "Previous", "The previous frame with one")),
-        default='NEXT',
-    )
+    direction: direction_property("a doubted line")
 
     no_armature = "Select the armature whose tracked lines to check"
 

@@ -243,6 +243,21 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
                                     "JSON (``hint_store.decisions``)", default="[]")
 
 
+def direction_property(what):
+    """The Next / Previous choice of an operator that steps to the nearest frame with ``what``."""
+    return EnumProperty(
+        name="Direction",
+        items=(('NEXT', "Next", f"The next frame with {what}"), ('PREVIOUS', "Previous", "The previous frame with one")),
+        default='NEXT',
+    )
+
+
+def nearest_frame(frames, frame, direction):
+    """Of ``frames``, the nearest after (``'NEXT'``) or before (``'PREVIOUS'``) ``frame``, or None."""
+    later = [f for f in frames if (f > frame if direction == 'NEXT' else f < frame)]
+    return (min(later) if direction == 'NEXT' else max(later)) if later else None
+
+
 def active_armature(context):
     """The armature object the operators and panels work on: the active object, when it is an armature."""
     obj = context.active_object
