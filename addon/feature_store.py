@@ -12,6 +12,8 @@ import collections
 
 import numpy as np
 
+from ..solver.doubt import WINDOW
+from ..solver.doubt import bone_doubts as doubts_of
 from ..solver.features import Feature, FeatureSet, too_short
 from . import coords
 from .errors import UserError
@@ -319,13 +321,10 @@ def bone_doubts(armature, frames):
     """(bone names, (len(frames), B) pixels): each bone's doubt on the scene's ``frames``
     (``solver.doubt``) from the residuals the solves left on the lines the solve uses (every view's,
     each on the scene frame its view's clock puts it on, ``properties.view_clock``), over the frames that have them."""
-    from ..solver.doubt import WINDOW
-    from ..solver.doubt import bone_doubts as doubts_of
+    from .properties import actor_views, view_clock
 
     frames = np.asarray(frames, dtype=np.int64)
     low, high = (int(frames.min()) - WINDOW, int(frames.max()) + WINDOW) if len(frames) else (0, -1)
-    from .properties import actor_views, view_clock
-
     # A further view's frame numbers are its own: its clock puts them on the scene's (the solve's).
     clocks = [view_clock(armature, v) for v in actor_views(armature)]
     items, numbers = [], []

@@ -49,8 +49,11 @@ def on_scene_frames(features: FeatureSet, rate: float = 1.0, offset: float = 0.0
         if abs(w) <= EXACT or abs(1.0 - w) <= EXACT:
             exact = a if abs(w) <= EXACT else a + 1
             for m in by_frame.get(exact, {}).values():
-                rows.append(m), image.append(features.image[m]), weight.append(features.weight[m])
-                index.append(features.index[m]), frames.append(k)
+                rows.append(m)
+                image.append(features.image[m])
+                weight.append(features.weight[m])
+                index.append(features.index[m])
+                frames.append(k)
             continue
         below, above = by_frame.get(a, {}), by_frame.get(a + 1, {})
         for key, m in below.items():
@@ -62,9 +65,8 @@ def on_scene_frames(features: FeatureSet, rate: float = 1.0, offset: float = 0.0
             weight.append(min(features.weight[m], features.weight[n]))
             index.append(features.index[m] if w < 0.5 else features.index[n])
             frames.append(k)
-    rows = np.array(rows, dtype=np.intp)
-    picked = features.select(rows) if len(rows) else features.select(np.zeros(len(features), dtype=bool))
-    if not len(rows):
+    picked = features.select(np.array(rows, dtype=np.intp))
+    if not rows:
         return picked
     return dataclasses.replace(picked, frame=np.array(frames, dtype=features.frame.dtype), image=np.array(image),
                                weight=np.array(weight, dtype=float), index=np.array(index, dtype=features.index.dtype))
