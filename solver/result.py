@@ -68,6 +68,9 @@ class FrameResult:
     behind the camera) and was solved without the prior instead (the message says so):
     ``sequence`` then predicts the next frame from this pose alone, with no velocity across the
     jump.
+    jumped: a depth flip the image and anatomy alone (without the temporal rows) prefer by a clear
+    margin was taken against the branch the prior carried (``strategy.solve(free_flips=True)``);
+    ``sequence`` then predicts the next frame as after a recovered one.
     feature_view: (M,) the view (camera, by its place in the caller's list) each residual's
     feature belongs to (all 0 for one camera; ``feature_index`` counts within each view's own
     features); view_rms_px: {view: rms_px of its features alone} for the views that see the
@@ -95,6 +98,7 @@ class FrameResult:
     information: np.ndarray | None = _OnFirstRead()
     recovered: bool = False
     feature_view: np.ndarray | None = None
+    jumped: bool = False
     view_rms_px: dict | None = None
 
     @property
@@ -170,12 +174,13 @@ def _problem_image_rows(frame, problem):
 
 
 def report_frame(frame, problem, pose, focal, iterations, method, ambiguous=None, mirrors=None, objective=None,
-                 recovered=False) -> FrameResult:
+                 recovered=False, jumped=False) -> FrameResult:
     """The FrameResult of ``pose`` on ``problem``: residuals, statuses and depth-flip alternatives.
 
     ambiguous: (N,) bool decided elsewhere, or None to judge it on this frame; mirrors:
     (candidates, ``flip_search.mirrors`` at this pose) and objective (``problem.objective`` at this pose)
-    when already computed; recovered: the pose was solved without the prior (``FrameResult``)."""
+    when already computed; recovered: the pose was solved without the prior, jumped: it took a flip
+    against the prior's branch (``FrameResult``)."""
     skeleton, view, fs, settings = frame.skeleton, frame.view, frame.features, frame.settings
     n = len(skeleton)
     objective = float(problem.objective(pose, focal)) if objective is None else objective
@@ -221,6 +226,7 @@ def report_frame(frame, problem, pose, focal, iterations, method, ambiguous=None
         if failed
         else f"frame {frame.number}: solved, rms {rms:.3g} px, {iterations} iterations, {int(ambiguous.sum())} ambiguous bones"
         + (", recovered without the prior (it no longer fitted)" if recovered else "")
+        + (", a limb put on the depth branch the image and its joint limits prefer" if jumped else "")
     )
     if failed:
         status[:] = "failed"
@@ -230,7 +236,7 @@ def report_frame(frame, problem, pose, focal, iterations, method, ambiguous=None
         iterations=iterations, objective=float(objective), heads=heads, tails=tails,
         flip_angle_deg=flip_angle, flip_cost=flip_cost, alternatives=alternatives, root=int(skeleton.roots[0]),
         information=None if failed else functools.partial(problem.detached().information, pose, focal),
-        recovered=recovered and not failed, feature_view=frame.feature_view, view_rms_px=view_rms,
+        recovered=recovered and not failed, feature_view=frame.feature_view, view_rms_px=view_rms, jumped=jumped and not failed,
     )
 
 

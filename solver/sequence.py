@@ -320,9 +320,9 @@ def solve_sequence(
         """camera_from_armature of frame k's first view: the camera its depth mirrors are in."""
         return at[k].view.camera_from_armature
 
-    def solve(k, history, settings=settings, looser=1.0, damping=velocity_damping):
+    def solve(k, history, settings=settings, looser=1.0, damping=velocity_damping, free_flips=False):
         prior, scale = extrapolate(history, k, damping)
-        return solve_one(dataclasses.replace(at[k], settings=settings), prior, prior_scale=looser * scale)
+        return solve_one(dataclasses.replace(at[k], settings=settings), prior, prior_scale=looser * scale, free_flips=free_flips)
 
     def flipped(result, bone):
         """``result`` with ``bone`` on its other depth branch, every joint's image kept."""
@@ -348,11 +348,13 @@ def solve_sequence(
             k = int(k)
             recent = [results[i] for i in solved[-2:]]
             history = start[len(start) + len(recent) - 2:] + [(r.frame, r.pose) for r in recent]
-            if recent and recent[-1].recovered:
-                # A recovered frame jumped off the motion before it: no velocity across the jump.
+            if recent and (recent[-1].recovered or recent[-1].jumped):
+                # A recovered frame jumped off the motion before it (a jumped one put a limb on
+                # another branch): no velocity across the jump.
                 history = history[-1:]
             # Until a frame is solved, the prior is ``initial`` itself.
-            result = solve_damped(k, history, settings=tracking, looser=initial_sigma_scale if start and not recent else 1.0)
+            result = solve_damped(k, history, settings=tracking, looser=initial_sigma_scale if start and not recent else 1.0,
+                                  free_flips=True)
             lost = _lost(result, settings)
             # One search per run of lost frames: a run that one search cannot explain by a flip is
             # lost to its features (a bad tracked line), and the search would only repeat itself.

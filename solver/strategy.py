@@ -39,7 +39,7 @@ import numpy as np
 from .blas import single_threaded
 from .depth_hints import HintRows, broken, hinted_start
 from .features import seen_bones
-from .flip_search import best_branch, mirrors
+from .flip_search import _FLIP_ITERATIONS, best_branch, mirrors
 from .flips import mirror_poses
 from .frame import Frame, frame_problem, frame_rows
 from .geometry import Camera, Pose, rotation_from_vector
@@ -56,6 +56,9 @@ __all__ = ["solve_frame", "flip_bone", "solve", "solve_from"]
 _START_HEADINGS_DEG = (0.0, 90.0, 180.0, 270.0)
 # A re-solve after lost track must fit this much better (rms ratio) to replace the tracked pose.
 _RECOVERY_GAIN = 0.7
+# A depth flip that the image and anatomy alone (no temporal rows) prefer by more than this
+# (objective units) is taken against continuity: the prior had carried a limb onto a wrong branch.
+_FREE_FLIP_GAIN = 5.0
 
 
 def _placed(frame, pose: SkeletonPose) -> SkeletonPose:
@@ -98,7 +101,7 @@ def _heading_starts(frame, base: SkeletonPose):
     return starts
 
 
-def _solve(frame, priors, start, choose_flips):
+def _solve(frame, priors, start, choose_flips, free_flips=False):
     """The frame solved against ``priors`` from ``start`` (None: the prior, or cold starts), its
     depth flips chosen when ``choose_flips``."""
     skeleton, view, settings, mode, number = frame.skeleton, frame.view, frame.settings, frame.mode, frame.number
@@ -159,8 +162,21 @@ def _solve(frame, priors, start, choose_flips):
         return unsolved(frame, base, "failed", f"frame {number}: every start puts part of the body behind the camera; give a start pose in front of it")
 
     pose, focal, objective, flipped, mirrors = best_branch(frame, problem, pose, focal, objective, choose_flips)
+    jumped = False
+    if free_flips and choose_flips and priors.target is not None and not recovered:
+        # The flips judged without the temporal rows: continuity keeps a wrong branch once taken
+        # (the CMU walk's side view held a shin on its mirror for 100 frames at 6 times the cost).
+        # The pose is first relaxed as far as a flip is re-fitted, so that the flip is not credited
+        # with what letting go of the temporal rows gains by itself.
+        free = Problem(skeleton, view, problem.rows, frame.priors(), settings)
+        relaxed = free.minimise(pose, focal, _FLIP_ITERATIONS)
+        alternative = best_branch(frame, free, relaxed[0], relaxed[1], relaxed[2])
+        flipped += relaxed[3] + alternative[3]
+        if alternative[2] < relaxed[2] - _FREE_FLIP_GAIN:
+            pose, focal, objective, _, mirrors = alternative
+            problem, jumped = free, True
     return report_frame(frame, problem, pose, focal, iterations + flipped, method, mirrors=mirrors, objective=objective,
-                        recovered=recovered)
+                        recovered=recovered, jumped=jumped)
 
 
 def _recovered(frame, problem, best):
@@ -238,9 +254,12 @@ def solve_frame(
 
 
 def solve(frame: Frame, prior: SkeletonPose | None = None, *, prior_scale: float = 1.0, start: SkeletonPose | None = None,
-          prior_information: np.ndarray | None = None) -> FrameResult:
-    """``solve_frame`` on a Frame already checked (``Frame.of``): what ``sequence`` calls per frame."""
-    return _solve(frame, frame.priors(prior, prior_scale, prior_information), start, choose_flips=True)
+          prior_information: np.ndarray | None = None, free_flips: bool = False) -> FrameResult:
+    """``solve_frame`` on a Frame already checked (``Frame.of``): what ``sequence`` calls per frame.
+    free_flips: also judge the depth flips without the temporal rows and take one they prefer by
+    more than ``_FREE_FLIP_GAIN`` (``FrameResult.jumped``): the forward pass asks for it, a lone
+    frame (a drag, Flip Bone) does not, so a correction never jumps branch under the user's hand."""
+    return _solve(frame, frame.priors(prior, prior_scale, prior_information), start, choose_flips=True, free_flips=free_flips)
 
 
 def solve_from(frame: Frame, pose: SkeletonPose) -> FrameResult:

@@ -47,19 +47,21 @@ def test_hint_rows_match_finite_differences(rig):
 
 
 def test_a_hint_puts_a_frame_on_its_branch_from_a_prior_on_the_other(rig):
-    """The prior holds the left shin on its mirror (every joint's image the same): solved from it
-    the frame stays there; with the truth's hint it comes back, the image still fitted."""
+    """The prior holds the left forearm on its mirror (every joint's image the same): solved from
+    it the frame stays there; with the truth's hint it comes back, the image still fitted. (A
+    mirrored shin no longer serves: the image and the knee's hinge alone prefer the truth by more
+    than ``strategy._FREE_FLIP_GAIN``, so the solve flips it back without a hint.)"""
     sk, camera, cfa, fs, truth = rig
-    i = 20
+    i = 23
     k = int(fs.frames[i])
     pose = SkeletonPose(truth.rotations[i], truth.locations[i])
-    shin = sk.bone_index("LeftKnee")
+    forearm = sk.bone_index("LeftElbow")
     flips = np.zeros((1, len(sk)), dtype=bool)
-    flips[0, shin] = True
+    flips[0, forearm] = True
     mirrored = mirror_poses(sk, pose, cfa, flips, hinges=True)[0]
     prior = SkeletonPose(mirrored.rotations[0], mirrored.locations[0])
-    depth = hint_depths(sk, pose, cfa.R, cfa.t, np.array([shin]))[0]
-    hint = DepthHint(k, "LeftKnee", bool(depth < 0.0))
+    depth = hint_depths(sk, pose, cfa.R, cfa.t, np.array([forearm]))[0]
+    hint = DepthHint(k, "LeftElbow", bool(depth < 0.0))
     assert broken(sk, prior, cfa, [hint]).all()
     without = solve_frame(sk, camera, cfa, fs, prior, frame=k)
     hinted = solve_frame(sk, camera, cfa, fs, prior, frame=k, hints=[hint])
@@ -68,7 +70,7 @@ def test_a_hint_puts_a_frame_on_its_branch_from_a_prior_on_the_other(rig):
     assert hinted.rms_px < 1.5
     H, T = sk.joints(hinted.pose)
     Ht, Tt = sk.joints(pose)
-    assert np.linalg.norm(T[shin] - Tt[shin]) < 0.05
+    assert np.linalg.norm(T[forearm] - Tt[forearm]) < 0.05
 
 
 def test_a_sequence_keeps_a_hint_and_no_hint_changes_nothing(rig):

@@ -110,11 +110,12 @@ def test_tracking_the_walk_from_a_posed_first_frame(rig, view):
 
 
 def test_a_frame_that_loses_track_takes_back_the_flip_that_lost_it(rig):
-    """Three-quarter view: the right shin crosses its branch point on the wrong side and frames
-    later the leg can no longer bend to the image (rms above 2 px); the tracker finds the bone that
-    crossed, flips it from there, and the frame fits again."""
+    """Three-quarter view: the right leg crosses its branch point on the wrong side and frames
+    later it can no longer bend to the image (rms above 2 px); the tracker finds the bone that
+    crossed, flips it from there, and the frame fits again. (Seed 5's shin, the case this test
+    had first, is now put back by the forward pass's free flips before its frame is lost.)"""
     camera, cfa = walk_camera(rig, "three_quarter")
-    fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=5)
+    fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=4)
     sk = rig.skeleton
     initial = posed_first_frame(rig, 8)
     frames = np.arange(60)
@@ -140,7 +141,7 @@ def test_a_frame_taken_back_is_re_solved_as_the_pass_solves_its_frames(rig, monk
     from video_animation_studio.solver import sequence as seq_mod
 
     camera, cfa = walk_camera(rig, "three_quarter")
-    fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=5)
+    fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=4)
     calls = []
     real = seq_mod._backtracked
 
