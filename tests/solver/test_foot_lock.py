@@ -86,7 +86,9 @@ def test_planted_feet_stop_sliding(walker):
     print(f"plant pass: precision {precision:.2f}, recall {recall:.2f} against the truth's contacts")
     assert precision > 0.8 and recall > 0.8
     assert np.mean(slides["lock"]) < 0.4 * np.mean(slides["off"])
-    assert np.mean(slides["on"]) < 0.6 * np.mean(slides["lock"])
+    # Measured: lock 4.7-4.9, on 2.8-2.9 mm a frame (numpy 2 / 1.26); 6.6 and 3.0 before the forward
+    # pass's free flips, which keep the legs on their branches and so slide less with the lock alone.
+    assert np.mean(slides["on"]) < 0.7 * np.mean(slides["lock"])
     assert np.mean(slides["on"]) < 5.0
     assert np.mean(errors["on"]) < 1.05 * np.mean(errors["off"])
 

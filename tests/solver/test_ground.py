@@ -125,8 +125,10 @@ def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
         print(f"{label}: MPJPE {np.mean(values):.1f} mm over {len(values)} noise draws ({', '.join(f'{v:.0f}' for v in values)})")
     with_ground, without = np.mean(errors["with ground"]), np.mean(errors["without ground"])
     assert with_ground < MPJPE_WITH_GROUND_MM
-    # The knees' and elbows' hinges already keep much of the depth; the floor still takes a fifth.
-    assert with_ground < 0.85 * without
+    # The knees' and elbows' hinges and the forward pass's free flips already keep much of the
+    # depth; the floor still takes a seventh (measured 49.7 -> 40.3 mm on numpy 2, 50.7 -> 43.7 on
+    # 1.26; before the free flips, 62.9 -> 47.5 on 1.26).
+    assert with_ground < 0.9 * without
 
 
 @pytest.mark.xfail(strict=True, reason="open defect: a bone passing through the plane parallel to the image (its depth "
