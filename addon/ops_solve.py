@@ -216,11 +216,16 @@ def floor_offer(scene, armature):
     return f"Camera '{camera.name}' looks down onto the floor: Feet on Floor keeps the feet of '{armature.name}' on it"
 
 
-def was_solved(armature, frame):
-    """True when a solve keyed ``frame`` (its residual has a key there)."""
+def solved_frames(armature):
+    """The frames a solve keyed (those its residual curve has a key on)."""
     bag = keying.channelbag(armature, create=False)
     fcurve = bag.fcurves.find(keying.RESIDUAL_PATH) if bag else None
-    return fcurve is not None and any(k.co[0] == frame for k in fcurve.keyframe_points)
+    return set() if fcurve is None else {k.co[0] for k in fcurve.keyframe_points}
+
+
+def was_solved(armature, frame):
+    """True when a solve keyed ``frame`` (its residual has a key there)."""
+    return frame in solved_frames(armature)
 
 
 def pose_at(scene, armature, frame, skel, scale):
@@ -786,12 +791,13 @@ def _flipped_stretch(context, armature, decision, hint):
     from ..solver.sequence import flip_stretch
 
     frames = list(range(decision.frame, decision.frame_end + 1))
-    if not all(was_solved(armature, k) for k in frames):
+    solved = solved_frames(armature)  # read once: a decision can span a hundred frames
+    if not all(k in solved for k in frames):
         return None
     job = prepare(context, armature, decision.frame, decision.frame_end)
     if list(job.frames) != frames:
         return None
-    ends = [k for k in (decision.frame - 1, decision.frame_end + 1) if was_solved(armature, k)]
+    ends = [k for k in (decision.frame - 1, decision.frame_end + 1) if k in solved]
     keyed = dict(zip(frames + ends, (job.to_solver(p) for p in poses_at(context.scene, armature, frames + ends, job.skeleton, job.scale))))
     others = [h for h in job.hints if (int(h.frame), h.bone) != (hint.frame, hint.bone)]
     result = flip_stretch(job.skeleton, job.camera, job.camera_from_armature, job.features, frames, [keyed[k] for k in frames], hint,
