@@ -175,7 +175,7 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         description="When nothing is solved just before the range, solve it from its last frame too and keep "
         "the solve that fits the video and moves most smoothly: a limb's depth taken wrong where the "
         "solve starts is otherwise carried through the range. Takes twice as long",
-        default=False,
+        default=True,
     )
     solve_restarts: IntProperty(
         name="Restarts",

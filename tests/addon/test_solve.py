@@ -444,13 +444,11 @@ def test_smooth_motion_takes_the_jitter_out_of_noisy_lines(blender, movie_file):
 
 
 def test_solve_both_ways_reaches_the_solver_from_a_cold_start_only(filmed):
-    """Solve Both Ways (off by default, docs/decisions/solver.md): a range with nothing solved
-    before it is solved from its last frame too, and the solve keeps the better; a range after a
-    solved frame runs forward."""
+    """Solve Both Ways (on by default): a range with nothing solved before it is solved from its
+    last frame too, and the solve keeps the better; a range after a solved frame runs forward."""
     bpy, rig, _ = filmed
     ops_solve = installed("ops_solve")
-    assert not rig.vas.solve_both_ways
-    rig.vas.solve_both_ways = True
+    assert rig.vas.solve_both_ways
     job = ops_solve.prepare(bpy.context, rig, 1, 8)
     assert job.both_ways and job.initial is None
     sequence = importlib.import_module(f"{MODULE}.solver.sequence")
