@@ -172,9 +172,9 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     )
     solve_both_ways: BoolProperty(
         name="Solve Both Ways",
-        description="When nothing is solved just before the range and the solve leaves frames unsolved, "
-        "solve it again from its last frame and keep that solve if it solves more frames: a body lost "
-        "part-way can be found from the other end. Then takes twice as long",
+        description="When nothing is solved just before the range, solve it from its last frame too and keep "
+        "the solve that fits the video and moves most smoothly: a limb's depth taken wrong where the "
+        "solve starts is otherwise carried through the range. Takes twice as long",
         default=True,
     )
     solve_restarts: IntProperty(

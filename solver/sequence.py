@@ -243,10 +243,11 @@ def solve_sequence(
     frame (re-solve it without its prior) from this many sigmas of image rms when below
     ``settings.recover_factor``, which still marks it lost (None: from recover_factor; about 1.6
     suits long runs of clean lines, not tracked ones: module docstring, Drift); both_ways: when the
-    first frame starts cold (no ``initial``) and the forward pass leaves frames unsolved, solve the
-    frames from the last to the first too, and keep that pass if it leaves fewer unsolved (a body
-    lost part-way can be found from the other end; ``SequenceResult.backward``; progress counts
-    both passes, and ends at half way when the forward pass solved every frame); hints: ``depth_hints.DepthHint``s, each held on its frame in every
+    first frame starts cold (no ``initial``), solve the frames from the last to the first too, and
+    keep the direction the smoothing objective ranks first (fewest unsolved frames, then the lowest
+    objective), for twice the time: a limb's depth branch taken wrong at a cold start is carried on
+    by continuity, and the other end's cold start may take it right (``SequenceResult.backward``;
+    progress then counts both); hints: ``depth_hints.DepthHint``s, each held on its frame in every
     the passes run without them, and each hint the kept pass breaks has its bone's stretch (from the
     branch point before it to the next, ``depth_hints.settled``) re-solved on the hinted branch,
     the smoothing pass holding every hint; a hint the pass keeps changes nothing; progress: called as
@@ -524,13 +525,10 @@ def _without_plants(settings: SolveSettings) -> SolveSettings:
 
 
 def _either_way(skeleton, cameras, poses, sets, several, frames, still, acceleration, progress, options):
-    """``solve_sequence`` from the first frame and, when that leaves frames unsolved, on the
-    frames' numbers negated (which runs them from the last) from the last; the backward pass is
-    kept only if it leaves fewer unsolved. The smoothing objective does not rank depth branches
-    (docs/decisions/solver.md: over 8 draws of the CMU walk it kept the worse pass on every case),
-    so a pass that solves every frame is not second-guessed. Stopped (``progress``) in either, the
-    forward pass as it stands. cameras, poses, sets: per view (``views``); several: given as lists
-    (else the one view's own)."""
+    """``solve_sequence`` from the first frame and, on the frames' numbers negated (which runs them
+    from the last), from the last; the pass with the fewer unsolved frames, then the lower
+    smoothing objective. Stopped (``progress``) in either, the forward pass as it stands.
+    cameras, poses, sets: per view (``views``); several: given as lists (else the one view's own)."""
     stopped = []
 
     def half(k):
@@ -545,7 +543,7 @@ def _either_way(skeleton, cameras, poses, sets, several, frames, still, accelera
         return list(values) if several else values[0]
 
     forward = solve_sequence(skeleton, given(cameras), given(poses), given(sets), frames, progress=half(0), **options)
-    if stopped or forward.solved.all():
+    if stopped:
         return forward
     # The backward pass runs on negated frame numbers: its hints too.
     negated = dict(options, hints=[dataclasses.replace(h, frame=-int(h.frame)) for h in options.get("hints", ())])
@@ -555,7 +553,11 @@ def _either_way(skeleton, cameras, poses, sets, several, frames, still, accelera
     if stopped:
         return forward
     backward = _reversed(backward, len(skeleton))
-    return backward if np.sum(~backward.solved) < np.sum(~forward.solved) else forward
+
+    def rank(sequence):
+        return int(np.sum(~sequence.solved)), run_objective(still, sequence.results, acceleration)
+
+    return forward if rank(forward) <= rank(backward) else backward
 
 
 def by_frame(value, kind, name, frames):

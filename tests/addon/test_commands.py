@@ -119,10 +119,11 @@ def test_solve_command_sets_restarts_and_saves_the_choice(scene, tmp_path):
                   "--frames", "1-3", "--restarts", "2", "--output", str(out), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     # These lines fit on every frame, so the first pass never loses track and no restart runs:
-    # one pass over the frames, then the smoothing pass; every frame is solved, so Solve Both Ways
-    # (the default) has nothing to solve again from the last frame.
+    # one pass over the frames, then the smoothing pass; from a cold start (Solve Both Ways, the
+    # default), all of it again from the last frame.
     lines = [line for line in result.stderr.splitlines() if line.startswith(("solve: 3/3 frames", "solve: smoothing 100%", "solve: again"))]
-    assert lines == ["solve: 3/3 frames (pass 1 of up to 2)", "solve: smoothing 100%"], result.stderr
+    assert lines == ["solve: 3/3 frames (pass 1 of up to 2)", "solve: smoothing 100%", "solve: again from the last frame",
+                     "solve: 3/3 frames (pass 1 of up to 2)", "solve: smoothing 100%"], result.stderr
     import bpy
 
     bpy.ops.wm.open_mainfile(filepath=str(out))

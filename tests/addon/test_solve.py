@@ -444,9 +444,8 @@ def test_smooth_motion_takes_the_jitter_out_of_noisy_lines(blender, movie_file):
 
 
 def test_solve_both_ways_reaches_the_solver_from_a_cold_start_only(filmed):
-    """Solve Both Ways (on by default): a range with nothing solved before it is handed to the
-    solver both ways (which solves it from its last frame too where the forward pass leaves frames
-    unsolved); a range after a solved frame runs forward."""
+    """Solve Both Ways (on by default): a range with nothing solved before it is solved from its
+    last frame too, and the solve keeps the better; a range after a solved frame runs forward."""
     bpy, rig, _ = filmed
     ops_solve = installed("ops_solve")
     assert rig.vas.solve_both_ways

@@ -554,39 +554,32 @@ def test_a_pass_that_leaves_a_frame_unsolved_ranks_after_one_that_solves_them_al
     np.testing.assert_array_equal(result.quaternions, plain.quaternions)
 
 
-def test_a_cold_start_is_solved_backwards_only_where_forwards_leaves_frames_unsolved():
-    """No initial pose: a forward pass that solves every frame is kept as it is (the smoothing
-    objective does not rank depth branches: docs/decisions/solver.md); one that leaves frames
-    unsolved is solved from the last frame too, and that pass is kept only if it leaves fewer."""
+def test_a_cold_start_is_solved_both_ways_and_the_better_direction_kept():
+    """No initial pose: the frames are solved from the first and from the last, and the pass the
+    smoothing objective ranks first is kept, in the frames' own numbers and order."""
     sk = stick_figure()
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 10)
-    fs = motion_features(sk, motion, camera, cfa, "lines", 3.0)
+    fs = motion_features(sk, motion, camera, cfa, "lines", 3.0)  # a draw where the backward pass wins
     seen = []
     both = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, progress=lambda done, total: seen.append((done, total)))
     forward = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=False)
-    assert forward.solved.all() and not both.backward
-    np.testing.assert_array_equal(both.quaternions, forward.quaternions)
-    # Progress runs through the forward half and stops there.
-    assert [d for d, _ in seen] == sorted(d for d, _ in seen) and 2 * seen[-1][0] == seen[-1][1]
-    # Frames 0 and 1 given the last frame's lines stretched, each on the wrong bone: the cold start
-    # there fails (rms 25 px) and drags the next frame with it; from the last frame every frame
-    # is solved.
-    image = fs.image.copy()
-    for k in (0, 1):
-        image[np.flatnonzero(fs.frame == k)] = np.roll(fs.image[np.flatnonzero(fs.frame == 9)], 3, axis=0) * np.array([1.0, 1.3])
-    broken = dataclasses.replace(fs, image=image)
-    both = solve_sequence(sk, camera, cfa, broken, smooth=True, both_ways=True)
-    forward = solve_sequence(sk, camera, cfa, broken, smooth=True, both_ways=False)
-    negated = dataclasses.replace(broken, frame=-broken.frame)
-    backward = solve_sequence(sk, camera, cfa, negated, -broken.frames[::-1], smooth=True, both_ways=False)
-    assert not forward.solved.all() and np.sum(~backward.solved) < np.sum(~forward.solved)
-    assert both.backward
-    kept = backward
-    np.testing.assert_array_equal(both.frames, broken.frames)
+    negated = dataclasses.replace(fs, frame=-fs.frame)
+    backward = solve_sequence(sk, camera, cfa, negated, -fs.frames[::-1], smooth=True, both_ways=False)
+    view = View.of(camera, cfa, False)
+    frames = [Frame(sk, SolveSettings(), "articulated", (view.with_features(fs.at_frame(int(k))),), int(k)) for k in fs.frames]
+    acceleration = smoothing.Acceleration(sk, 0.05, 0.01)
+    cost_forward = smoothing.run_objective(frames, forward.results, acceleration)
+    flipped_back = [dataclasses.replace(r, frame=-r.frame) for r in reversed(backward.results)]
+    cost_backward = smoothing.run_objective(frames, flipped_back, acceleration)
+    kept = backward if cost_backward < cost_forward else forward
+    assert both.backward and cost_backward < cost_forward
+    np.testing.assert_array_equal(both.frames, fs.frames)
     np.testing.assert_array_equal(both.locations, kept.locations[::-1] if both.backward else kept.locations)
-    assert [r.frame for r in both.results] == list(broken.frames)
+    assert [r.frame for r in both.results] == list(fs.frames)
     assert all(r.message.startswith(f"frame {r.frame}") for r in both.results)
+    # Progress runs once through both passes.
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen) and seen[-1][0] == seen[-1][1]
     # A warm start (initial given) runs one way only.
     warm = solve_sequence(sk, camera, cfa, fs, initial=motion[0], both_ways=True)
     np.testing.assert_array_equal(warm.quaternions, solve_sequence(sk, camera, cfa, fs, initial=motion[0], both_ways=False).quaternions)
