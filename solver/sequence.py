@@ -23,7 +23,10 @@ joint limits or its children may stop the image from fitting: such a lost frame 
 bone that came near its branch point there from that frame on (those that carry the most of the
 misfit first, at most ``_MAX_TRIALS``), and keeps the flip that lets it fit
 (``SequenceResult.corrections``). A wrong branch that never conflicts with the image stays: the
-add-on's per-bone flip is for those.
+add-on's per-bone flip is for those. Each frame of the pass also judges its flips without the
+temporal rows (``strategy.solve(free_flips=True)``): one the image and the anatomy prefer by a
+clear margin is taken against the branch the prior carried (``FrameResult.jumped``), and the next
+frame is predicted as after a recovered one.
 
 Drift (``track_recover_factor``, off by default): a tracked frame's prior is extrapolated from
 solved frames, not true ones, and drifts off before the image stops fitting; re-solving tracked
