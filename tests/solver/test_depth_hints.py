@@ -47,21 +47,19 @@ def test_hint_rows_match_finite_differences(rig):
 
 
 def test_a_hint_puts_a_frame_on_its_branch_from_a_prior_on_the_other(rig):
-    """The prior holds the left forearm on its mirror (every joint's image the same): solved from
-    it the frame stays there; with the truth's hint it comes back, the image still fitted. (A
-    mirrored shin no longer serves: the image and the knee's hinge alone prefer the truth by more
-    than ``strategy._FREE_FLIP_GAIN``, so the solve flips it back without a hint.)"""
+    """The prior holds the left shin on its mirror (every joint's image the same): solved from it
+    the frame stays there; with the truth's hint it comes back, the image still fitted."""
     sk, camera, cfa, fs, truth = rig
-    i = 23
+    i = 20
     k = int(fs.frames[i])
     pose = SkeletonPose(truth.rotations[i], truth.locations[i])
-    forearm = sk.bone_index("LeftElbow")
+    shin = sk.bone_index("LeftKnee")
     flips = np.zeros((1, len(sk)), dtype=bool)
-    flips[0, forearm] = True
+    flips[0, shin] = True
     mirrored = mirror_poses(sk, pose, cfa, flips, hinges=True)[0]
     prior = SkeletonPose(mirrored.rotations[0], mirrored.locations[0])
-    depth = hint_depths(sk, pose, cfa.R, cfa.t, np.array([forearm]))[0]
-    hint = DepthHint(k, "LeftElbow", bool(depth < 0.0))
+    depth = hint_depths(sk, pose, cfa.R, cfa.t, np.array([shin]))[0]
+    hint = DepthHint(k, "LeftKnee", bool(depth < 0.0))
     assert broken(sk, prior, cfa, [hint]).all()
     without = solve_frame(sk, camera, cfa, fs, prior, frame=k)
     hinted = solve_frame(sk, camera, cfa, fs, prior, frame=k, hints=[hint])
@@ -70,7 +68,31 @@ def test_a_hint_puts_a_frame_on_its_branch_from_a_prior_on_the_other(rig):
     assert hinted.rms_px < 1.5
     H, T = sk.joints(hinted.pose)
     Ht, Tt = sk.joints(pose)
-    assert np.linalg.norm(T[forearm] - Tt[forearm]) < 0.05
+    assert np.linalg.norm(T[shin] - Tt[shin]) < 0.05
+
+
+def test_the_forward_pass_lets_go_of_a_branch_its_prior_carried(rig, monkeypatch):
+    """From the rest pose over 120 frames the right shin is carried onto its mirror near frame 60
+    (thigh and knee twisted past their limits, the ankle 0.3 m off). Judged without the temporal
+    rows the other branch costs far less, and the forward pass takes it (``FrameResult.jumped``);
+    with that check off (an infinite margin) the mirror stays. Measured 0.039 against 0.31 m on
+    frames 60-119, 3 frames jumped, on numpy 2 and 1.26."""
+    from video_animation_studio.solver import strategy
+
+    sk, camera, cfa, fs, truth = rig
+    frames = fs.frames[:120]
+    shin = sk.bone_index("RightKnee")
+    true_ankles = np.array([sk.joints(SkeletonPose(truth.rotations[k], truth.locations[k]))[1][shin] for k in range(len(frames))])
+    errors, jumped = {}, {}
+    for label, gain in (("on", strategy._FREE_FLIP_GAIN), ("off", np.inf)):
+        monkeypatch.setattr(strategy, "_FREE_FLIP_GAIN", gain)
+        result = solve_sequence(sk, camera, cfa, fs, frames)
+        ankles = np.array([sk.joints(r.pose)[1][shin] for r in result.results])
+        errors[label] = np.linalg.norm(ankles - true_ankles, axis=-1)[60:].mean()
+        jumped[label] = [r.frame for r in result.results if r.jumped]
+    print(f"right ankle on frames 60-119: {errors['on']:.3f} m with the free flips (jumped on {jumped['on']}), {errors['off']:.3f} m without")
+    assert jumped["on"] and not jumped["off"]
+    assert errors["off"] > 0.2 and errors["on"] < 0.3 * errors["off"]
 
 
 def test_a_sequence_keeps_a_hint_and_no_hint_changes_nothing(rig):
