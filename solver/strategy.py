@@ -168,7 +168,7 @@ def _solve(frame, priors, start, choose_flips, free_flips=False):
         # (the CMU walk's side view held a shin on its mirror for 100 frames at 6 times the cost).
         # The pose is first relaxed as far as a flip is re-fitted, so that the flip is not credited
         # with what letting go of the temporal rows gains by itself.
-        free = Problem(skeleton, view, problem.rows, frame.priors(), settings)
+        free = _without_prior(frame, problem)
         relaxed = free.minimise(pose, focal, _FLIP_ITERATIONS)
         alternative = best_branch(frame, free, relaxed[0], relaxed[1], relaxed[2])
         flipped += relaxed[3] + alternative[3]
@@ -177,6 +177,11 @@ def _solve(frame, priors, start, choose_flips, free_flips=False):
             problem, jumped = free, True
     return report_frame(frame, problem, pose, focal, iterations + flipped, method, mirrors=mirrors, objective=objective,
                         recovered=recovered, jumped=jumped)
+
+
+def _without_prior(frame, problem):
+    """``problem``'s rows held only by the rest pull and the limits: no temporal rows."""
+    return Problem(frame.skeleton, frame.view, problem.rows, frame.priors(), frame.settings)
 
 
 def _recovered(frame, problem, best):
@@ -188,13 +193,13 @@ def _recovered(frame, problem, best):
     objective inf: the prior put the body there) counts as lost, with an rms of inf. (The cold
     starts are not screened after a few iterations: their order then is not their order at
     convergence.) Returns (problem, best, iterations)."""
-    skeleton, view, settings = frame.skeleton, frame.view, frame.settings
+    skeleton, settings = frame.skeleton, frame.settings
     rows = problem.rows[: len(frame.views)]  # every view's image rows (``frame_rows``)
     rms = image_rms(rows, best[0], best[1])  # inf when best is behind the camera
     limit = settings.recover_factor * settings.feature_sigma_px
     if not rms > limit:
         return problem, best, 0
-    free = Problem(skeleton, view, problem.rows, frame.priors(), settings)
+    free = _without_prior(frame, problem)
     trials = [free.minimise(_placed(frame, best[0]), best[1])]
     iterations = trials[0][3]
     placed_rms = image_rms(rows, trials[0][0], trials[0][1])
