@@ -99,15 +99,17 @@ def mirrors(frame, problem, pose, focal, candidates, frames=None, reach=None, on
     return SkeletonPose(rotations, poses.locations), angles, costs
 
 
-def best_branch(frame, problem, pose, focal, objective, choose=True):
+def best_branch(frame, problem, pose, focal, objective, choose=True, final_mirrors=True):
     """``pose`` (with its ``objective`` on ``problem``) or, when ``choose`` and a depth flip
     re-fitted briefly costs less, that flip: (pose, focal, objective, iterations spent,
-    (candidates, ``mirrors`` at the pose returned)), the mirrors ready for ``report_frame``."""
+    (candidates, ``mirrors`` at the pose returned)), the mirrors ready for ``report_frame``.
+    Without ``final_mirrors`` a switched pose's mirrors are None: a caller that may discard the
+    branch computes them only if it keeps it (``mirrors`` with the same candidates)."""
     iterations = 0
     frames = camera_frames(frame, problem, pose)
     candidates = flip_candidates(frame, pose, frames)
     alternatives = mirrors(frame, problem, pose, focal, candidates, frames, objective=objective)
-    for _ in range(_FLIP_ROUNDS if choose else 0):
+    for round_ in range(_FLIP_ROUNDS if choose else 0):
         switched = False
         alt_poses, angles, alt_objective = alternatives
         # The raw mirror is not at its own optimum (the rest of the body adapted to this branch):
@@ -122,6 +124,9 @@ def best_branch(frame, problem, pose, focal, objective, choose=True):
                 switched = True
                 break
         if not switched:
+            break
+        if not final_mirrors and round_ + 1 == _FLIP_ROUNDS:
+            alternatives = None
             break
         alternatives = mirrors(frame, problem, pose, focal, candidates, camera_frames(frame, problem, pose), objective=objective)
     return pose, focal, objective, iterations, (candidates, alternatives)
