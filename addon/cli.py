@@ -143,6 +143,10 @@ def _add_commands(subparsers):
     track.add_argument("--output", required=True, help="the .blend file to save the tracked lines to")
     track.add_argument("--view", metavar="CAMERA", help="track only the view filmed by this camera object "
                        "(default: every view of the armature with lines drawn, each on its own clip)")
+    track.add_argument("--method", choices=("flow", "pose-model"),
+                       help="flow: follow the drawn lines through the video (optical flow); pose-model: find the person's "
+                       "joints on every frame with the bundled pose model, placed by the drawn lines (default: the "
+                       "armature's Track With)")
     track.add_argument("--leave-doubted-out", action="store_true",
                        help="write the lines the tracker doubts (confidence below 0.5) disabled, so the solve leaves them "
                        "out (the armature's Leave Doubted Lines Out; default: its setting in the scene; saved with --output)")

@@ -16,6 +16,13 @@ disabled, so the solve leaves them out. Lines the user made (drawn, from markers
 annotations or a file) are never changed, and a tracked line the user moved, enabled or
 disabled is the user's (``feature_store.take_over``): a drawn line the next Track starts from, or
 for a line left out, a frame and bone where it writes none.
+
+With the armature's Track With set to Pose Model, ``DetectionJob`` takes the tracker's place: the
+person's joints found on every frame by ``tracker.pose_model`` (shown where the person is by the
+box round the lines the user made on a frame, renewed on every frame that has them), written as
+tracked joint lines on the limb bones (``keypoints.LIMB_LINES``: upper arms, forearms, thighs,
+shins), each line's confidence the lower visibility of its two joints; frames and bones where the
+user made or left out a line keep the user's.
 """
 import collections
 import os
@@ -25,7 +32,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
-from . import coords, feature_store, keying, rig, status
+from . import body, coords, feature_store, keying, keypoints, rig, status
 from .errors import UserError, reports_user_errors
 from .properties import (ArmatureOperator, active_armature, actor_views, context_view, direction_property, nearest_frame, view_clock,
                          view_name)
@@ -93,12 +100,14 @@ def joint_groups(armature, tracks, features):
     return [group for group in members.values() if len(group) >= 2]
 
 
-def frame_source(clip):
-    """A ``tracker.FrameSource`` over the clip's own file with the clip's frame mapping."""
+def frame_source(clip, color=False):
+    """A ``tracker.FrameSource`` over the clip's own file with the clip's frame mapping (its frames
+    in colour too when ``color``)."""
     from .tracker import FrameSource
 
     path = bpy.path.abspath(clip.filepath, library=clip.library)
-    return FrameSource(path, is_sequence=clip.source == 'SEQUENCE', frame_start=clip.frame_start, frame_offset=clip.frame_offset)
+    return FrameSource(path, is_sequence=clip.source == 'SEQUENCE', frame_start=clip.frame_start, frame_offset=clip.frame_offset,
+                       color=color)
 
 
 def solved_pose_segments(scene, armature, bones, frames, image_size, view=None):
@@ -234,6 +243,123 @@ class TrackingJob:
                 f"written, {low} doubted")
 
 
+# A frame's lines seed the model's crop when they cover this many bones (one short line is no
+# box round the person).
+_MIN_SEED_BONES = 3
+
+
+class DetectionJob:
+    """The pose model over frames first..last of one view (an index of ``properties.actor_views``);
+    gathered before any data changes, written by ``apply`` in one go."""
+
+    def __init__(self, scene, armature, first, last, use_solved_pose=True, view=0):
+        from .tracker import pose_model
+
+        if last < first:
+            raise UserError(f"The frame range {first}-{last} ends before it starts")
+        views = actor_views(armature)
+        if not 0 <= view < len(views):
+            raise UserError(f"Armature '{armature.name}' has no view {view + 1} (it has {len(views)}): choose one of its views")
+        self.view = views[view]
+        self.several = len(views) > 1
+        clip = view_clip(armature, self.view)
+        start, end = coords.clip_frame_range(clip)
+        if first < start or last > end:
+            raise UserError(f"Frames {first}-{last} run outside the clip, which covers scene frames {start}-{end}: "
+                            "track within them")
+        roles = body.recognised(armature, rig.skeleton(armature))
+        if not roles.humanoid:
+            raise UserError(f"The pose model finds a person's joints, and armature '{armature.name}' is not recognised as a "
+                            f"humanoid ({roles.reason}): choose its Bone Map in the Solve panel, or track with Optical Flow")
+        self.bones = keypoints.limb_bones(roles)
+        self.armature_name = armature.name
+        self.first, self.last, self.clip_range = first, last, (start, end)
+        in_view = f" in view '{view_name(self.view)}'" if self.several else ""
+        features = feature_store.features_of(armature)
+        self.source = frame_source(clip, color=True)
+        size = self.source.size
+        ends, bones_on = {}, {}
+        for item in features:
+            if (item.source != 'TRACKED' and item.view == view and first <= item.frame <= last
+                    and feature_store.KINDS[item.kind] == "line"):
+                ends.setdefault(item.frame, []).append(feature_store.image_px(item, size))
+                bones_on.setdefault(item.frame, set()).add(item.bone)
+        seeds = {frame: pose_model.box_round(np.concatenate(points)) for frame, points in ends.items()
+                 if len(bones_on[frame]) >= _MIN_SEED_BONES}
+        if not seeds:
+            self.source.close()
+            raise UserError(f"The pose model starts from where the person is: draw the lines of at least {_MIN_SEED_BONES} "
+                            f"bones on one frame of {first}-{last}{in_view} first")
+        self.seed_frames = sorted(seeds)
+        frames = range(first, last + 1)
+        self._detections = pose_model.detections(self.source.image, frames, seeds)
+        self._count = len(frames)
+        self.found = {}
+
+    def steps(self):
+        for frame, detection in self._detections:
+            self.found[frame] = detection
+            yield len(self.found), self._count
+
+    def run(self):
+        for _ in self.steps():
+            pass
+
+    def close(self):
+        """Release the video; safe to call again."""
+        self.source.close()
+
+    def keypoints(self):
+        """The detections as a ``keypoints.Keypoints`` record on the scene's frames."""
+        from .tracker import pose_model
+
+        frames = np.array(sorted(self.found), dtype=np.int64)
+        xy = np.full((len(frames), len(pose_model.NAMES), 2), np.nan)
+        confidence = np.zeros((len(frames), len(pose_model.NAMES)))
+        for f, frame in enumerate(frames):
+            detection = self.found[int(frame)]
+            if detection is not None:
+                xy[f], confidence[f] = detection.xy, detection.visibility
+        return keypoints.Keypoints("BlazePose", pose_model.NAMES, frames, xy, confidence)
+
+    def apply(self):
+        """Replace the TRACKED lines of the limb bones on the range by the detected ones; return the
+        number written."""
+        self.close()
+        armature = bpy.data.objects[self.armature_name]
+        features = feature_store.features_of(armature)
+        view = self.view.index
+        size = self.source.size
+        found = self.keypoints()
+        lines = keypoints.joint_lines(found, self.bones, int(found.frames[0]), self.clip_range, size) if len(found.frames) else ()
+        users = {(item.frame, item.bone) for item in features
+                 if item.source != 'TRACKED' and item.view == view and self.first <= item.frame <= self.last}
+        lines = [line for line in lines if (line.frame, line.bone) not in users]
+        limbs = set(self.bones.values())
+        feature_store.remove(features, [i for i in feature_store.tracked_on(features, self.first, self.last, view)
+                                        if features[i].bone in limbs])
+        leave_out = armature.vas.track_leave_doubted_out
+        for line in lines:
+            doubted = line.weight < feature_store.LOW_CONFIDENCE
+            item = feature_store.add(features, line, size, 'TRACKED', confidence=line.weight, view=view)
+            item.enabled = not (leave_out and doubted)
+        armature.vas.active_feature_index = min(armature.vas.active_feature_index, len(features) - 1)
+        self.missed = [f for f, detection in sorted(self.found.items()) if detection is None]
+        return len(lines)
+
+    def summary(self, written):
+        armature = bpy.data.objects[self.armature_name]
+        features = feature_store.features_of(armature)
+        low = sum(self.first <= mark.frame <= self.last and features[mark.index].view == self.view.index
+                  for mark in feature_store.doubted_lines(armature))
+        in_view = f" in view '{view_name(self.view)}'" if self.several else ""
+        missed = getattr(self, "missed", [])
+        none = f"; no person found on {len(missed)} frames (first {missed[0]})" if missed else ""
+        return (f"Found the joints of {len(self.bones)} limb bones{in_view} over frames {self.first}-{self.last} with the "
+                f"pose model (placed from the lines on frames {', '.join(map(str, self.seed_frames[:5]))}"
+                f"{' ...' if len(self.seed_frames) > 5 else ''}): {written} lines written, {low} doubted{none}")
+
+
 def views_to_track(armature, camera="", every=False, shown=None):
     """The view indices a track covers: every view with lines drawn (``every``), the view filmed by
     the camera object named ``camera``, or else ``shown`` (an ``properties.ActorView``, default the
@@ -256,7 +382,9 @@ def views_to_track(armature, camera="", every=False, shown=None):
 def tracking_jobs(scene, armature, first, last, use_solved_pose, views):
     """One ``TrackingJob`` per view index of ``views``, all made before any runs (none is applied
     unless every one could be made). With several views each covers the part of first..last its
-    clip has."""
+    clip has. The armature's Track With chooses the job: the line tracker or the pose model
+    (``DetectionJob``)."""
+    job_type = DetectionJob if armature.vas.track_method == 'POSE_MODEL' else TrackingJob
     jobs = []
     try:
         for index in views:
@@ -265,7 +393,7 @@ def tracking_jobs(scene, armature, first, last, use_solved_pose, views):
             if len(views) > 1:
                 clip_first, clip_last = coords.clip_frame_range(view_clip(armature, view))
                 start, end = max(first, clip_first), min(last, clip_last)
-            jobs.append(TrackingJob(scene, armature, start, end, use_solved_pose, index))
+            jobs.append(job_type(scene, armature, start, end, use_solved_pose, index))
     except UserError:
         for job in jobs:
             job.close()

@@ -271,6 +271,7 @@ class CLIP_PT_vas_tracking(_Panel, bpy.types.Panel):
         armature = active_armature(context)
         if armature is None:
             return
+        layout.prop(armature.vas, "track_method")
         layout.prop(armature.vas, "track_leave_doubted_out")
         marks = feature_store.doubted_lines(armature, view=context_view(context, armature).index)
         if not marks:

@@ -213,6 +213,13 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         default="",
     )
     ground_height: FloatProperty(name="Floor Height", description="World Z of the floor", default=0.0, subtype='DISTANCE')
+    track_method: EnumProperty(
+        name="Track With",
+        items=(('LINES', "Optical Flow", "Follow the drawn lines through the video, point by point (Lucas-Kanade)"),
+               ('POSE_MODEL', "Pose Model", "Find the person's joints on every frame with the bundled pose model "
+                "(BlazePose), shown where the person is by the lines drawn on a frame: limb lines from joint to joint")),
+        default='LINES',
+    )
     track_leave_doubted_out: BoolProperty(
         name="Leave Doubted Lines Out",
         description="Write the tracked lines the Feature Tracking panel lists as doubted (confidence "

@@ -25,8 +25,10 @@ class FrameSource:
     the last few blocks stay cached.
     """
 
-    def __init__(self, filepath, *, is_sequence=False, frame_start=1, frame_offset=0, block_frames=24, cached_blocks=3):
+    def __init__(self, filepath, *, is_sequence=False, frame_start=1, frame_offset=0, block_frames=24, cached_blocks=3,
+                 color=False):
         self.filepath = str(filepath)
+        self.color = color  # keep the frames in colour (``image``) rather than grey only
         self.frame_start = frame_start
         self.frame_offset = frame_offset
         self._block_frames = block_frames
@@ -45,6 +47,11 @@ class FrameSource:
 
     def gray(self, scene_frame):
         """(H, W) uint8 grayscale image of ``scene_frame``."""
+        image = self.image(scene_frame)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if self.color and image.ndim == 3 else image
+
+    def image(self, scene_frame):
+        """The frame as read: (H, W, 3) BGR when ``color`` (a grey file's frames stay (H, W)), else grey."""
         index = self.index(scene_frame)
         if index < 0:
             raise UserError(f"Scene frame {scene_frame} is before the start of the clip '{self.filepath}' (it starts on frame {self.frame_start - self.frame_offset})")
@@ -72,7 +79,7 @@ class FrameSource:
             ok, image = self._capture.read()
             if not ok:
                 break
-            frames.append(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image)
+            frames.append(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 and not self.color else image)
         self._next_index = start + len(frames)
         return frames
 

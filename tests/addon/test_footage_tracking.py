@@ -72,3 +72,18 @@ def test_the_peer_is_the_given_lines_straight_between_their_keys():
     s = ft.summary(ft.score(footage, peer, 0, keys)["all"])
     print(f"\npeer on the shipped clip, frames 0-60: median {s['median_px']:.1f} px, p95 {s['p95_px']:.1f} px")
     assert s["median_px"] > 30.0
+
+
+@pytest.mark.parametrize("which", ["clip", "full"])
+def test_the_pose_model_carries_her_limbs_between_lines_every_30_frames(which):
+    footage = ft.clip_footage() if which == "clip" else ft.shared_footage()
+    if footage is None:
+        pytest.skip(f"the full Sports2D video is not at {ft.fl.SHARED_VIDEO} (it is in ../shared/data, not in a clone)")
+    first = 0 if which == "clip" else 40
+    result, keys = ft.detected(footage, first, first + 60)
+    table = ft.score(footage, result, first, keys)
+    s = ft.summary(table["all"])
+    print(f"\npose model, {os.path.basename(footage.path)} frames {first}-{first + 60}, lines given on {keys}:\n{ft.format_table(table)}")
+    # Issue 21's carried and hidden targets; its 2 / 6 px are not reached (docs/decisions/addon.md).
+    assert s["carried"] >= 0.95 and s["hidden"] >= 0.9
+    assert s["median_px"] <= 14.0 and s["p95_px"] <= 35.0

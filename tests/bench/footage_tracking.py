@@ -128,6 +128,45 @@ def interpolated(footage, first, last, every=KEY_EVERY, bones=tuple(BONES)):
     return tracker.TrackResult(np.arange(first, last + 1), ends, confidence, np.isfinite(drawn).all(axis=(2, 3))), keys
 
 
+# A label's joint -> the pose model's keypoint name (``tracker.pose_model.NAMES``).
+KEYPOINT = {"hip": "Hip", "knee": "Knee", "ankle": "Ankle", "toe": "BigToe", "shoulder": "Shoulder", "elbow": "Elbow",
+            "wrist": "Wrist"}
+
+
+def detected(footage, first, last, every=KEY_EVERY, bones=tuple(BONES)):
+    """The pose model (``tracker.pose_model``) on file frames ``first..last``, its first crop from
+    the given lines' box on every key (as the add-on seeds it from the drawn lines); the given
+    lines stay on their keys, and between them each bone runs from its head keypoint to its tail
+    keypoint, its confidence the lower visibility. Returns (TrackResult, key frames)."""
+    from video_animation_studio.addon.tracker import pose_model
+
+    drawn, keys = given_lines(footage.labels, first, last, every, bones)
+    seeds = {f: pose_model.box_round(drawn[f - first][np.isfinite(drawn[f - first]).all(axis=(1, 2))]) for f in keys}
+    source = tracker.FrameSource(footage.path, frame_start=0, color=True)
+    try:
+        found = pose_model.detect_frames(source.image, range(first, last + 1), seeds)
+    finally:
+        source.close()
+    index = {name: k for k, name in enumerate(pose_model.NAMES)}
+
+    def keypoint(joint):
+        name, side = joint.split(".")
+        return index[side + KEYPOINT[name]]
+
+    ends = np.full(drawn.shape, np.nan)
+    confidence = np.zeros(drawn.shape[:2])
+    for f, detection in found.items():
+        if detection is None:
+            continue
+        for number, bone in enumerate(bones):
+            head, tail = (keypoint(joint) for joint in BONES[bone])
+            ends[f - first, number] = detection.xy[[head, tail]]
+            confidence[f - first, number] = min(detection.visibility[head], detection.visibility[tail])
+    given = np.isfinite(drawn).all(axis=(2, 3))
+    ends[given], confidence[given] = drawn[given], 1.0
+    return tracker.TrackResult(np.arange(first, last + 1), ends, confidence, given), keys
+
+
 def score(footage, result, first, keys, bones=tuple(BONES)):
     """{bone: counts and errors} over the labelled frames in the result that had no given line."""
     table = {}
@@ -185,6 +224,7 @@ def main(argv=None):
     parser.add_argument("--clip", action="store_true", help="track the shipped half-size clip instead of the full video")
     parser.add_argument("--every", type=int, default=KEY_EVERY, help="labelled frames between given lines (default 30)")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a TrackSettings field for this run")
+    parser.add_argument("--detector", action="store_true", help="also score the pose model (Track With: Pose Model) beside the tracker")
     args = parser.parse_args(argv)
     fields = {f.name: f.type for f in dataclasses.fields(tracker.TrackSettings)}
     overrides = {}
@@ -213,6 +253,16 @@ def main(argv=None):
     print(format_table({"tracker": table["all"], "peer": peer_table["all"]}))
     print(f"peer: carried {100 * p['carried']:.1f} %, median {p['median_px']:.2f} px, p95 {p['p95_px']:.2f} px, hidden {100 * p['hidden']:.0f} %;"
           f" tracker / peer, placed lines' error: median {s['placed_median_px'] / p['placed_median_px']:.2f}, p95 {s['placed_p95_px'] / p['placed_p95_px']:.2f}")
+    if args.detector:
+        start = time.perf_counter()
+        found, _ = detected(footage, first, last, args.every)
+        seconds = time.perf_counter() - start
+        detector_table = score(footage, found, first, keys)
+        d = summary(detector_table["all"])
+        print(f"the pose model (Track With: Pose Model), seeded from the given lines' box on the keys, {seconds:.1f} s:")
+        print(format_table(detector_table))
+        print(f"pose model: carried {100 * d['carried']:.1f} %, median {d['median_px']:.2f} px, p95 {d['p95_px']:.2f} px, "
+              f"hidden {100 * d['hidden']:.0f} %")
     return table
 
 
