@@ -15,6 +15,8 @@ licence, and the feature lines made from the walker's labels on every 10th frame
    docs/decisions/addon.md), Blender's interpolation of the keys between them;
 5. the same solve from every other key frame's lines on a second walker, scored on the key frames
    it did not see (the labels are both the lines' source and the score: this is the fair figure);
+   and on a third walker from the same lines, Track With: Pose Model over the whole range and
+   every frame solved, scored on the same held-out frames (what the pose model adds there);
 6. ``result.mp4``: the clip with the solved rig drawn over it beside a side view of the rig
    rendered headless; ``contact_sheet.png``; ``report.json``.
 """
@@ -394,10 +396,21 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
     solve_s += _solve(bpy, scene, walker, first, last)
     floor_offsets.append(round(_floor_offset(scene, walker, keys), 4))
     holdout_s = _solve(bpy, scene, held, first, last)
+    # The pose model between the same key frames, every frame solved.
+    detected = _add_walker(bpy, scene, "Pose Model", height_m, x0)
+    detected.vas.clip, detected.vas.camera, detected.vas.track_method = clip, camera_obj, 'POSE_MODEL'
+    _import(bpy.context, detected, kept, size)
+    bpy.context.view_layer.objects.active = detected
+    track_started = time.perf_counter()
+    if bpy.ops.vas.track_features(frame_start=first, frame_end=last) != {'FINISHED'}:
+        raise UserError("Tracking the pose model's walker did not finish")
+    pose_model_track_s = time.perf_counter() - track_started
+    pose_model_solve_s = _solve(bpy, scene, detected, first, last)
     summary_line = body.rig_body(walker, rig.skeleton(walker)).summary
     _log(f"2/5 solved the key frames {FLOOR_ROUNDS + 1} times in {solve_s:.1f} s, the camera moved to the planted feet "
          f"between ({summary_line}); camera {camera_height:.2f} m over the floor; the hold-out solve from "
-         f"{len(seen)} of them in {holdout_s:.1f} s")
+         f"{len(seen)} of them in {holdout_s:.1f} s; the pose model over frames {first}-{last} in {pose_model_track_s:.1f} s, "
+         f"every frame solved in {pose_model_solve_s:.1f} s")
 
     roles = body.recognised(walker, rig.skeleton(walker))
     bones = body_bones(roles.names, roles.role, roles.side)
@@ -424,6 +437,8 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
             entry["reprojection_px"] = {j: round(e, 3) for j, e in _errors(predicted, labels[frame]).items()}
             entry["held_out_reprojection_px"] = {j: round(e, 3) for j, e in
                                                  _errors(_joint_pixels(bpy.context, held, ends), labels[frame]).items()}
+            entry["pose_model_reprojection_px"] = {j: round(e, 3) for j, e in
+                                                   _errors(_joint_pixels(bpy.context, detected, ends), labels[frame]).items()}
             entry["held_out_frame"] = frame not in seen
         per_frame.append(entry)
     _log(f"3/5 the rig drawn over {len(overlays)} frames of the clip")
@@ -471,6 +486,7 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
     on_keys = [e for e in per_frame if "reprojection_px" in e]
     all_errors = [v for e in on_keys for v in e["reprojection_px"].values()]
     held_errors = [v for e in on_keys if e["held_out_frame"] for v in e["held_out_reprojection_px"].values()]
+    detected_errors = [v for e in on_keys if e["held_out_frame"] for v in e["pose_model_reprojection_px"].values()]
     by_joint = {j: _stats(e["reprojection_px"][j] for e in on_keys if j in e["reprojection_px"]) for j in ends}
     summary = {
         "frames": [first, last],
@@ -478,6 +494,7 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
         "reprojection_vs_labels": _stats(all_errors),
         "held_out_frames": sorted(set(keys) - seen),
         "held_out_reprojection_vs_labels": _stats(held_errors),
+        "pose_model_held_out_reprojection_vs_labels": _stats(detected_errors),
         "focal_px": round(focal_px, 3),
         "focal_source": "the feature file's camera: Sports2D's guess for its demo, 2520 px at 1768 px wide, scaled to the clip"
                         if abs(focal_px - file_focal) < 1e-3 else "asked (--focal-px)",
@@ -495,6 +512,8 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
         "engine": used_engine,
         "solve_s": round(solve_s, 3),
         "holdout_solve_s": round(holdout_s, 3),
+        "pose_model_track_s": round(pose_model_track_s, 3),
+        "pose_model_solve_s": round(pose_model_solve_s, 3),
         "side_view_render_s": round(render_s, 3),
         "total_s": round(time.perf_counter() - started, 3),
     }
@@ -503,7 +522,9 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
         "scoring": "The feature lines were made from these labels (their visible joints, on every 10th frame), so "
                    "reprojection_vs_labels on those frames measures the fit, not an independent check; "
                    "held_out_reprojection_vs_labels is a second walker solved from every other key frame's lines only, "
-                   "scored on the key frames it never saw (Blender's interpolation of its keys there). Pixels of the "
+                   "scored on the key frames it never saw (Blender's interpolation of its keys there); "
+                   "pose_model_held_out_reprojection_vs_labels is a third walker given the same lines, tracked with the "
+                   "pose model over the range and solved on every frame, scored on the same frames. Pixels of the "
                    "884x496 clip (double them for the 1768x994 video the labels were made on).",
         "per_joint": by_joint,
         # Every file the demo read: all shipped with a clone (nothing from ../shared).
@@ -516,5 +537,6 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
     fit, fair = summary["reprojection_vs_labels"], summary["held_out_reprojection_vs_labels"]
     _log(f"5/5 result.mp4, contact_sheet.png, report.json and footage.blend written: the solved joints "
          f"{fit['median_px']} px from the labels (median, key frames; p90 {fit['p90_px']}), {fair['median_px']} px on "
-         f"the held-out key frames; {summary['total_s']:.0f} s in all")
+         f"the held-out key frames ({summary['pose_model_held_out_reprojection_vs_labels']['median_px']} px with the pose "
+         f"model between); {summary['total_s']:.0f} s in all")
     return summary

@@ -53,6 +53,12 @@ def test_the_solved_joints_lie_on_the_labels(footage_demo):
     # tightly: a walk interpolated over 20 frames is off by a stride's swing.
     fair = summary["held_out_reprojection_vs_labels"]
     assert summary["held_out_frames"] == [11] and fair["n"] > 0 and fair["median_px"] < 60.0, fair
+    # The same lines with the pose model on the frames between, every frame solved: frame 11 from
+    # the video rather than interpolated (measured 8.2 px against 19.1; over the whole walk, 93
+    # joints on 7 held-out frames, 5.6 against 15.8 px).
+    detected = summary["pose_model_held_out_reprojection_vs_labels"]
+    print(f"\nheld-out frame 11: {fair['median_px']} px interpolated, {detected['median_px']} px with the pose model")
+    assert detected["n"] == fair["n"] and detected["median_px"] <= 10.0 and detected["median_px"] < fair["median_px"], detected
     assert summary["bone_length_change_max_mm"] < 0.1
     assert summary["focal_px"] == pytest.approx(1260.0)
     assert all("contact" in f and set(f["foot_height_m"]) == {"L", "R"} for f in report["frames"])
