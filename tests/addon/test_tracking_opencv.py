@@ -66,9 +66,13 @@ def test_installed_extension_imports_cv2_from_its_bundled_wheel(extension_zip, s
         import importlib
         import cv2, numpy
         ops_track = importlib.import_module("bl_ext.user_default.video_animation_studio.addon.ops_track")
+        pose_model = importlib.import_module("bl_ext.user_default.video_animation_studio.addon.tracker.pose_model")
+        # The pose model through the bundled OpenCV: an empty grey frame holds no person.
+        empty = pose_model.detect(numpy.full((360, 640, 3), 90, numpy.uint8), ((320.0, 180.0), 300.0))
         print(json.dumps({
             "result": sorted(result), "cv2": cv2.__file__, "version": cv2.__version__, "numpy": numpy.__version__,
             "extensions": bpy.utils.user_resource("EXTENSIONS"), "reason": ops_track.tracking_unavailable_reason(),
+            "pose_model": pose_model.MODEL_PATH, "presence": empty.presence, "landmarks": empty.xy.shape,
         }))
     """
     out = _run_isolated(site_without_opencv, tmp_path, code, str(extension_zip))
@@ -77,6 +81,7 @@ def test_installed_extension_imports_cv2_from_its_bundled_wheel(extension_zip, s
     assert out["version"] == "4.11.0"
     assert out["cv2"].startswith(str(Path(out["extensions"]) / ".local")), out["cv2"]
     assert out["reason"] is None
+    assert out["pose_model"].startswith(out["extensions"]) and out["landmarks"] == [21, 2] and out["presence"] < 0.5, out
 
 
 def test_without_opencv_tracking_is_disabled_and_says_why(site_without_opencv, tmp_path, movie_file):
