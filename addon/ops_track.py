@@ -153,6 +153,24 @@ def view_clip(armature, view):
     return view.clip
 
 
+def _job_view(armature, first, last, view):
+    """(the view, whether the armature has several, its clip, the clip's scene frames) for a job
+    over frames first..last of view index ``view``; UserError when the range or the view is wrong."""
+    if last < first:
+        raise UserError(f"The frame range {first}-{last} ends before it starts")
+    views = actor_views(armature)
+    if not 0 <= view < len(views):
+        raise UserError(f"Armature '{armature.name}' has no view {view + 1} (it has {len(views)}): choose one of its views")
+    clip = view_clip(armature, views[view])
+    # Checked before any work: the solved pose of every frame of a range far past the clip
+    # is slow to compute before the video says it has ended (docs/decisions/addon.md).
+    start, end = coords.clip_frame_range(clip)
+    if first < start or last > end:
+        raise UserError(f"Frames {first}-{last} run outside the clip, which covers scene frames {start}-{end}: "
+                        "track within them")
+    return views[view], len(views) > 1, clip, (start, end)
+
+
 class TrackingJob:
     """Everything one tracking run needs, gathered before any data changes: the lines of one view
     (``view``, an index of ``properties.actor_views``) tracked on that view's clip.
@@ -164,20 +182,7 @@ class TrackingJob:
     def __init__(self, scene, armature, first, last, use_solved_pose=True, view=0):
         from .tracker import LineTracker
 
-        if last < first:
-            raise UserError(f"The frame range {first}-{last} ends before it starts")
-        views = actor_views(armature)
-        if not 0 <= view < len(views):
-            raise UserError(f"Armature '{armature.name}' has no view {view + 1} (it has {len(views)}): choose one of its views")
-        self.view = views[view]
-        self.several = len(views) > 1
-        clip = view_clip(armature, self.view)
-        # Checked before any work: the solved pose of every frame of a range far past the clip
-        # is slow to compute before the video says it has ended (docs/decisions/addon.md).
-        start, end = coords.clip_frame_range(clip)
-        if first < start or last > end:
-            raise UserError(f"Frames {first}-{last} run outside the clip, which covers scene frames {start}-{end}: "
-                            "track within them")
+        self.view, self.several, clip, _ = _job_view(armature, first, last, view)
         self.armature_name = armature.name
         self.first, self.last = first, last
         features = feature_store.writable(armature)
@@ -255,18 +260,7 @@ class DetectionJob:
     def __init__(self, scene, armature, first, last, use_solved_pose=True, view=0):
         from .tracker import pose_model
 
-        if last < first:
-            raise UserError(f"The frame range {first}-{last} ends before it starts")
-        views = actor_views(armature)
-        if not 0 <= view < len(views):
-            raise UserError(f"Armature '{armature.name}' has no view {view + 1} (it has {len(views)}): choose one of its views")
-        self.view = views[view]
-        self.several = len(views) > 1
-        clip = view_clip(armature, self.view)
-        start, end = coords.clip_frame_range(clip)
-        if first < start or last > end:
-            raise UserError(f"Frames {first}-{last} run outside the clip, which covers scene frames {start}-{end}: "
-                            "track within them")
+        self.view, self.several, clip, (start, end) = _job_view(armature, first, last, view)
         roles = body.recognised(armature, rig.skeleton(armature))
         if not roles.humanoid:
             raise UserError(f"The pose model finds a person's joints, and armature '{armature.name}' is not recognised as a "
