@@ -39,6 +39,7 @@ import numpy as np
 from .blas import single_threaded
 from .depth_hints import HintRows, broken, hinted_start
 from .features import seen_bones
+from . import flip_search
 from .flip_search import _FLIP_ITERATIONS, best_branch, mirrors
 from .flips import mirror_poses
 from .frame import Frame, frame_problem, frame_rows
@@ -170,10 +171,15 @@ def _solve(frame, priors, start, choose_flips, free_flips=False):
         # with what letting go of the temporal rows gains by itself.
         free = _without_prior(frame, problem)
         relaxed = free.minimise(pose, focal, _FLIP_ITERATIONS)
-        alternative = best_branch(frame, free, relaxed[0], relaxed[1], relaxed[2])
+        # Its mirrors at a re-fitted flip are built only if the flip is taken (most are not).
+        alternative = best_branch(frame, free, relaxed[0], relaxed[1], relaxed[2], final_mirrors=False)
         flipped += relaxed[3] + alternative[3]
         if alternative[2] < relaxed[2] - _FREE_FLIP_GAIN:
-            pose, focal, objective, _, mirrors = alternative
+            pose, focal, objective, _, (candidates, alternatives) = alternative
+            if alternatives is None:
+                alternatives = flip_search.mirrors(frame, free, pose, focal, candidates, flip_search.camera_frames(frame, free, pose),
+                                                  objective=objective)
+            mirrors = (candidates, alternatives)
             problem, jumped = free, True
     return report_frame(frame, problem, pose, focal, iterations + flipped, method, mirrors=mirrors, objective=objective,
                         recovered=recovered, jumped=jumped)
