@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import Pose, vector_from_rotation
+from .geometry import Pose, einsum, vector_from_rotation
 from .skeleton import Skeleton, SkeletonPose, rotation_from_y
 
 # A hinge's side axis (the one of X, Z it does not bend about) turns at most this far (radians).
@@ -47,6 +47,23 @@ def hinge_axes(skeleton: Skeleton) -> np.ndarray:
     Blender's IK locks do, or a body model's few degrees) and let it bend further about the other;
     its twist (Y) does not matter: a shin or a forearm turning about itself still bends in one
     plane."""
+    return _hinges(skeleton)[0].copy()
+
+
+def _hinges(skeleton: Skeleton):
+    """(``hinge_axes``, ``_hinge_children``) of a skeleton, worked out on the first call and kept
+    on it (a Skeleton does not change after it is built; every mirror asks for them), read-only."""
+    hinges = skeleton.__dict__.get("_hinges")
+    if hinges is None:
+        axes = _hinge_axes(skeleton)
+        children = _hinge_children(skeleton, axes)
+        axes.setflags(write=False)
+        children.setflags(write=False)
+        hinges = skeleton._hinges = (axes, children)
+    return hinges
+
+
+def _hinge_axes(skeleton: Skeleton) -> np.ndarray:
     n = len(skeleton)
     if skeleton.limits is None:
         return np.full(n, -1)
@@ -150,14 +167,14 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
         at = slice(start, stop)
         if skeleton.parents[bb[start]] >= 0:
             Wp = W_all[parent_slot[at]]
-            head = H_all[parent_slot[at]] + np.einsum("kij,kj->ki", Wp, offsets[at])
+            head = H_all[parent_slot[at]] + einsum("kij,kj->ki", Wp, offsets[at])
             parent_frame = Wp @ rest_frames[at]
         else:  # the roots' level: a root's head does not move
             head = Hc[bb[at]]
             parent_frame = rest_frames[at]
         # Both seats at once: axis 0 is (this branch, the other).
         direction = _seat_directions(head, ray[at], length[at], signs[:, at])
-        seats = rotation_from_y(np.einsum("kji,skj->ski", parent_frame, direction)) @ twists[at]
+        seats = rotation_from_y(einsum("kji,skj->ski", parent_frame, direction)) @ twists[at]
         costs = _plausibility(vector_from_rotation(seats), sigma[at], None if limits is None else (limits[0][at], limits[1][at]),
                               limit_sigma_rad)
         # A flipped bone takes the other seat; a bone below it the more plausible of the two.
@@ -181,10 +198,10 @@ def _plausibility(rotation_vectors, sigma, limits, limit_sigma_rad):
     """``plausibility`` with each pair's rest sigmas (..., K, 3) and limits ((K, 3), (K, 3)) or
     None already gathered."""
     q = rotation_vectors / sigma
-    cost = np.einsum("...i,...i->...", q, q)
+    cost = einsum("...i,...i->...", q, q)
     if limits is not None:
         excess = (rotation_vectors - np.minimum(np.maximum(rotation_vectors, limits[0]), limits[1])) / limit_sigma_rad
-        cost = cost + np.einsum("...i,...i->...", excess, excess)
+        cost = cost + einsum("...i,...i->...", excess, excess)
     return 0.5 * cost
 
 
@@ -201,8 +218,7 @@ def _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad):
     # below[c, b]: bone b is flipped or below a flipped bone; moved: also below a hinge's turned
     # parent. Every moved bone's frame is rebuilt.
     below = (flips.astype(np.int8) @ skeleton.ancestors.T.astype(np.int8)) > 0
-    axes = hinge_axes(skeleton)
-    children = _hinge_children(skeleton, axes)
+    axes, children = _hinges(skeleton)
     cc, hh = np.nonzero(flips & (axes >= 0))
     turned = np.zeros_like(flips)
     turned[cc, skeleton.parents[hh]] = True
@@ -217,14 +233,14 @@ def _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad):
         p = skeleton.parents[bb]
         if p[0] >= 0:
             Wp = W_new[cc, p]
-            head = H_new[cc, p] + np.einsum("kij,kj->ki", Wp, offsets[bb])
+            head = H_new[cc, p] + einsum("kij,kj->ki", Wp, offsets[bb])
             parent_frame = Wp @ rest_frames[bb]
         else:
             head = H_new[cc, bb]
             parent_frame = rest_frames[bb]
         # Both seats at once: axis 0 is (this branch, the other).
         direction = _seat_directions(head, rays[bb], L[bb], signs[:, bb])
-        seats = rotation_from_y(np.einsum("kji,skj->ski", parent_frame, direction))
+        seats = rotation_from_y(einsum("kji,skj->ski", parent_frame, direction))
         chosen = seated[cc, bb] if np.any(axes[bb] >= 0) else None
         # A hinge seated by its parent's turn bends purely: it has no twist of its own to keep.
         seats = seats @ (twists[bb] if chosen is None else np.where((chosen >= 0)[:, None, None], np.eye(3), twists[bb]))
@@ -242,7 +258,7 @@ def _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad):
             cc, bb = cc[at], bb[at]
             h = children[bb]
             turn, seated[cc, h] = _hinge_turns(skeleton, axes[h], h, R_new[cc, bb], W_new[cc, bb],
-                                               H_new[cc, bb] + np.einsum("kij,kj->ki", W_new[cc, bb], offsets[h]),
+                                               H_new[cc, bb] + einsum("kij,kj->ki", W_new[cc, bb], offsets[h]),
                                                rays[h], signs[:, h], flips[cc, h], limit_sigma_rad)
             R_new[cc, bb] = R_new[cc, bb] @ turn
             W_new[cc, bb] = W_new[cc, bb] @ turn
@@ -252,17 +268,34 @@ def _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad):
     return SkeletonPose(R_new, locations), angles, (W_new, H_new)
 
 
+# The last _seat_constants: (skeleton, pose, Rc, Wc, Hc, constants). A pose's two mirrors
+# (``flip_search.mirrors``: twist kept, then hinges in their planes) are built from the same ones.
+# Matched by identity; the entry holds its arguments, so an identity is not reused while kept.
+_LAST_SEATS = None
+
+
 def _seat_constants(skeleton, pose, Rc, Wc, Hc):
     """Per bone, what re-seating it takes from ``pose`` (its frames Wc, Hc in camera axes; Rc the
     camera's rotation): its tail's viewing ray (N, 3), the signs of (its own branch, the other)
     (2, N), its twist about itself (N, 3, 3: a flip changes where a bone points, its swing, not
     its twist), where its head sits on its parent (N, 3) and its rest frame there (N, 3, 3; the
-    camera's for a root)."""
+    camera's for a root). Read only: the same arrays are handed to the next call with the same
+    arguments."""
+    global _LAST_SEATS
+    last = _LAST_SEATS
+    if last is not None and last[0] is skeleton and last[1] is pose and last[2] is Rc and last[3] is Wc and last[4] is Hc:
+        return last[5]
+    constants = _seat_constants_of(skeleton, pose, Rc, Wc, Hc)
+    _LAST_SEATS = (skeleton, pose, Rc, Wc, Hc, constants)
+    return constants
+
+
+def _seat_constants_of(skeleton, pose, Rc, Wc, Hc):
     Tc = Hc + Wc[:, :, 1] * skeleton.lengths[:, None]
     rays = Tc / np.linalg.norm(Tc, axis=-1, keepdims=True)
     branch = branch_signs(Hc, Tc)
     twists = np.swapaxes(rotation_from_y(pose.rotations[:, :, 1]), -1, -2) @ pose.rotations
-    offsets = skeleton.offset_translations + np.einsum("nij,nj->ni", skeleton.offset_rotations, pose.locations)
+    offsets = skeleton.offset_translations + einsum("nij,nj->ni", skeleton.offset_rotations, pose.locations)
     rest_frames = np.where((skeleton.parents >= 0)[:, None, None], skeleton.offset_rotations, Rc @ skeleton.offset_rotations)
     return rays, np.stack([branch, -branch]), twists, offsets, rest_frames
 
@@ -270,10 +303,10 @@ def _seat_constants(skeleton, pose, Rc, Wc, Hc):
 def _seat_directions(head, ray, length, sign):
     """(..., K, 3) unit directions from each head (K, 3) to where its tail's viewing ray (K, 3)
     meets the sphere of radius length (K,) around it, on the branch of each sign (..., K)."""
-    along = np.einsum("...i,...i->...", head, ray)
-    root = np.sqrt(np.maximum(along * along - np.einsum("...i,...i->...", head, head) + length * length, 0.0))
+    along = einsum("...i,...i->...", head, ray)
+    root = np.sqrt(np.maximum(along * along - einsum("...i,...i->...", head, head) + length * length, 0.0))
     direction = (along + sign * root)[..., None] * ray - head
-    return direction / np.sqrt(np.einsum("...i,...i->...", direction, direction))[..., None]
+    return direction / np.sqrt(einsum("...i,...i->...", direction, direction))[..., None]
 
 
 def _hinge_children(skeleton: Skeleton, axes) -> np.ndarray:
@@ -320,7 +353,7 @@ def _hinge_turns(skeleton, axis, hinge, parent_local, parent_frame, head, ray, s
     # Each seat t in the parent's axes and the hinge's bend axis a there: the parent's twist phi
     # turns a about Y, and t lies in the bend plane where t . R_y(phi) a = 0, that is
     # A cos(phi) + B sin(phi) = -t_y a_y: two twists per seat (one where no twist reaches the plane).
-    t = np.einsum("kji,skj->ski", parent_frame, directions)
+    t = einsum("kji,skj->ski", parent_frame, directions)
     rest = skeleton.offset_rotations[hinge]
     a = rest[np.arange(K), :, axis]
     A = t[..., 0] * a[:, 0] + t[..., 2] * a[:, 2]
@@ -333,7 +366,7 @@ def _hinge_turns(skeleton, axis, hinge, parent_local, parent_frame, head, ray, s
     c, s = np.cos(phi), np.sin(phi)
     t = np.repeat(t, 2, axis=0)
     turned = np.stack([c * t[..., 0] - s * t[..., 2], t[..., 1], s * t[..., 0] + c * t[..., 2]], axis=-1)
-    v = np.einsum("kji,okj->oki", rest, turned)
+    v = einsum("kji,okj->oki", rest, turned)
     turns = _twist(phi)
     rotation_vectors = np.concatenate([vector_from_rotation(parent_local @ turns), _vector_from_y(v)], axis=-2)
     cost = plausibility(skeleton, rotation_vectors, np.concatenate([skeleton.parents[hinge], hinge]), limit_sigma_rad)

@@ -14,6 +14,14 @@ import numpy as np
 
 from .validation import as_finite_array
 
+# ``np.einsum`` without its Python wrapper, which is what it calls for ``optimize=False`` (its
+# default): the same numbers, and the wrapper is a third of an einsum's cost on the few-element
+# arrays of the flips and the fit.
+try:
+    from numpy._core.multiarray import c_einsum as einsum
+except ImportError:  # numpy < 2
+    from numpy.core.multiarray import c_einsum as einsum
+
 __all__ = [
     "Camera",
     "Pose",
@@ -180,9 +188,12 @@ def vector_from_rotation(R: np.ndarray) -> np.ndarray:
     cos = np.minimum(np.maximum(cos, -1.0), 1.0)
     theta = np.arccos(cos)
     v = flat.take(_ANTISYMMETRIC_PLUS, axis=-1) - flat.take(_ANTISYMMETRIC_MINUS, axis=-1)
-    # Most batches have neither tiny nor near-pi angles: two reductions say so.
-    small = theta < 1e-6 if theta.size and theta.min() < 1e-6 else None
-    near_pi = theta > np.pi - 1e-4 if theta.size and theta.max() > np.pi - 1e-4 else None
+    # Most batches have neither tiny nor near-pi angles: one reduction says so. |cos| <= 1 - 1e-8
+    # puts every angle within [1.4e-4, pi - 1.4e-4], clear of both thresholds below.
+    small = near_pi = None
+    if cos.size and np.abs(cos).max() > 1.0 - 1e-8:
+        small = theta < 1e-6 if theta.min() < 1e-6 else None
+        near_pi = theta > np.pi - 1e-4 if theta.max() > np.pi - 1e-4 else None
     if small is not None:
         scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, np.sin(theta))))
     else:

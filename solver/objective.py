@@ -19,7 +19,7 @@ import numpy as np
 
 from . import lsq
 from .features import FeatureSet
-from .geometry import inverse_right_jacobian, line_distances, project_points, skew, vector_from_rotation
+from .geometry import einsum, inverse_right_jacobian, line_distances, project_points, skew, vector_from_rotation
 from .settings import GroundContact, SolveSettings, robust_phases
 from .skeleton import Skeleton, SkeletonPose
 
@@ -222,7 +222,7 @@ class Priors:
                 np.multiply(rot, vectors[-1], out=Wr[-1])
             Jb, JbT = J[:blocks], JT[:blocks]
             _add_to_blocks(A, ((JbT * W[:, :, None, :]) @ Jb).sum(axis=0))
-            g[: 3 * n] += np.einsum("knij,knj->ni", JbT, Wr).reshape(-1)
+            g[: 3 * n] += einsum("knij,knj->ni", JbT, Wr).reshape(-1)
         if with_target:
             if sigmas:
                 m = 3 * n + 3 * len(self.skeleton.roots)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import rotation_from_vector, skew, vector_from_rotation
+from .geometry import einsum, rotation_from_vector, skew, vector_from_rotation
 from .validation import as_finite_array
 
 __all__ = [
@@ -331,7 +331,7 @@ class Skeleton:
 
     def bone_points(self, W, H, bones, local_points):
         """Armature-space positions of bone-local rest points: (K,) bone indices, (K, 3) -> (K, 3)."""
-        return H[..., bones, :] + np.einsum("...kij,kj->...ki", W[..., bones, :, :], local_points)
+        return H[..., bones, :] + einsum("...kij,kj->...ki", W[..., bones, :, :], local_points)
 
     def point_jacobian(self, W, H, bones, points, frame=None, layout=None):
         """d points / d parameters through the chain.
@@ -368,7 +368,7 @@ class Skeleton:
         loc_frame = self.offset_rotations[self.roots]
         if frame is not None:
             loc_frame = frame @ loc_frame
-        J_loc = np.einsum("rij,kr->kirj", loc_frame, moves[:, self.roots].astype(float))
+        J_loc = einsum("rij,kr->kirj", loc_frame, moves[:, self.roots].astype(float))
         J[:, :, 3 * n :] = J_loc.reshape(K, 3, 3 * len(self.roots))
         return kk, aa, where, J
 
