@@ -162,6 +162,17 @@ class SkeletonPose:
         object.__setattr__(self, "locations", t)
 
     @classmethod
+    def _of_floats(cls, R: np.ndarray, t: np.ndarray) -> "SkeletonPose":
+        """A pose of float arrays of the right shapes that the solver computed: ``__post_init__``'s
+        finiteness check without its conversions (the fit builds one every step)."""
+        if not (np.isfinite(R).all() and np.isfinite(t).all()):
+            raise ValueError("SkeletonPose rotations and locations must be finite")
+        pose = object.__new__(cls)
+        object.__setattr__(pose, "rotations", R)
+        object.__setattr__(pose, "locations", t)
+        return pose
+
+    @classmethod
     def from_quaternions(cls, quaternions, locations) -> "SkeletonPose":
         """quaternions: (..., N, 4) (w, x, y, z); locations: (..., N, 3)."""
         return cls(matrix_from_quaternion(quaternions), locations)
@@ -245,6 +256,11 @@ class Skeleton:
         self._offsets[:, :3, :3] = self.offset_rotations
         self._offsets[:, :3, 3] = self.offset_translations
         self._offsets[:, 3, 3] = 1.0
+        # ``forward``'s slots for one pose with what every pose shares: the bones' last rows, the
+        # identity in the two slots after them.
+        self._forward_template = np.zeros((n + 2, 4, 4))
+        self._forward_template[:, 3, 3] = 1.0
+        self._forward_template[n:] = _IDENTITY4
         self.limits = None if limits is None else _check_limits(names, limits)
         if rest_sigmas is None:
             self.rest_sigmas = None
@@ -298,12 +314,15 @@ class Skeleton:
         # that one product composes rotation and translation together. Two more slots follow the
         # bones: n holds ``frame`` (the identity without one), the parent of every root; n + 1 the
         # identity, where every chain has arrived.
-        M = np.empty(R.shape[:-3] + (n + 2, 4, 4))
+        if R.ndim == 3:  # one pose: the constant entries come with a copy of the template
+            M = self._forward_template.copy()
+        else:
+            M = np.empty(R.shape[:-3] + (n + 2, 4, 4))
+            M[..., :n, 3, :] = (0.0, 0.0, 0.0, 1.0)
+            M[..., n:, :, :] = _IDENTITY4
         M[..., :n, :3, :3] = R
         M[..., :n, :3, 3] = loc
-        M[..., :n, 3, :] = (0.0, 0.0, 0.0, 1.0)
         M[..., :n, :, :] = self._offsets @ M[..., :n, :, :]
-        M[..., n:, :, :] = _IDENTITY4
         if frame is not None:
             M[..., n, :3, :3], M[..., n, :3, 3] = frame
         # Pointer jumping: each round prepends to every bone the product its jump target holds
@@ -378,7 +397,7 @@ class Skeleton:
         R = pose.rotations @ rotation_from_vector(step[: 3 * n].reshape(n, 3))
         loc = pose.locations.copy()
         loc[self.roots] += step[3 * n :].reshape(-1, 3)
-        return SkeletonPose(R, loc)
+        return SkeletonPose._of_floats(R, loc)
 
 
 def _pointer_jumps(parents) -> tuple:
