@@ -378,6 +378,7 @@ class ImageRows:
         self.feature_endpoints = np.where(line, 2.0, 1.0)
         self.n_rows = len(owner)
         self.feature_weight = features.weight
+        self._principal = view.camera.principal  # a property that builds a new array each time
         self._camera_points = _LastArgument(self._camera_points_of)
         self._jacobian_layout = None  # on the first linearise: many rows are only ever evaluated
 
@@ -419,7 +420,7 @@ class ImageRows:
             # Scored inf (``in_front``): its points set to one dummy point keep the arithmetic
             # finite (its lines then have no length: NaN distances, ``line_distances``).
             X = np.where(in_front[..., None, None], X, 1.0)
-        uv = project_points(np.asarray(focal)[..., None], self.view.camera.principal, X)
+        uv = project_points(np.asarray(focal)[..., None], self._principal, X)
         return self._stack(uv), in_front
 
     def linearise(self, pose: SkeletonPose, focal, camera_columns: bool = False):
@@ -433,7 +434,7 @@ class ImageRows:
         Jx = self.skeleton.point_jacobian(Wc, Hc, self.point_bone, X, layout=self._jacobian_layout)
         if camera_columns:
             Jx = np.concatenate([Jx, -skew(X), np.broadcast_to(np.eye(3), X.shape + (3,))], axis=-1)
-        uv, duv, xy = project_points(focal, self.view.camera.principal, X, jacobian=True)
+        uv, duv, xy = project_points(focal, self._principal, X, jacobian=True)
         Juv = duv @ Jx
         if self.pad_focal:
             Juv = np.concatenate([Juv, np.zeros(Juv.shape[:-1] + (1,))], axis=-1)
