@@ -321,7 +321,7 @@ def bone_doubts(armature, frames):
     """(bone names, (len(frames), B) pixels): each bone's doubt on the scene's ``frames``
     (``solver.doubt``) from the residuals the solves left on the lines the solve uses (every view's,
     each on the scene frame its view's clock puts it on, ``properties.view_clock``), over the frames that have them."""
-    from .properties import actor_views, view_clock
+    from .properties import actor_views, nearest_scene_frame, view_clock
 
     frames = np.asarray(frames, dtype=np.int64)
     low, high = (int(frames.min()) - WINDOW, int(frames.max()) + WINDOW) if len(frames) else (0, -1)
@@ -329,8 +329,7 @@ def bone_doubts(armature, frames):
     clocks = [view_clock(armature, v) for v in actor_views(armature)]
     items, numbers = [], []
     for _, f in _solved_items(armature):
-        rate, offset = clocks[f.view] if f.view < len(clocks) else (1.0, 0.0)
-        frame = int(round(rate * f.frame + offset))
+        frame = nearest_scene_frame(clocks[f.view] if f.view < len(clocks) else (1.0, 0.0), f.frame)
         if low <= frame <= high and f.residual_px >= 0.0:
             items.append(f)
             numbers.append(frame)

@@ -34,8 +34,8 @@ from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from . import body, coords, feature_store, keying, keypoints, rig, status
 from .errors import UserError, reports_user_errors
-from .properties import (ArmatureOperator, active_armature, actor_views, context_view, direction_property, nearest_frame, view_clock,
-                         view_name)
+from .properties import (ArmatureOperator, active_armature, actor_views, context_view, direction_property, nearest_frame,
+                         nearest_scene_frame, view_clock, view_name)
 
 # How long one modal step may keep the interface waiting, in seconds.
 _STEP_BUDGET_S = 0.1
@@ -123,13 +123,13 @@ def solved_pose_segments(scene, armature, bones, frames, image_size, view=None):
     if camera_obj is None or camera_obj.type != 'CAMERA' or not keying.is_animated(armature):
         return None
     camera = coords.solver_camera(camera_obj.data, scene.render, image_size)
-    rate, offset = view_clock(armature, view)  # the scene frame each of the view's frames shows
+    clock = view_clock(armature, view)  # the scene frame each of the view's frames shows
     out = np.full((len(frames), len(bones), 2, 2), np.nan)
     known = [i for i, name in enumerate(bones) if name in armature.pose.bones]
     current = scene.frame_current
     try:
         for f, frame in enumerate(frames):
-            scene.frame_set(int(round(rate * frame + offset)))
+            scene.frame_set(nearest_scene_frame(clock, frame))
             pose, scale = coords.camera_from_armature(camera_obj, armature)
             ends = np.array([[armature.pose.bones[bones[i]].head, armature.pose.bones[bones[i]].tail] for i in known], float)
             if known:

@@ -299,6 +299,12 @@ def view_clock(armature, view):
     return float(rate), float(view.frame_offset + settings.views[view.index - 1].sub_frame)
 
 
+def nearest_scene_frame(clock, frame):
+    """The scene frame (an int) nearest the one a view's ``frame`` shows, by its ``view_clock``."""
+    rate, offset = clock
+    return int(round(rate * frame + offset))
+
+
 def actor_views(armature):
     """The armature's views: [ActorView(index, clip, camera, frame_offset)], the first its Clip and
     Camera (offset 0), then its further views in order (a feature's ``view`` is the index)."""
