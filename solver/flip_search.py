@@ -11,12 +11,12 @@ from __future__ import annotations
 import numpy as np
 
 from .features import bone_equations
-from .flips import hinge_axes, mirror_angles, mirror_frames
+from .flips import hinge_axes, mirror_angles, mirror_frames, seat_constants
 from .geometry import Pose
 from .objective import ImageRows
 from .skeleton import SkeletonPose
 
-__all__ = ["FLIP_REFINE_MARGIN", "camera_frames", "flip_candidates", "mirrors", "best_branch"]
+__all__ = ["FLIP_REFINE_MARGIN", "camera_frames", "flip_candidates", "mirrors", "mirrors_at", "best_branch"]
 
 # Depth flips per frame: rounds of (every bone's mirror, the most promising re-fitted briefly).
 _FLIP_ROUNDS = 1
@@ -67,8 +67,10 @@ def mirrors(frame, problem, pose, focal, candidates, frames=None, reach=None, on
     flip = np.zeros((C, len(skeleton)), dtype=bool)
     flip[np.arange(C), candidates] = True
     camera_from_armature = Pose(view.R, view.t)
-    # The mirrors' own bone frames stand in for the forward kinematics of the whole batch.
-    poses, angles, mirrored = mirror_frames(skeleton, pose, camera_from_armature, flip, settings.limit_sigma_rad, frames)
+    # The mirrors' own bone frames stand in for the forward kinematics of the whole batch; both
+    # kinds of mirror are built from the pose's one set of seat constants.
+    seats = seat_constants(skeleton, pose, camera_from_armature, frames)
+    poses, angles, mirrored = mirror_frames(skeleton, pose, camera_from_armature, flip, settings.limit_sigma_rad, seats=seats)
     angles = np.degrees(angles[np.arange(C), candidates])
     costs = problem.objective(poses, focal, frames=mirrored)
     hinge = hinge_axes(skeleton) >= 0
@@ -89,8 +91,8 @@ def mirrors(frame, problem, pose, focal, candidates, frames=None, reach=None, on
         hinged = hinged[costs[hinged] - saving < reach]
     if not len(hinged):
         return poses, angles, costs
-    turned, _, turned_frames = mirror_frames(skeleton, pose, camera_from_armature, flip[hinged], settings.limit_sigma_rad, frames,
-                                             hinges=True)
+    turned, _, turned_frames = mirror_frames(skeleton, pose, camera_from_armature, flip[hinged], settings.limit_sigma_rad,
+                                             hinges=True, seats=seats)
     turned_objective = problem.objective(turned, focal, frames=turned_frames)
     better = turned_objective < costs[hinged]
     rotations = poses.rotations.copy()
@@ -99,12 +101,18 @@ def mirrors(frame, problem, pose, focal, candidates, frames=None, reach=None, on
     return SkeletonPose(rotations, poses.locations), angles, costs
 
 
+def mirrors_at(frame, problem, pose, focal, candidates, objective):
+    """``mirrors`` of ``candidates`` at ``pose`` (its ``objective`` on ``problem``), its bone frames
+    read from the problem's image rows: what ``best_branch`` reports for a pose it switched to."""
+    return mirrors(frame, problem, pose, focal, candidates, camera_frames(frame, problem, pose), objective=objective)
+
+
 def best_branch(frame, problem, pose, focal, objective, choose=True, final_mirrors=True):
     """``pose`` (with its ``objective`` on ``problem``) or, when ``choose`` and a depth flip
     re-fitted briefly costs less, that flip: (pose, focal, objective, iterations spent,
     (candidates, ``mirrors`` at the pose returned)), the mirrors ready for ``report_frame``.
     Without ``final_mirrors`` a switched pose's mirrors are None: a caller that may discard the
-    branch computes them only if it keeps it (``mirrors`` with the same candidates)."""
+    branch computes them only if it keeps it (``mirrors_at`` with the same candidates)."""
     iterations = 0
     frames = camera_frames(frame, problem, pose)
     candidates = flip_candidates(frame, pose, frames)
@@ -128,5 +136,5 @@ def best_branch(frame, problem, pose, focal, objective, choose=True, final_mirro
         if not final_mirrors and round_ + 1 == _FLIP_ROUNDS:
             alternatives = None
             break
-        alternatives = mirrors(frame, problem, pose, focal, candidates, camera_frames(frame, problem, pose), objective=objective)
+        alternatives = mirrors_at(frame, problem, pose, focal, candidates, objective)
     return pose, focal, objective, iterations, (candidates, alternatives)

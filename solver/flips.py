@@ -117,12 +117,13 @@ def mirror_poses(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: P
 
 
 def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: Pose, flips, limit_sigma_rad: float = 0.02, frames=None,
-                  hinges: bool = False):
+                  hinges: bool = False, seats=None):
     """``mirror_poses``, and the bone frames of the mirrored poses it builds on the way, in camera
     axes: (poses, angles_rad, (W (C, N, 3, 3), H (C, N, 3))), the ``forward`` of each pose turned
     by ``camera_from_armature`` (equal to it up to roundoff), so a caller that evaluates the
     mirrors in the camera need not run the forward kinematics of the whole batch again. frames:
-    those of ``pose`` itself, ``skeleton.forward(pose, (R, t))``, when the caller has them.
+    those of ``pose`` itself, ``skeleton.forward(pose, (R, t))``, when the caller has them; seats:
+    ``seat_constants`` of the pose, when the caller builds both kinds of mirror from one pose.
 
     The bones to re-seat are (candidate, bone) pairs, every bone at or below a flipped one. They
     are taken a skeleton level at a time (a bone's seat needs its parent's new frame), but all
@@ -132,11 +133,10 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
     it, so that case goes a level at a time (``_hinged_mirror_frames``).
     """
     flips = np.asarray(flips, dtype=bool)
-    Rc, tc = camera_from_armature.R, camera_from_armature.t
-    Wc, Hc = skeleton.forward(pose, (Rc, tc)) if frames is None else frames
+    Wc, Hc, constants = seat_constants(skeleton, pose, camera_from_armature, frames) if seats is None else seats
     if hinges:
-        return _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad)
-    rays, signs, twists, offsets, rest_frames = _seat_constants(skeleton, pose, Rc, Wc, Hc)
+        return _hinged_mirror_frames(skeleton, pose, Wc, Hc, constants, flips, limit_sigma_rad)
+    rays, signs, twists, offsets, rest_frames = constants
     C, n = flips.shape
 
     # moved[c, b]: bone b is flipped or below a flipped bone, so its frame is rebuilt. The pairs
@@ -154,7 +154,7 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
     H_all = np.concatenate([Hc, np.empty((len(bb), 3))])
     R_pairs = np.empty((len(bb), 3, 3))
 
-    # Per pair: the constants of its bone (``_seat_constants``) and whether it is flipped.
+    # Per pair: the constants of its bone (``seat_constants``) and whether it is flipped.
     offsets, rest_frames, ray, signs, twists = offsets[bb], rest_frames[bb], rays[bb], signs[:, bb], twists[bb]
     length = skeleton.lengths[bb]
     flipped = flips[cc, bb]
@@ -205,11 +205,12 @@ def _plausibility(rotation_vectors, sigma, limits, limit_sigma_rad):
     return 0.5 * cost
 
 
-def _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad):
-    """``mirror_frames`` with ``hinges``, from the pose's frames (Wc, Hc) in camera axes: a level
-    at a time, each level's hinge parents turned before the next level is seated."""
+def _hinged_mirror_frames(skeleton, pose, Wc, Hc, constants, flips, limit_sigma_rad):
+    """``mirror_frames`` with ``hinges``, from the pose's frames (Wc, Hc) in camera axes and its
+    seat constants: a level at a time, each level's hinge parents turned before the next level is
+    seated."""
     L = skeleton.lengths
-    rays, signs, twists, offsets, rest_frames = _seat_constants(skeleton, pose, Rc, Wc, Hc)
+    rays, signs, twists, offsets, rest_frames = constants
 
     C, n = flips.shape
     W_new = np.broadcast_to(Wc, (C, n, 3, 3)).copy()
@@ -268,36 +269,21 @@ def _hinged_mirror_frames(skeleton, pose, Rc, Wc, Hc, flips, limit_sigma_rad):
     return SkeletonPose(R_new, locations), angles, (W_new, H_new)
 
 
-# The last _seat_constants: (skeleton, pose, Rc, Wc, Hc, constants). A pose's two mirrors
-# (``flip_search.mirrors``: twist kept, then hinges in their planes) are built from the same ones.
-# Matched by identity; the entry holds its arguments, so an identity is not reused while kept.
-_LAST_SEATS = None
-
-
-def _seat_constants(skeleton, pose, Rc, Wc, Hc):
-    """Per bone, what re-seating it takes from ``pose`` (its frames Wc, Hc in camera axes; Rc the
-    camera's rotation): its tail's viewing ray (N, 3), the signs of (its own branch, the other)
-    (2, N), its twist about itself (N, 3, 3: a flip changes where a bone points, its swing, not
-    its twist), where its head sits on its parent (N, 3) and its rest frame there (N, 3, 3; the
-    camera's for a root). Read only: the same arrays are handed to the next call with the same
-    arguments."""
-    global _LAST_SEATS
-    last = _LAST_SEATS
-    if last is not None and last[0] is skeleton and last[1] is pose and last[2] is Rc and last[3] is Wc and last[4] is Hc:
-        return last[5]
-    constants = _seat_constants_of(skeleton, pose, Rc, Wc, Hc)
-    _LAST_SEATS = (skeleton, pose, Rc, Wc, Hc, constants)
-    return constants
-
-
-def _seat_constants_of(skeleton, pose, Rc, Wc, Hc):
+def seat_constants(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: Pose, frames=None):
+    """(Wc, Hc, constants) of ``pose``: its bone frames in camera axes (``frames`` when the caller
+    has them) and, per bone, what re-seating it takes: its tail's viewing ray (N, 3), the signs of
+    (its own branch, the other) (2, N), its twist about itself (N, 3, 3: a flip changes where a
+    bone points, its swing, not its twist), where its head sits on its parent (N, 3) and its rest
+    frame there (N, 3, 3; the camera's for a root). ``mirror_frames`` takes them as ``seats``."""
+    Rc = camera_from_armature.R
+    Wc, Hc = skeleton.forward(pose, (Rc, camera_from_armature.t)) if frames is None else frames
     Tc = Hc + Wc[:, :, 1] * skeleton.lengths[:, None]
     rays = Tc / np.linalg.norm(Tc, axis=-1, keepdims=True)
     branch = branch_signs(Hc, Tc)
     twists = np.swapaxes(rotation_from_y(pose.rotations[:, :, 1]), -1, -2) @ pose.rotations
     offsets = skeleton.offset_translations + einsum("nij,nj->ni", skeleton.offset_rotations, pose.locations)
     rest_frames = np.where((skeleton.parents >= 0)[:, None, None], skeleton.offset_rotations, Rc @ skeleton.offset_rotations)
-    return rays, np.stack([branch, -branch]), twists, offsets, rest_frames
+    return Wc, Hc, (rays, np.stack([branch, -branch]), twists, offsets, rest_frames)
 
 
 def _seat_directions(head, ray, length, sign):

@@ -39,8 +39,7 @@ import numpy as np
 from .blas import single_threaded
 from .depth_hints import HintRows, broken, hinted_start
 from .features import seen_bones
-from . import flip_search
-from .flip_search import _FLIP_ITERATIONS, best_branch, mirrors
+from .flip_search import _FLIP_ITERATIONS, best_branch, mirrors, mirrors_at
 from .flips import mirror_poses
 from .frame import Frame, frame_problem, frame_rows
 from .geometry import Camera, Pose, rotation_from_vector
@@ -177,8 +176,7 @@ def _solve(frame, priors, start, choose_flips, free_flips=False):
         if alternative[2] < relaxed[2] - _FREE_FLIP_GAIN:
             pose, focal, objective, _, (candidates, alternatives) = alternative
             if alternatives is None:
-                alternatives = flip_search.mirrors(frame, free, pose, focal, candidates, flip_search.camera_frames(frame, free, pose),
-                                                  objective=objective)
+                alternatives = mirrors_at(frame, free, pose, focal, candidates, objective)
             mirrors = (candidates, alternatives)
             problem, jumped = free, True
     return report_frame(frame, problem, pose, focal, iterations + flipped, method, mirrors=mirrors, objective=objective,
