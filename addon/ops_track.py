@@ -338,7 +338,6 @@ class DetectionJob:
             item = feature_store.add(features, line, size, 'TRACKED', confidence=line.weight, view=view)
             item.enabled = not (leave_out and doubted)
         armature.vas.active_feature_index = min(armature.vas.active_feature_index, len(features) - 1)
-        self.missed = [f for f, detection in sorted(self.found.items()) if detection is None]
         return len(lines)
 
     def summary(self, written):
@@ -347,7 +346,7 @@ class DetectionJob:
         low = sum(self.first <= mark.frame <= self.last and features[mark.index].view == self.view.index
                   for mark in feature_store.doubted_lines(armature))
         in_view = f" in view '{view_name(self.view)}'" if self.several else ""
-        missed = getattr(self, "missed", [])
+        missed = [f for f, detection in sorted(self.found.items()) if detection is None]
         none = f"; no person found on {len(missed)} frames (first {missed[0]})" if missed else ""
         return (f"Found the joints of {len(self.bones)} limb bones{in_view} over frames {self.first}-{self.last} with the "
                 f"pose model (placed from the lines on frames {', '.join(map(str, self.seed_frames[:5]))}"
