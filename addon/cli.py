@@ -130,6 +130,9 @@ def _add_commands(subparsers):
     solve.add_argument("--both-ways", choices=("scene", "on", "off"), default="scene",
                        help="from a cold start, also solve from the last frame and keep the better solve (on), or not (off); "
                             "default: the armature's Solve Both Ways setting")
+    solve.add_argument("--depth-pull", choices=("scene", "on", "off"), default="scene",
+                       help="where one camera cannot tell the body's depth, prefer the limbs lying across the view (on) "
+                            "or not (off); default: the armature's Depth Pull setting")
     solve.add_argument("--body-model", choices=("scene", "auto", "off"), default="scene",
                        help="solve with the anatomy recognised from the rig (auto) or with its own limits only (off); "
                             "default: the armature's Body Model setting")

@@ -164,6 +164,7 @@ def solve_settings(armature, skel, scale, worlds=None):
         rotation_sigma_rad=base.rotation_sigma_rad / strength if strength > 0 else np.inf,
         location_sigma_m=base.location_sigma_m / strength if strength > 0 else np.inf,
         robust=robust,
+        plane_sigma=base.plane_sigma if settings.use_depth_pull else np.inf,
         ground=ground_contact(armature, skel, scale, worlds) if settings.use_ground else None,
     )
 

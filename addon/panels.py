@@ -179,7 +179,8 @@ class _SolvePanel(_ArmaturePanel):
 
 
 class _SolveAdvancedPanel(_ArmaturePanel):
-    """The estimator's terms: how the fit weighs the motion so far, outlying lines, and retries."""
+    """The estimator's terms: how the fit weighs the motion so far, outlying lines, the depth one view
+    leaves open, and retries."""
 
     bl_label = "Advanced"
     bl_options = {'DEFAULT_CLOSED'}
@@ -194,6 +195,7 @@ class _SolveAdvancedPanel(_ArmaturePanel):
         col.prop(settings, "robust_loss")
         if settings.robust_loss != 'NONE':
             col.prop(settings, "robust_scale_px")
+        layout.prop(settings, "use_depth_pull")
         layout.prop(settings, "solve_restarts")
         layout.prop(settings, "solve_both_ways")
 

@@ -177,6 +177,13 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         "solve starts is otherwise carried through the range. Takes twice as long",
         default=True,
     )
+    use_depth_pull: BoolProperty(
+        name="Depth Pull",
+        description="Where one camera cannot tell how far away the body is, prefer the depth at which the limbs "
+        "with one line each lie across the view rather than leaning towards or away from the camera. Off for "
+        "shots where the limbs swing along the line of sight",
+        default=True,
+    )
     solve_restarts: IntProperty(
         name="Restarts",
         description="When the solve loses track somewhere, solve the range again, up to this many "

@@ -21,12 +21,12 @@ import numpy as np
 from .depth_hints import HintRows, checked_hints
 from .features import FeatureSet, checked_features, frame_features
 from .geometry import Camera, Pose
-from .objective import GroundRows, ImageRows, Priors, Problem
+from .objective import GroundRows, ImageRows, PlaneRows, Priors, Problem
 from .per_bone import per_bone_problem
 from .settings import SolveSettings, checked_mode
 from .skeleton import Skeleton
 
-__all__ = ["View", "Frame", "frame_rows", "frame_problem"]
+__all__ = ["View", "Frame", "frame_rows", "plane_bones", "frame_problem"]
 
 
 @dataclass(frozen=True)
@@ -160,13 +160,31 @@ class Frame:
 
 def frame_rows(frame: Frame) -> list:
     """Rows of one frame's objective that depend on the pose: the image of every view first (what
-    the reports and the lost-track check read), then the ground contact when asked."""
+    the reports and the lost-track check read), then the pull of its lined limbs towards the plane
+    facing a lone camera, the ground contact when asked and the depth hints."""
     rows = frame.image_rows()
+    plane = plane_bones(frame)
+    if len(plane):
+        rows.append(PlaneRows(frame.skeleton, rows[0], plane, frame.settings.plane_sigma))
     if frame.settings.ground is not None:
         rows.append(GroundRows(frame.skeleton, frame.view, frame.settings.ground))
     if frame.hints:
         rows.append(HintRows(frame.skeleton, frame.view, frame.hints))
     return rows
+
+
+def plane_bones(frame: Frame) -> np.ndarray:
+    """The bones ``PlaneRows`` pulls on a frame: those with one feature of weight on it, a line
+    (which cannot tell which way the bone leans; more lines or points on a bone can), not a root,
+    at least a tenth of the longest bone's length (the limbs, not the offsets and hand bases),
+    when one camera sees the frame and ``plane_sigma`` is finite; else none."""
+    sk, features = frame.skeleton, frame.features
+    if len(frame.views) != 1 or not np.isfinite(frame.settings.plane_sigma):
+        return np.zeros(0, dtype=np.intp)
+    used = features.weight > 0.0
+    count = np.bincount(features.bone[used], minlength=len(sk))
+    lines = np.bincount(features.bone[used & features.is_line], minlength=len(sk))
+    return np.flatnonzero((count == 1) & (lines == 1) & (sk.parents >= 0) & (sk.lengths >= 0.1 * sk.lengths.max()))
 
 
 def frame_problem(frame: Frame, pose) -> Problem:

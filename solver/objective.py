@@ -2,7 +2,8 @@
 
 A term is a set of residual rows with ``residuals(pose, focal, frames=None)`` for any pose or
 batch of poses, ``linearise(pose, focal)`` at one pose, ``weights`` and ``detached()``:
-``ImageRows`` (the features of one view), ``GroundRows`` (feet on the floor) and, in the per-bone
+``ImageRows`` (the features of one view), ``GroundRows`` (feet on the floor), ``PlaneRows`` (limbs
+towards the plane facing the camera) and, in the per-bone
 mode, ``per_bone.PoseRows``. ``Priors`` are Lowe's stabilisation rows on the parameters (temporal,
 rest pull, soft joint limits). ``Problem`` sums them and minimises by Levenberg-Marquardt
 (``lsq.levenberg_marquardt``). Parameters: ``Skeleton.parameter_count`` (each bone's rotation, the
@@ -26,7 +27,7 @@ from .skeleton import Skeleton, SkeletonPose
 if TYPE_CHECKING:
     from .frame import View
 
-__all__ = ["MIN_DEPTH", "Priors", "contact_points", "GroundRows", "ImageRows", "Problem"]
+__all__ = ["MIN_DEPTH", "Priors", "contact_points", "GroundRows", "ImageRows", "PlaneRows", "Problem"]
 
 # Nearer than this (metres in front of the camera centre) a model point counts as behind it.
 MIN_DEPTH = 1e-6
@@ -458,6 +459,80 @@ class ImageRows:
         """(rows,) -> per-feature RMS in pixels (M,)."""
         sq = np.bincount(self.row_feature, weights=r * r, minlength=len(self.feature_endpoints))
         return np.sqrt(sq / self.feature_endpoints)
+
+
+class PlaneRows:
+    """A weak pull of each bone the frame has lines on towards the plane facing the camera: one row
+    per bone, how far (metres) its tail lies beyond its head along the line of sight through its
+    middle. One view sees a body's depth only as far as its bones' lengths allow: nearer, every bone
+    can lean out of that plane to keep its image, and only a bone lying in it stops the body going
+    farther. Of the depths the image allows this prefers the farthest, where a limb lies in that
+    plane, as Taylor (2000) takes the smallest scale; a limb's two depth branches lean alike, so it
+    does not choose between them. The bone frames are the image rows' (``ImageRows._camera_points``),
+    computed once per pose for both."""
+
+    robust = False
+
+    def __init__(self, skeleton: Skeleton, image_rows: ImageRows, bones, sigma: float):
+        self.skeleton = skeleton
+        self.view = image_rows.view
+        self._frames = image_rows._camera_points
+        self.bones = np.asarray(bones, dtype=np.intp)
+        self.lengths = skeleton.lengths[self.bones]
+        self._scale = 1.0 / (float(sigma) * self.lengths)
+        self.weights = self._scale**2
+        self.n_rows = len(self.bones)
+        moves = skeleton.ancestors[self.bones]
+        self._pairs = np.nonzero(moves)  # (row, bone whose rotation moves that row's bone)
+        self._three = np.arange(3)
+        n = len(skeleton)
+        # A root's location moves its tree rigidly: d middle = (R_camera offset_root) d location.
+        self._root_columns = [(np.flatnonzero(moves[:, r]), 3 * n + 3 * i, self.view.R @ skeleton.offset_rotations[r])
+                              for i, r in enumerate(skeleton.roots)]
+
+    def detached(self):
+        """These rows keep no caches of their own (``Problem.detached``); the image rows' cache
+        they read computes what it does not hold."""
+        return self
+
+    def _leans(self, W, H):
+        e = W[..., 1][..., self.bones, :] * self.lengths[:, None]  # head to tail: each bone's Y axis
+        m = H[..., self.bones, :] + 0.5 * e
+        norm = np.sqrt((m * m).sum(axis=-1))
+        u = m / norm[..., None]
+        return (e * u).sum(axis=-1), e, m, u, norm
+
+    def residuals(self, pose, focal, frames=None):
+        W, H = frames if frames is not None else self._frames(pose)[:2]
+        d = self._leans(W, H)[0]
+        return self._saturated(d)[0], np.ones(d.shape[:-1], dtype=bool)
+
+    def _saturated(self, d):
+        """r = d / sqrt(1 + x^2), x = d / (sigma length): a row costs at most half a unit (one
+        sigma's), so the pull settles ties the image leaves and never fights it; and dr / dd."""
+        x = d * self._scale
+        s = 1.0 / np.sqrt(1.0 + x * x)
+        return d * s, s * s * s
+
+    def linearise(self, pose, focal):
+        W, H, _ = self._frames(pose)
+        d, e, m, u, norm = self._leans(W, H)
+        # d d = p_t . d tail + p_h . d head, with g = (e - d u) / |m|, p_t = u + g / 2 and
+        # p_h = g / 2 - u; a turn omega = W_a delta of bone a moves a point X by omega x (X - head_a),
+        # so d d = delta . W_a^T (q - head_a x g), q = tail x p_t + head x p_h: per bone, then per
+        # (bone, ancestor) pair one product with [W_a^T, -W_a^T skew(head_a)].
+        g = (e - d[:, None] * u) / norm[:, None]
+        head = H[self.bones]
+        q = (skew(head + e) @ (u + 0.5 * g)[:, :, None] + skew(head) @ (0.5 * g - u)[:, :, None])[:, :, 0]
+        WT = W.swapaxes(-1, -2)
+        M = np.concatenate([WT, -(WT @ skew(H))], axis=-1)  # (N, 3, 6)
+        k, a = self._pairs
+        J = np.zeros((self.n_rows, self.skeleton.parameter_count + int(self.view.solve_focal)))
+        J[k[:, None], 3 * a[:, None] + self._three] = einsum("eij,ej->ei", M[a], np.concatenate([q, g], axis=-1)[k])
+        for rows, column, frame in self._root_columns:
+            J[rows, column:column + 3] = g[rows] @ frame
+        r, dr = self._saturated(d)
+        return r, J * np.reshape(dr, (-1, 1))
 
 
 class Problem:

@@ -87,6 +87,10 @@ class SolveSettings:
         twist about a bone, which no line along the bone can see, from wandering), for skeletons
         without their own ``rest_sigmas``.
     limit_sigma_rad: softness of the joint limits (the skeleton's ``limits``).
+    plane_sigma: how far a bone with lines on a frame may lean along the line of sight (tail beyond
+        head, as a share of its length) per sigma of ``objective.PlaneRows``' weak pull towards the
+        plane facing the camera, which settles the body's depth one view leaves open; frames seen
+        by one camera only (a second view sees the depth); inf turns it off.
     robust: None, "huber", "tukey" or (kind, scale_px); scale defaults to the 95% efficient
         threshold times feature_sigma_px. "tukey" is minimised after a Huber phase at Huber's
         default scale (``robust_phases``), not with ``rigid``'s shrinking threshold.
@@ -110,6 +114,7 @@ class SolveSettings:
     location_sigma_m: float = 0.025
     rest_sigma_rad: float = 1.0
     limit_sigma_rad: float = 0.02
+    plane_sigma: float = 0.5
     robust: object = None
     solve_focal: bool = False
     focal_sigma_px: float = np.inf
@@ -123,7 +128,8 @@ class SolveSettings:
     ground: GroundContact | None = None
 
     def __post_init__(self):
-        for name in ("feature_sigma_px", "rotation_sigma_rad", "location_sigma_m", "rest_sigma_rad", "limit_sigma_rad", "focal_sigma_px", "max_rms_px"):
+        for name in ("feature_sigma_px", "rotation_sigma_rad", "location_sigma_m", "rest_sigma_rad", "limit_sigma_rad", "plane_sigma", "focal_sigma_px",
+                     "max_rms_px"):
             value = float(getattr(self, name))
             if not value > 0.0:
                 raise ValueError(f"SolveSettings {name} must be positive, got {value!r}")

@@ -115,6 +115,8 @@ def run(args):
         armature.vas.body_model = args.body_model.upper()
     if args.both_ways != "scene":
         armature.vas.solve_both_ways = args.both_ways == "on"
+    if args.depth_pull != "scene":
+        armature.vas.use_depth_pull = args.depth_pull == "on"
     mode = None if args.mode == "scene" else mode_identifier(args.mode)
     say(f"solve: armature {armature.name}, camera {armature.vas.camera.name}, frames {frames[0]}-{frames[1]}")
     job = ops_solve.prepare(bpy.context, armature, *frames, mode)

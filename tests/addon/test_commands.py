@@ -493,3 +493,17 @@ def test_a_video_blender_cannot_write_as_h264_falls_back_to_mpeg4_and_says_so(bl
         fourcc, count = rendering.fourcc_of(str(path))
         assert fourcc in fourccs and count == 5
     assert "did not write 65.mp4 as H.264" in capfd.readouterr().err
+
+
+def test_solve_command_turns_the_depth_pull_off_and_saves_the_choice(scene, tmp_path):
+    path, features = scene
+    out = tmp_path / "solved.blend"
+    result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--features", str(features),
+                  "--frames", "1-3", "--depth-pull", "off", "--output", str(out), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    assert not bpy.data.objects["Rig"].vas.use_depth_pull
+    bad = _cli("solve", str(path), "--armature", "Rig", "--depth-pull", "maybe", "--output", str(out), cwd=tmp_path)
+    assert bad.returncode == 2 and "--depth-pull" in bad.stderr

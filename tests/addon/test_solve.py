@@ -460,3 +460,22 @@ def test_solve_both_ways_reaches_the_solver_from_a_cold_start_only(filmed):
     warm = ops_solve.prepare(bpy.context, rig, 2, 8)
     assert warm.initial is not None
     np.testing.assert_array_equal(ops_solve.run(warm).quaternions, ops_solve.run(dataclasses.replace(warm, both_ways=False)).quaternions)
+
+
+def test_depth_pull_reaches_the_solver(filmed):
+    """Depth Pull (on by default, the Solve panel's Advanced): the solve's settings carry the
+    limbs' pull towards the image plane, and off they do not (``solve --depth-pull``:
+    test_commands)."""
+    bpy, rig, _ = filmed
+    ops_solve = installed("ops_solve")
+    settings_mod = importlib.import_module(f"{MODULE}.solver.settings")
+    assert rig.vas.use_depth_pull
+    on = ops_solve.prepare(bpy.context, rig, 1, 4)
+    assert on.settings.plane_sigma == settings_mod.SolveSettings().plane_sigma and np.isfinite(on.settings.plane_sigma)
+    rig.vas.use_depth_pull = False
+    try:
+        off = ops_solve.prepare(bpy.context, rig, 1, 4)
+        assert off.settings.plane_sigma == np.inf
+        assert not np.array_equal(ops_solve.run(on).quaternions, ops_solve.run(off).quaternions)
+    finally:
+        rig.vas.use_depth_pull = True

@@ -5,8 +5,8 @@ import warnings
 import numpy as np
 import pytest
 
-from video_animation_studio.solver.frame import Frame, View, frame_problem
-from video_animation_studio.solver.objective import ImageRows, Priors, Problem
+from video_animation_studio.solver.frame import Frame, View, frame_problem, plane_bones
+from video_animation_studio.solver.objective import ImageRows, PlaneRows, Priors, Problem
 from video_animation_studio.solver.per_bone import PoseRows
 from video_animation_studio.solver import Feature, FeatureSet, SolveSettings, flip_bone, solve_frame
 from video_animation_studio.solver.flips import branch_signs, mirror_poses
@@ -101,8 +101,9 @@ def test_sigma_priors_build_the_same_rows_as_their_diagonal_precision(scene):
 
 
 def test_frame_information_is_computed_when_read_and_kept(scene):
-    """FrameResult.information: the normal matrix of the image and temporal rows at the solved
-    pose, the same numbers as the problem's own, computed on the first read and then kept."""
+    """FrameResult.information: the normal matrix of the frame's rows (the image's and the plane
+    pull's) and the temporal rows at the solved pose, the same numbers as the problem's own,
+    computed on the first read and then kept."""
     sk, pose, camera, cfa, rng = scene
     fs = pose_features(sk, pose, camera, cfa, "joints", noise_px=1.0)
     prior = sk.apply_step(pose, rng.normal(0, 0.05, sk.parameter_count))
@@ -110,7 +111,9 @@ def test_frame_information_is_computed_when_read_and_kept(scene):
     assert callable(vars(r)["_information"])  # not computed yet
     view = View.of(camera, cfa, False)
     settings = SolveSettings()
-    problem = Problem(sk, view, [ImageRows(sk, view, fs, 1.0)], Priors(sk, settings, prior, 1.0, view), settings)
+    image = ImageRows(sk, view, fs, 1.0)
+    rows = [image, PlaneRows(sk, image, plane_bones(Frame(sk, settings, "articulated", (view.with_features(fs),), 0)), settings.plane_sigma)]
+    problem = Problem(sk, view, rows, Priors(sk, settings, prior, 1.0, view), settings)
     expected = problem.information(r.pose, camera.focal_px)
     assert r.information.shape == (sk.parameter_count,) * 2 and np.array_equal(r.information, expected)
     assert r.information is r.information

@@ -111,24 +111,31 @@ def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
     without the floor the body drifts in depth (the image barely sees it); with it the lowest foot
     pins the depth along its ray. Frame by frame the floor alone gains little: the prior holds the
     depth a frame at a time, and the floor's rows pay when the smoothing pass weighs them over the
-    whole walk. Which draw gains how much varies (one of six gained nothing), so four are averaged."""
+    whole walk. Which draw gains how much varies (one of six gained nothing), so four are averaged.
+    The pull of the limbs towards the image plane (``plane_sigma``, on by default) settles much of
+    the same depth by itself, so the floor's own share is measured with it off."""
     sk, truth, camera, cfa = walker
     F = len(truth.rotations)
     frames = np.arange(1, F + 1)
-    errors = {"without ground": [], "with ground": []}
+    arms = {(pull, floor): SolveSettings(ground=GroundContact(FEET) if floor else None, **({} if pull else {"plane_sigma": np.inf}))
+            for pull in (False, True) for floor in (False, True)}
+    errors = {arm: [] for arm in arms}
     for seed in FLOOR_SEEDS:
         fs = joint_lines(sk, truth, camera, cfa, np.arange(F), 1.0, seed=seed)
-        for label, ground in (("without ground", None), ("with ground", GroundContact(FEET))):
-            result = solve_sequence(sk, camera, cfa, fs, frames, settings=SolveSettings(ground=ground), initial=truth[0], smooth=True)
-            errors[label].append(mpjpe_mm(sk, result, truth))
-    for label, values in errors.items():
-        print(f"{label}: MPJPE {np.mean(values):.1f} mm over {len(values)} noise draws ({', '.join(f'{v:.0f}' for v in values)})")
-    with_ground, without = np.mean(errors["with ground"]), np.mean(errors["without ground"])
-    assert with_ground < MPJPE_WITH_GROUND_MM
+        for arm, settings in arms.items():
+            result = solve_sequence(sk, camera, cfa, fs, frames, settings=settings, initial=truth[0], smooth=True)
+            errors[arm].append(mpjpe_mm(sk, result, truth))
+    mean = {arm: np.mean(values) for arm, values in errors.items()}
+    for (pull, floor), values in errors.items():
+        print(f"plane pull {'on' if pull else 'off'}, {'with' if floor else 'without'} ground: MPJPE {mean[pull, floor]:.1f} mm "
+              f"over {len(values)} noise draws ({', '.join(f'{v:.0f}' for v in values)})")
+    assert mean[True, True] < MPJPE_WITH_GROUND_MM and mean[False, True] < MPJPE_WITH_GROUND_MM
     # The knees' and elbows' hinges and the forward pass's free flips already keep much of the
     # depth; the floor still takes a seventh (measured 49.7 -> 40.3 mm on numpy 2, 50.7 -> 43.7 on
-    # 1.26; before the free flips, 62.9 -> 47.5 on 1.26).
-    assert with_ground < 0.9 * without
+    # 1.26; before the free flips, 62.9 -> 47.5 on 1.26). The pull alone: 49.7 -> 41.9 mm on
+    # numpy 2, and with the floor 41.2.
+    assert mean[False, True] < 0.9 * mean[False, False]
+    assert mean[True, False] < 0.95 * mean[False, False]
 
 
 @pytest.mark.xfail(strict=True, reason="open defect: a bone passing through the plane parallel to the image (its depth "

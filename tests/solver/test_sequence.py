@@ -556,18 +556,22 @@ def test_a_pass_that_leaves_a_frame_unsolved_ranks_after_one_that_solves_them_al
 
 def test_a_cold_start_is_solved_both_ways_and_the_better_direction_kept():
     """No initial pose: the frames are solved from the first and from the last, and the pass the
-    smoothing objective ranks first is kept, in the frames' own numbers and order."""
+    smoothing objective ranks first is kept, in the frames' own numbers and order. (A draw where
+    the backward pass wins; with the limbs' pull towards the image plane, on by default, the
+    forward pass is right on it, so the choice is tested with that pull off.)"""
     sk = stick_figure()
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 10)
-    fs = motion_features(sk, motion, camera, cfa, "lines", 3.0)  # a draw where the backward pass wins
+    fs = motion_features(sk, motion, camera, cfa, "lines", 3.0)
+    settings = SolveSettings(plane_sigma=np.inf)
     seen = []
-    both = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, progress=lambda done, total: seen.append((done, total)))
-    forward = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=False)
+    both = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, settings=settings,
+                          progress=lambda done, total: seen.append((done, total)))
+    forward = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=False, settings=settings)
     negated = dataclasses.replace(fs, frame=-fs.frame)
-    backward = solve_sequence(sk, camera, cfa, negated, -fs.frames[::-1], smooth=True, both_ways=False)
+    backward = solve_sequence(sk, camera, cfa, negated, -fs.frames[::-1], smooth=True, both_ways=False, settings=settings)
     view = View.of(camera, cfa, False)
-    frames = [Frame(sk, SolveSettings(), "articulated", (view.with_features(fs.at_frame(int(k))),), int(k)) for k in fs.frames]
+    frames = [Frame(sk, settings, "articulated", (view.with_features(fs.at_frame(int(k))),), int(k)) for k in fs.frames]
     acceleration = smoothing.Acceleration(sk, 0.05, 0.01)
     cost_forward = smoothing.run_objective(frames, forward.results, acceleration)
     flipped_back = [dataclasses.replace(r, frame=-r.frame) for r in reversed(backward.results)]

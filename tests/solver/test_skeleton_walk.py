@@ -18,7 +18,7 @@ Two questions, measured separately because they fail for different reasons:
 import numpy as np
 import pytest
 
-from video_animation_studio.solver import solve_frame
+from video_animation_studio.solver import SolveSettings, solve_frame
 from video_animation_studio.solver.sequence import extrapolate, jitter_mm, solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
 from skeleton_scenes import evaluation_joints, load_walk, smoothing_objective, walk_camera, walk_features
@@ -72,6 +72,8 @@ def posed_first_frame(rig, seed):
 # The posed first frame is held twice as loosely as a solved one (solve_sequence's
 # initial_sigma_scale): 42 mm over 12 draws of 60 frames, 52 mm held as tight.
 HAND_POSED_SIGMA_SCALE = 2.0
+# The solver's defaults without the limbs' pull towards the image plane (the backtracking tests' scenario).
+NO_PLANE_PULL = SolveSettings(plane_sigma=np.inf)
 
 # Which limb lands on its mirror branch, and when, changes from one noise draw to the next, so
 # the walk is tracked with several: one seed alone said 55 mm where the mean of six said 119.
@@ -113,7 +115,9 @@ def test_a_frame_that_loses_track_takes_back_the_flip_that_lost_it(rig):
     """Three-quarter view: the right leg crosses its branch point on the wrong side and frames
     later it can no longer bend to the image (rms above 2 px); the tracker finds the bone that
     crossed, flips it from there, and the frame fits again. (Seed 5's shin, the case this test
-    had first, is now put back by the forward pass's free flips before its frame is lost.)"""
+    had first, is now put back by the forward pass's free flips before its frame is lost; with the
+    pull of the limbs towards the image plane, on by default, none of seeds 0-11 loses a frame on
+    this walk, so the mechanism is tested with that pull off.)"""
     camera, cfa = walk_camera(rig, "three_quarter")
     fs = walk_features(rig, camera, cfa, "joints", noise_px=1.0, seed=4)
     sk = rig.skeleton
@@ -121,7 +125,8 @@ def test_a_frame_that_loses_track_takes_back_the_flip_that_lost_it(rig):
     frames = np.arange(60)
     out = {}
     for backtrack in (False, True):
-        result = solve_sequence(sk, camera, cfa, fs, frames, initial=initial, backtrack=backtrack, initial_sigma_scale=HAND_POSED_SIGMA_SCALE)
+        result = solve_sequence(sk, camera, cfa, fs, frames, initial=initial, backtrack=backtrack, initial_sigma_scale=HAND_POSED_SIGMA_SCALE,
+                                settings=NO_PLANE_PULL)
         joints = evaluation_joints(sk, SkeletonPose(np.stack([r.pose.rotations for r in result.results]), result.locations))
         out[backtrack] = (summary(np.linalg.norm(joints - rig.joints[frames], axis=-1)), result)
     (plain, _), (taken_back, result) = out[False], out[True]
@@ -153,7 +158,7 @@ def test_a_frame_taken_back_is_re_solved_as_the_pass_solves_its_frames(rig, monk
 
     monkeypatch.setattr(seq_mod, "_backtracked", spy)
     result = solve_sequence(rig.skeleton, camera, cfa, fs, np.arange(60), initial=posed_first_frame(rig, 8),
-                            initial_sigma_scale=HAND_POSED_SIGMA_SCALE, track_recover_factor=1.6)
+                            initial_sigma_scale=HAND_POSED_SIGMA_SCALE, track_recover_factor=1.6, settings=NO_PLANE_PULL)
     # Trials run without recovery (inf); every other solve is a re-solve of a lost frame.
     resolved = [c for c in calls if c != np.inf]
     assert result.corrections and len(resolved) >= len(result.corrections), (result.corrections, calls)
