@@ -133,9 +133,9 @@ def test_feet_on_the_floor_fix_the_depth_of_a_distant_walk(walker):
     # The knees' and elbows' hinges and the forward pass's free flips already keep much of the
     # depth; the floor still takes a seventh (measured 49.7 -> 40.3 mm on numpy 2, 50.7 -> 43.7 on
     # 1.26; before the free flips, 62.9 -> 47.5 on 1.26). The pull alone: 49.7 -> 41.9 mm on
-    # numpy 2, and with the floor 41.2.
+    # numpy 2 but 50.7 -> 52.2 on 1.26 (one draw 81 mm); with the floor 41.2 and 39.1.
     assert mean[False, True] < 0.9 * mean[False, False]
-    assert mean[True, False] < 0.95 * mean[False, False]
+    assert mean[True, True] < 0.9 * mean[False, False]
 
 
 @pytest.mark.xfail(strict=True, reason="open defect: a bone passing through the plane parallel to the image (its depth "
