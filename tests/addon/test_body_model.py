@@ -119,8 +119,8 @@ def hd_movie(tmp_path_factory):
 
 def test_the_cmu_walk_through_blenders_importer_solves_from_rest_with_its_anatomy(blender, hd_movie):
     """A user's rig: the BVH through Blender's own importer, a rest-pose copy as the actor, joint
-    lines on 24 frames: recognised by its names, and solved from rest with the body model far
-    closer to the capture than with the rig's own (no) limits; nothing taken from the capture."""
+    lines on 24 frames: recognised by its names, and solved from rest with the body model closer
+    to the capture than with the rig's own (no) limits; nothing taken from the capture."""
     import os
 
     from bvh_scenes import bvh_scene, keyed_error_mm
@@ -142,5 +142,6 @@ def test_the_cmu_walk_through_blenders_importer_solves_from_rest_with_its_anatom
         assert summary.keyed == list(range(1, 25)), summary.message()
         errors[setting] = keyed_error_mm(bpy, scene)
     print(f"\nCMU walk, 24 frames from rest, mean joint error: body model off {errors['OFF']:.1f} mm, on {errors['AUTO']:.1f} mm")
-    # Measured 661.3 mm off, 72.7 mm on (67.1 mm solved one way only; Blender 5.2 and 4.5 alike, seed 2); held with a margin.
-    assert errors['AUTO'] < 0.6 * errors['OFF'] and errors['AUTO'] < 120.0, errors
+    # Measured 54.5 mm off, 40.6 mm on (Blender 5.2 and 4.5 alike, seed 2); before the Depth Pull
+    # 661.3 and 72.7 mm: the pull alone keeps the rig without its anatomy near the body's depth.
+    assert errors['AUTO'] < 0.85 * errors['OFF'] and errors['AUTO'] < 60.0, errors

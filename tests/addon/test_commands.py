@@ -76,8 +76,9 @@ def test_the_report_lists_the_frames_where_the_solve_lost_track(blender, movie_f
     path, out, report = tmp_path / "cut.blend", tmp_path / "solved.blend", tmp_path / "report.json"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     # Solved from the first frame only: from the last, the same cut is met between frames 5 and 4.
+    # With the Depth Pull the solve follows this cut without losing track: off, for the report's test.
     result = _cli("solve", str(path), "--armature", "Rig", "--camera", "Camera", "--frames", "1-8", "--smooth", "off",
-                  "--both-ways", "off", "--output", str(out), "--report", str(report), cwd=tmp_path)
+                  "--both-ways", "off", "--depth-pull", "off", "--output", str(out), "--report", str(report), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "lost track and found it again on frames 5 (check the pose there)" in result.stdout, result.stdout
     data = json.loads(report.read_text())

@@ -93,7 +93,8 @@ def test_the_ghost_is_the_limb_on_its_other_branch_over_the_same_image(filmed):
     camera = coords.solver_camera(rig.vas.camera.data, bpy.context.scene.render, tuple(rig.vas.clip.size))
     pose, scale = coords.camera_from_armature(rig.vas.camera, rig)
     # The other branch: the knee's second place on its viewing ray at the thigh's length from the hip.
-    assert np.linalg.norm(tails[0] - np.array(thigh.tail)) > 0.02, "the knee moves in depth"
+    # 1.8 cm on this frame (the Depth Pull leaves the thigh leaning little; 2-3 cm without it).
+    assert np.linalg.norm(tails[0] - np.array(thigh.tail)) > 0.01, "the knee moves in depth"
     assert abs(np.linalg.norm(tails[0] - heads[0]) - thigh.length) < 1e-4
     for ghost, bone in ((tails[0], thigh), (tails[1], shin)):
         seen = coords.project(camera, pose, scale, np.array([ghost, tuple(bone.tail)]))

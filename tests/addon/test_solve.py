@@ -111,6 +111,9 @@ def test_a_frame_where_the_solve_lost_track_and_found_it_again_is_reported(blend
     # from the last frame the same cut is met between frames 5 and 4: solved from the first only.
     rig.vas.use_smoothing = False
     rig.vas.solve_both_ways = False
+    # With the Depth Pull the solve follows this cut without losing track (frame 5 at 1.3 px):
+    # the report of a frame found again is what is tested here.
+    rig.vas.use_depth_pull = False
     summary = installed("ops_solve").solve(bpy.context, rig, 1, 8)
     assert summary.keyed == list(range(1, 9)) and summary.recovered == [5], [r.message for r in summary.results]
     assert "lost track and found it again on frames 5 (check the pose there)" in summary.message()
