@@ -87,7 +87,7 @@ def mirrors(frame, problem, pose, focal, candidates, frames=None, reach=None, on
         # or the flipped parent of hinges) and everything below it.
         b = candidates[hinged]
         reseated = skeleton.ancestors[:, np.where(hinge[b], skeleton.parents[b], b)].T
-        saving = np.sum(problem.priors.bone_costs(poses.rotations[hinged]) * reseated, axis=-1)
+        saving = np.sum(problem.priors.bone_costs(poses.rotations, hinged) * reseated, axis=-1)
         hinged = hinged[costs[hinged] - saving < reach]
     if not len(hinged):
         return poses, angles, costs

@@ -183,15 +183,22 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
         W_all[n + start : n + stop] = parent_frame @ local
         R_pairs[at] = local
 
-    W_new = np.broadcast_to(Wc, (C, n, 3, 3)).copy()
-    H_new = np.broadcast_to(Hc, (C, n, 3)).copy()
-    R_new = np.broadcast_to(pose.rotations, (C, n, 3, 3)).copy()
+    W_new = _repeated(Wc, C)
+    H_new = _repeated(Hc, C)
+    R_new = _repeated(pose.rotations, C)
     W_new[cc, bb] = W_all[n:]
     H_new[cc, bb] = H_all[n:]
     R_new[cc, bb] = R_pairs
     angles = np.arccos(np.clip(np.sum(Wc[None, :, :, 1] * W_new[..., 1], axis=-1), -1.0, 1.0))
-    locations = np.broadcast_to(pose.locations, (C, n, 3)).copy()
+    locations = _repeated(pose.locations, C)
     return SkeletonPose(R_new, locations), angles, (W_new, H_new)
+
+
+def _repeated(x, C):
+    """(C,) + x.shape: C copies of x (``broadcast_to(...).copy()`` without its Python cost)."""
+    out = np.empty((C,) + x.shape)
+    out[...] = x
+    return out
 
 
 def _plausibility(rotation_vectors, sigma, limits, limit_sigma_rad):
@@ -213,9 +220,9 @@ def _hinged_mirror_frames(skeleton, pose, Wc, Hc, constants, flips, limit_sigma_
     rays, signs, twists, offsets, rest_frames = constants
 
     C, n = flips.shape
-    W_new = np.broadcast_to(Wc, (C, n, 3, 3)).copy()
-    H_new = np.broadcast_to(Hc, (C, n, 3)).copy()
-    R_new = np.broadcast_to(pose.rotations, (C, n, 3, 3)).copy()
+    W_new = _repeated(Wc, C)
+    H_new = _repeated(Hc, C)
+    R_new = _repeated(pose.rotations, C)
     # below[c, b]: bone b is flipped or below a flipped bone; moved: also below a hinge's turned
     # parent. Every moved bone's frame is rebuilt.
     below = (flips.astype(np.int8) @ skeleton.ancestors.T.astype(np.int8)) > 0
@@ -265,7 +272,7 @@ def _hinged_mirror_frames(skeleton, pose, Wc, Hc, constants, flips, limit_sigma_
             W_new[cc, bb] = W_new[cc, bb] @ turn
 
     angles = np.arccos(np.clip(np.sum(Wc[None, :, :, 1] * W_new[..., 1], axis=-1), -1.0, 1.0))
-    locations = np.broadcast_to(pose.locations, (C, n, 3)).copy()
+    locations = _repeated(pose.locations, C)
     return SkeletonPose(R_new, locations), angles, (W_new, H_new)
 
 

@@ -22,6 +22,10 @@ try:
 except ImportError:  # numpy < 2
     from numpy.core.multiarray import c_einsum as einsum
 
+# The ndarray reductions without their Python wrappers (``x.sum(axis=a)`` is ``add_reduce(x, axis=a)``,
+# ``x.all()`` is ``all_of(x, axis=None)``): the same numbers, in what every fit iteration calls.
+add_reduce, all_of, any_of, max_of = np.add.reduce, np.logical_and.reduce, np.logical_or.reduce, np.maximum.reduce
+
 __all__ = [
     "Camera",
     "Pose",
@@ -133,9 +137,9 @@ def rotation_from_vector(w: np.ndarray) -> np.ndarray:
     w = np.asarray(w, dtype=float)
     if w.shape == (3,):
         return _rotation_from_one_vector(*w.tolist())
-    theta2 = (w * w).sum(axis=-1)
+    theta2 = add_reduce(w * w, axis=-1)
     small = theta2 < 1e-16
-    any_small = small.any()
+    any_small = any_of(small, axis=None)
     safe2 = np.where(small, 1.0, theta2) if any_small else theta2
     theta = np.sqrt(safe2)
     a = np.sin(theta) / theta
@@ -191,7 +195,7 @@ def vector_from_rotation(R: np.ndarray) -> np.ndarray:
     # Most batches have neither tiny nor near-pi angles: one reduction says so. |cos| <= 1 - 1e-8
     # puts every angle within [1.4e-4, pi - 1.4e-4], clear of both thresholds below.
     small = near_pi = None
-    if cos.size and np.abs(cos).max() > 1.0 - 1e-8:
+    if cos.size and max_of(np.abs(cos), axis=None) > 1.0 - 1e-8:
         small = theta < 1e-6 if theta.min() < 1e-6 else None
         near_pi = theta > np.pi - 1e-4 if theta.max() > np.pi - 1e-4 else None
     if small is not None:
@@ -213,10 +217,10 @@ def vector_from_rotation(R: np.ndarray) -> np.ndarray:
 
 def inverse_right_jacobian(phi):
     """(..., 3) rotation vectors -> (..., 3, 3) d log(exp(phi) exp(d)) / d d at d = 0."""
-    theta2 = (phi * phi).sum(axis=-1)
+    theta2 = add_reduce(phi * phi, axis=-1)
     theta = np.sqrt(theta2)
     small = theta < 1e-4
-    any_small = small.any()
+    any_small = any_of(small, axis=None)
     safe = np.where(small, 1.0, theta) if any_small else theta
     # Beyond ~3 rad the coefficient blows up as sin -> 0; the rows only steer, so cap it there.
     coeff = 1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.maximum(np.sin(safe), 1e-3))

@@ -222,7 +222,7 @@ def solve_damped(A, g, lam):
         # One system: the same arithmetic in fewer numpy calls (fit_pose runs this every iteration).
         diag = A.diagonal()
         M = A.copy()
-        M.ravel()[:: len(diag) + 1] += damping(diag, lam, float(diag.max()))
+        M.ravel()[:: len(diag) + 1] += damping(diag, lam, float(np.maximum.reduce(diag)))  # diag.max() without its wrapper
         return np.linalg.solve(M, -g)
     P = A.shape[-1]
     if not _few(A):

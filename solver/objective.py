@@ -19,7 +19,7 @@ import numpy as np
 
 from . import lsq
 from .features import FeatureSet
-from .geometry import einsum, inverse_right_jacobian, line_distances, project_points, skew, vector_from_rotation
+from .geometry import add_reduce, all_of, einsum, inverse_right_jacobian, line_distances, max_of, project_points, skew, vector_from_rotation
 from .settings import GroundContact, SolveSettings, robust_phases
 from .skeleton import Skeleton, SkeletonPose
 
@@ -151,11 +151,16 @@ class Priors:
             squares = squares + self.limit_precision * excess * excess
         return squares
 
-    def bone_costs(self, R) -> np.ndarray:
+    def bone_costs(self, R, which=None) -> np.ndarray:
         """(..., N) each bone's rest pull and joint-limit cost (objective units) at local rotations
-        R (..., N, 3, 3): a batch the fit does not evaluate, so nothing is cached."""
-        rv = vector_from_rotation(R)
-        return 0.5 * self._rotation_squares(rv, self._excess(rv)).sum(axis=-1)
+        R (..., N, 3, 3), or (K, N) at ``R[which]`` for a batch R (B, N, 3, 3) the objective was
+        just evaluated at (its rotation vectors are then read from the cache: the same numbers,
+        ``vector_from_rotation`` being elementwise)."""
+        if which is None:
+            rv = vector_from_rotation(R)
+            return 0.5 * self._rotation_squares(rv, self._excess(rv)).sum(axis=-1)
+        rv, excess = self._rotation_terms(R)
+        return 0.5 * self._rotation_squares(rv[which], None if excess is None else excess[which]).sum(axis=-1)
 
     def _temporal_residual_of(self, pose: SkeletonPose):
         """(..., P) current minus target, rotations in the tangent at the target, then locations;
@@ -177,9 +182,9 @@ class Priors:
             rt = self._rotation_vectors(pose.rotations)[1]
             rl = self._location_residual(pose)
             squares = squares + rot * rt * rt
-            total = 0.5 * (squares.sum(axis=(-2, -1)) + loc * (rl * rl).sum(axis=(-2, -1)))
+            total = 0.5 * (add_reduce(squares, axis=(-2, -1)) + loc * add_reduce(rl * rl, axis=(-2, -1)))
         else:
-            total = 0.5 * squares.sum(axis=(-2, -1))
+            total = 0.5 * add_reduce(squares, axis=(-2, -1))
             if self.target is not None:
                 r, _ = self._temporal_residual(pose)
                 total = total + 0.5 * np.sum((r @ self._information) * r, axis=-1)
@@ -221,7 +226,8 @@ class Priors:
                 W[-1] = rot
                 np.multiply(rot, vectors[-1], out=Wr[-1])
             Jb, JbT = J[:blocks], JT[:blocks]
-            _add_to_blocks(A, ((JbT * W[:, :, None, :]) @ Jb).sum(axis=0))
+            products = (JbT * W[:, :, None, :]) @ Jb
+            _add_to_blocks(A, products[0] if blocks == 1 else products.sum(axis=0))
             g[: 3 * n] += einsum("knij,knj->ni", JbT, Wr).reshape(-1)
         if with_target:
             if sigmas:
@@ -415,8 +421,8 @@ class ImageRows:
             X = self.skeleton.bone_points(R @ W, H @ R.T + t, self.point_bone, self.point_local)
         if self.fixed_focal is not None:
             focal = np.full(np.shape(focal), self.fixed_focal)
-        in_front = (X[..., 2] > MIN_DEPTH).all(axis=-1)
-        if not in_front.all():
+        in_front = all_of(X[..., 2] > MIN_DEPTH, axis=-1)
+        if not all_of(in_front, axis=None):
             # Scored inf (``in_front``): its points set to one dummy point keep the arithmetic
             # finite (its lines then have no length: NaN distances, ``line_distances``).
             X = np.where(in_front[..., None, None], X, 1.0)
@@ -431,7 +437,8 @@ class ImageRows:
         focal = focal if self.fixed_focal is None else self.fixed_focal
         if self._jacobian_layout is None:
             self._jacobian_layout = self.skeleton.jacobian_layout(self.point_bone, self.view.R)
-        Jx = self.skeleton.point_jacobian(Wc, Hc, self.point_bone, X, layout=self._jacobian_layout)
+        # The layout's Jacobian is overwritten in place: it is read only into Juv below.
+        Jx = self.skeleton.point_jacobian(Wc, Hc, self.point_bone, X, layout=self._jacobian_layout, overwrite=True)
         if camera_columns:
             Jx = np.concatenate([Jx, -skew(X), np.broadcast_to(np.eye(3), X.shape + (3,))], axis=-1)
         uv, duv, xy = project_points(focal, self._principal, X, jacobian=True)
@@ -484,9 +491,11 @@ class Problem:
         for rows in self.rows:
             r, ok = rows.residuals(pose, focal, frames)
             rho = lsq.robust_cost(r, kind, scale) if rows.robust and kind is not None else 0.5 * r * r
-            total = total + (rows.weights * rho).sum(axis=-1)
+            total = total + add_reduce(rows.weights * rho, axis=-1)
             valid = valid & ok
         # NaN (a line projected to a point) is as unusable as a point behind the camera.
+        if total.ndim == 0 and valid and total == total:  # one usable pose: no array calls on its scalars
+            return total
         valid = valid & ~np.isnan(total)
         return total if np.all(valid) else np.where(valid, total, np.inf)
 
@@ -544,7 +553,7 @@ class Problem:
             def converged(h, cost, new_cost):
                 # Lowe's iteration converges in a few steps where the image determines the pose; in
                 # the curved, nearly flat valleys of what it cannot see (a bone's twist) it would crawl.
-                return np.abs(h).max() <= self.settings.step_tolerance or cost - new_cost <= self.settings.cost_tolerance
+                return max_of(np.abs(h), axis=None) <= self.settings.step_tolerance or cost - new_cost <= self.settings.cost_tolerance
 
             state, cost, used, _ = lsq.levenberg_marquardt(
                 state, cost, lambda state: self.normal_equations(*state, phase), step, lambda state: float(self.objective(*state, phase)),

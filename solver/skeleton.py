@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import einsum, rotation_from_vector, skew, vector_from_rotation
+from .geometry import all_of, einsum, rotation_from_vector, skew, vector_from_rotation
 from .validation import as_finite_array
 
 __all__ = [
@@ -76,7 +76,7 @@ def rotation_from_y(v: np.ndarray) -> np.ndarray:
     # 1 + y, computed without cancellation where v points nearly along -Y (x^2 + z^2 = 1 - y^2).
     theta = np.where(up, 1.0 + y, theta_alt / np.maximum(1.0 - y, 1.0))
     regular = up | (theta_alt > 1e-24)
-    every = bool(regular.all())
+    every = bool(all_of(regular, axis=None))
     if not every:
         theta = np.where(regular, theta, 1.0)
     B = np.empty(v.shape + (3,))
@@ -165,7 +165,7 @@ class SkeletonPose:
     def _of_floats(cls, R: np.ndarray, t: np.ndarray) -> "SkeletonPose":
         """A pose of float arrays of the right shapes that the solver computed: ``__post_init__``'s
         finiteness check without its conversions (the fit builds one every step)."""
-        if not (np.isfinite(R).all() and np.isfinite(t).all()):
+        if not (all_of(np.isfinite(R), axis=None) and all_of(np.isfinite(t), axis=None)):
             raise ValueError("SkeletonPose rotations and locations must be finite")
         pose = object.__new__(cls)
         object.__setattr__(pose, "rotations", R)
@@ -240,6 +240,9 @@ class Skeleton:
         self.levels = tuple(np.flatnonzero(self.depth == d) for d in range(int(self.depth.max()) + 1))
         self._jumps = _pointer_jumps(parents)
         self.roots = np.flatnonzero(parents < 0)
+        # The roots' rows of a pose's locations: a slice where they are consecutive (one root), a
+        # cheaper index than the array.
+        self._root_rows = slice(self.roots[0], self.roots[-1] + 1) if np.all(np.diff(self.roots) == 1) else self.roots
         self.index = {name: i for i, name in enumerate(names)}
         # ancestors[b, a]: bone a is bone b or one of its ancestors, i.e. a moves what b carries.
         anc = np.eye(n, dtype=bool)
@@ -352,7 +355,7 @@ class Skeleton:
         """Armature-space positions of bone-local rest points: (K,) bone indices, (K, 3) -> (K, 3)."""
         return H[..., bones, :] + einsum("...kij,kj->...ki", W[..., bones, :, :], local_points)
 
-    def point_jacobian(self, W, H, bones, points, frame=None, layout=None):
+    def point_jacobian(self, W, H, bones, points, frame=None, layout=None, overwrite=False):
         """d points / d parameters through the chain.
 
         W, H: bone frames (N, 3, 3), (N, 3) from ``forward``, optionally rotated into another frame
@@ -360,11 +363,14 @@ class Skeleton:
         (3, 3) the rotation taking armature space into that frame, None for the identity; bones:
         (K,) the bone carrying each point; points: (K, 3) in the same frame as W and H; layout:
         ``jacobian_layout(bones, frame)``, for callers that linearise the same points often (it
-        already holds ``frame``, which is then not read again).
+        already holds ``frame``, which is then not read again); overwrite: fill the layout's own
+        Jacobian and return it (the entries its pairs do not cover never change), for a caller that
+        is done with the last one before it asks again.
         Returns (K, 3, parameter_count).
         """
         kk, aa, where, J = self.jacobian_layout(bones, frame) if layout is None else layout
-        J = J.copy()
+        if not overwrite:
+            J = J.copy()
         # omega x (X - head_a) with omega = W_a delta_a, for every (point, ancestor) pair; the
         # other pairs are zero.
         J.ravel()[where] = -skew(points[kk] - H[aa]) @ W[aa]
@@ -396,7 +402,7 @@ class Skeleton:
         n = len(self)
         R = pose.rotations @ rotation_from_vector(step[: 3 * n].reshape(n, 3))
         loc = pose.locations.copy()
-        loc[self.roots] += step[3 * n :].reshape(-1, 3)
+        loc[self._root_rows] += step[3 * n :].reshape(-1, 3)
         return SkeletonPose._of_floats(R, loc)
 
 
