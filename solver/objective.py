@@ -469,9 +469,10 @@ class ImageRows:
 
 
 class PlaneRows:
-    """A weak pull of each bone the frame has lines on towards the plane facing the camera: one row
-    per bone, how far (metres) its tail lies beyond its head along the line of sight through its
-    middle. One view sees a body's depth only as far as its bones' lengths allow: nearer, every bone
+    """A weak pull of ``bones`` (``frame.plane_bones``: the limbs with one line each) towards the
+    plane facing the camera: one row per bone, how far (metres) its tail lies beyond its head along
+    the line of sight through its middle, saturating (``_saturated``). One view sees a body's depth
+    only as far as its bones' lengths allow: nearer, every bone
     can lean out of that plane to keep its image, and only a bone lying in it stops the body going
     farther. Of the depths the image allows this prefers the farthest, where a limb lies in that
     plane, as Taylor (2000) takes the smallest scale; a limb's two depth branches lean alike, so it
@@ -498,9 +499,12 @@ class PlaneRows:
                               for i, r in enumerate(skeleton.roots)]
 
     def detached(self):
-        """These rows keep no caches of their own (``Problem.detached``); the image rows' cache
-        they read computes what it does not hold."""
-        return self
+        """A copy with a cache of its own for the bone frames (``Problem.detached``): it no longer
+        holds the image rows', with the poses they were evaluated at."""
+        rows = copy.copy(self)
+        skeleton, frame = self.skeleton, (self.view.R, self.view.t)
+        rows._frames = _LastArgument(lambda pose: skeleton.forward(pose, frame) + (None,))
+        return rows
 
     def _leans(self, W, H):
         e = W[..., 1][..., self.bones, :] * self.lengths[:, None]  # head to tail: each bone's Y axis

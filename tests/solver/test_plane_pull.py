@@ -92,3 +92,14 @@ def test_the_pull_settles_the_depth_of_a_rigs_first_frames(view):
         means[sigma] = np.mean(errors)
         print(f"{view}, plane_sigma {sigma}: main joints {means[sigma]:.1f} mm ({', '.join(f'{e:.0f}' for e in errors)})")
     assert means[SolveSettings().plane_sigma] < 0.9 * means[np.inf]
+
+
+def test_detached_rows_give_the_same_numbers_without_the_image_rows_cache():
+    """``Problem.detached`` (what a FrameResult keeps for its information): the pull's rows then
+    read bone frames of their own, the same numbers as through the image rows' cache."""
+    sk, pose, camera, frame = _stick_frame()
+    rows = next(r for r in frame_rows(frame) if isinstance(r, PlaneRows))
+    alone = rows.detached()
+    assert alone._frames is not rows._frames
+    for got, want in zip(alone.linearise(pose, camera.focal_px), rows.linearise(pose, camera.focal_px)):
+        np.testing.assert_array_equal(got, want)
