@@ -558,7 +558,7 @@ def test_a_cold_start_is_solved_both_ways_and_the_better_direction_kept():
     """No initial pose: the frames are solved from the first and from the last, and the pass the
     smoothing objective ranks first is kept, in the frames' own numbers and order. (A draw where
     the backward pass wins; with the limbs' pull towards the image plane, on by default, the
-    forward pass is right on it, so the choice is tested with that pull off.)"""
+    forward pass wins on it instead, so the choice is tested with that pull off.)"""
     sk = stick_figure()
     camera, cfa = stick_camera()
     motion = stick_motion(sk, 10)
