@@ -493,10 +493,9 @@ class PlaneRows:
         moves = skeleton.ancestors[self.bones]
         self._pairs = np.nonzero(moves)  # (row, bone whose rotation moves that row's bone)
         self._three = np.arange(3)
-        n = len(skeleton)
-        # A root's location moves its tree rigidly: d middle = (R_camera offset_root) d location.
-        self._root_columns = [(np.flatnonzero(moves[:, r]), 3 * n + 3 * i, self.view.R @ skeleton.offset_rotations[r])
-                              for i, r in enumerate(skeleton.roots)]
+        # d point / d root location, (K, 3, 3 roots): the same for every pose (``jacobian_layout``).
+        self._locations = 3 * len(skeleton)
+        self._root_block = skeleton.jacobian_layout(self.bones, self.view.R)[3][:, :, self._locations:]
 
     def detached(self):
         """A copy with a cache of its own for the bone frames (``Problem.detached``): it no longer
@@ -540,8 +539,8 @@ class PlaneRows:
         k, a = self._pairs
         J = np.zeros((self.n_rows, self.skeleton.parameter_count + int(self.view.solve_focal)))
         J[k[:, None], 3 * a[:, None] + self._three] = einsum("eij,ej->ei", M[a], np.concatenate([q, g], axis=-1)[k])
-        for rows, column, frame in self._root_columns:
-            J[rows, column:column + 3] = g[rows] @ frame
+        # A root's location moves the bone's middle, not its direction: d d = g . d middle.
+        J[:, self._locations:self.skeleton.parameter_count] = einsum("ki,kic->kc", g, self._root_block)
         r, dr = self._saturated(d)
         return r, J * np.reshape(dr, (-1, 1))
 
