@@ -172,16 +172,22 @@ def settled(skeleton: Skeleton, frames, results, hinted, resolve, camera_from_ar
     FrameResult``, hints: those on frame k). A hint the pass keeps changes nothing. hinted:
     {frame: hints}; camera_from_armature(k): the Pose of frame k. Returns the new list and how many
     frames were re-solved."""
-    results = list(results)
     index = {int(k): i for i, k in enumerate(frames)}
+    # Which hints the pass broke, judged before any frame is re-solved: re-solving a frame for one
+    # hint holds every hint on that frame, and a hint kept so on its own frame alone still needs its
+    # stretch carried onto its branch.
+    was_broken = {(int(h), n): bool(results[index[int(h)]].solved and broken(
+        skeleton, results[index[int(h)]].pose, camera_from_armature(int(h)), [hint]).any())
+        for h in hinted if int(h) in index for n, hint in enumerate(hinted[h])}
+    results = list(results)
     changed = 0
     limit, prominence = np.radians(BRANCH_ANGLE_DEG), np.radians(PROMINENCE_DEG)
     for h in sorted(hinted):
         i = index.get(int(h))
         if i is None or not results[i].solved:
             continue
-        for hint in hinted[h]:
-            if not broken(skeleton, results[i].pose, camera_from_armature(int(h)), [hint]).any():
+        for n, hint in enumerate(hinted[h]):
+            if not (was_broken[(int(h), n)] or broken(skeleton, results[i].pose, camera_from_armature(int(h)), [hint]).any()):
                 continue
             b = skeleton.bone_index(hint.bone)
             lo, hi = i, i

@@ -112,6 +112,32 @@ def test_a_sequence_keeps_a_hint_and_no_hint_changes_nothing(rig):
         assert hinted.results[8].rms_px < 1.5
 
 
+def test_each_hint_carries_its_stretch_though_another_hints_solve_set_its_frame():
+    """Three-quarter view, seed 1: the solve takes the left forearm's far branch from frame 22 on.
+    Hinted nearer on frame 57, with a hint on the left thigh at frame 35 beside it: re-solving the
+    thigh's stretch holds every hint on its frames, frame 57's too, which so kept its hint alone
+    while the forearm's stretch around it stayed on the far branch (measured: 0 frames of 40-59
+    nearer, frame 57 held at the plane, 45.0 mm; carried, 20 of 20, 40.5 mm)."""
+    user = cmu_user_rig(step=3)
+    sk = user.skeleton
+    roles = recognise(sk.names, sk.parents, sk.heads, sk.tails)
+    model = body_model(sk, roles.role, roles.side)
+    sk = model.skeleton
+    camera, cfa = walk_camera(user, "three_quarter")
+    fs = walk_features(user, camera, cfa, "joints", noise_px=1.0, seed=1)
+    frames = fs.frames[:60]
+    elbow = sk.bone_index("LeftElbow")
+    hints = [DepthHint(int(frames[57]), "LeftElbow", True), DepthHint(int(frames[35]), "LeftHip", True)]
+    result = solve_sequence(sk, camera, cfa, fs, frames, smooth=True, hints=hints)
+    depths = np.array([hint_depths(sk, r.pose, cfa.R, cfa.t, np.array([elbow]))[0] for r in result.results])
+    truth = model.from_rig(SkeletonPose(user.poses.rotations[:60], user.poses.locations[:60]))
+    true_depths = np.array([hint_depths(sk, SkeletonPose(truth.rotations[i], truth.locations[i]), cfa.R, cfa.t, np.array([elbow]))[0]
+                            for i in range(60)])
+    print(f"left forearm nearer on {np.sum(depths[40:] < 0)} of 20 frames (truth: {np.sum(true_depths[40:] < 0)})")
+    assert np.all(true_depths[40:] < 0)
+    assert np.sum(depths[40:] < 0) >= 18
+
+
 def test_bad_hints_are_refused_naming_them(rig):
     sk, camera, cfa, fs, _ = rig
     with pytest.raises(ValueError, match="Shin.X"):
