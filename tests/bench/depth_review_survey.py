@@ -8,8 +8,10 @@ adds a hint there (Keep when the solve was right, Flip when not); it re-solves a
 every remaining decision matches the truth or the hint budget is spent. Prints, per view and
 draw: hints used, main-joint error before and after, frames with a main joint over 100 mm, and
 how many of the decisions that were wrong (in the first listing) sat in its first quarter.
+With ``--order oracle`` the user takes the wrong decisions first, whatever the list's order: what
+the hints could give were the order perfect.
 
-    .venv/bin/python tests/bench/depth_review_survey.py [--frames 60] [--draws 4] [--budget 6] [--views three_quarter,side]
+    .venv/bin/python tests/bench/depth_review_survey.py [--frames 60] [--draws 4] [--budget 6] [--views three_quarter,side] [--order listed|oracle]
 
 Needs the CMU walk in ``../shared/data``.
 """
@@ -39,7 +41,7 @@ def stacked(results):
     return SkeletonPose(np.stack([r.pose.rotations for r in results]), np.stack([r.pose.locations for r in results]))
 
 
-def simulated_user(user, model, limbs, camera, cfa, fs, frames, budget):
+def simulated_user(user, model, limbs, camera, cfa, fs, frames, budget, oracle=False):
     """(hints, per round (main (F, 15) mm, decisions), first listing's wrong decisions' ranks)."""
     truth = SkeletonPose(user.poses.rotations[: len(frames)], user.poses.locations[: len(frames)])
     truth_model = model.from_rig(truth) if hasattr(model, "from_rig") else truth
@@ -79,6 +81,8 @@ def simulated_user(user, model, limbs, camera, cfa, fs, frames, budget):
         undecided = [d for d in undecided if (d.bone, d.frame_clear) not in unclear]
         if len(hints) >= budget or not any(visibly_wrong(d) for d in undecided):
             return hints, rounds, wrong_ranks
+        if oracle:  # the wrong decisions first, in the list's order
+            undecided = sorted(undecided, key=lambda d: not visibly_wrong(d))
         d = undecided[0]
         hints.append(DepthHint(d.frame_clear, d.bone, truly(d) == "nearer"))
 
@@ -89,6 +93,8 @@ def main(argv=None):
     parser.add_argument("--draws", type=int, default=4)
     parser.add_argument("--budget", type=int, default=6)
     parser.add_argument("--views", default="three_quarter,side")
+    parser.add_argument("--order", choices=("listed", "oracle"), default="listed",
+                        help="the order the user takes decisions in: the list's, or the wrong ones first")
     args = parser.parse_args(argv)
     if not os.path.exists(WALK_BVH):
         print(f"depth_review_survey: the CMU walk is not at {os.path.normpath(WALK_BVH)}", file=sys.stderr)
@@ -98,7 +104,7 @@ def main(argv=None):
     roles = recognise(sk.names, sk.parents, sk.heads, sk.tails)
     model = body_model(sk, roles.role, roles.side)
     limbs = [n for n, r in zip(sk.names, model.role) if r in LIMBS]
-    print(f"{args.frames} frames, {args.draws} draws, hint budget {args.budget}, limbs: {len(limbs)} bones")
+    print(f"{args.frames} frames, {args.draws} draws, hint budget {args.budget}, order {args.order}, limbs: {len(limbs)} bones")
     print(f"{'view':14s} {'seed':>4s} {'hints':>5s} {'before mm':>9s} {'after mm':>8s} {'>100 before':>11s} {'>100 after':>10s} "
           f"{'wrong':>5s} {'in 1st quarter':>14s} {'CPU s':>6s}")
     table = []
@@ -108,7 +114,8 @@ def main(argv=None):
             fs = walk_features(user, camera, cfa, "joints", noise_px=1.0, seed=seed)
             frames = fs.frames[: args.frames]
             started = time.process_time()
-            hints, rounds, (ranks, listed) = simulated_user(user, model, limbs, camera, cfa, fs, frames, args.budget)
+            hints, rounds, (ranks, listed) = simulated_user(user, model, limbs, camera, cfa, fs, frames, args.budget,
+                                                              args.order == "oracle")
             seconds = time.process_time() - started
             first, last = rounds[0][0], rounds[-1][0]
             quarter = sum(r < max(listed / 4, 1) for r in ranks)
