@@ -25,7 +25,7 @@ COMMANDS = {
     "features": "import or export feature lines as a JSON file",
     "retarget": "key a character rig with an armature's motion, its bones paired by body part",
     "calibrate": "estimate the cameras of the armature's further views from the person itself (keys nothing)",
-    "review": "list the depth decisions of the armature's last solve, most doubtful first",
+    "review": "list the depth decisions of the armature's last solve, most frames in doubt first",
 }
 # Blender's own messages (a "Saved: ...png" line per rendered frame, the software renderer's EGL
 # warnings, "Read blend: ...") are written to this file instead of the terminal while a command runs

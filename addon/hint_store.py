@@ -3,12 +3,12 @@
 A hint lives as a ``VAS_PG_depth_hint`` in ``armature.vas.depth_hints`` (frame, bone, tail_nearer),
 at most one per frame and bone; everywhere else it is the solver's ``DepthHint``. The decisions of
 the last solve (``solver.depth_review.Decision``) are kept as a JSON list in
-``armature.vas.depth_decisions``, most doubtful first.
+``armature.vas.depth_decisions``, in the list's order (most frames in doubt first).
 """
 import json
 
 from ..solver.depth_hints import DepthHint
-from ..solver.depth_review import Decision
+from ..solver.depth_review import Decision, listed as in_order
 from .feature_store import writable
 
 
@@ -76,7 +76,7 @@ def replace_hints(armature, hints, frame_bones=None):
 
 
 def decisions(armature) -> list:
-    """The stored decisions (``Decision``), most doubtful first."""
+    """The stored decisions (``Decision``), in the list's order (most frames in doubt first)."""
     try:
         return [Decision(**d) for d in json.loads(armature.vas.depth_decisions or "[]")]
     except (ValueError, TypeError):  # a hand-edited property: no list rather than a broken panel
@@ -85,7 +85,7 @@ def decisions(armature) -> list:
 
 def store_decisions(armature, new, frames):
     """Keep ``new`` (Decisions of a solve of ``frames``) in place of the stored decisions whose
-    range overlaps those frames, the others kept; sorted by doubt."""
+    range overlaps those frames, the others kept; in the list's order."""
     first, last = int(min(frames)), int(max(frames))
     kept = [d for d in decisions(armature) if d.frame_end < first or d.frame > last]
     _write(armature, kept + list(new))
@@ -97,8 +97,7 @@ def replace_decision(armature, old: Decision, new: Decision):
 
 
 def _write(armature, listed):
-    listed = sorted(listed, key=lambda d: (-d.doubt, d.other_cost, d.frame, d.bone))
-    armature.vas.depth_decisions = json.dumps([d.as_dict() for d in listed])
+    armature.vas.depth_decisions = json.dumps([d.as_dict() for d in in_order(listed)])
 
 
 def is_settled(armature, decision: Decision) -> bool:

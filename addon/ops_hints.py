@@ -117,7 +117,7 @@ def _go_to(context, armature, decision):
 
 def next_decision(decisions, frame, direction):
     """The decision to check after (``'NEXT'``) or before (``'PREVIOUS'``) ``frame``: the nearest
-    ``frame_clear`` that way, the most doubtful of those on it (the list's order); None at the end."""
+    ``frame_clear`` that way, the first of those on it in the list's order; None at the end."""
     nearest = nearest_frame({d.frame_clear for d in decisions}, frame, direction)
     return None if nearest is None else next(d for d in decisions if d.frame_clear == nearest)
 

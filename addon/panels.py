@@ -227,7 +227,7 @@ class _DepthHintsPanel(_ArmaturePanel):
 
 
 class _DepthReviewPanel(_ArmaturePanel):
-    """The last solve's depth decisions, most doubtful first: go to one, keep its depth or flip it."""
+    """The last solve's depth decisions, most frames in doubt first: go to one, keep its depth or flip it."""
 
     bl_label = "Depth Review"
     bl_options = {'DEFAULT_CLOSED'}

@@ -8,9 +8,10 @@ furthest apart (``frame_clear``: where a hint is best placed and a person best s
 difference), the branch taken there (the tail nearer or farther than the head), what the other
 branch costs on that frame against the one taken, both re-fitted briefly (``other_cost``,
 objective units; below zero the frame alone would rather have it) and a doubt from that (1 when the frame
-cannot tell the branches apart, towards 0 as the other costs more), scaled down where the two
-branches lie close in depth (a bone near the plane facing the camera: little to see, little lost). The first frame of a solve
-is a branch point for every bone: a cold start decides every limb.
+cannot tell the branches apart, towards 0 as the other costs more). The list is ordered by the
+frames in doubt (``Decision.frames_in_doubt``: the doubt times the stretch's frames), what a wrong
+branch there would cost. The first frame of a solve is a branch point for every bone: a cold start
+decides every limb.
 """
 from __future__ import annotations
 
@@ -29,12 +30,10 @@ from .sequence import frame_views, views
 from .settings import SolveSettings
 from .skeleton import Skeleton, SkeletonPose
 
-__all__ = ["Decision", "depth_decisions", "BRANCH_ANGLE_DEG", "DOUBT_SCALE"]
+__all__ = ["Decision", "depth_decisions", "listed", "BRANCH_ANGLE_DEG", "DOUBT_SCALE"]
 
 # The other branch's extra cost (objective units) at which the doubt falls to 1/e.
 DOUBT_SCALE = 3.0
-# Branches whose tails lie this share of the bone's length apart in depth or more count in full.
-APART_SHARE = 0.5
 # Iterations of the other branch's brief re-fit on frame_clear.
 _REFIT_ITERATIONS = 5
 
@@ -49,6 +48,11 @@ class Decision:
     other_cost: float
     doubt: float
 
+    @property
+    def frames_in_doubt(self) -> float:
+        """The doubt times the stretch's frames: the list's order (docs/decisions/solver.md)."""
+        return self.doubt * (self.frame_end - self.frame + 1)
+
     def as_dict(self) -> dict:
         return {"bone": self.bone, "frame": self.frame, "frame_end": self.frame_end, "frame_clear": self.frame_clear,
                 "taken": self.taken, "other_cost": self.other_cost, "doubt": self.doubt}
@@ -57,7 +61,7 @@ class Decision:
 @single_threaded
 def depth_decisions(skeleton: Skeleton, camera, camera_from_armature, features, frames, poses, *, bones=None,
                     settings: SolveSettings | None = None, focal=None) -> list:
-    """The decisions of a solve, most doubtful first.
+    """The decisions of a solve, in the list's order (``listed``: most frames in doubt first).
 
     frames: (F,) the solved frame numbers, consecutive runs of them; poses: their solved poses
     (a list of SkeletonPose, or one stacked (F, N) SkeletonPose); camera, camera_from_armature,
@@ -123,10 +127,12 @@ def depth_decisions(skeleton: Skeleton, camera, camera_from_armature, features, 
                     extra = float(held.minimise(other, focal[clear], _REFIT_ITERATIONS)[2] - entry[2])
                 else:
                     extra = 0.0
-                # Worth asking: the frame cannot tell the branches apart, and they lie apart in depth.
-                apart = min(1.0, abs(depths[clear, column]) / (APART_SHARE * skeleton.lengths[b]))
                 decisions.append(Decision(skeleton.names[b], int(frames[stretch[0]]), int(frames[stretch[-1]]), k,
                                           "nearer" if depths[clear, column] < 0.0 else "farther", extra,
-                                          float(np.exp(-max(extra, 0.0) / DOUBT_SCALE) * apart)))
-    decisions.sort(key=lambda d: (-d.doubt, d.other_cost, d.frame, d.bone))
-    return decisions
+                                          float(np.exp(-max(extra, 0.0) / DOUBT_SCALE))))
+    return listed(decisions)
+
+
+def listed(decisions) -> list:
+    """``decisions`` in the list's order: most frames in doubt first, then the most doubtful."""
+    return sorted(decisions, key=lambda d: (-d.frames_in_doubt, -d.doubt, d.other_cost, d.frame, d.bone))

@@ -27,7 +27,7 @@ def run(args):
         listed = [d for d in listed if d["frame"] <= last and d["frame_end"] >= first]
     for line in table(listed):
         say(line)
-    say(f"review: {len(listed)} depth decisions of armature {armature.name}, most doubtful first")
+    say(f"review: {len(listed)} depth decisions of armature {armature.name}, most frames in doubt first")
     if args.json:
         files.write_text(args.json, json.dumps(listed, indent=1), "the decision list")
     return 0

@@ -60,7 +60,7 @@ def report(summary):
     """The --report file: per-frame status, RMS in pixels, whether the frame was recovered after
     losing track, per-bone statuses, and each feature's residual in pixels by its number (its place
     in the armature's feature list, as ``features export`` writes them), and the depth decisions
-    of the solve, most doubtful first (``solver.depth_review.Decision.as_dict``); with several views,
+    of the solve, most frames in doubt first (``solver.depth_review.Decision.as_dict``); with several views,
     each view's median rms ("views") and each frame's rms per view (its "views")."""
     return {
         "keyed": summary.keyed,

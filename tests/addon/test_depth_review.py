@@ -28,11 +28,12 @@ def _decisions(rig):
     return installed("hint_store").decisions(rig)
 
 
-def test_a_solve_keeps_its_decisions_most_doubtful_first_with_the_branch_it_keyed(solved):
+def test_a_solve_keeps_its_decisions_most_frames_in_doubt_first_with_the_branch_it_keyed(solved):
     bpy, rig, _ = solved
     listed = _decisions(rig)
     assert listed, "a cold start decides every limb"
-    assert [d.doubt for d in listed] == sorted((d.doubt for d in listed), reverse=True)
+    stakes = [d.frames_in_doubt for d in listed]
+    assert stakes == sorted(stakes, reverse=True)
     assert {d.bone for d in listed} <= set(rig.data.bones.keys())
     assert {d.bone for d in listed} >= {"Thigh.L", "Shin.L"}
     for d in listed:

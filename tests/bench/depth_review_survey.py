@@ -2,7 +2,7 @@
 
 The CMU walk as the importer leaves it (``user_rigs.cmu_user_rig``) with the body model, started
 from rest, one joint line per bone, 1 px noise, smoothing on, both test views. After each solve the
-user takes the most doubtful decision not yet settled (``depth_decisions``' order), compares its
+user takes the first decision not yet settled in the list's order (``depth_decisions``), compares its
 branch with the truth on ``frame_clear`` (as a person compares the ghost with the video), and
 adds a hint there (Keep when the solve was right, Flip when not); it re-solves and goes on until
 every remaining decision matches the truth or the hint budget is spent. Prints, per view and

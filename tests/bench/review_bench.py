@@ -58,7 +58,7 @@ def main():
     t_solve, result = best_cpu(lambda: solve_sequence(m, camera, cfa, fs, frames, smooth=True))
     poses = stacked(result.results)
     t_list, decisions = best_cpu(lambda: depth_decisions(m, camera, cfa, fs, frames, poses, bones=limbs))
-    # The Flip of the most doubtful decision: its range put on the other branch.
+    # The Flip of the first decision listed: its range put on the other branch.
     d = decisions[0]
     i0, i1 = (int(np.flatnonzero(frames == k)[0]) for k in (d.frame, d.frame_end))
     n = i1 - i0 + 1

@@ -148,7 +148,7 @@ def test_bad_hints_are_refused_naming_them(rig):
         solve_frame(sk, camera, cfa, fs, frame=int(fs.frames[0]), hints=[DepthHint(int(fs.frames[0]), "LeftKnee", "nearer")])
 
 
-def test_the_decisions_of_a_solve_are_listed_most_doubtful_first(rig):
+def test_the_decisions_of_a_solve_are_listed_most_frames_in_doubt_first(rig):
     sk, camera, cfa, fs, _ = rig
     frames = fs.frames[:30]
     result = solve_sequence(sk, camera, cfa, fs, frames, smooth=True)
@@ -156,7 +156,9 @@ def test_the_decisions_of_a_solve_are_listed_most_doubtful_first(rig):
     limbs = ["LeftHip", "LeftKnee", "RightHip", "RightKnee", "LeftShoulder", "LeftElbow", "RightShoulder", "RightElbow"]
     decisions = depth_decisions(sk, camera, cfa, fs, frames, poses, bones=limbs)
     assert {d.bone for d in decisions} == set(limbs), "a cold start decides every limb"
-    assert [d.doubt for d in decisions] == sorted((d.doubt for d in decisions), reverse=True)
+    stakes = [d.frames_in_doubt for d in decisions]
+    assert stakes == sorted(stakes, reverse=True)
+    assert all(d.frames_in_doubt == d.doubt * (d.frame_end - d.frame + 1) for d in decisions)
     index = {int(k): i for i, k in enumerate(frames)}
     for d in decisions:
         assert d.frame <= d.frame_clear <= d.frame_end and 0.0 <= d.doubt <= 1.0
