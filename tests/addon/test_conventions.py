@@ -207,8 +207,9 @@ def test_jump_to_doubted_line_goes_to_the_next_and_previous_frame_with_one(blend
 
 
 def test_jump_to_depth_decision_goes_to_the_next_and_previous_one_with_its_bone_active(blender):
-    """Decisions stored by a solve (two on frame 6, the more doubtful first): Next from frame 1 goes
-    to 6 with that one's bone active, then 12; past the last it stays; Previous comes back."""
+    """Decisions stored by a solve (two on frame 6, the one with more frames in doubt first): Next
+    from frame 1 goes to 6 with that one's bone active, then 12; past the last it stays; Previous
+    comes back."""
     from video_animation_studio.solver.depth_review import Decision
 
     hint_store = installed("hint_store")
