@@ -54,6 +54,11 @@ __all__ = ["solve_frame", "flip_bone", "solve", "solve_from"]
 
 # Headings tried when a frame has no prior pose (Lowe's iteration converges from within ~90 deg).
 _START_HEADINGS_DEG = (0.0, 90.0, 180.0, 270.0)
+# A cold frame also tries the headings between, each taken only where it fits this much better
+# (objective units): seen side-on the branches they reach differ by less, and noise picks among
+# them (docs/decisions/solver.md, "Cold starts between the headings").
+_MORE_HEADINGS_DEG = (45.0, 135.0, 225.0, 315.0)
+_MORE_HEADINGS_GAIN = 3.0
 # A re-solve after lost track must fit this much better (rms ratio) to replace the tracked pose.
 _RECOVERY_GAIN = 0.7
 # A depth flip that the image and anatomy alone (no temporal rows) prefer by more than this
@@ -87,12 +92,12 @@ def _placed(frame, pose: SkeletonPose) -> SkeletonPose:
     return SkeletonPose(pose.rotations, loc)
 
 
-def _heading_starts(frame, base: SkeletonPose):
+def _heading_starts(frame, base: SkeletonPose, headings=_START_HEADINGS_DEG):
     """Cold starts: the base pose turned about the image's vertical axis and placed on the features."""
     skeleton = frame.skeleton
     up = frame.view.R.T @ np.array([0.0, -1.0, 0.0])
     starts = []
-    for heading in _START_HEADINGS_DEG:
+    for heading in headings:
         turn = rotation_from_vector(up * np.radians(heading))
         R = base.rotations.copy()
         C = skeleton.offset_rotations[skeleton.roots]
@@ -126,12 +131,15 @@ def _solve(frame, priors, start, choose_flips, free_flips=False):
         # hint already held on), then the best is put on the hinted branches and fitted with them.
         search = Problem(skeleton, view, [r for r in problem.rows if not isinstance(r, HintRows)], priors, settings) \
             if cold and frame.hints else problem
-        for s in _heading_starts(frame, base) if cold else [base]:
+        starts = [(s, 0.0) for s in (_heading_starts(frame, base) if cold else [base])]
+        if cold:
+            starts += [(s, _MORE_HEADINGS_GAIN) for s in _heading_starts(frame, base, _MORE_HEADINGS_DEG)]
+        for s, gain in starts:
             if frame.hints and not cold:
                 s = hinted_start(skeleton, s, view.camera_from_armature, frame.hints, settings.limit_sigma_rad)
             trial = search.minimise(s, focal)
             iterations += trial[3]
-            if trial[2] < best[2]:
+            if trial[2] < best[2] - gain:
                 best = trial
         if search is not problem and np.isfinite(best[2]):
             if broken(skeleton, best[0], view.camera_from_armature, frame.hints).any():
