@@ -72,9 +72,10 @@ def test_the_pull_takes_one_line_bones_of_one_view_only():
 @pytest.mark.parametrize("view", ["three_quarter", "side"])
 def test_the_pull_settles_the_depth_of_a_rigs_first_frames(view):
     """The CMU walk as Blender's importer leaves it, the body model, from the rest pose, one joint
-    line per bone, 1 px, smoothed, 60 frames, four draws: with the pull the body stands nearer its
-    true depth and the joints nearer the truth. Measured (main joints, eight draws): three-quarter
-    59.4 -> 47.5 mm, side 25.2 -> 18.0 mm; the first frame alone 123.8 -> 69.5 and 36.7 -> 23.8."""
+    line per bone, 1 px, smoothed, 60 frames, eight draws: with the pull the body stands nearer its
+    true depth and the joints nearer the truth. Measured (main joints): three-quarter 61.9 -> 47.7
+    mm, side 27.2 -> 18.0 mm (with four cold-start headings: 59.4 -> 47.5 and 25.2 -> 18.0; the
+    eight headings moved seeds 0-3 alone to 58.4 -> 54.6, which four draws held to 10 % no more)."""
     user = cmu_user_rig(step=3)
     sk = user.skeleton
     roles = recognise(sk.names, sk.parents, sk.heads, sk.tails)
@@ -83,7 +84,7 @@ def test_the_pull_settles_the_depth_of_a_rigs_first_frames(view):
     means = {}
     for sigma in (np.inf, SolveSettings().plane_sigma):
         errors = []
-        for seed in range(4):
+        for seed in range(8):
             fs = walk_features(user, camera, cfa, "joints", noise_px=1.0, seed=seed)
             frames = fs.frames[:60]
             result = solve_sequence(model, camera, cfa, fs, frames, smooth=True, settings=SolveSettings(plane_sigma=sigma))
