@@ -59,6 +59,9 @@ _START_HEADINGS_DEG = (0.0, 90.0, 180.0, 270.0)
 # them (docs/decisions/solver.md, "Cold starts between the headings").
 _MORE_HEADINGS_DEG = (45.0, 135.0, 225.0, 315.0)
 _MORE_HEADINGS_GAIN = 3.0
+# Each is fitted this many iterations first, and in full only when it leads (a cold frame in
+# about 85 ms, not 140).
+_MORE_HEADINGS_ITERATIONS = 10
 # A re-solve after lost track must fit this much better (rms ratio) to replace the tracked pose.
 _RECOVERY_GAIN = 0.7
 # A depth flip that the image and anatomy alone (no temporal rows) prefer by more than this
@@ -137,9 +140,12 @@ def _solve(frame, priors, start, choose_flips, free_flips=False):
         for s, gain in starts:
             if frame.hints and not cold:
                 s = hinted_start(skeleton, s, view.camera_from_armature, frame.hints, settings.limit_sigma_rad)
-            trial = search.minimise(s, focal)
+            trial = search.minimise(s, focal, _MORE_HEADINGS_ITERATIONS if gain else None)
             iterations += trial[3]
             if trial[2] < best[2] - gain:
+                if gain:  # fitted briefly: in full now that it leads
+                    trial = search.minimise(trial[0], trial[1])
+                    iterations += trial[3]
                 best = trial
         if search is not problem and np.isfinite(best[2]):
             if broken(skeleton, best[0], view.camera_from_armature, frame.hints).any():

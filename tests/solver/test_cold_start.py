@@ -16,7 +16,7 @@ from user_rigs import cmu_user_rig, joint_errors
 def test_a_cold_frame_also_tries_the_headings_between_and_takes_one_only_when_clearly_better(monkeypatch):
     """Frame 1 of the three-quarter view from rest, 8 noise draws: with the four headings between
     the four the frame's objective comes out lower on 6 draws, 0.2 higher on one (the flip search
-    after the headings goes elsewhere), and the mean main-joint error falls (measured 69.5 -> 50.5
+    after the headings goes elsewhere), and the mean main-joint error falls (measured 69.5 -> 50.6
     mm; on the side view every draw is as before, 23.8 mm)."""
     user = cmu_user_rig(step=3)
     sk = user.skeleton
