@@ -6,8 +6,9 @@ knee and elbow rolls read from the capture) started from its true first pose.
 Rows: (a) the hand-tuned rig from its true first pose (the reference), (b) the hand-tuned rig
 from rest, (c) the user rig (``user_rigs.cmu_user_rig``) from rest, (d) the user rig from rest
 with the body model (``solver.anatomy.body_model`` on ``sample_rigs.body_roles.recognise``'s
-roles), when those exist, and (e) that solved both ways (``solve_sequence(both_ways=True)``). "From rest" is ``solve_sequence(..., initial=None)``: the first frame
-starts cold. Every run: one joint line per bone (``walk_features(..., "joints")``), 1 px noise,
+roles), when those exist, (e) that solved both ways (``solve_sequence(both_ways=True)``) and (f) the
+body model started from the true first pose as row (a) is: the anatomy without the cold start.
+"From rest" is ``solve_sequence(..., initial=None)``: the first frame starts cold. Every run: one joint line per bone (``walk_features(..., "joints")``), 1 px noise,
 seeds 0..N-1, both test views, the smoothing pass on; every third capture frame (40 fps).
 Errors are joint positions (``user_rigs.joint_errors``), never rotations: the main joints are the
 Human3.6M-style fifteen (``user_rigs.MAIN_JOINTS``), "all" every bone's head and leaf's tail.
@@ -57,8 +58,8 @@ def view_list(text):
     return views
 
 
-def body_model_row(user):
-    """(skeleton to solve with, None) for row (d), or (None, why it is missing)."""
+def body_model_of(user):
+    """(``BodyModel`` of the user rig, None), or (None, why it is missing)."""
     try:
         from video_animation_studio.sample_rigs.body_roles import recognise
         from video_animation_studio.solver.anatomy import body_model
@@ -67,9 +68,15 @@ def body_model_row(user):
     sk = user.skeleton
     roles = recognise(sk.names, sk.parents, sk.heads, sk.tails)
     try:
-        return body_model(sk, roles.role, roles.side).skeleton, None
+        return body_model(sk, roles.role, roles.side), None
     except ValueError as error:
         return None, f"no body model for this rig: {error}"
+
+
+def body_model_row(user):
+    """(skeleton to solve with, None) for row (d), or (None, why it is missing)."""
+    model, missing = body_model_of(user)
+    return (None, missing) if model is None else (model.skeleton, None)
 
 
 def stacked(results):
@@ -97,7 +104,7 @@ def main(argv=None):
                         help="which columns: runs of these many frames, from 1, 60, 300 (default all three)")
     parser.add_argument("--draws", type=int, default=4, help="noise draws, seeds 0..N-1 (default 4)")
     parser.add_argument("--views", type=view_list, default=list(VIEWS), help="three_quarter, side or both (default both)")
-    parser.add_argument("--rows", default="abcde", help="which rows, e.g. 'ade' (default all; row (a) is the reference of the ratios)")
+    parser.add_argument("--rows", default="abcdef", help="which rows, e.g. 'ade' (default all; row (a) is the reference of the ratios)")
     args = parser.parse_args(argv)
     if set(args.frames) - set(FRAME_COUNTS) or args.draws < 1:
         parser.error(f"--frames takes some of {FRAME_COUNTS}; --draws at least 1")
@@ -105,14 +112,17 @@ def main(argv=None):
         print(f"body_survey: the CMU walk is not at {os.path.normpath(WALK_BVH)}; put the shared data there", file=sys.stderr)
         return 1
     tuned, user = load_walk(step=3), cmu_user_rig(step=3)
-    model, missing = body_model_row(user)
+    model, missing = body_model_of(user)
     # (key, label, truth rig, skeleton solved with, initial pose, solved both ways)
     rows = [("a", "hand-tuned, true first pose", tuned, tuned.skeleton, tuned.poses[0], False),
             ("b", "hand-tuned, from rest", tuned, tuned.skeleton, None, False),
             ("c", "user rig, from rest", user, user.skeleton, None, False)]
     if model is not None:
-        rows.append(("d", "user rig + body model, rest", user, model, None, False))
-        rows.append(("e", "(d) solved both ways", user, model, None, True))
+        rows.append(("d", "user rig + body model, rest", user, model.skeleton, None, False))
+        rows.append(("e", "(d) solved both ways", user, model.skeleton, None, True))
+        # The truth's first pose in the model's bone frames, as row (a) starts from its own.
+        first = model.from_rig(SkeletonPose(user.poses.rotations[0], user.poses.locations[0]))
+        rows.append(("f", "(d) from the true first pose", user, model.skeleton, first, False))
     rows = [row for row in rows if row[0] in args.rows or row[0] == "a"]
     counts = sorted(args.frames)
     seeds = list(range(args.draws))
