@@ -18,7 +18,9 @@ rig's names and rest geometry), ``body_model`` returns the skeleton to solve wit
   each bone's local axes: one-way hinges at the knees and elbows, ranges for the rest; the
   spine's and the neck's ranges are shared out over their bones; offsets are locked.
 - **Rest sigmas** by role (``_REACH``): how far each joint usually turns from rest, the weak pull
-  that keeps what the image cannot see (a bone's twist) near rest.
+  that keeps what the image cannot see (a bone's twist) near rest; the upper arms' pull is about
+  the neutral stance (``Skeleton.rest_centres``), so a T-pose or A-pose rig's arms are held about
+  hanging, as their ranges are.
 
 Bones the user gave limits to (IK limits, locks) keep their own frame and those limits.
 """
@@ -62,10 +64,14 @@ _RANGES = {
     "neck": ((-45.0, 45.0), (-60.0, 60.0), (-45.0, 45.0)),
     "offset": ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0)),
 }
+# An upper arm whose rest is within this of hanging (degrees) is pulled towards its rest itself.
+_CENTRE_MIN_DEG = 5.0
 # Roles that share one range over all their bones (each gets its share).
 _SHARED = {"spine": ("spine", "chest"), "neck": ("neck", "head")}
 # How far each joint usually turns from rest (degrees, X, Y, Z): walking swings the limbs
-# forwards and back and turns them little sideways or about themselves.
+# forwards and back and turns them little sideways or about themselves; the arms swing forwards and
+# back against the legs (Meyns, Bruijn and Duysens, "The how and why of arm swing during human
+# walking", Gait & Posture 38, 2013), so the upper arm's side axis is held as the thigh's nearly is.
 _REACH = {
     "thigh": (60.0, 25.0, 15.0),
     "shin": (90.0, 5.0, 25.0),
@@ -76,7 +82,7 @@ _REACH = {
     "neck": (20.0, 20.0, 10.0),
     "head": (20.0, 20.0, 10.0),
     "clavicle": (15.0, 10.0, 15.0),
-    "upper_arm": (45.0, 45.0, 45.0),
+    "upper_arm": (45.0, 45.0, 20.0),
     "forearm": (60.0, 10.0, 40.0),
     "hand": (40.0, 30.0, 40.0),
     "offset": (5.0, 5.0, 5.0),
@@ -248,6 +254,11 @@ def body_model(skeleton: Skeleton, role, side, user_limits=None) -> BodyModel:
     rest = skeleton.rest_matrices.copy()
     rest[:, :3, :3] = frames
     limits = None if np.all(np.isinf(lower)) and np.all(np.isinf(upper)) else (lower, upper)
+    # The rest pull holds the upper arms about the neutral stance, as the ranges are: a T-pose rig's
+    # arms are not pulled up towards their rest (the elbows and wrists keep the rest's bend). A rest
+    # within a few degrees of hanging is its own centre (the pull's centre then costs time for nothing).
+    turned = (np.array(role, dtype=object) == "upper_arm") & (np.linalg.norm(neutral, axis=1) > np.radians(_CENTRE_MIN_DEG))
+    centres = np.where(turned[:, None], neutral, 0.0) if turned.any() else None
     solved = Skeleton(skeleton.names, skeleton.parents, skeleton.heads, skeleton.tails, rest_matrices=rest, limits=limits,
-                      rest_sigmas=sigmas)
+                      rest_sigmas=sigmas, rest_centres=centres)
     return BodyModel(solved, np.swapaxes(rig_frames, -1, -2) @ frames, role, side)

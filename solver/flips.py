@@ -35,10 +35,12 @@ def branch_signs(heads_cam, tails_cam) -> np.ndarray:
 
 def plausibility(skeleton: Skeleton, rotation_vectors, bones, limit_sigma_rad: float):
     """(..., K) rest pull plus joint-limit cost of local rotation vectors (..., K, 3) of ``bones``,
-    in the articulated fit's objective units (no rest sigmas: 1 rad)."""
+    in the articulated fit's objective units (no rest sigmas: 1 rad), the rest pull about the rest
+    centres where the skeleton has them."""
     sigma = np.ones((len(bones), 3)) if skeleton.rest_sigmas is None else skeleton.rest_sigmas[bones]
     limits = None if skeleton.limits is None else (skeleton.limits[0][bones], skeleton.limits[1][bones])
-    return _plausibility(rotation_vectors, sigma, limits, limit_sigma_rad)
+    centre = None if skeleton.rest_centres is None else skeleton.rest_centres[bones]
+    return _plausibility(rotation_vectors, sigma, limits, limit_sigma_rad, centre)
 
 
 def hinge_axes(skeleton: Skeleton) -> np.ndarray:
@@ -160,6 +162,7 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
     flipped = flips[cc, bb]
     sigma = np.ones((len(bb), 3)) if skeleton.rest_sigmas is None else skeleton.rest_sigmas[bb]
     limits = None if skeleton.limits is None else (skeleton.limits[0][bb], skeleton.limits[1][bb])
+    centres = None if skeleton.rest_centres is None else skeleton.rest_centres[bb]
 
     for start, stop in zip(bounds[:-1], bounds[1:]):
         if start == stop:
@@ -176,7 +179,7 @@ def mirror_frames(skeleton: Skeleton, pose: SkeletonPose, camera_from_armature: 
         direction = _seat_directions(head, ray[at], length[at], signs[:, at])
         seats = rotation_from_y(einsum("kji,skj->ski", parent_frame, direction)) @ twists[at]
         costs = _plausibility(vector_from_rotation(seats), sigma[at], None if limits is None else (limits[0][at], limits[1][at]),
-                              limit_sigma_rad)
+                              limit_sigma_rad, None if centres is None else centres[at])
         # A flipped bone takes the other seat; a bone below it the more plausible of the two.
         local = np.where((flipped[at] | (costs[1] < costs[0]))[:, None, None], seats[1], seats[0])
         H_all[n + start : n + stop] = head
@@ -201,10 +204,10 @@ def _repeated(x, C):
     return out
 
 
-def _plausibility(rotation_vectors, sigma, limits, limit_sigma_rad):
-    """``plausibility`` with each pair's rest sigmas (..., K, 3) and limits ((K, 3), (K, 3)) or
-    None already gathered."""
-    q = rotation_vectors / sigma
+def _plausibility(rotation_vectors, sigma, limits, limit_sigma_rad, centre=None):
+    """``plausibility`` with each pair's rest sigmas (..., K, 3), limits ((K, 3), (K, 3)) or None
+    and rest centres (K, 3) or None already gathered."""
+    q = (rotation_vectors if centre is None else rotation_vectors - centre) / sigma
     cost = einsum("...i,...i->...", q, q)
     if limits is not None:
         excess = (rotation_vectors - np.minimum(np.maximum(rotation_vectors, limits[0]), limits[1])) / limit_sigma_rad

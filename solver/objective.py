@@ -20,7 +20,8 @@ import numpy as np
 
 from . import lsq
 from .features import FeatureSet
-from .geometry import add_reduce, all_of, einsum, inverse_right_jacobian, line_distances, max_of, project_points, skew, vector_from_rotation
+from .geometry import (add_reduce, all_of, einsum, inverse_right_jacobian, line_distances, max_of, project_points, rotation_from_vector,
+                       skew, vector_from_rotation)
 from .settings import GroundContact, SolveSettings, robust_phases
 from .skeleton import Skeleton, SkeletonPose
 
@@ -81,6 +82,16 @@ class Priors:
         sigmas = np.full((n, 3), settings.rest_sigma_rad) if skeleton.rest_sigmas is None else skeleton.rest_sigmas
         # The root's orientation is the body's heading: nothing pulls it to rest.
         self.rest_precision = np.where((skeleton.parents >= 0)[:, None], sigmas**-2.0, 0.0)
+        # Bones whose rest pull holds them about a rest centre (``Skeleton.rest_centres``) rather
+        # than the rest pose: it measures their turn from the centre, log(C^T R), with its own
+        # Jacobian (``add``); the limits stay on the turn from rest.
+        centres = skeleton.rest_centres
+        centred = np.zeros(0, dtype=np.intp) if centres is None else np.flatnonzero(np.any(centres != 0.0, axis=1) & (skeleton.parents >= 0))
+        self._centred = centred if len(centred) else None
+        if self._centred is not None:
+            self._centres_T = np.swapaxes(rotation_from_vector(centres[centred]), -1, -2)
+            self._uncentred_precision = self.rest_precision.copy()
+            self._uncentred_precision[centred] = 0.0
         # The temporal rows' precisions as sigmas: (rotations, roots' locations); None when there
         # is no target or ``information`` is a caller's full matrix.
         self.sigma_precisions = None
@@ -99,6 +110,7 @@ class Priors:
         self._rotation_vectors = _LastArgument(self._rotation_vectors_of)
         self._rotation_terms = _LastArgument(self._rotation_terms_of)
         self._temporal_residual = _LastArgument(self._temporal_residual_of)
+        self._centred_vectors = _LastArgument(self._centred_vectors_of)
 
     def detached(self) -> "Priors":
         """A copy with empty caches (``Problem.detached``)."""
@@ -106,6 +118,7 @@ class Priors:
         priors._rotation_vectors = _LastArgument(priors._rotation_vectors_of)
         priors._rotation_terms = _LastArgument(priors._rotation_terms_of)
         priors._temporal_residual = _LastArgument(priors._temporal_residual_of)
+        priors._centred_vectors = _LastArgument(priors._centred_vectors_of)
         return priors
 
     @property
@@ -131,11 +144,24 @@ class Priors:
 
     def _rotation_terms_of(self, R):
         """Rest pull and limits, both functions of the local rotation vectors rv (..., N, 3):
-        returns rv and how far each component lies outside its limits (..., N, 3; zero inside
-        them, None without limits). The rest rows weigh rv with ``rest_precision``, the limit rows
-        the excess with ``limit_precision`` where it is not zero."""
+        returns the rest rows' residual (rv, each centred bone's turn from its centre in its row)
+        and how far each component of rv lies outside its limits (..., N, 3; zero inside them,
+        None without limits). The rest rows weigh their residual with ``rest_precision``, the limit
+        rows the excess with ``limit_precision`` where it is not zero."""
         rv = self._rotation_vectors(R)[0]
-        return rv, self._excess(rv)
+        return self._rest_residual(R, rv), self._excess(rv)
+
+    def _centred_vectors_of(self, R):
+        """(..., C, 3) each centred bone's turn from its rest centre, log(C^T R), as a rotation vector."""
+        return vector_from_rotation(self._centres_T @ R[..., self._centred, :, :])
+
+    def _rest_residual(self, R, rv):
+        """(..., N, 3) the rest rows' residual at local rotations R with rotation vectors rv."""
+        if self._centred is None:
+            return rv
+        rest = rv.copy()
+        rest[..., self._centred, :] = self._centred_vectors(R)
+        return rest
 
     def _excess(self, rv):
         """How far each component of rotation vectors rv (..., N, 3) lies outside the limits (zero
@@ -159,7 +185,7 @@ class Priors:
         ``vector_from_rotation`` being elementwise)."""
         if which is None:
             rv = vector_from_rotation(R)
-            return 0.5 * self._rotation_squares(rv, self._excess(rv)).sum(axis=-1)
+            return 0.5 * self._rotation_squares(self._rest_residual(R, rv), self._excess(rv)).sum(axis=-1)
         rv, excess = self._rotation_terms(R)
         return 0.5 * self._rotation_squares(rv[which], None if excess is None else excess[which]).sum(axis=-1)
 
@@ -215,13 +241,15 @@ class Priors:
             Wr = np.empty((blocks, n, 3))
             if rest:
                 rv, excess = self._rotation_terms(pose.rotations)
+                # A centred bone's rest rows have their own Jacobian: added below.
+                precision = self.rest_precision if self._centred is None else self._uncentred_precision
                 if excess is None:
-                    W[0] = self.rest_precision
-                    np.multiply(self.rest_precision, rv, out=Wr[0])
+                    W[0] = precision
+                    np.multiply(precision, rv, out=Wr[0])
                 else:
                     limit = np.where(excess != 0.0, self.limit_precision, 0.0)
-                    np.add(self.rest_precision, limit, out=W[0])
-                    Wr[0] = self.rest_precision * rv + limit * excess
+                    np.add(precision, limit, out=W[0])
+                    Wr[0] = precision * rv + limit * excess
             if with_target and sigmas:
                 rot, loc = self.sigma_precisions
                 W[-1] = rot
@@ -230,6 +258,14 @@ class Priors:
             products = (JbT * W[:, :, None, :]) @ Jb
             _add_to_blocks(A, products[0] if blocks == 1 else products.sum(axis=0))
             g[: 3 * n] += einsum("knij,knj->ni", JbT, Wr).reshape(-1)
+            if rest and self._centred is not None:
+                c = self._centred
+                rc = self._centred_vectors(pose.rotations)
+                Jc = inverse_right_jacobian(rc)
+                JcT = Jc.swapaxes(-1, -2)
+                precision = self.rest_precision[c]
+                _add_to_blocks(A, (JcT * precision[:, None, :]) @ Jc, c)
+                g[(3 * c[:, None] + np.arange(3)).ravel()] += einsum("cij,cj->ci", JcT, precision * rc).reshape(-1)
         if with_target:
             if sigmas:
                 m = 3 * n + 3 * len(self.skeleton.roots)
@@ -256,10 +292,11 @@ def _block_positions(n, P):
     return i * P + np.swapaxes(i, -1, -2)
 
 
-def _add_to_blocks(A, blocks):
-    """A[3b:3b+3, 3b:3b+3] += blocks[b] for every bone b, in place: one indexed update of A's flat
-    view (the normal equations build A C-contiguous), else of its rows and columns."""
-    positions = _block_positions(len(blocks), A.shape[-1])
+def _add_to_blocks(A, blocks, bones=None):
+    """A[3b:3b+3, 3b:3b+3] += blocks[b] for every bone b (or the k-th block for ``bones[k]``), in
+    place: one indexed update of A's flat view (the normal equations build A C-contiguous), else
+    of its rows and columns."""
+    positions = _block_positions(len(blocks), A.shape[-1]) if bones is None else _block_positions(int(bones.max()) + 1, A.shape[-1])[bones]
     if A.flags.c_contiguous:
         A.reshape(-1)[positions] += blocks
     else:

@@ -200,10 +200,13 @@ class Skeleton:
     rest_matrices: (N, 4, 4) ``bone.matrix_local`` (default: from heads and tails with zero roll);
     limits: None or (lower, upper), each (N, 3) radians on the local rotation vector, ``-inf`` /
     ``inf`` for a free axis; rest_sigmas: None or (N, 3) radians, positive (``inf`` for no pull),
-    the usual reach of each bone from rest about its X, Y, Z (None: the solve settings' default).
+    the usual reach of each bone from rest about its X, Y, Z (None: the solve settings' default);
+    rest_centres: None or (N, 3) local rotation vectors c: a bone whose c is not zero has its rest
+    pull measure its turn from exp(c) instead of from rest (a body model's neutral stance: the
+    arms hanging on a T-pose rig); the limits stay on the turn from rest.
     """
 
-    def __init__(self, names, parents, heads, tails, rest_matrices=None, limits=None, rest_sigmas=None):
+    def __init__(self, names, parents, heads, tails, rest_matrices=None, limits=None, rest_sigmas=None, rest_centres=None):
         names = [str(name) for name in names]
         n = len(names)
         if n == 0:
@@ -272,6 +275,7 @@ class Skeleton:
             if sig.shape != (n, 3) or np.any(np.isnan(sig)) or np.any(sig <= 0.0):
                 raise ValueError(f"Skeleton rest_sigmas must be ({n}, 3) positive radians (inf for none), got shape {sig.shape}")
             self.rest_sigmas = sig
+        self.rest_centres = None if rest_centres is None else as_finite_array("Skeleton rest_centres", rest_centres, (n, 3))
 
     def __len__(self) -> int:
         return len(self.names)

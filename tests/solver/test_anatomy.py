@@ -92,6 +92,77 @@ def test_knees_and_elbows_bend_one_way_and_the_arms_range_starts_from_hanging(ar
         assert towards_body == pytest.approx(abducted + np.radians(30.0), abs=np.radians(0.5))
 
 
+@pytest.mark.parametrize("arms_deg", [45.0, 90.0], ids=["A-pose", "T-pose"])
+def test_the_rest_pull_holds_the_upper_arms_about_hanging_with_a_matching_gradient(arms_deg):
+    """An A-pose or T-pose rig's upper arms are pulled towards hanging (the neutral stance), not up
+    towards their rest: their turn from the neutral is what the rest rows measure. The priors'
+    gradient matches central differences of their cost, at a pose off both."""
+    from video_animation_studio.solver.frame import View
+    from video_animation_studio.solver.geometry import Camera, Pose
+    from video_animation_studio.solver.objective import Priors
+    from video_animation_studio.solver.settings import SolveSettings
+
+    rig = walker(np.random.default_rng(6).uniform(-np.pi, np.pi, 21), arms_deg)
+    sk = body_model(rig, *walker_roles(rig.names)).skeleton
+    arms = [sk.index[f"UpperArm.{side}"] for side in "LR"]
+    assert sk.rest_centres is not None and np.all(np.degrees(np.linalg.norm(sk.rest_centres[arms], axis=1)) > arms_deg - 5.0)
+    view = View.of(Camera(1000.0, image_size=(640, 480)), Pose(np.eye(3), np.array([0.0, 0.0, 5.0])), False)
+    priors = Priors(sk, SolveSettings(), None, 1.0, view)
+    rest = sk.rest_pose()
+    hanging = rest.rotations.copy()
+    hanging[arms] = rotation_from_vector(sk.rest_centres[arms])
+    at_rest, at_hanging = priors.bone_costs(rest.rotations), priors.bone_costs(hanging)
+    # Hanging the arms costs them nothing; their rest (raised) is what the pull holds them from.
+    assert np.all(at_hanging[arms] < 1e-12) and np.all(at_rest[arms] > 1.0)
+    # Gradient and Gauss-Newton matrix: g = d cost, A symmetric, at a random pose.
+    rng = np.random.default_rng(7)
+    pose = sk.apply_step(SkeletonPose(hanging, rest.locations), rng.normal(0.0, 0.3, sk.parameter_count))
+    P = sk.parameter_count
+    A, g = np.zeros((P, P)), np.zeros(P)
+    priors.add(A, g, pose, 1000.0)
+    numeric = np.zeros(P)
+    for c in range(P):
+        h = np.zeros(P)
+        h[c] = 1e-6
+        numeric[c] = (priors.cost(sk.apply_step(pose, h), 1000.0) - priors.cost(sk.apply_step(pose, -h), 1000.0)) / 2e-6
+    np.testing.assert_allclose(g, numeric, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(A, A.T, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(A) > -1e-9)
+
+
+def test_the_walker_with_an_a_pose_or_t_pose_rest_solves_as_with_its_arms_down():
+    """Issue 20: the same walk, filmed, solved from rest through the body model on the walker built
+    with its arms down, in an A-pose and in a T-pose: the mean joint errors within 10 % of the
+    arms-down rig's (pulled towards their raised rest, the A-pose and T-pose arms were 50 % off)."""
+    from skeleton_scenes import pose_features, stick_camera
+    from video_animation_studio.sample_rigs.walk import walk_cycle
+    from video_animation_studio.solver import solve_sequence
+    from video_animation_studio.solver.features import FeatureSet
+
+    walk = walk_cycle(12)
+    camera, cfa = stick_camera(5.0)
+    own = walker()
+    truth = SkeletonPose(walk.rotations, np.zeros(walk.rotations.shape[:2] + (3,)))
+    true_joints = np.concatenate(own.joints(truth), axis=-2)
+    error = {}
+    for arms_deg in (0.0, 45.0, 90.0):
+        rig = walker(arms_deg=arms_deg)
+        model = body_model(rig, *walker_roles(rig.names))
+        draws = []
+        for seed in range(4):
+            features = [pose_features(own, truth[k], camera, cfa, "joints", noise_px=1.0, seed=k + 1000 * seed, frame=k) for k in range(12)]
+            fs = FeatureSet(*(np.concatenate([getattr(f, name) for f in features]) for name in FeatureSet.__dataclass_fields__))
+            result = solve_sequence(model.skeleton, camera, cfa, fs, smooth=True)
+            assert result.solved.all()
+            joints = np.concatenate(model.skeleton.joints(SkeletonPose(
+                np.stack([r.pose.rotations for r in result.results]), np.stack([r.pose.locations for r in result.results]))), axis=-2)
+            draws.append(1000 * np.linalg.norm(joints - true_joints, axis=-1).mean())
+        error[arms_deg] = float(np.mean(draws))
+    print(f"\nwalker, 12 frames from rest, 4 draws, mean joint error (mm) by rest arm angle: {error}")
+    for arms_deg in (45.0, 90.0):
+        assert abs(error[arms_deg] - error[0.0]) <= 0.1 * error[0.0], error
+
+
 def test_bones_with_the_users_limits_keep_them_and_their_frame():
     rig = walker(np.full(21, 0.7))
     n = len(rig)

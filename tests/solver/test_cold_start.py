@@ -15,9 +15,10 @@ from user_rigs import cmu_user_rig, joint_errors
 
 def test_a_cold_frame_also_tries_the_headings_between_and_takes_one_only_when_clearly_better(monkeypatch):
     """Frame 1 of the three-quarter view from rest, 8 noise draws: with the four headings between
-    the four the frame's objective comes out lower on 6 draws, 0.2 higher on one (the flip search
-    after the headings goes elsewhere), and the mean main-joint error falls (measured 69.5 -> 50.6
-    mm; on the side view every draw is as before, 23.8 mm)."""
+    the four the frame's objective comes out lower on 4 draws by more than a unit (the four find
+    the same on 3; 0.2 higher on one: the flip search after the headings goes elsewhere), and the
+    mean main-joint error falls (measured 54.1 -> 35.4 mm; before the upper arm's side reach was
+    held to 20 degrees, lower on 6 draws and 69.5 -> 50.6 mm)."""
     user = cmu_user_rig(step=3)
     sk = user.skeleton
     roles = recognise(sk.names, sk.parents, sk.heads, sk.tails)
@@ -39,6 +40,6 @@ def test_a_cold_frame_also_tries_the_headings_between_and_takes_one_only_when_cl
             objectives.setdefault(label, []).append(float(frame_problem(frame, pose).objective(pose, camera.focal_px)))
     print(f"frame 1, three-quarter, 8 draws: {np.mean(errors['four']):.1f} mm with four headings, {np.mean(errors['eight']):.1f} "
           f"with eight; objectives {np.round(objectives['four'], 1)} -> {np.round(objectives['eight'], 1)}")
-    assert sum(e < f - 1.0 for e, f in zip(objectives["eight"], objectives["four"])) >= 5
+    assert sum(e < f - 1.0 for e, f in zip(objectives["eight"], objectives["four"])) >= 4
     assert np.mean(objectives["eight"]) < np.mean(objectives["four"]) - 3.0
     assert np.mean(errors["eight"]) < 0.85 * np.mean(errors["four"])
