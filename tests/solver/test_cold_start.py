@@ -15,8 +15,8 @@ from user_rigs import cmu_user_rig, joint_errors
 
 def test_a_cold_frame_also_tries_the_headings_between_and_takes_one_only_when_clearly_better(monkeypatch):
     """Frame 1 of the three-quarter view from rest, 8 noise draws: with the four headings between
-    the four the frame's objective comes out lower on 4 draws by more than a unit (the four find
-    the same on 3; 0.2 higher on one: the flip search after the headings goes elsewhere), and the
+    the four the frame's objective comes out lower on 4 draws by more than a unit (0.9 lower on
+    one, the same on 2, 0.2 higher on one: the flip search after the headings goes elsewhere), and the
     mean main-joint error falls (measured 54.1 -> 35.4 mm; before the upper arm's side reach was
     held to 20 degrees, lower on 6 draws and 69.5 -> 50.6 mm)."""
     user = cmu_user_rig(step=3)

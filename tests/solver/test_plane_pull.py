@@ -73,9 +73,10 @@ def test_the_pull_takes_one_line_bones_of_one_view_only():
 def test_the_pull_settles_the_depth_of_a_rigs_first_frames(view):
     """The CMU walk as Blender's importer leaves it, the body model, from the rest pose, one joint
     line per bone, 1 px, smoothed, 60 frames, eight draws: with the pull the body stands nearer its
-    true depth and the joints nearer the truth. Measured (main joints): three-quarter 61.4 -> 47.8
-    mm, side 25.5 -> 18.0 mm (with four cold-start headings: 59.4 -> 47.5 and 25.2 -> 18.0; the
-    eight headings moved seeds 0-3 alone to 58.4 -> 54.6, which four draws held to 10 % no more)."""
+    true depth and the joints nearer the truth. Measured (main joints): three-quarter 53.3 -> 38.8
+    mm, side 24.2 -> 17.7 mm (before the upper arm's side reach was held to 20 degrees 61.4 -> 47.8
+    and 25.5 -> 18.0; with four cold-start headings 59.4 -> 47.5 and 25.2 -> 18.0; the eight
+    headings moved seeds 0-3 alone to 58.4 -> 54.6, which four draws held to 10 % no more)."""
     user = cmu_user_rig(step=3)
     sk = user.skeleton
     roles = recognise(sk.names, sk.parents, sk.heads, sk.tails)
