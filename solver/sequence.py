@@ -486,10 +486,18 @@ def flip_stretch(skeleton: Skeleton, camera, camera_from_armature, features, fra
     focals = [frame.view.camera.focal_px for frame in still]
     acceleration = Acceleration(skeleton, smooth_sigma_rad, smooth_sigma_m)
     smooth = len(frames) + (before is not None) + (after is not None) >= 3  # an acceleration to hold
+    # Each frame's report gives the rounds of smoothing the stretch took (or its own re-fit's iterations).
+    rounds = [0]
+
+    def counted():
+        rounds[0] += 1
+        return False
+
     smoothed_poses = _limb_flipped(skeleton, settings, still, poses, starts, focals, bone, hint.tail_nearer, acceleration, before,
-                                   after, lead, at) if smooth and mode == "articulated" else None
+                                   after, lead, at, counted) if smooth and mode == "articulated" else None
     if smoothed_poses is not None:
         problems = [frame_problem(frame, pose) for frame, pose in zip(still, smoothed_poses)]
+        used = rounds * len(frames)
     else:
         # The whole body. Each mirror re-fitted on its own, held to itself as to a prior
         # (``strategy.solve_from``): a raw mirror is not at its minimum, and the joint smoothing
@@ -500,22 +508,25 @@ def flip_stretch(skeleton: Skeleton, camera, camera_from_armature, features, fra
         problems = [frame_problem(frame, pose) for frame, pose in zip(still, starts)]
         if smooth:
             lock = FootLock.of(skeleton, settings.ground, np.stack([p.rotations for p in starts]), np.stack([p.locations for p in starts]))
-            smoothed_poses = smooth_run(skeleton, problems, starts, focals, acceleration, iterations, settings.cost_tolerance, before, None,
-                                        lock, after, _FLIP_LAMBDA)
+            rounds[0] = 0
+            smoothed_poses = smooth_run(skeleton, problems, starts, focals, acceleration, iterations, settings.cost_tolerance, before,
+                                        counted, lock, after, _FLIP_LAMBDA)
+            used = rounds * len(frames)
         else:
-            smoothed_poses = [problem.minimise(start, focal)[0] for problem, start, focal in zip(problems, starts, focals)]
+            fitted = [problem.minimise(start, focal) for problem, start, focal in zip(problems, starts, focals)]
+            smoothed_poses, used = [f[0] for f in fitted], [f[3] for f in fitted]
     # The user chose the branch: the results report no depth-flip alternatives (no bone ambiguous).
     none = (np.zeros(0, dtype=np.intp), (SkeletonPose(np.zeros((0, len(skeleton), 3, 3)), np.zeros((0, len(skeleton), 3))),
                                          np.zeros(0), np.zeros(0)))
     results = []
-    for frame, problem, pose, focal in zip(still, problems, smoothed_poses, focals):
+    for frame, problem, pose, focal, n in zip(still, problems, smoothed_poses, focals, used):
         method = np.where(seen_bones(skeleton, frame.all_features), "articulated", "prior").astype(object)
-        results.append(report_frame(frame, problem, pose, focal, iterations, method, mirrors=none))
+        results.append(report_frame(frame, problem, pose, focal, n, method, mirrors=none))
     return _stacked(frames, results, len(skeleton))
 
 
 def _limb_flipped(skeleton: Skeleton, settings, frames, poses, starts, focals, bone, tail_nearer, acceleration, before, after, lead,
-                  at):
+                  at, tick=None):
     """``flip_stretch``'s first try: the stretch smoothed with the hinted limb alone moving (``_limb``),
     the rest of the body as solved, from the mirrors ``starts`` (those that are not ``poses`` are
     mirrored), each mirrored frame one view sees holding the hinted side as a hint's row holds it,
@@ -523,7 +534,7 @@ def _limb_flipped(skeleton: Skeleton, settings, frames, poses, starts, focals, b
     it needs. Returns the smoothed poses, or None where the whole body has to move: a view of a
     frame sees none of the limb, or, on frames one view sees, the hint's frame (``at``) breaks it
     after the smoothing or the smoothing took a mirrored frame back across (its anatomy pulls it
-    back against a body held still)."""
+    back against a body held still). tick: called after each round of the smoothing (it counts them)."""
     mirrored = [start is not pose for start, pose in zip(starts, poses)]
     # Seen by several views the images tell the depth and the hint gives way to them, as the user's
     # own does (``depth_hints``): nothing more is held there, and nothing there counts against the try.
@@ -541,7 +552,7 @@ def _limb_flipped(skeleton: Skeleton, settings, frames, poses, starts, focals, b
             for frame, hint, m, a in zip(limb, side, mirrored, alone)]
     problems = [frame_problem(frame, start) for frame, start in zip(held, starts)]
     smoothed = smooth_run(skeleton, problems, starts, focals, acceleration, _LIMB_ITERATIONS if all(alone) else _LIMB_ITERATIONS_VIEWS,
-                          settings.cost_tolerance, before, None, lock, after, _FLIP_LAMBDA, moving)
+                          settings.cost_tolerance, before, tick, lock, after, _FLIP_LAMBDA, moving)
     # A mirror can fall short of the hinted side near the branch point (the hinge-seated mirror's
     # bone turns as well): only the hint's own frame, and a frame the smoothing took back across,
     # count against it.

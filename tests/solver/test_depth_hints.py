@@ -11,6 +11,7 @@ from video_animation_studio.solver.depth_review import depth_decisions
 from video_animation_studio.solver.flips import mirror_poses
 from video_animation_studio.solver.frame import View
 from video_animation_studio.solver.objective import Priors, Problem
+from video_animation_studio.solver import sequence
 from video_animation_studio.solver.sequence import flip_stretch, solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
 from video_animation_studio.solver.strategy import solve_frame
@@ -262,6 +263,8 @@ def test_a_flip_moves_the_hinted_limb_and_leaves_the_rest_of_the_body_as_solved(
     assert list(flipped.frames) == list(frames) and not broken(sk, flipped.results[28].pose, cfa, [flip]).any()
     _only_the_limb_moved(flipped, poses, limb)
     assert not np.allclose(flipped.results[28].pose.rotations[thigh], poses[28].rotations[thigh])
+    # Each frame reports the rounds the limb's smoothing took, not the whole body's.
+    assert all(1 <= r.iterations <= sequence._LIMB_ITERATIONS for r in flipped.results)
 
 
 @pytest.mark.parametrize("bone, at", [("LeftShoulder", 5), ("LeftHip", 28)])
