@@ -8,7 +8,9 @@ furthest apart (``frame_clear``: where a hint is best placed and a person best s
 difference), the branch taken there (the tail nearer or farther than the head), what the other
 branch costs on that frame against the one taken, both re-fitted briefly (``other_cost``,
 objective units; below zero the frame alone would rather have it) and a doubt from that (1 when the frame
-cannot tell the branches apart, towards 0 as the other costs more). The list is ordered by the
+cannot tell the branches apart, towards 0 as the other costs more, and as its raw mirror asks more of
+the anatomy: rest pull and limits, before a re-fit on the frame alone slides it back towards the
+branch taken). The list is ordered by the
 frames in doubt (``Decision.frames_in_doubt``: the doubt times the stretch's frames), what a wrong
 branch there would cost. The first frame of a solve is a branch point for every bone: a cold start
 decides every limb.
@@ -30,10 +32,13 @@ from .sequence import frame_views, views
 from .settings import SolveSettings
 from .skeleton import Skeleton, SkeletonPose
 
-__all__ = ["Decision", "depth_decisions", "listed", "BRANCH_ANGLE_DEG", "DOUBT_SCALE"]
+__all__ = ["Decision", "depth_decisions", "listed", "BRANCH_ANGLE_DEG", "DOUBT_SCALE", "ANATOMY_SCALE"]
 
 # The other branch's extra cost (objective units) at which the doubt falls to 1/e.
 DOUBT_SCALE = 3.0
+# The other branch's raw mirror's extra rest pull and limits (objective units) at which the doubt
+# falls by a further 1/e (docs/decisions/solver.md).
+ANATOMY_SCALE = 1.0
 # Iterations of the other branch's brief re-fit on frame_clear.
 _REFIT_ITERATIONS = 5
 
@@ -97,7 +102,7 @@ def depth_decisions(skeleton: Skeleton, camera, camera_from_armature, features, 
     depths = np.stack([W[bones, 2, 1] * skeleton.lengths[bones] for W, _ in cams])  # (F, B): tail z - head z
     runs = np.split(np.arange(len(frames)), np.flatnonzero(np.diff(frames) != 1) + 1)
     limit = np.radians(BRANCH_ANGLE_DEG)
-    frames_at = {}  # frame number -> (Frame, its problem, the taken pose's brief re-fit cost)
+    frames_at = {}  # frame number -> (Frame, its problem, the taken pose's brief re-fit cost, its rest pull and limits)
     decisions = []
     for run in runs:
         for column, b in enumerate(bones):
@@ -109,14 +114,18 @@ def depth_decisions(skeleton: Skeleton, camera, camera_from_armature, features, 
                 pose = poses[clear]
                 if k not in frames_at:
                     frame = Frame(skeleton, settings, "articulated", views_at(k, True), k)
-                    frames_at[k] = [frame, frame_problem(frame, pose), None]
+                    frames_at[k] = [frame, frame_problem(frame, pose), None, None]
                 entry = frames_at[k]
                 frame, problem = entry[0], entry[1]
                 if np.any(frame.all_features.weight > 0.0):
                     mirrored = mirrors(frame, problem, pose, focal[clear], np.array([b]), reach=np.inf)[0]
                     other = SkeletonPose(mirrored.rotations[0], mirrored.locations[0])
-                    if entry[2] is None:  # the taken pose's re-fit is the same for every bone of the frame
+                    if entry[2] is None:  # the taken pose's re-fit and anatomy are the same for every bone of the frame
                         entry[2] = problem.minimise(pose, focal[clear], _REFIT_ITERATIONS)[2]
+                        entry[3] = float(problem.priors.cost(pose, focal[clear]))
+                    # What the other branch asks of the joints as mirrored, before a re-fit on the
+                    # frame alone can slide it back towards the branch taken.
+                    anatomy = float(problem.priors.cost(other, focal[clear])) - entry[3]
                     # Seen by several views, the other branch is re-fitted held on its side (a hint's
                     # row): the other views see the depth, and a free re-fit slides back onto the
                     # branch taken (then both cost the same and every decision looked doubtful).
@@ -126,10 +135,10 @@ def depth_decisions(skeleton: Skeleton, camera, camera_from_armature, features, 
                     # Both re-fitted alike: the smoothed pose is not at its frame's own minimum.
                     extra = float(held.minimise(other, focal[clear], _REFIT_ITERATIONS)[2] - entry[2])
                 else:
-                    extra = 0.0
+                    extra = anatomy = 0.0
                 decisions.append(Decision(skeleton.names[b], int(frames[stretch[0]]), int(frames[stretch[-1]]), k,
                                           "nearer" if depths[clear, column] < 0.0 else "farther", extra,
-                                          float(np.exp(-max(extra, 0.0) / DOUBT_SCALE))))
+                                          float(np.exp(-max(extra, 0.0) / DOUBT_SCALE - max(anatomy, 0.0) / ANATOMY_SCALE))))
     return listed(decisions)
 
 

@@ -11,7 +11,7 @@ how many of the decisions that were wrong (in the first listing) sat in its firs
 With ``--order oracle`` the user takes the wrong decisions first, whatever the list's order: what
 the hints could give were the order perfect.
 
-    .venv/bin/python tests/bench/depth_review_survey.py [--frames 60] [--draws 4] [--budget 6] [--views three_quarter,side] [--order listed|oracle]
+    .venv/bin/python tests/bench/depth_review_survey.py [--frames 60] [--draws 4] [--first-seed 0] [--budget 6] [--views three_quarter,side] [--order listed|oracle]
 
 Needs the CMU walk in ``../shared/data``.
 """
@@ -91,6 +91,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--draws", type=int, default=4)
+    parser.add_argument("--first-seed", type=int, default=0, help="the first noise draw's seed (the draws are consecutive seeds)")
     parser.add_argument("--budget", type=int, default=6)
     parser.add_argument("--views", default="three_quarter,side")
     parser.add_argument("--order", choices=("listed", "oracle"), default="listed",
@@ -110,7 +111,7 @@ def main(argv=None):
     table = []
     for view in args.views.split(","):
         camera, cfa = walk_camera(user, view)
-        for seed in range(args.draws):
+        for seed in range(args.first_seed, args.first_seed + args.draws):
             fs = walk_features(user, camera, cfa, "joints", noise_px=1.0, seed=seed)
             frames = fs.frames[: args.frames]
             started = time.process_time()

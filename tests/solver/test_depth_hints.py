@@ -7,6 +7,7 @@ from video_animation_studio.solver import GroundContact, SolveSettings
 from video_animation_studio.solver.foot_lock import FootLock
 from video_animation_studio.solver.anatomy import body_model
 from video_animation_studio.solver.depth_hints import DepthHint, HintRows, broken, hint_depths
+from video_animation_studio.solver import depth_review
 from video_animation_studio.solver.depth_review import depth_decisions
 from video_animation_studio.solver.flips import mirror_poses
 from video_animation_studio.solver.frame import View
@@ -172,6 +173,43 @@ def test_the_decisions_of_a_solve_are_listed_most_frames_in_doubt_first(rig):
         mine = sorted((d.frame, d.frame_end) for d in decisions if d.bone == bone)
         assert mine[0][0] == frames[0] and mine[-1][1] == frames[-1]
         assert all(b[0] == a[1] + 1 for a, b in zip(mine, mine[1:]))
+
+
+def test_the_list_leads_with_the_branches_a_person_sees_wrong(monkeypatch):
+    """The CMU walk from rest, 60 frames, both views, 4 draws each: most decisions whose branch a
+    person sees is wrong beside the video (the truth's bone on the other side on ``frame_clear``,
+    its ends a sixth of its length or more apart in depth) sit in the list's first quarter, more
+    of them than when the doubt weighs only the re-fitted costs and not what the other branch's
+    raw mirror asks of the anatomy."""
+    user = cmu_user_rig(step=3)
+    roles = recognise(user.skeleton.names, user.skeleton.parents, user.skeleton.heads, user.skeleton.tails)
+    model = body_model(user.skeleton, roles.role, roles.side)
+    sk = model.skeleton
+    limbs = [n for n, r in zip(sk.names, model.role) if r in ("thigh", "shin", "foot", "upper_arm", "forearm")]
+    truth = model.from_rig(SkeletonPose(user.poses.rotations, user.poses.locations))
+    first = {True: 0, False: 0}
+    wrong_count = 0
+    scale = depth_review.ANATOMY_SCALE
+    for view in ("three_quarter", "side"):
+        camera, cfa = walk_camera(user, view)
+        for seed in range(4):
+            fs = walk_features(user, camera, cfa, "joints", noise_px=1.0, seed=seed)
+            frames = fs.frames[:60]
+            index = {int(k): i for i, k in enumerate(frames)}
+            poses = [r.pose for r in solve_sequence(sk, camera, cfa, fs, frames, smooth=True).results]
+            for anatomy in (True, False):
+                monkeypatch.setattr(depth_review, "ANATOMY_SCALE", scale if anatomy else np.inf)
+                decisions = depth_decisions(sk, camera, cfa, fs, frames, poses, bones=limbs)
+                wrong = []
+                for rank, d in enumerate(decisions):
+                    i, b = index[d.frame_clear], sk.bone_index(d.bone)
+                    depth = hint_depths(sk, SkeletonPose(truth.rotations[i], truth.locations[i]), cfa.R, cfa.t, np.array([b]))[0]
+                    if d.taken != ("nearer" if depth < 0.0 else "farther") and abs(depth) >= sk.lengths[b] / 6.0:
+                        wrong.append(rank)
+                first[anatomy] += sum(rank < len(decisions) / 4 for rank in wrong)
+            wrong_count += len(wrong)
+    print(f"visibly wrong decisions in the first quarter: {first[True]} of {wrong_count} ({first[False]} without the anatomy)")
+    assert first[True] >= 2 * wrong_count / 3 and first[True] > first[False]
 
 
 def test_two_views_list_the_same_decisions_with_less_doubt(rig):
