@@ -8,9 +8,8 @@ furthest apart (``frame_clear``: where a hint is best placed and a person best s
 difference), the branch taken there (the tail nearer or farther than the head), what the other
 branch costs on that frame against the one taken, both re-fitted briefly (``other_cost``,
 objective units; below zero the frame alone would rather have it) and a doubt from that (1 when the frame
-cannot tell the branches apart, towards 0 as the other costs more, and as its raw mirror asks more of
-the anatomy: rest pull and limits, before a re-fit on the frame alone slides it back towards the
-branch taken). The list is ordered by the
+cannot tell the branches apart, towards 0 as the other costs more, and as its raw mirror, before any
+re-fit, asks more of the anatomy: rest pull and limits). The list is ordered by the
 frames in doubt (``Decision.frames_in_doubt``: the doubt times the stretch's frames), what a wrong
 branch there would cost. The first frame of a solve is a branch point for every bone: a cold start
 decides every limb.
@@ -123,8 +122,8 @@ def depth_decisions(skeleton: Skeleton, camera, camera_from_armature, features, 
                     if entry[2] is None:  # the taken pose's re-fit and anatomy are the same for every bone of the frame
                         entry[2] = problem.minimise(pose, focal[clear], _REFIT_ITERATIONS)[2]
                         entry[3] = float(problem.priors.cost(pose, focal[clear]))
-                    # What the other branch asks of the joints as mirrored, before a re-fit on the
-                    # frame alone can slide it back towards the branch taken.
+                    # What the other branch asks of the joints as mirrored, before any re-fit moves
+                    # the rest of the body to suit it.
                     anatomy = float(problem.priors.cost(other, focal[clear])) - entry[3]
                     # Seen by several views, the other branch is re-fitted held on its side (a hint's
                     # row): the other views see the depth, and a free re-fit slides back onto the
