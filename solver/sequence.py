@@ -497,7 +497,7 @@ def flip_stretch(skeleton: Skeleton, camera, camera_from_armature, features, fra
                                    after, lead, at, counted) if smooth and mode == "articulated" else None
     if smoothed_poses is not None:
         problems = [frame_problem(frame, pose) for frame, pose in zip(still, smoothed_poses)]
-        used = rounds * len(frames)
+        used = [rounds[0]] * len(frames)
     else:
         # The whole body. Each mirror re-fitted on its own, held to itself as to a prior
         # (``strategy.solve_from``): a raw mirror is not at its minimum, and the joint smoothing
@@ -511,7 +511,7 @@ def flip_stretch(skeleton: Skeleton, camera, camera_from_armature, features, fra
             rounds[0] = 0
             smoothed_poses = smooth_run(skeleton, problems, starts, focals, acceleration, iterations, settings.cost_tolerance, before,
                                         counted, lock, after, _FLIP_LAMBDA)
-            used = rounds * len(frames)
+            used = [rounds[0]] * len(frames)
         else:
             fitted = [problem.minimise(start, focal) for problem, start, focal in zip(problems, starts, focals)]
             smoothed_poses, used = [f[0] for f in fitted], [f[3] for f in fitted]

@@ -26,15 +26,12 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "solver"))
 
 from video_animation_studio.sample_rigs.body_roles import recognise  # noqa: E402
 from video_animation_studio.solver.anatomy import body_model  # noqa: E402
-from video_animation_studio.solver.depth_hints import DepthHint, hint_depths  # noqa: E402
+from video_animation_studio.solver.depth_hints import DepthHint  # noqa: E402
 from video_animation_studio.solver.depth_review import depth_decisions  # noqa: E402
 from video_animation_studio.solver.sequence import solve_sequence  # noqa: E402
 from video_animation_studio.solver.skeleton import SkeletonPose  # noqa: E402
 from skeleton_scenes import WALK_BVH, walk_camera, walk_features  # noqa: E402
-from user_rigs import cmu_user_rig, joint_errors  # noqa: E402
-
-LIMBS = ("thigh", "shin", "foot", "upper_arm", "forearm")
-SEEN_DEPTH = 1.0 / 6.0
+from user_rigs import LIMB_ROLES, cmu_user_rig, joint_errors, truth_of, visibly_wrong  # noqa: E402
 
 
 def stacked(results):
@@ -54,20 +51,17 @@ def simulated_user(user, model, limbs, camera, cfa, fs, frames, budget, oracle=F
         decisions = depth_decisions(sk, camera, cfa, fs, frames, solved, bones=limbs)
         index = {int(k): i for i, k in enumerate(frames)}
 
-        def true_depth(d):
+        def at_clear(d):
             i = index[d.frame_clear]
-            b = np.array([sk.bone_index(d.bone)])
-            return hint_depths(sk, SkeletonPose(truth_model.rotations[i], truth_model.locations[i]), cfa.R, cfa.t, b)[0]
+            return SkeletonPose(truth_model.rotations[i], truth_model.locations[i])
 
         def truly(d):
-            return "nearer" if true_depth(d) < 0.0 else "farther"
+            return truth_of(sk, d, at_clear(d), cfa)[0]
 
-        def visibly_wrong(d):
-            # A person sees the ghost differ from the video only where the truth's bone leaves the
-            # plane facing the camera: its ends in depth a sixth of its length apart or more.
-            return d.taken != truly(d) and abs(true_depth(d)) >= SEEN_DEPTH * sk.lengths[sk.bone_index(d.bone)]
+        def wrong_here(d):
+            return visibly_wrong(sk, d, at_clear(d), cfa)
 
-        wrong = [d for d in decisions if visibly_wrong(d)]
+        wrong = [d for d in decisions if wrong_here(d)]
         if wrong_ranks is None:
             wrong_ranks = ([decisions.index(d) for d in wrong], len(decisions))
         rounds.append((main, len(decisions), len(wrong)))
@@ -76,13 +70,13 @@ def simulated_user(user, model, limbs, camera, cfa, fs, frames, budget, oracle=F
         # Where the truth's bone lies near the plane facing the camera the user cannot tell the
         # ghost from the video: such a decision is passed over, without a hint.
         for d in undecided:
-            if abs(true_depth(d)) < SEEN_DEPTH * sk.lengths[sk.bone_index(d.bone)]:
+            if not truth_of(sk, d, at_clear(d), cfa)[1]:
                 unclear.add((d.bone, d.frame_clear))
         undecided = [d for d in undecided if (d.bone, d.frame_clear) not in unclear]
-        if len(hints) >= budget or not any(visibly_wrong(d) for d in undecided):
+        if len(hints) >= budget or not any(wrong_here(d) for d in undecided):
             return hints, rounds, wrong_ranks
         if oracle:  # the wrong decisions first, in the list's order
-            undecided = sorted(undecided, key=lambda d: not visibly_wrong(d))
+            undecided = sorted(undecided, key=lambda d: not wrong_here(d))
         d = undecided[0]
         hints.append(DepthHint(d.frame_clear, d.bone, truly(d) == "nearer"))
 
@@ -104,7 +98,7 @@ def main(argv=None):
     sk = user.skeleton
     roles = recognise(sk.names, sk.parents, sk.heads, sk.tails)
     model = body_model(sk, roles.role, roles.side)
-    limbs = [n for n, r in zip(sk.names, model.role) if r in LIMBS]
+    limbs = [n for n, r in zip(sk.names, model.role) if r in LIMB_ROLES]
     print(f"{args.frames} frames, {args.draws} draws, hint budget {args.budget}, order {args.order}, limbs: {len(limbs)} bones")
     print(f"{'view':14s} {'seed':>4s} {'hints':>5s} {'before mm':>9s} {'after mm':>8s} {'>100 before':>11s} {'>100 after':>10s} "
           f"{'wrong':>5s} {'in 1st quarter':>14s} {'CPU s':>6s}")

@@ -19,7 +19,7 @@ from video_animation_studio.solver.strategy import solve_frame
 
 from skeleton_scenes import walk_camera, walk_features
 from test_frame import finite_difference
-from user_rigs import cmu_user_rig
+from user_rigs import LIMB_ROLES, cmu_user_rig, visibly_wrong
 
 
 @pytest.fixture(scope="module")
@@ -185,7 +185,7 @@ def test_the_list_leads_with_the_branches_a_person_sees_wrong(monkeypatch):
     roles = recognise(user.skeleton.names, user.skeleton.parents, user.skeleton.heads, user.skeleton.tails)
     model = body_model(user.skeleton, roles.role, roles.side)
     sk = model.skeleton
-    limbs = [n for n, r in zip(sk.names, model.role) if r in ("thigh", "shin", "foot", "upper_arm", "forearm")]
+    limbs = [n for n, r in zip(sk.names, model.role) if r in LIMB_ROLES]
     truth = model.from_rig(SkeletonPose(user.poses.rotations, user.poses.locations))
     first = {True: 0, False: 0}
     wrong_count = 0
@@ -200,12 +200,8 @@ def test_the_list_leads_with_the_branches_a_person_sees_wrong(monkeypatch):
             for anatomy in (True, False):
                 monkeypatch.setattr(depth_review, "ANATOMY_SCALE", scale if anatomy else np.inf)
                 decisions = depth_decisions(sk, camera, cfa, fs, frames, poses, bones=limbs)
-                wrong = []
-                for rank, d in enumerate(decisions):
-                    i, b = index[d.frame_clear], sk.bone_index(d.bone)
-                    depth = hint_depths(sk, SkeletonPose(truth.rotations[i], truth.locations[i]), cfa.R, cfa.t, np.array([b]))[0]
-                    if d.taken != ("nearer" if depth < 0.0 else "farther") and abs(depth) >= sk.lengths[b] / 6.0:
-                        wrong.append(rank)
+                wrong = [rank for rank, d in enumerate(decisions) if visibly_wrong(
+                    sk, d, SkeletonPose(truth.rotations[index[d.frame_clear]], truth.locations[index[d.frame_clear]]), cfa)]
                 first[anatomy] += sum(rank < len(decisions) / 4 for rank in wrong)
             wrong_count += len(wrong)
     print(f"visibly wrong decisions in the first quarter: {first[True]} of {wrong_count} ({first[False]} without the anatomy)")

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from video_animation_studio.solver.depth_hints import hint_depths
 from video_animation_studio.solver.geometry import vector_from_rotation
 from video_animation_studio.solver.skeleton import Skeleton, SkeletonPose, rest_matrices_from_bones, rotation_from_y
 from skeleton_scenes import BLENDER_FROM_BVH, WALK_BVH, Bvh, WalkRig, bvh_local_transforms, evaluation_joints, read_bvh
@@ -168,3 +169,24 @@ def joint_errors(truth_skeleton: Skeleton, truth_poses: SkeletonPose, solved_ske
     main = np.linalg.norm(main_joints(solved_skeleton, solved_poses) - main_joints(truth_skeleton, truth_poses), axis=-1)
     every = np.linalg.norm(evaluation_joints(solved_skeleton, solved_poses) - evaluation_joints(truth_skeleton, truth_poses), axis=-1)
     return 1000.0 * main, 1000.0 * every
+
+
+# The body model's roles whose depth decisions a simulated user settles (the Depth Review's limbs).
+LIMB_ROLES = ("thigh", "shin", "foot", "upper_arm", "forearm")
+# A person sees the ghost differ from the video only where the truth's bone leaves the plane facing
+# the camera: its ends in depth this share of its length apart or more.
+SEEN_DEPTH = 1.0 / 6.0
+
+
+def truth_of(skeleton: Skeleton, decision, truth_pose: SkeletonPose, camera_from_armature):
+    """(the truth's branch on the decision's ``frame_clear``, "nearer" or "farther"; whether a
+    person sees it: SEEN_DEPTH), truth_pose: the truth on that frame."""
+    b = skeleton.bone_index(decision.bone)
+    depth = hint_depths(skeleton, truth_pose, camera_from_armature.R, camera_from_armature.t, np.array([b]))[0]
+    return ("nearer" if depth < 0.0 else "farther"), bool(abs(depth) >= SEEN_DEPTH * skeleton.lengths[b])
+
+
+def visibly_wrong(skeleton: Skeleton, decision, truth_pose: SkeletonPose, camera_from_armature) -> bool:
+    """The decision took the other branch than the truth's, where a person sees it (``truth_of``)."""
+    truly, seen = truth_of(skeleton, decision, truth_pose, camera_from_armature)
+    return decision.taken != truly and seen
