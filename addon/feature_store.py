@@ -9,10 +9,11 @@ A feature's number is its index in the collection: the solve carries it (``Featu
 and writes each line's residual back (``set_residuals``).
 """
 import collections
+import json
 
 import numpy as np
 
-from ..solver.doubt import WINDOW
+from ..solver.doubt import WINDOW, with_stance
 from ..solver.doubt import bone_doubts as doubts_of
 from ..solver.features import Feature, FeatureSet, too_short
 from . import coords
@@ -339,7 +340,24 @@ def bone_doubts(armature, frames):
     # Frames the window may reach: those with residuals, and the ones asked for.
     reached = np.union1d(numbers, frames)
     doubts = doubts_of(reached, numbers, [column[f.bone] for f in items], [f.residual_px for f in items], len(names))
-    return names, doubts[np.searchsorted(reached, frames)]
+    slides, legs = stance_slides(armature)
+    legs = [column[name] for name in legs if name in column]
+    return names, with_stance(doubts[np.searchsorted(reached, frames)], [slides.get(int(k), 0.0) for k in frames], legs)
+
+
+def stance_slides(armature):
+    """({frame: mm a frame}, leg bone names): the stiller foot's slide on the solved frames
+    (``solver.doubt.stance_slides``) and the bones whose doubt it weighs, as the solves stored them."""
+    stored = json.loads(armature.vas.stance_slides or "{}")
+    return {int(k): float(v) for k, v in stored.get("slides", {}).items()}, list(stored.get("legs", []))
+
+
+def store_stance_slides(armature, frames, slides_mm, legs):
+    """Keep a solve's ``slides_mm`` on ``frames`` in place of those stored there, the other frames'
+    kept; legs: the leg bone names (none: a rig without a body model, whose frames then weigh nothing)."""
+    slides, _ = stance_slides(armature)
+    slides.update({int(k): float(v) for k, v in zip(frames, slides_mm)})
+    armature.vas.stance_slides = json.dumps({"legs": list(legs), "slides": {str(k): v for k, v in sorted(slides.items())}})
 
 
 def doubted_lines(armature, threshold=LOW_CONFIDENCE, view=None):

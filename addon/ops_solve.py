@@ -15,7 +15,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from . import body, coords, feature_store, hint_store, keying, rig, status
 from ..solver.depth_hints import DepthHint
-from ..solver.doubt import frame_doubts
+from ..solver.doubt import frame_doubts, stance_bones, stance_slides
 from ..solver.resample import on_scene_frames
 from .errors import UserError, reports_user_errors
 from .properties import (SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, check_view, solver_mode,
@@ -522,6 +522,22 @@ def review(job, results):
                            [r.pose for r in solved], bones=limb_bones(job), settings=job.settings)
 
 
+def _store_stance(armature, job, solved):
+    """Store how far the stiller foot slid on each of the ``solved`` frames (``solver.doubt``), which
+    weighs the legs' doubt; a lone frame cannot say (the stored value stays), a rig not recognised as a
+    body has none."""
+    if len(solved) < 2:
+        return
+    frames = [r.frame for r in solved]
+    roles = None if job.body is None else job.body.roles
+    if roles is None or not roles.humanoid:
+        feature_store.store_stance_slides(armature, frames, np.zeros(len(frames)), [])
+        return
+    feet, legs = stance_bones(roles.role, roles.side)
+    slides = stance_slides(frames, np.stack([r.heads for r in solved]), np.stack([r.tails for r in solved]), feet)
+    feature_store.store_stance_slides(armature, frames, slides, [job.skeleton.names[b] for b in legs])
+
+
 def apply(armature, job, results, decisions=None):
     """Key the solved frames of ``results`` (FrameResults) and note each of their features' residual;
     frames without features or that failed get no keys. ``decisions`` (``review``), when given,
@@ -529,6 +545,7 @@ def apply(armature, job, results, decisions=None):
     solved = [r for r in results if r.solved]
     skel = job.skeleton
     feature_store.set_residuals(armature, solved)
+    _store_stance(armature, job, solved)
     if solved:
         _, doubts = feature_store.bone_doubts(armature, [r.frame for r in solved])
         keyed = [job.to_rig(r.pose) for r in solved]

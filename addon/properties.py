@@ -255,6 +255,8 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     depth_hints: CollectionProperty(type=VAS_PG_depth_hint)
     depth_decisions: StringProperty(name="Depth Decisions", description="The depth decisions of the last solve, as "
                                     "JSON (``hint_store.decisions``)", default="[]")
+    stance_slides: StringProperty(name="Stance Slides", description="How far the stiller foot slid on each solved frame "
+                                  "and the leg bones that weighs, as JSON (``feature_store.stance_slides``)", default="{}")
 
 
 def direction_property(what):

@@ -145,3 +145,54 @@ def test_the_cmu_walk_through_blenders_importer_solves_from_rest_with_its_anatom
     # Measured 54.5 mm off, 40.6 mm on (Blender 5.2 and 4.5 alike, seed 2); before the Depth Pull
     # 661.3 and 72.7 mm: the pull alone keeps the rig without its anatomy near the body's depth.
     assert errors['AUTO'] < 0.85 * errors['OFF'] and errors['AUTO'] < 60.0, errors
+
+
+def test_the_solve_weighs_the_legs_doubt_by_the_stiller_foots_slide(blender, movie_file):
+    """A humanoid walking: the solve stores how far the stiller foot slid on each frame, measured here
+    again from the keyed pose as Blender evaluates it; the legs' doubt (overlay and keyed curve) is
+    their residual's times 1 + slide / 5 mm (the slide up to 20 mm), the other bones' the residual's;
+    re-solving some frames keeps the others' slides, and one undo takes a re-solve's slides back.
+    (This walk turns the bones in place, so both feet move: every frame has a slide.)"""
+    import importlib
+
+    bpy = blender
+    rig, _ = _rolled_walker(bpy, movie_file, np.zeros(21))
+    feature_store, keying = installed("feature_store"), installed("keying")
+    doubt = importlib.import_module(f"{MODULE}.solver.doubt")
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    slides, legs = feature_store.stance_slides(rig)
+    assert sorted(slides) == list(FRAMES)
+    assert sorted(legs) == sorted(f"{part}.{side}" for part in ("Thigh", "Shin", "Foot", "Toe") for side in "LR")
+    # The stiller foot's move, from the bones' ends Blender puts in the world on each keyed frame.
+    ends = {}
+    for frame in FRAMES:
+        bpy.context.scene.frame_set(frame)
+        world = np.array(rig.matrix_world)
+        ends[frame] = {side: np.array([[tuple(world @ np.array([*getattr(rig.pose.bones[f"{part}.{side}"], end), 1.0]))[:3]
+                                        for end in ("head", "tail")] for part in ("Foot", "Toe")]).reshape(-1, 3) for side in "LR"}
+    moves = [min(np.linalg.norm(ends[k][s] - ends[k - 1][s], axis=-1).mean() for s in "LR") * 1000.0 for k in FRAMES[1:]]
+    moves = [moves[0]] + moves
+    expected = [np.mean([moves[j] for j in range(len(moves)) if abs(j - i) <= doubt.WINDOW]) for i in range(len(moves))]
+    np.testing.assert_allclose([slides[k] for k in FRAMES], expected, rtol=1e-3, atol=0.01)
+    print("slides (mm a frame):", np.round([slides[k] for k in FRAMES], 2))
+    names, weighed = feature_store.bone_doubts(rig, list(FRAMES))
+    stored = rig.vas.stance_slides
+    rig.vas.stance_slides = "{}"
+    _, plain = feature_store.bone_doubts(rig, list(FRAMES))
+    rig.vas.stance_slides = stored
+    leg = np.isin(names, legs)
+    factor = 1.0 + np.minimum(expected, doubt.SLIDE_CAP_MM)[:, None] / doubt.SLIDE_MM
+    np.testing.assert_allclose(weighed[:, leg], plain[:, leg] * factor, rtol=1e-3)
+    np.testing.assert_array_equal(weighed[:, ~leg], plain[:, ~leg])
+    fcurve = keying.channelbag(rig).fcurves.find(keying.DOUBT_PATH)
+    np.testing.assert_allclose([fcurve.evaluate(k) for k in FRAMES], weighed.max(axis=1), rtol=1e-5)
+    bpy.ops.ed.undo_push(message="before")
+    assert bpy.ops.vas.solve(frame_start=5, frame_end=8) == {"FINISHED"}
+    bpy.ops.ed.undo_push(message="Solve 5-8")
+    rig = bpy.data.objects["Rig"]
+    again, _ = feature_store.stance_slides(rig)
+    assert [again[k] for k in (1, 2, 3, 4)] == [slides[k] for k in (1, 2, 3, 4)], "frames left out keep their slides"
+    assert any(again[k] != slides[k] for k in (5, 6, 7, 8)), "the re-solved frames' slides are their own solve's"
+    bpy.ops.ed.undo()
+    rig = bpy.data.objects["Rig"]
+    assert feature_store.stance_slides(rig) == (slides, legs), "undo takes the re-solve's slides back"

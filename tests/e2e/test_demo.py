@@ -31,9 +31,9 @@ def test_demo_fits_the_video(demo):
     assert summary["mpjpe_mm"] <= 150.0, summary
     # The confidence is what the panel lists lines by: the bad tracks must be among the doubted.
     assert summary["tracking_p95_trusted_px"] <= 2.5 and summary["tracking_doubted_share"] <= 0.3, summary
-    # The doubt follows the worst joint: on the full 72 frames r 0.57 / 0.46 against the residual's
-    # 0.12 / 0.11 on 5.2 / 4.5. On these 24 frames, since the Depth Pull, only 0.33 / 0.34 against
-    # 0.35 / 0.34 (before the upper arm's side reach changed): positive, but no better than the residual here.
+    # The doubt follows the worst joint: on the full 72 frames r 0.62 / 0.53 against the residual's
+    # 0.12 / 0.11 on 5.2 / 4.5. On these 24 frames only 0.35 / 0.32 against 0.38 / 0.25 (0.22 / 0.32
+    # before the stance slide weighed the legs): positive, but not always better than the residual here.
     assert summary["doubt_px_worst_joint_r"] >= 0.2, summary
 
 
