@@ -25,9 +25,9 @@ from video_animation_studio.solver.depth_hints import DepthHint  # noqa: E402
 from video_animation_studio.solver.depth_review import depth_decisions  # noqa: E402
 from video_animation_studio.solver.sequence import flip_stretch, solve_sequence  # noqa: E402
 from video_animation_studio.solver.skeleton import SkeletonPose  # noqa: E402
-from depth_review_survey import LIMBS, stacked  # noqa: E402
+from depth_review_survey import stacked  # noqa: E402
 from skeleton_scenes import WALK_BVH, walk_camera, walk_features  # noqa: E402
-from user_rigs import cmu_user_rig, joint_errors  # noqa: E402
+from user_rigs import LIMB_ROLES, cmu_user_rig, joint_errors  # noqa: E402
 
 FRAMES = 300
 
@@ -50,7 +50,7 @@ def main():
     roles = recognise(sk.names, sk.parents, sk.heads, sk.tails)
     model = body_model(sk, roles.role, roles.side)
     m = model.skeleton
-    limbs = [n for n, r in zip(sk.names, model.role) if r in LIMBS]
+    limbs = [n for n, r in zip(sk.names, model.role) if r in LIMB_ROLES]
     camera, cfa = walk_camera(user, "three_quarter")
     fs = walk_features(user, camera, cfa, "joints", noise_px=1.0, seed=0)
     frames = fs.frames[:FRAMES]
