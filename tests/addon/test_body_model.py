@@ -147,12 +147,13 @@ def test_the_cmu_walk_through_blenders_importer_solves_from_rest_with_its_anatom
     assert errors['AUTO'] < 0.85 * errors['OFF'] and errors['AUTO'] < 60.0, errors
 
 
-def test_the_solve_weighs_the_legs_doubt_by_the_stiller_foots_slide(blender, movie_file):
+def test_the_solve_weighs_the_legs_doubt_by_the_stiller_foots_slide(blender, movie_file, tmp_path):
     """A humanoid walking: the solve stores how far the stiller foot slid on each frame, measured here
     again from the keyed pose as Blender evaluates it; the legs' doubt (overlay and keyed curve) is
     their residual's times 1 + slide / 5 mm (the slide up to 20 mm), the other bones' the residual's;
-    re-solving some frames keeps the others' slides, and one undo takes a re-solve's slides back.
-    (This walk turns the bones in place, so both feet move: every frame has a slide.)"""
+    re-solving some frames keeps the others' slides, one undo takes a re-solve's slides back, and
+    the .blend keeps them. (This walk turns the bones in place, so both feet move: every frame has a
+    slide.)"""
     import importlib
 
     bpy = blender
@@ -196,3 +197,7 @@ def test_the_solve_weighs_the_legs_doubt_by_the_stiller_foots_slide(blender, mov
     bpy.ops.ed.undo()
     rig = bpy.data.objects["Rig"]
     assert feature_store.stance_slides(rig) == (slides, legs), "undo takes the re-solve's slides back"
+    path = tmp_path / "slides.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    assert installed("feature_store").stance_slides(bpy.data.objects["Rig"]) == (slides, legs), "saved with the .blend"
