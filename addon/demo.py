@@ -221,7 +221,7 @@ def _add_lines(actor, lines, view=0):
 NAMED_SETTINGS = ("use_ground", "use_smoothing", "solve_both_ways", "use_depth_pull", "body_model", "solve_mode")
 # The actor's properties that are not solve or track settings: data, and where the panels are.
 _NOT_SETTINGS = {"clip", "camera", "features", "active_bone", "active_bone_index", "active_feature_index", "depth_hints", "depth_decisions",
-                 "stance_slides", "views", "shown_view"}
+                 "foot_ends", "views", "shown_view"}
 
 
 def settings_of(armature):

@@ -9,11 +9,13 @@ A feature's number is its index in the collection: the solve carries it (``Featu
 and writes each line's residual back (``set_residuals``).
 """
 import collections
+import functools
 import json
 
 import numpy as np
 
 from ..solver.doubt import WINDOW, with_stance
+from ..solver.doubt import stance_slides as stance_slides_of
 from ..solver.doubt import bone_doubts as doubts_of
 from ..solver.features import Feature, FeatureSet, too_short
 from . import coords
@@ -321,7 +323,8 @@ def residual(item):
 def bone_doubts(armature, frames):
     """(bone names, (len(frames), B) pixels): each bone's doubt on the scene's ``frames``
     (``solver.doubt``) from the residuals the solves left on the lines the solve uses (every view's,
-    each on the scene frame its view's clock puts it on, ``properties.view_clock``), over the frames that have them."""
+    each on the scene frame its view's clock puts it on, ``properties.view_clock``), over the frames that have them,
+    the legs' weighed by the stiller foot's slide there (``stance_slides``)."""
     from .properties import actor_views, nearest_scene_frame, view_clock
 
     frames = np.asarray(frames, dtype=np.int64)
@@ -346,18 +349,45 @@ def bone_doubts(armature, frames):
 
 
 def stance_slides(armature):
-    """({frame: mm a frame}, leg bone names): the stiller foot's slide on the solved frames
-    (``solver.doubt.stance_slides``) and the bones whose doubt it weighs, as the solves stored them."""
-    stored = json.loads(armature.vas.stance_slides or "{}")
-    return {int(k): float(v) for k, v in stored.get("slides", {}).items()}, list(stored.get("legs", []))
+    """({frame: mm a frame}, leg bone names): the stiller foot's slide on each frame a solve stored
+    feet on (``solver.doubt.stance_slides`` over all of them, so a re-solve's neighbours count) and
+    the bones whose doubt it weighs. A stored value that is not the solve's (edited by hand) counts
+    as none."""
+    slides, legs = _slides_of(armature.vas.foot_ends or "{}")
+    return dict(slides), list(legs)
 
 
-def store_stance_slides(armature, frames, slides_mm, legs):
-    """Keep a solve's ``slides_mm`` on ``frames`` in place of those stored there, the other frames'
-    kept; legs: the leg bone names (none: a rig without a body model, whose frames then weigh nothing)."""
-    slides, _ = stance_slides(armature)
-    slides.update({int(k): float(v) for k, v in zip(frames, slides_mm)})
-    armature.vas.stance_slides = json.dumps({"legs": list(legs), "slides": {str(k): v for k, v in sorted(slides.items())}})
+@functools.lru_cache(maxsize=4)
+def _slides_of(stored):
+    try:
+        data = json.loads(stored)
+        by_frame = {int(k): v for k, v in data.get("frames", {}).items()}
+        frames = sorted(by_frame)
+        feet = len(by_frame[frames[0]]) if frames else 0
+        slides = stance_slides_of(frames, [np.array([by_frame[k][i] for k in frames], dtype=float) for i in range(feet)])
+        legs = [str(name) for name in data.get("legs", [])]
+    except (ValueError, TypeError, AttributeError, KeyError, IndexError):
+        return {}, []
+    return dict(zip(frames, (float(v) for v in slides))), legs
+
+
+def store_foot_ends(armature, frames, ends, legs):
+    """Keep a solve's feet on ``frames`` in place of those stored there, the other frames' kept;
+    ends: per foot (F, K, 3) metres in still axes (``solver.doubt.foot_ends``), None: a solve
+    without a body model, whose frames then hold none; legs: the leg bone names (kept when None)."""
+    try:
+        data = json.loads(armature.vas.foot_ends or "{}")
+        stored = {int(k): v for k, v in data.get("frames", {}).items()}
+        kept_legs = list(data.get("legs", []))
+    except (ValueError, TypeError, AttributeError):
+        stored, kept_legs = {}, []
+    for i, k in enumerate(frames):
+        if ends is None:
+            stored.pop(int(k), None)
+        else:
+            stored[int(k)] = [np.round(e[i], 5).tolist() for e in ends]
+    armature.vas.foot_ends = json.dumps({"legs": kept_legs if legs is None else list(legs),
+                                         "frames": {str(k): v for k, v in sorted(stored.items())}})
 
 
 def doubted_lines(armature, threshold=LOW_CONFIDENCE, view=None):

@@ -15,7 +15,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from . import body, coords, feature_store, hint_store, keying, rig, status
 from ..solver.depth_hints import DepthHint
-from ..solver.doubt import frame_doubts, stance_bones, stance_slides
+from ..solver.doubt import foot_ends, frame_doubts, stance_bones
 from ..solver.resample import on_scene_frames
 from .errors import UserError, reports_user_errors
 from .properties import (SOLVE_MODE_ITEMS, ArmatureOperator, active_armature, actor_clip, actor_views, check_view, solver_mode,
@@ -523,19 +523,37 @@ def review(job, results):
 
 
 def _store_stance(armature, job, solved):
-    """Store how far the stiller foot slid on each of the ``solved`` frames (``solver.doubt``), which
-    weighs the legs' doubt; a lone frame cannot say (the stored value stays), a rig not recognised as a
-    body has none."""
-    if len(solved) < 2:
+    """Store the feet of the ``solved`` frames, whose slide weighs the legs' doubt (``solver.doubt``),
+    in world axes when the armature moves; a solve without a body model stores none there."""
+    if not solved:
         return
     frames = [r.frame for r in solved]
-    roles = None if job.body is None else job.body.roles
-    if roles is None or not roles.humanoid:
-        feature_store.store_stance_slides(armature, frames, np.zeros(len(frames)), [])
+    model = None if job.body is None else job.body.model
+    if model is None:
+        feature_store.store_foot_ends(armature, frames, None, None)
         return
-    feet, legs = stance_bones(roles.role, roles.side)
-    slides = stance_slides(frames, np.stack([r.heads for r in solved]), np.stack([r.tails for r in solved]), feet)
-    feature_store.store_stance_slides(armature, frames, slides, [job.skeleton.names[b] for b in legs])
+    feet, legs = stance_bones(model.role, model.side)
+    ends = foot_ends(np.stack([r.heads for r in solved]), np.stack([r.tails for r in solved]), feet)
+    if _moves(armature, own_transform_only=True):
+        # A planted foot stands still in the world, not on an armature that travels.
+        worlds = np.stack(_world_matrices(bpy.context.scene, armature, frames))
+        spin = worlds[:, :3, :3] / np.linalg.norm(worlds[:, :3, 0], axis=-1)[:, None, None]
+        shift = worlds[:, :3, 3] * (job.scale / np.linalg.norm(worlds[:, :3, 0], axis=-1))[:, None]
+        ends = [np.einsum("fij,fkj->fki", spin, e) + shift[:, None] for e in ends]
+    feature_store.store_foot_ends(armature, frames, ends, [job.skeleton.names[b] for b in legs])
+
+
+def _world_matrices(scene, armature, frames):
+    """The armature's world matrices on ``frames`` (the scene's frame restored)."""
+    current = scene.frame_current
+    try:
+        out = []
+        for frame in frames:
+            scene.frame_set(int(frame))
+            out.append(np.array(armature.matrix_world))
+        return out
+    finally:
+        scene.frame_set(current)
 
 
 def apply(armature, job, results, decisions=None):

@@ -255,8 +255,8 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
     depth_hints: CollectionProperty(type=VAS_PG_depth_hint)
     depth_decisions: StringProperty(name="Depth Decisions", description="The depth decisions of the last solve, as "
                                     "JSON (``hint_store.decisions``)", default="[]")
-    stance_slides: StringProperty(name="Stance Slides", description="How far the stiller foot slid on each solved frame "
-                                  "and the leg bones that weighs, as JSON (``feature_store.stance_slides``)", default="{}")
+    foot_ends: StringProperty(name="Foot Ends", description="The solved feet's bone ends on each solved frame and the leg "
+                              "bones whose doubt their slide weighs, as JSON (``feature_store.stance_slides``)", default="{}")
 
 
 def direction_property(what):

@@ -17,15 +17,18 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["WINDOW", "SLIDE_MM", "SLIDE_CAP_MM", "bone_doubts", "frame_doubts", "stance_bones", "stance_slides", "with_stance"]
+__all__ = ["WINDOW", "SLIDE_MM", "SLIDE_CAP_MM", "bone_doubts", "frame_doubts", "foot_ends", "stance_bones", "stance_slides",
+           "with_stance"]
 
 # Frames either side whose bone residuals a frame's doubt averages.
 WINDOW = 2
 # A planted foot moves less than this a frame (issue 24's foot-lock target): where the stiller foot
 # slides this much, its legs' doubt doubles; past SLIDE_CAP_MM (no planted foot moves so) more slide
-# says nothing more (a branch switch jumps the feet by tens of centimetres).
+# says nothing more (a branch switch jumps the feet further).
 SLIDE_MM = 5.0
 SLIDE_CAP_MM = 4.0 * SLIDE_MM
+# The body model's leg roles (``sample_rigs.body_rig.LEG``; the solver does not import the rig side).
+_LEG = ("thigh", "shin", "foot", "toe")
 
 
 def bone_doubts(frames, feature_frames, feature_bones, residuals_px, bone_count: int, window: int = WINDOW) -> np.ndarray:
@@ -59,35 +62,47 @@ def frame_doubts(bone_doubts_px: np.ndarray) -> np.ndarray:
 
 def stance_bones(role, side):
     """(feet, legs) from the body model's per-bone ``role`` and ``side``: one index array per side
-    with a foot (its foot and toe bones, for ``stance_slides``), and every leg bone (thigh, shin,
-    foot, toe: the columns ``with_stance`` weighs)."""
+    with a foot (its foot and toe bones, for ``foot_ends``), and every leg bone (the columns
+    ``with_stance`` weighs)."""
     role, side = list(role), list(side)
     feet = [np.array([b for b, (r, s) in enumerate(zip(role, side)) if r in ("foot", "toe") and s == which], dtype=np.intp)
             for which in sorted({s for r, s in zip(role, side) if r == "foot"})]
-    legs = np.array([b for b, r in enumerate(role) if r in ("thigh", "shin", "foot", "toe")], dtype=np.intp)
+    legs = np.array([b for b, r in enumerate(role) if r in _LEG], dtype=np.intp)
     return feet, legs
 
 
-def stance_slides(frames, heads, tails, feet, window: int = WINDOW) -> np.ndarray:
-    """(F,) mm a frame: how far the stiller foot moved on each of ``frames`` (solved frame numbers,
-    increasing), averaged over the solved frames within ``window``.
+def foot_ends(heads, tails, feet) -> list:
+    """[(F, 2 K, 3)] per foot of ``feet`` (``stance_bones``): its K bones' heads and tails on each
+    frame, from heads, tails (F, N, 3) of the solved poses; ``stance_slides`` reads them."""
+    heads, tails = np.asarray(heads, dtype=float), np.asarray(tails, dtype=float)
+    feet = [np.asarray(f, dtype=np.intp) for f in feet]
+    return [np.concatenate([heads[:, bones], tails[:, bones]], axis=1) for bones in feet if len(bones)]
 
-    heads, tails: (F, N, 3) armature-space joints in metres of each frame's solved pose; feet: one
-    index array per foot (its foot and toe bones). A foot's move is the mean of its bones' ends' moves
-    from the solved frame before, per frame between them; the first frame takes the second's. Zeros
-    without two feet or two frames.
+
+def stance_slides(frames, ends, window: int = WINDOW) -> np.ndarray:
+    """(F,) mm a frame: how far the stiller foot moved on each of ``frames`` (solved frame numbers,
+    strictly increasing), averaged over the solved frames within ``window``.
+
+    ends: per foot (F, K, 3) metres, its bone ends (``foot_ends``) in axes that stand still. A foot's
+    move is the mean of its ends' moves from the solved frame before, per frame between them; the
+    first frame takes the second's. Zeros without two feet or two frames. ValueError for frames
+    out of order or ends that are not finite.
     """
     frames = np.asarray(frames, dtype=np.int64)
     F = len(frames)
-    feet = [np.asarray(f, dtype=np.intp) for f in feet if len(f)]
-    if F < 2 or len(feet) < 2:
+    if F > 1 and not np.all(np.diff(frames) > 0):
+        raise ValueError(f"stance_slides needs frames in increasing order, each once, got {frames.tolist()}")
+    ends = [np.asarray(e, dtype=float) for e in ends]
+    if any(e.shape[:1] != (F,) or e.ndim != 3 or e.shape[2] != 3 for e in ends):
+        raise ValueError(f"stance_slides needs each foot's ends as ({F}, K, 3), got {[e.shape for e in ends]}")
+    if not all(np.all(np.isfinite(e)) for e in ends):
+        raise ValueError("stance_slides needs finite foot positions")
+    if F < 2 or len(ends) < 2:
         return np.zeros(F)
-    heads, tails = np.asarray(heads, dtype=float), np.asarray(tails, dtype=float)
     steps = np.diff(frames).astype(float)
     moves = []
-    for bones in feet:
-        ends = np.concatenate([heads[:, bones], tails[:, bones]], axis=1)
-        move = np.linalg.norm(np.diff(ends, axis=0), axis=-1).mean(axis=1) / steps
+    for e in ends:
+        move = np.linalg.norm(np.diff(e, axis=0), axis=-1).mean(axis=1) / steps
         moves.append(np.r_[move[0], move])
     stiller = 1000.0 * np.min(moves, axis=0)
     return np.array([stiller[np.abs(frames - k) <= window].mean() for k in frames])

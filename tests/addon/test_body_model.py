@@ -147,57 +147,105 @@ def test_the_cmu_walk_through_blenders_importer_solves_from_rest_with_its_anatom
     assert errors['AUTO'] < 0.85 * errors['OFF'] and errors['AUTO'] < 60.0, errors
 
 
+def _keyed_slides(bpy, rig, frames, window):
+    """The stiller foot's slide (mm a frame) on each of ``frames``, from the feet's bone ends Blender
+    puts in the world on each keyed frame: the check on what the solve stores."""
+    ends = {}
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        world = np.array(rig.matrix_world)
+        ends[frame] = {side: np.array([(world @ np.array([*getattr(rig.pose.bones[f"{part}.{side}"], end), 1.0]))[:3]
+                                       for part in ("Foot", "Toe") for end in ("head", "tail")]) for side in "LR"}
+    moves = [min(np.linalg.norm(ends[k][s] - ends[j][s], axis=-1).mean() for s in "LR") * 1000.0 / (k - j)
+             for j, k in zip(frames[:-1], frames[1:])]
+    moves = [moves[0]] + moves
+    return [float(np.mean([m for f, m in zip(frames, moves) if abs(f - k) <= window])) for k in frames]
+
+
 def test_the_solve_weighs_the_legs_doubt_by_the_stiller_foots_slide(blender, movie_file, tmp_path):
-    """A humanoid walking: the solve stores how far the stiller foot slid on each frame, measured here
-    again from the keyed pose as Blender evaluates it; the legs' doubt (overlay and keyed curve) is
-    their residual's times 1 + slide / 5 mm (the slide up to 20 mm), the other bones' the residual's;
-    re-solving some frames keeps the others' slides, one undo takes a re-solve's slides back, and
-    the .blend keeps them. (This walk turns the bones in place, so both feet move: every frame has a
-    slide.)"""
+    """A humanoid whose legs swing faster and faster (both feet move, 2-20 mm a frame): the solve
+    stores each frame's feet, and the slide read back is the one measured here again from the keyed
+    pose as Blender evaluates it, after the whole range, a re-solve of part of it and a lone frame's
+    solve; the legs' doubt (overlay and keyed curve) is their residual's times 1 + slide / 5 mm (the
+    slide up to 20 mm), the other bones' the residual's; a solve with the body model off leaves its
+    frames unweighed and the leg list as it was; one undo takes a re-solve's feet back, and the
+    .blend keeps them."""
     import importlib
 
     bpy = blender
-    rig, _ = _rolled_walker(bpy, movie_file, np.zeros(21))
-    feature_store, keying = installed("feature_store"), installed("keying")
+    rig = add_video_rig(bpy, movie_file, [b[:4] for b in _walker_bones(np.zeros(21))])
+    swing = {f: {"Thigh.L": (0.0015 * f * f, 0.0, 0.0), "Thigh.R": (-0.0015 * f * f, 0.0, 0.0), "Shin.L": (-0.2, 0.0, 0.0),
+                 "Shin.R": (-0.2, 0.0, 0.0)} for f in FRAMES}
+    filmed_features(bpy, rig, FRAMES, lambda frame: swing[frame])
+    feature_store, keying, ops_solve = installed("feature_store"), installed("keying"), installed("ops_solve")
+    window = importlib.import_module(f"{MODULE}.solver.doubt").WINDOW
     doubt = importlib.import_module(f"{MODULE}.solver.doubt")
+    frames = list(FRAMES)
     assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
     slides, legs = feature_store.stance_slides(rig)
-    assert sorted(slides) == list(FRAMES)
+    assert sorted(slides) == frames
     assert sorted(legs) == sorted(f"{part}.{side}" for part in ("Thigh", "Shin", "Foot", "Toe") for side in "LR")
-    # The stiller foot's move, from the bones' ends Blender puts in the world on each keyed frame.
-    ends = {}
-    for frame in FRAMES:
-        bpy.context.scene.frame_set(frame)
-        world = np.array(rig.matrix_world)
-        ends[frame] = {side: np.array([[tuple(world @ np.array([*getattr(rig.pose.bones[f"{part}.{side}"], end), 1.0]))[:3]
-                                        for end in ("head", "tail")] for part in ("Foot", "Toe")]).reshape(-1, 3) for side in "LR"}
-    moves = [min(np.linalg.norm(ends[k][s] - ends[k - 1][s], axis=-1).mean() for s in "LR") * 1000.0 for k in FRAMES[1:]]
-    moves = [moves[0]] + moves
-    expected = [np.mean([moves[j] for j in range(len(moves)) if abs(j - i) <= doubt.WINDOW]) for i in range(len(moves))]
-    np.testing.assert_allclose([slides[k] for k in FRAMES], expected, rtol=1e-3, atol=0.01)
-    print("slides (mm a frame):", np.round([slides[k] for k in FRAMES], 2))
-    names, weighed = feature_store.bone_doubts(rig, list(FRAMES))
-    stored = rig.vas.stance_slides
-    rig.vas.stance_slides = "{}"
-    _, plain = feature_store.bone_doubts(rig, list(FRAMES))
-    rig.vas.stance_slides = stored
-    leg = np.isin(names, legs)
+    expected = _keyed_slides(bpy, rig, frames, window)
+    print("slides (mm a frame):", np.round([slides[k] for k in frames], 2))
+    np.testing.assert_allclose([slides[k] for k in frames], expected, rtol=1e-3, atol=0.02)
     factor = 1.0 + np.minimum(expected, doubt.SLIDE_CAP_MM)[:, None] / doubt.SLIDE_MM
+    assert np.ptp(factor) > 1.0, "the slides differ from frame to frame, under the cap"
+    names, weighed = feature_store.bone_doubts(rig, frames)
+    stored = rig.vas.foot_ends
+    rig.vas.foot_ends = "{}"
+    _, plain = feature_store.bone_doubts(rig, frames)
+    rig.vas.foot_ends = "not json"
+    assert feature_store.stance_slides(rig) == ({}, []), "a value edited by hand weighs nothing"
+    rig.vas.foot_ends = stored
+    leg = np.isin(names, legs)
     np.testing.assert_allclose(weighed[:, leg], plain[:, leg] * factor, rtol=1e-3)
     np.testing.assert_array_equal(weighed[:, ~leg], plain[:, ~leg])
     fcurve = keying.channelbag(rig).fcurves.find(keying.DOUBT_PATH)
-    np.testing.assert_allclose([fcurve.evaluate(k) for k in FRAMES], weighed.max(axis=1), rtol=1e-5)
+    np.testing.assert_allclose([fcurve.evaluate(k) for k in frames], weighed.max(axis=1), rtol=1e-5)
+    # Part of the range re-solved, then one frame alone: the neighbours' slides follow the keys.
     bpy.ops.ed.undo_push(message="before")
     assert bpy.ops.vas.solve(frame_start=5, frame_end=8) == {"FINISHED"}
     bpy.ops.ed.undo_push(message="Solve 5-8")
     rig = bpy.data.objects["Rig"]
     again, _ = feature_store.stance_slides(rig)
-    assert [again[k] for k in (1, 2, 3, 4)] == [slides[k] for k in (1, 2, 3, 4)], "frames left out keep their slides"
-    assert any(again[k] != slides[k] for k in (5, 6, 7, 8)), "the re-solved frames' slides are their own solve's"
+    assert [again[k] for k in (1, 2)] == [slides[k] for k in (1, 2)], "frames the re-solve cannot reach keep their slides"
+    np.testing.assert_allclose([again[k] for k in frames], _keyed_slides(bpy, rig, frames, window), rtol=1e-3, atol=0.02)
     bpy.ops.ed.undo()
     rig = bpy.data.objects["Rig"]
-    assert feature_store.stance_slides(rig) == (slides, legs), "undo takes the re-solve's slides back"
-    path = tmp_path / "slides.blend"
+    assert feature_store.stance_slides(rig) == (slides, legs), "undo takes the re-solve's feet back"
+    assert ops_solve.solve(bpy.context, rig, 6, 6).keyed == [6]
+    np.testing.assert_allclose([feature_store.stance_slides(rig)[0][k] for k in frames], _keyed_slides(bpy, rig, frames, window),
+                               rtol=1e-3, atol=0.02)
+    rig.vas.body_model = 'OFF'
+    assert ops_solve.solve(bpy.context, rig, 7, 8).keyed == [7, 8]
+    off, off_legs = feature_store.stance_slides(rig)
+    assert sorted(off) == frames[:6] and off_legs == legs, "frames solved without the body model hold no feet"
+    names, weighed = feature_store.bone_doubts(rig, [7, 8])
+    rig.vas.foot_ends = "{}"
+    np.testing.assert_array_equal(weighed, feature_store.bone_doubts(rig, [7, 8])[1])
+    path = tmp_path / "feet.blend"
+    rig.vas.foot_ends = stored
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     bpy.ops.wm.open_mainfile(filepath=str(path))
     assert installed("feature_store").stance_slides(bpy.data.objects["Rig"]) == (slides, legs), "saved with the .blend"
+
+
+def test_the_feet_of_an_armature_that_travels_are_measured_in_the_world(blender, movie_file):
+    """The same swinging legs on an armature object keyed to travel 30 mm a frame: the slides the
+    solve stores are the world's (the feet move with the object), as Blender evaluates the keys."""
+    import importlib
+
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file, [b[:4] for b in _walker_bones(np.zeros(21))])
+    for frame in FRAMES:
+        rig.location = (0.03 * frame, 0.0, 0.0)
+        rig.keyframe_insert("location", frame=frame)
+    swing = {f: {"Thigh.L": (0.0015 * f * f, 0.0, 0.0), "Thigh.R": (-0.0015 * f * f, 0.0, 0.0)} for f in FRAMES}
+    filmed_features(bpy, rig, FRAMES, lambda frame: swing[frame], moving=True)
+    window = importlib.import_module(f"{MODULE}.solver.doubt").WINDOW
+    assert installed("ops_solve").solve(bpy.context, rig, 1, 8).keyed == list(FRAMES)
+    slides, _ = installed("feature_store").stance_slides(rig)
+    expected = _keyed_slides(bpy, rig, list(FRAMES), window)
+    print("slides (mm a frame):", np.round([slides[k] for k in FRAMES], 2))
+    assert min(expected) > 20.0, "the travel shows in the world's slides"
+    np.testing.assert_allclose([slides[k] for k in FRAMES], expected, rtol=1e-3, atol=0.02)

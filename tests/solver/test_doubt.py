@@ -2,10 +2,12 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from video_animation_studio.sample_rigs.body_roles import recognise
 from video_animation_studio.solver.anatomy import body_model
-from video_animation_studio.solver.doubt import SLIDE_CAP_MM, SLIDE_MM, WINDOW, bone_doubts, frame_doubts, stance_bones, stance_slides, with_stance
+from video_animation_studio.solver.doubt import (SLIDE_CAP_MM, SLIDE_MM, WINDOW, bone_doubts, foot_ends, frame_doubts, stance_bones,
+                                                 stance_slides, with_stance)
 from video_animation_studio.solver.sequence import solve_sequence
 from video_animation_studio.solver.skeleton import SkeletonPose
 
@@ -55,38 +57,47 @@ def test_a_lost_line_makes_its_bone_and_frames_the_doubted_ones():
     assert per_frame[15:20].min() > 4.0 * np.median(np.r_[per_frame[:15 - WINDOW], per_frame[20 + WINDOW:]])
 
 
-def _feet_moving(moves_mm):
-    """heads, tails (F, 4, 3) metres: bones 0-1 the left foot, 2-3 the right, each foot's ends
-    moved along x by ``moves_mm`` (F - 1, 2) from the frame before."""
-    x = np.vstack([np.zeros(2), np.cumsum(moves_mm, axis=0)]) / 1000.0
-    heads = np.zeros((len(x), 4, 3))
-    heads[:, :2, 0] = x[:, :1]
-    heads[:, 2:, 0] = x[:, 1:]
-    tails = heads + np.array([0.0, 0.1, 0.0])
-    return heads, tails
-
-
 def test_the_stance_slide_is_the_stiller_foots_move_averaged_over_the_window():
-    """Frames 1, 2, 3, 5, 6 (4 unsolved): the left foot planted while the right swings, then both
-    moving (4 and 10 mm a frame, 8 mm over the two frames 3 -> 5): each frame's slide is the stiller
-    foot's per frame, the first frame taking the second's, averaged over the solved frames within
-    the window; the legs' doubts are weighed by it (up to the cap) and the other bones' are not."""
+    """Frames 1, 2, 3, 5, 6 (4 unsolved). The left foot slides along x (30, 30 mm a frame, 8 mm over
+    the two frames 3 -> 5, then 4); the right one spins about its middle, its ends 0.1 m apart (0.02
+    rad a frame, then 0.2), so its ends move though their mean stays put. Each frame's slide is the
+    stiller foot's move per frame, the mean of its ends' moves (the right foot's first, then the
+    left's), the first frame taking the second's, averaged over the solved frames within the window;
+    the legs' doubts are weighed by it (up to the cap) and the other bones' are not."""
     frames = np.array([1, 2, 3, 5, 6])
-    heads, tails = _feet_moving([[0.0, 30.0], [0.0, 30.0], [8.0, 60.0], [4.0, 10.0]])
-    feet = [np.array([0, 1]), np.array([2, 3])]
-    raw = [0.0, 0.0, 0.0, 4.0, 4.0]
-    np.testing.assert_allclose(stance_slides(frames, heads, tails, feet, window=0), raw)
-    np.testing.assert_allclose(stance_slides(frames, heads, tails, feet, window=1), [0.0, 0.0, 0.0, 4.0, 4.0])
-    np.testing.assert_allclose(stance_slides(frames, heads, tails, feet, window=2), [0.0, 0.0, 1.0, 8.0 / 3, 4.0])
-    assert stance_slides(frames, heads, tails, feet[:1]).tolist() == [0.0] * 5  # one foot: nothing to compare
-    assert stance_slides(frames[:1], heads[:1], tails[:1], feet).tolist() == [0.0]
+    left_x = np.array([0.0, 30.0, 60.0, 68.0, 72.0]) / 1000.0
+    shift = np.stack([left_x, 0 * left_x, 0 * left_x], axis=-1)[:, None]
+    left = np.stack([np.zeros((5, 3)), np.tile([0.0, 0.1, 0.0], (5, 1))], axis=1) + shift
+    angle = np.array([0.0, 0.02, 0.04, 0.44, 0.64])
+    half = 0.05 * np.stack([np.cos(angle), np.sin(angle), 0 * angle], axis=-1)
+    right = np.stack([-half, half], axis=1)
+    chord = lambda turn: 2.0 * 0.05 * np.sin(turn / 2.0) * 1000.0  # noqa: E731 - mm an end moves, turned by ``turn``
+    raw = [chord(0.02), chord(0.02), chord(0.02), 4.0, 4.0]
+    assert chord(0.4) / 2 > 4.0 and chord(0.2) > 4.0, "the left foot is the stiller one on frames 5 and 6"
+    np.testing.assert_allclose(stance_slides(frames, [left, right], window=0), raw)
+    np.testing.assert_allclose(stance_slides(frames, [left, right], window=2),
+                               [np.mean(raw[:3]), np.mean(raw[:3]), np.mean(raw[:4]), np.mean(raw[2:]), np.mean(raw[3:])])
+    assert stance_slides(frames, [left]).tolist() == [0.0] * 5  # one foot: nothing to compare
+    assert stance_slides(frames[:1], [left[:1], right[:1]]).tolist() == [0.0]
+    for bad in ([1, 2, 2, 5, 6], [1, 3, 2, 5, 6]):
+        with pytest.raises(ValueError, match="increasing order"):
+            stance_slides(bad, [left, right])
+    with pytest.raises(ValueError, match="finite"):
+        stance_slides(frames, [left, np.where(np.arange(5)[:, None, None] == 2, np.nan, right)])
     doubts = np.ones((5, 3))
-    weighed = with_stance(doubts, stance_slides(frames, heads, tails, feet, window=0), [0, 2])
+    weighed = with_stance(doubts, raw, [0, 2])
     np.testing.assert_allclose(weighed[:, [0, 2]], 1.0 + np.array(raw)[:, None] / SLIDE_MM * np.ones(2))
     np.testing.assert_allclose(weighed[:, 1], 1.0)
     # A slide past the cap (both feet jumping at a branch switch) weighs no more than the cap.
     np.testing.assert_allclose(with_stance(doubts, [0.0, SLIDE_CAP_MM, 300.0, 1.0, 2.0], [1])[:, 1],
                                [1.0, 1.0 + SLIDE_CAP_MM / SLIDE_MM, 1.0 + SLIDE_CAP_MM / SLIDE_MM, 1.2, 1.4])
+
+
+def test_foot_ends_are_each_foots_bones_heads_and_tails():
+    heads, tails = np.arange(2 * 4 * 3.0).reshape(2, 4, 3), -np.arange(2 * 4 * 3.0).reshape(2, 4, 3)
+    left, right = foot_ends(heads, tails, [np.array([0, 1]), np.array([3]), np.array([], dtype=np.intp)])
+    np.testing.assert_array_equal(left, np.concatenate([heads[:, [0, 1]], tails[:, [0, 1]]], axis=1))
+    np.testing.assert_array_equal(right, np.concatenate([heads[:, [3]], tails[:, [3]]], axis=1))
 
 
 def test_stance_bones_are_the_feet_by_side_and_every_leg_bone():
@@ -121,7 +132,8 @@ def test_the_stance_slide_finds_more_of_the_frames_one_view_gets_wrong():
         bones = fs.bone[[position[int(i)] for i in np.concatenate([r.feature_index for r in solved])]]
         numbers_solved = [r.frame for r in solved]
         doubts = bone_doubts(numbers_solved, numbers, bones, np.concatenate([r.residuals_px for r in solved]), len(sk))
-        slides = stance_slides(numbers_solved, np.stack([r.heads for r in solved]), np.stack([r.tails for r in solved]), feet)
+        ends = foot_ends(np.stack([r.heads for r in solved]), np.stack([r.tails for r in solved]), feet)
+        slides = stance_slides(numbers_solved, ends)
         without.append(np.corrcoef(frame_doubts(doubts), worst)[0, 1])
         with_.append(np.corrcoef(frame_doubts(with_stance(doubts, slides, legs)), worst)[0, 1])
     print(f"r with the worst main joint per draw: residual {np.round(without, 2)}, with the stance {np.round(with_, 2)}")
