@@ -357,16 +357,24 @@ def stance_slides(armature):
     return dict(slides), list(legs)
 
 
+# What a stored value that is not the solve's (edited by hand) raises when read.
+_NOT_STORED = (ValueError, TypeError, AttributeError, KeyError, IndexError)
+
+
+def _stored_feet(stored):
+    """({frame: per foot [[x, y, z], ...]}, leg bone names) of a ``vas.foot_ends`` value."""
+    data = json.loads(stored)
+    return {int(k): v for k, v in data.get("frames", {}).items()}, [str(name) for name in data.get("legs", [])]
+
+
 @functools.lru_cache(maxsize=4)
 def _slides_of(stored):
     try:
-        data = json.loads(stored)
-        by_frame = {int(k): v for k, v in data.get("frames", {}).items()}
+        by_frame, legs = _stored_feet(stored)
         frames = sorted(by_frame)
         feet = len(by_frame[frames[0]]) if frames else 0
         slides = stance_slides_of(frames, [np.array([by_frame[k][i] for k in frames], dtype=float) for i in range(feet)])
-        legs = [str(name) for name in data.get("legs", [])]
-    except (ValueError, TypeError, AttributeError, KeyError, IndexError):
+    except _NOT_STORED:
         return {}, []
     return dict(zip(frames, (float(v) for v in slides))), legs
 
@@ -376,10 +384,8 @@ def store_foot_ends(armature, frames, ends, legs):
     ends: per foot (F, K, 3) metres in still axes (``solver.doubt.foot_ends``), None: a solve
     without a body model, whose frames then hold none; legs: the leg bone names (kept when None)."""
     try:
-        data = json.loads(armature.vas.foot_ends or "{}")
-        stored = {int(k): v for k, v in data.get("frames", {}).items()}
-        kept_legs = list(data.get("legs", []))
-    except (ValueError, TypeError, AttributeError):
+        stored, kept_legs = _stored_feet(armature.vas.foot_ends or "{}")
+    except _NOT_STORED:
         stored, kept_legs = {}, []
     for i, k in enumerate(frames):
         if ends is None:

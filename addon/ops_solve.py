@@ -56,6 +56,8 @@ class SolveJob:
     warning: str = ""
     # The armature's depth hints on the frames to solve (``solver.depth_hints.DepthHint``, bones by name).
     hints: tuple = ()
+    # {frame: (4, 4)} the armature's world matrix on each frame with lines (``transforms``' worlds).
+    worlds: dict = None
     # With several views: camera, camera_from_armature and features are lists, one entry per view with
     # features, named here (``properties.view_name``); () for one view.
     view_names: tuple = ()
@@ -408,13 +410,18 @@ def prepare(context, armature, frame_start, frame_end, mode=None):
         np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale, worlds), None,
         smooth=settings.use_smoothing, restarts=settings.solve_restarts, both_ways=settings.solve_both_ways, body=rig_body,
         asked=asked, warning=overriding_constraints(armature, set(rig_skeleton.names[b] for b in np.unique(features.bone))),
-        hints=tuple(hint_store.hints_on(armature, lined)),
+        hints=tuple(hint_store.hints_on(armature, lined)), worlds=_by_frame(lined, worlds),
     )
     # A solved frame just before the range carries its pose (and the choice of depth flips) on.
     before = frame_start - 1
     if was_solved(armature, before):
         job.initial = job.to_solver(pose_at(context.scene, armature, before, skel, scale))
     return job
+
+
+def _by_frame(frames, worlds):
+    """{frame: (4, 4)} from ``transforms``' worlds on ``frames`` (one matrix when the armature is still)."""
+    return {int(k): worlds[i if len(worlds) == len(frames) else 0] for i, k in enumerate(frames)}
 
 
 def _views_with_features(armature):
@@ -466,16 +473,17 @@ def _prepare_views(context, armature, frame_start, frame_end, mode, views, scale
     lined = np.unique(every[(every >= frame_start) & (every <= frame_end)])
     if not len(lined):
         raise UserError(f"The views' frame offsets leave no frame with lines in {frame_start}-{frame_end}")
-    cameras, poses, worlds = [], [], []
+    cameras, poses, worlds, by_frame = [], [], [], {}
     for view, fs in zip(views, sets):
         mine = np.unique(fs.frame[(fs.frame >= frame_start) & (fs.frame <= frame_end)])
-        camera, pose, moved_scale, view_worlds = transforms(context.scene, view.camera, armature, tuple(view.clip.size),
-                                                            mine if len(mine) else lined[:1])
+        mine = mine if len(mine) else lined[:1]
+        camera, pose, moved_scale, view_worlds = transforms(context.scene, view.camera, armature, tuple(view.clip.size), mine)
         if abs(moved_scale - scale) > 1e-6 * scale:
             raise UserError(f"Armature '{armature.name}' changes scale over the frames with lines: keep its scale constant to solve")
         cameras.append(camera)
         poses.append(pose)
         worlds += view_worlds
+        by_frame.update(_by_frame(mine, view_worlds))
     mode = solver_mode(mode or settings.solve_mode)
     rig_body = body.rig_body(armature, rig_skeleton)
     skel = rig_skeleton if rig_body.model is None else rig_body.model.skeleton
@@ -487,7 +495,7 @@ def _prepare_views(context, armature, frame_start, frame_end, mode, views, scale
         np.arange(frame_start, frame_end + 1), mode, solve_settings(armature, skel, scale, worlds), None,
         smooth=settings.use_smoothing, restarts=settings.solve_restarts, both_ways=settings.solve_both_ways, body=rig_body,
         asked=asked, warning=overriding_constraints(armature, bones), hints=tuple(hint_store.hints_on(armature, lined)),
-        view_names=tuple(view_name(v) for v in views),
+        view_names=tuple(view_name(v) for v in views), worlds=by_frame,
     )
 
 
@@ -524,7 +532,8 @@ def review(job, results):
 
 def _store_stance(armature, job, solved):
     """Store the feet of the ``solved`` frames, whose slide weighs the legs' doubt (``solver.doubt``),
-    in world axes when the armature moves; a solve without a body model stores none there."""
+    in world axes (a planted foot stands still there, also on an armature that travels); a solve
+    without a body model stores none there."""
     if not solved:
         return
     frames = [r.frame for r in solved]
@@ -534,26 +543,12 @@ def _store_stance(armature, job, solved):
         return
     feet, legs = stance_bones(model.role, model.side)
     ends = foot_ends(np.stack([r.heads for r in solved]), np.stack([r.tails for r in solved]), feet)
-    if _moves(armature, own_transform_only=True):
-        # A planted foot stands still in the world, not on an armature that travels.
-        worlds = np.stack(_world_matrices(bpy.context.scene, armature, frames))
-        spin = worlds[:, :3, :3] / np.linalg.norm(worlds[:, :3, 0], axis=-1)[:, None, None]
-        shift = worlds[:, :3, 3] * (job.scale / np.linalg.norm(worlds[:, :3, 0], axis=-1))[:, None]
-        ends = [np.einsum("fij,fkj->fki", spin, e) + shift[:, None] for e in ends]
+    # Solver points are metres along the armature's axes: turned and shifted into the world's, in metres.
+    worlds = np.stack([job.worlds[k] for k in frames])
+    size = np.linalg.norm(worlds[:, :3, 0], axis=-1)
+    spin, shift = worlds[:, :3, :3] / size[:, None, None], worlds[:, :3, 3] * (job.scale / size)[:, None]
+    ends = [np.einsum("fij,fkj->fki", spin, e) + shift[:, None] for e in ends]
     feature_store.store_foot_ends(armature, frames, ends, [job.skeleton.names[b] for b in legs])
-
-
-def _world_matrices(scene, armature, frames):
-    """The armature's world matrices on ``frames`` (the scene's frame restored)."""
-    current = scene.frame_current
-    try:
-        out = []
-        for frame in frames:
-            scene.frame_set(int(frame))
-            out.append(np.array(armature.matrix_world))
-        return out
-    finally:
-        scene.frame_set(current)
 
 
 def apply(armature, job, results, decisions=None):
