@@ -13,7 +13,7 @@ import sys
 import tempfile
 
 from ..solver import RESTARTS
-from . import files
+from . import files, terminal
 from .errors import UserError, logged
 
 PROG = "video_animation_studio"
@@ -32,7 +32,7 @@ COMMANDS = {
 # (in errors.logged's folder, not one named like the package, which would shadow it in that folder).
 BLENDER_LOG = os.path.join(tempfile.gettempdir(), "video-animation-studio-logs", "blender-output.log")
 OUTPUT_NOTE = (f"Summaries go to stdout, progress and errors to stderr; Blender's own messages (a 'Saved:' line per "
-               f"rendered frame, EGL warnings of the software renderer) go to {BLENDER_LOG}.")
+               f"rendered frame, EGL warnings of the software renderer, its operators' reports) go to {BLENDER_LOG}.")
 
 
 def frame_range(text):
@@ -163,6 +163,8 @@ def _add_commands(subparsers):
                         help="Workbench (fast; Cycles on the CPU takes over where it cannot start) or Cycles (default: workbench)")
     render.add_argument("--size", help="resolution as WxH (default: the scene's)")
     render.add_argument("--overlay", action="store_true", help="draw the armature's feature lines and solved bones over the frames")
+    render.add_argument("--no-footage", action="store_true",
+                        help="render the scene alone; by default the armature's video (its clip) is behind what is rendered")
 
     retarget = parsers["retarget"]
     _add_scene_and_armature(retarget, "holding the solved armature and the character")
@@ -264,9 +266,10 @@ def _flush_c_streams():
 
 @contextlib.contextmanager
 def blender_output_to(path):
-    """Send what Blender writes to the process's stdout and stderr (file descriptors 1 and 2) to
-    ``path`` while the block runs; Python's own ``print`` keeps the terminal. Without a writable
-    ``path`` nothing is redirected."""
+    """Send what Blender writes to the process's stdout and stderr (file descriptors 1 and 2) and
+    to Python's ``sys.stdout`` (its operators' reports) to ``path`` while the block runs; the
+    command's summaries (``terminal.say``) and Python's ``sys.stderr`` keep the terminal. Without a
+    writable ``path`` nothing is redirected."""
     try:
         os.makedirs(os.path.dirname(path), exist_ok=True)
         log = open(path, "wb")
@@ -289,10 +292,20 @@ def blender_output_to(path):
                     setattr(sys, name, open(os.dup(saved[fd]), "w", buffering=1, encoding=stream.encoding,
                                             errors=stream.errors))
             os.dup2(log.fileno(), fd)
+        summaries = None
+        if "stdout" in replaced:
+            # The terminal's stdout is the summaries'; Python's sys.stdout, where Blender prints
+            # its operators' reports, writes to the log like the descriptor.
+            summaries = sys.stdout
+            sys.stdout = open(os.dup(log.fileno()), "w", buffering=1, encoding=summaries.encoding, errors=summaries.errors)
         try:
-            yield
+            with terminal.summaries_to(summaries):
+                yield
         finally:
             _flush_c_streams()
+            if summaries is not None:
+                sys.stdout.close()
+                sys.stdout = summaries
             for name, original in replaced.items():
                 getattr(sys, name).close()
                 setattr(sys, name, original)

@@ -40,6 +40,7 @@ import numpy as np
 
 from . import coords, draw_tool, feature_store, files, ops_features
 from .errors import UserError
+from .terminal import say
 from .ops_track import tracking_frame_range
 from .rendering import (aim_side_camera, camera_view_pixels, draw_lines, mark_side_view, mp4_writer, overlay_lines,
                         render_frame, side_camera, use_engine)
@@ -745,14 +746,15 @@ def run_demo(output_dir, frames=72, engine="workbench", leave_doubted_out=False,
     report = {"summary": summary, "settings": settings_of(actor), "outputs": outputs, "frames": per_frame}
     files.write_text(os.path.join(output_dir, "report.json"), json.dumps(report, indent=2),
                      "the demo's report")
-    _log(f"6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm "
+    # The last step is the run's summary: on stdout, where every command's summary goes.
+    say(f"demo: 6/6 report.json and walk.blend written: MPJPE {summary['mpjpe_mm']:.1f} mm "
          f"(along the line of sight {summary['depth_error_mm']:.1f} mm, root {summary['root_error_mm']:.1f} mm), "
          f"reprojection {summary['reprojection_rms_px']:.2f} px, silhouette IoU {summary['silhouette_iou']:.3f}, "
          f"{summary['total_s']:.0f} s in all; r with the worst joint: doubt {_r_text(summary['doubt_px_worst_joint_r'])}, "
          f"residual {_r_text(summary['reprojection_rms_px_worst_joint_r'])}")
     if views == 2:
         per_view = ", ".join(f"{name} {value:.2f} px" for name, value in summary["lines_rms_px_by_view"].items())
-        print(f"demo --views 2: mean joint error {summary['mpjpe_mm']:.1f} mm (first view alone {one_view['mpjpe_mm']:.1f} mm), "
+        say(f"demo --views 2: mean joint error {summary['mpjpe_mm']:.1f} mm (first view alone {one_view['mpjpe_mm']:.1f} mm), "
               f"along its line of sight {summary['depth_error_mm']:.1f} mm (alone {one_view['depth_error_mm']:.1f} mm); "
               f"reprojection {summary['reprojection_rms_px']:.2f} px (alone {one_view['reprojection_rms_px']:.2f} px), its lines "
               f"{per_view} (alone {camera_obj.name} {one_view['first_view_lines_rms_px']:.2f} px); foot slide "

@@ -32,6 +32,7 @@ import numpy as np
 from . import coords, feature_store, files, ops_features
 from .demo import add_walker, check_folder, settings_of
 from .errors import UserError
+from .terminal import say
 from .rendering import aim_side_camera, draw_lines, mark_side_view, mp4_writer, overlay_lines, render_frame, use_engine
 from .rendering import side_camera as ortho_side_camera
 
@@ -535,7 +536,8 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
     }
     files.write_text(os.path.join(output_dir, "report.json"), json.dumps(report, indent=2), "the demo's report")
     fit, fair = summary["reprojection_vs_labels"], summary["held_out_reprojection_vs_labels"]
-    _log(f"5/5 result.mp4, contact_sheet.png, report.json and footage.blend written: the solved joints "
+    # The last step is the run's summary: on stdout, where every command's summary goes.
+    say(f"demo --footage: 5/5 result.mp4, contact_sheet.png, report.json and footage.blend written: the solved joints "
          f"{fit['median_px']} px from the labels (median, key frames; p90 {fit['p90_px']}), {fair['median_px']} px on "
          f"the held-out key frames ({summary['pose_model_held_out_reprojection_vs_labels']['median_px']} px with the pose "
          f"model between); {summary['total_s']:.0f} s in all")

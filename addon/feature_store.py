@@ -315,6 +315,20 @@ def set_residuals(armature, results):
     features.foreach_set("residual_px", residuals)
 
 
+def clear_residuals(armature, first, last) -> int:
+    """Forget the residuals a solve left on the lines of scene frames first..last (every view's, each
+    on the scene frame its view's clock puts it on): they read as not solved again. Returns how many."""
+    from .properties import actor_views, nearest_scene_frame, view_clock
+
+    clocks = [view_clock(armature, v) for v in actor_views(armature)]
+    cleared = 0
+    for f in features_of(armature):
+        if f.residual_px >= 0.0 and first <= nearest_scene_frame(clocks[f.view] if f.view < len(clocks) else (1.0, 0.0), f.frame) <= last:
+            f.residual_px = -1.0
+            cleared += 1
+    return cleared
+
+
 def residual(item):
     """The residual (px) of the last solve of the feature's frame, or None."""
     return None if item.residual_px < 0.0 else item.residual_px
@@ -377,6 +391,14 @@ def _slides_of(stored):
     except _NOT_STORED:
         return {}, []
     return dict(zip(frames, (float(v) for v in slides))), legs
+
+
+def stored_feet_frames(armature) -> list:
+    """The frames a solve stored feet on (``vas.foot_ends``); none when the value is not the solve's."""
+    try:
+        return sorted(_stored_feet(armature.vas.foot_ends or "{}")[0])
+    except _NOT_STORED:
+        return []
 
 
 def store_foot_ends(armature, frames, ends, legs):

@@ -91,6 +91,16 @@ def store_decisions(armature, new, frames):
     _write(armature, kept + list(new))
 
 
+def drop_decisions(armature, first, last) -> int:
+    """Forget the stored decisions whose range overlaps frames first..last (their solve was cleared);
+    the user's hints stay. Returns how many."""
+    listed = decisions(armature)
+    kept = [d for d in listed if d.frame_end < first or d.frame > last]
+    if len(kept) != len(listed):
+        _write(armature, kept)
+    return len(listed) - len(kept)
+
+
 def replace_decision(armature, old: Decision, new: Decision):
     """Put ``new`` in ``old``'s place (a Keep or Flip settles it)."""
     _write(armature, [new if d == old else d for d in decisions(armature)])

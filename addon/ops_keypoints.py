@@ -53,6 +53,10 @@ class VAS_OT_import_keypoints(bpy.types.Operator, ImportHelper):
     @classmethod
     def poll(cls, context):
         armature = active_armature(context)
+        if armature is None:
+            cls.poll_message_set("Select the armature to import the keypoints onto (make it the active object)")
+        elif armature.vas.clip is None:
+            cls.poll_message_set(f"Armature '{armature.name}' has no clip: load the video first (the keypoints are placed on its frames)")
         return armature is not None and armature.vas.clip is not None
 
     @reports_user_errors

@@ -861,7 +861,7 @@ class VAS_OT_settle_depth_decision(bpy.types.Operator):
 
 
 class VAS_OT_clear_solve(ArmatureOperator, _RangeOperator, bpy.types.Operator):
-    """Delete the keys the solve wrote in its own action (bone rotations, root location, residual) on the frames (default: the scene's range); the animation's own keys stay"""
+    """Delete what the solve wrote on the frames (default: the scene's range): the keys in its own action (bone rotations, root location, residual, doubt), its lines' residuals, feet and depth decisions there; the animation's own keys and the depth hints stay"""
 
     bl_idname = "vas.clear_solve"
     bl_label = "Clear Solve"
@@ -877,11 +877,19 @@ class VAS_OT_clear_solve(ArmatureOperator, _RangeOperator, bpy.types.Operator):
     def execute(self, context):
         armature = active_armature(context)
         start, end = self.frame_range(context)
-        removed = keying.remove_keys(armature, np.arange(start, end + 1), [b.name for b in armature.data.bones])
-        if removed == 0:
-            self.report({'INFO'}, f"No solve keys on frames {start}-{end}")
+        frames = np.arange(start, end + 1)
+        removed = keying.remove_keys(armature, frames, [b.name for b in armature.data.bones])
+        # What else the solve left on those frames: read by the line list, the overlay's colours
+        # and the doubt, it would still show a solve that is gone.
+        residuals = feature_store.clear_residuals(armature, start, end)
+        feet = len(set(int(k) for k in frames) & set(feature_store.stored_feet_frames(armature)))
+        if feet:
+            feature_store.store_foot_ends(armature, frames, None, None)
+        dropped = hint_store.drop_decisions(armature, start, end)
+        if removed == 0 and not (residuals or feet or dropped):
+            self.report({'INFO'}, f"No solve on frames {start}-{end}")
             return {'CANCELLED'}
-        self.report({'INFO'}, f"Removed {removed} keys on frames {start}-{end}")
+        self.report({'INFO'}, f"Removed {removed} keys on frames {start}-{end}" + (f" and {dropped} depth decisions" if dropped else ""))
         return {'FINISHED'}
 
 

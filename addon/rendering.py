@@ -98,6 +98,25 @@ def render_frame(bpy, scene, frame, directory):
     return cv2.imread(scene.render.filepath, cv2.IMREAD_UNCHANGED)
 
 
+def over_footage(image, footage):
+    """A transparent film's render ``image`` (BGRA) laid over ``footage`` (the video's frame, BGR or
+    grey, any size: stretched to the render's, as the clip fills the camera frame; None: black), as BGR."""
+    import cv2
+
+    h, w = image.shape[:2]
+    if footage is None:
+        background = np.zeros((h, w, 3), np.uint8)
+    else:
+        background = cv2.cvtColor(footage, cv2.COLOR_GRAY2BGR) if footage.ndim == 2 else footage[..., :3]
+        if background.shape[:2] != (h, w):
+            background = cv2.resize(background, (w, h), interpolation=cv2.INTER_AREA)
+    if image.ndim != 3 or image.shape[2] != 4:
+        return image
+    # Blender writes a PNG's alpha straight (not premultiplied).
+    alpha = image[..., 3:4].astype(np.float32) / 255.0
+    return np.round(image[..., :3] * alpha + background * (1.0 - alpha)).astype(np.uint8)
+
+
 def only_armature_rendered(scene, armature):
     """Leave every other armature out of the render, with the objects parented to it or deformed by it."""
     def belongs_to(obj):

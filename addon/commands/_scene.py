@@ -1,10 +1,10 @@
 """What the scene commands share: opening the .blend and finding the objects they name."""
 import atexit
 import os
-import sys
 
 from .. import files
 from ..errors import UserError
+from ..terminal import progress, say  # noqa: F401 - the commands' lines
 
 
 def ensure_registered():
@@ -48,14 +48,6 @@ def find_object(bpy, name, kind):
     return obj
 
 
-def say(text):
-    """A command's summary line, on stdout (progress and errors go to stderr)."""
-    print(text, flush=True)
-
-
-def progress(text):
-    """A progress line, on stderr."""
-    print(text, file=sys.stderr, flush=True)
 
 
 def choose_armature(bpy, name, required=True):

@@ -1,14 +1,17 @@
-"""``render SCENE.blend [--armature A] [--frames A-B] --output VIDEO.mp4 [--engine workbench|cycles] [--size WxH] [--overlay]``.
+"""``render SCENE.blend [--armature A] [--frames A-B] --output VIDEO.mp4 [--engine workbench|cycles] [--size WxH] [--overlay]
+[--no-footage]``: the armature's video behind what is rendered, unless --no-footage.
 
 How frames are rendered and written, and how the engine is chosen: ``addon.rendering``.
 """
+import contextlib
 import signal
 import tempfile
 
 from .. import files
 from ..errors import UserError
 from ..keying import RESIDUAL_PATH, channelbag
-from ..rendering import draw_lines, mp4_writer, only_armature_rendered, overlay_lines, render_frame, use_engine
+from ..coords import clip_frame_range
+from ..rendering import draw_lines, mp4_writer, only_armature_rendered, over_footage, overlay_lines, render_frame, use_engine
 from ._scene import choose_armature, open_checked, progress, say, scene_range
 
 # What the MP4 writer takes: even sizes (an odd one came out a pixel smaller, without a word) of at
@@ -54,6 +57,35 @@ def _frames(args, bpy, armature):
     return scene_range(bpy), "the scene's frame range"
 
 
+def _footage(args, bpy, armature):
+    """The clip to lay behind the render: the armature's (else the scene's active clip) when the
+    scene camera is the one that filmed it; None with --no-footage, without a clip, or (said in a
+    line) through another camera."""
+    if args.no_footage:
+        return None
+    scene = bpy.context.scene
+    clip = armature.vas.clip if armature is not None else scene.active_clip
+    if clip is None:
+        return None
+    filmed_by = armature.vas.camera if armature is not None else None
+    if filmed_by is not None and filmed_by != scene.camera:
+        progress(f"render: the scene camera '{scene.camera.name}' is not the one that filmed '{clip.name}' ('{filmed_by.name}'): "
+                 f"rendered without the footage (make '{filmed_by.name}' the scene camera to see it behind the rig)")
+        return None
+    return clip
+
+
+def _footage_frames(clip):
+    """A colour ``tracker.FrameSource`` over the clip; UserError naming the file and the way out."""
+    from ..ops_track import frame_source
+
+    try:
+        return frame_source(clip, color=True)
+    except UserError as exc:
+        raise UserError(f"{exc}: the footage behind the rig (clip '{clip.name}') cannot be read; fix the clip's file "
+                        "path, or give --no-footage to render the scene alone") from None
+
+
 def run(args):
     bpy = open_checked(args.scene, [("--output", args.output)])
     scene = bpy.context.scene
@@ -68,13 +100,22 @@ def run(args):
     scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = width, height, 100
     engine = use_engine(scene, args.engine)
     scene.render.image_settings.file_format = 'PNG'
-    scene.render.image_settings.color_mode = 'RGB'
+    clip = _footage(args, bpy, armature)
+    # Over the footage the film is transparent, and the clip's frame shows where nothing was rendered.
+    scene.render.film_transparent = clip is not None
+    scene.render.image_settings.color_mode = 'RGBA' if clip is not None else 'RGB'
     fps = scene.render.fps / scene.render.fps_base
-    progress(f"render: frames {first}-{last} ({chosen})" + (f", armature {armature.name}" if armature else ""))
+    progress(f"render: frames {first}-{last} ({chosen})" + (f", armature {armature.name}" if armature else "")
+             + (f", over the footage of clip '{clip.name}'" if clip is not None else ""))
+    footage = None if clip is None else _footage_frames(clip)
+    covered = None if clip is None else clip_frame_range(clip)
+    if covered is not None and (first < covered[0] or last > covered[1]):
+        progress(f"render: clip '{clip.name}' covers frames {covered[0]}-{covered[1]}: the frames outside it are rendered on black")
     # The frames go to a temporary folder, the video to a temporary file beside --output, renamed
     # over it only when it holds every frame: a render that fails or is stopped leaves a video that
     # was there before as it was.
     with tempfile.TemporaryDirectory(prefix="vas-render-") as tmp, \
+            contextlib.closing(footage) if footage is not None else contextlib.nullcontext(), \
             files.replacing(args.output, "the video", files.check_video(last - first + 1)) as video:
         with mp4_writer(video, fps, (width, height), "Cannot start an MP4 video there: give it a .mp4 name, or free some space") as writer:
             # Ctrl-C is taken between frames: raised inside Blender's render (in the engine's
@@ -86,6 +127,9 @@ def run(args):
                     if stop:
                         raise KeyboardInterrupt
                     image = render_frame(bpy, scene, frame, tmp)
+                    if footage is not None:
+                        inside = covered[0] <= frame <= covered[1]
+                        image = over_footage(image, footage.image(frame) if inside else None)
                     if args.overlay:
                         draw_lines(image, overlay_lines(bpy, scene, frame, (width, height), armature))
                     writer.write(image)
@@ -94,5 +138,6 @@ def run(args):
                     raise KeyboardInterrupt
             finally:
                 signal.signal(signal.SIGINT, interrupt)
-    say(f"render: wrote {args.output}: frames {first}-{last}, {width}x{height}, {writer.codec}, {engine}")
+    say(f"render: wrote {args.output}: frames {first}-{last}, {width}x{height}, {writer.codec}, {engine}"
+        + (f", over the footage of clip '{clip.name}'" if clip is not None else ""))
     return 0

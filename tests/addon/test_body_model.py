@@ -230,6 +230,22 @@ def test_the_solve_weighs_the_legs_doubt_by_the_stiller_foots_slide(blender, mov
     assert installed("feature_store").stance_slides(bpy.data.objects["Rig"]) == (slides, legs), "saved with the .blend"
 
 
+def test_clear_solve_forgets_the_feet_on_its_frames(blender, movie_file):
+    """The feet a solve stored weigh the legs' doubt; Clear Solve on frames 1-3 forgets them there
+    (the slides of the cleared frames came from a pose that is gone), the other frames keep theirs."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file, [b[:4] for b in _walker_bones(np.zeros(21))])
+    filmed_features(bpy, rig, FRAMES, lambda frame: {"Thigh.L": (0.02 * frame, 0.0, 0.0), "Thigh.R": (-0.02 * frame, 0.0, 0.0)})
+    feature_store = installed("feature_store")
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    assert feature_store.stored_feet_frames(rig) == list(FRAMES)
+    _, legs = feature_store.stance_slides(rig)
+    assert bpy.ops.vas.clear_solve(frame_start=1, frame_end=3) == {"FINISHED"}
+    assert feature_store.stored_feet_frames(rig) == [f for f in FRAMES if f > 3]
+    slides, kept_legs = feature_store.stance_slides(rig)
+    assert sorted(slides) == [f for f in FRAMES if f > 3] and kept_legs == legs
+
+
 def test_the_feet_of_an_armature_that_travels_are_measured_in_the_world(blender, movie_file):
     """The same swinging legs on an armature object keyed to travel 30 mm a frame: the slides the
     solve stores are the world's (the feet move with the object), as Blender evaluates the keys."""

@@ -78,21 +78,28 @@ def test_every_option_of_every_command_has_help():
     assert missing == []
 
 
-def test_blenders_own_output_goes_to_the_log_and_python_keeps_the_terminal(tmp_path):
-    """What Blender writes to the descriptors 1 and 2 (its 'Saved:' lines, EGL warnings) lands in
-    the log; print() still reaches the terminal, and the descriptors are back afterwards."""
+def test_blenders_own_output_goes_to_the_log_and_the_summaries_keep_the_terminal(tmp_path):
+    """What Blender writes to the descriptors 1 and 2 (its 'Saved:' lines, EGL warnings) and its
+    operators' reports, which it prints through Python's sys.stdout ('Info: Saved copy as ...',
+    which every command that saves a .blend left on the terminal), land in the log; the command's
+    summary (terminal.say) and stderr still reach the terminal, and all is back afterwards."""
+    blend = tmp_path / "copy.blend"
     script = (
         "import os, sys\n"
-        "from video_animation_studio.addon import cli\n"
+        "from video_animation_studio.addon import cli, terminal\n"
         f"with cli.blender_output_to({str(tmp_path / 'blender.log')!r}):\n"
+        "    import bpy\n"
         "    os.write(1, b\"Saved: '/tmp/000001.png'\\n\"); os.write(2, b'EGL Error (0x3009)\\n')\n"
-        "    print('summary'); print('progress', file=sys.stderr)\n"
-        "os.write(1, b'after\\n')\n"
+        f"    bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r}, copy=True)\n"
+        "    terminal.say('summary'); print('progress', file=sys.stderr)\n"
+        "os.write(1, b'after\\n'); print('printed after')\n"
     )
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert result.returncode == 0, result.stderr
-    assert (result.stdout, result.stderr) == ("summary\nafter\n", "progress\n")
-    assert (tmp_path / "blender.log").read_text() == "Saved: '/tmp/000001.png'\nEGL Error (0x3009)\n"
+    assert (result.stdout, result.stderr) == ("summary\nafter\nprinted after\n", "progress\n")
+    log = (tmp_path / "blender.log").read_text()
+    assert "Saved: '/tmp/000001.png'\nEGL Error (0x3009)\n" in log and "Info: Saved copy as" in log, log
+    assert blend.is_file()
 
 
 def test_the_blender_log_folder_is_not_named_like_the_package():

@@ -43,6 +43,10 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
                   "--frames", "1-6", "--output", str(out), "--report", str(report), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "solve: 6/6 frames" in result.stderr
+    # stdout is the summary alone: Blender's report of the saved copy ('Info: Saved copy as
+    # ".solved.blend.<pid>-<hex>.part.blend"', the temporary name) goes to its log.
+    assert result.stdout.splitlines() and all(line.startswith("solve: ") for line in result.stdout.splitlines()), result.stdout
+    assert "Info:" not in result.stdout + result.stderr and ".part.blend" not in result.stdout + result.stderr, result.stdout
     # Smooth Motion (on by default) reports its pass after the frames.
     assert result.stderr.index("solve: 6/6 frames") < result.stderr.index("solve: smoothing 100%"), result.stderr
     data = json.loads(report.read_text())
@@ -437,12 +441,65 @@ def test_render_defaults_to_the_solved_frames_writes_h264_and_keeps_the_terminal
     video = tmp_path / "out.mp4"
     result = _cli("render", str(solved), "--output", str(video), "--size", "64x48", "--overlay", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.splitlines() == [f"render: wrote {video}: frames 1-6, 64x48, H.264, workbench"], result.stdout
+    assert result.stdout.splitlines() == [f"render: wrote {video}: frames 1-6, 64x48, H.264, workbench, over the footage of "
+                                          "clip 'walk.mp4'"], result.stdout
     assert "render: frames 1-6 (the frames Rig's solve keyed), armature Rig" in result.stderr, result.stderr
     for noise in ("Saved:", "EGL", "Read blend", "Append frame"):
         assert noise not in result.stdout + result.stderr, noise
     rendering = installed("rendering")
     assert rendering.fourcc_of(str(video)) in (("h264", 6), ("avc1", 6))
+
+
+def _video_frames(path):
+    import cv2
+
+    capture = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, image = capture.read()
+        if not ok:
+            return frames
+        frames.append(image.astype(float))
+
+
+def test_render_lays_the_footage_behind_the_rig_and_no_footage_leaves_it_out(scene, tmp_path):
+    """Issue 24 item 8: the armature's video behind what is rendered (the clip is a camera
+    background, which Blender does not render: the rig came out on black), frame for frame; with
+    --no-footage the scene alone, as before. The rig has no mesh, so its frames are the clip's."""
+    path, _ = scene
+    over, alone = tmp_path / "over.mp4", tmp_path / "alone.mp4"
+    result = _cli("render", str(path), "--frames", "1-4", "--output", str(over), "--size", "160x120", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().endswith("over the footage of clip 'walk.mp4'"), result.stdout
+    assert _cli("render", str(path), "--frames", "1-4", "--output", str(alone), "--size", "160x120", "--no-footage",
+                cwd=tmp_path).returncode == 0
+    rendered, plain = _video_frames(over), _video_frames(alone)
+    assert len(rendered) == len(plain) == 4
+    for k, (image, without) in enumerate(zip(rendered, plain)):
+        # The movie's frame k: grey 40 with a white square from x = 20 + 4k to 60 + 4k, y 100-140 of
+        # 320x240, here half that size.
+        x0 = 10 + 2 * k
+        square, ground = image[55:66, x0 + 5:x0 + 16], image[20:40, 100:150]
+        assert square.min() > 180 and abs(ground.mean() - 40) < 8, (k, square.min(), ground.mean())
+        # The square is where frame k has it, not where its neighbours do.
+        assert image[55:66, x0 - 4:x0 - 1].mean() < 80 and image[55:66, x0 + 22:x0 + 25].mean() < 80, k
+        assert without[55:66, x0 + 5:x0 + 16].max() < 120, "without the footage there is no square"
+
+
+def test_render_without_the_clips_file_names_it_and_the_way_out(scene, tmp_path):
+    import bpy
+
+    path, _ = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    bpy.data.movieclips[0].filepath = str(tmp_path / "gone.mp4")
+    moved = tmp_path / "moved.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(moved))
+    video = tmp_path / "out.mp4"
+    result = _cli("render", str(moved), "--frames", "1-2", "--output", str(video), "--size", "64x48", cwd=tmp_path)
+    assert result.returncode == 1 and "gone.mp4" in result.stderr and "--no-footage" in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and not video.exists()
+    assert _cli("render", str(moved), "--frames", "1-2", "--output", str(video), "--size", "64x48", "--no-footage",
+                cwd=tmp_path).returncode == 0 and video.exists()
 
 
 def test_render_defaults_to_the_scenes_range_without_a_solve(scene, tmp_path):

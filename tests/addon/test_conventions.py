@@ -101,6 +101,22 @@ def test_a_greyed_out_button_says_why(blender, operator, reason):
         getattr(bpy.ops.vas, operator)()
 
 
+def test_every_operator_that_greys_out_says_why(blender):
+    """In an empty scene (no armature, no clip) every operator of the extension whose poll fails
+    names the reason, not Blender's 'context is incorrect' (the keypoint import did)."""
+    silent = []
+    for name in dir(bpy.ops.vas):
+        op = getattr(bpy.ops.vas, name)
+        if op.poll():
+            continue
+        try:
+            op()
+        except RuntimeError as exc:
+            if "context is incorrect" in str(exc):
+                silent.append(name)
+    assert not silent, f"greyed out without a reason: {silent}"
+
+
 def test_a_solve_without_a_clip_says_to_load_the_video(blender):
     add_rig(bpy)
     with pytest.raises(RuntimeError, match="has no clip: load the video"):

@@ -13,7 +13,7 @@ PACKAGE = "video_animation_studio"
 LAYERS = (
     ("solver",),
     ("sample_rigs",),
-    ("addon.errors", "addon.files"),
+    ("addon.errors", "addon.files", "addon.terminal"),
     ("addon.coords", "addon.draw_tool", "addon.features_io", "addon.keypoints", "addon.feature_store", "addon.hint_store", "addon.keying", "addon.rig", "addon.body",
      "addon.tracker", "addon.properties"),
     ("addon.overlay", "addon.rendering", "addon.sample_rig", "addon.status", "addon.retarget"),

@@ -143,6 +143,41 @@ def test_clear_solve_removes_only_the_range(filmed):
     assert sorted(_residual_keys(rig)) == [3, 6, 7, 8]
 
 
+def test_clear_solve_forgets_what_the_solve_left_on_its_frames_only_and_undo_brings_it_back(filmed):
+    """Clear Solve on frames 1-3 also forgets the lines' residuals there (the line list and the
+    overlay's colours showed the cleared solve's) and the depth decisions whose range reaches into
+    them (the Depth Review listed a solve that was gone); frames 6-8 keep theirs, the user's depth
+    hint stays, and one undo brings it all back."""
+    bpy, rig, _ = filmed
+    feature_store, hint_store = installed("feature_store"), installed("hint_store")
+    DepthHint = importlib.import_module(f"{MODULE}.solver.depth_hints").DepthHint
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=8) == {"FINISHED"}
+    hint_store.set_hint(rig, DepthHint(2, "Shin.L", True))
+
+    def residual_frames(rig):
+        return sorted({f.frame for f in rig.vas.features if feature_store.residual(f) is not None})
+
+    def state(rig):
+        return residual_frames(rig), [d.as_dict() for d in hint_store.decisions(rig)], hint_store.hints_of(rig)
+
+    before = state(rig)
+    assert before[0] == FILMED and before[1], "the solve left residuals on every filmed frame and listed decisions"
+    assert any(d.frame <= 3 for d in hint_store.decisions(rig)), "a decision reaches into frames 1-3"
+    bpy.ops.ed.undo_push(message="before")
+    assert bpy.ops.vas.clear_solve(frame_start=1, frame_end=3) == {"FINISHED"}
+    bpy.ops.ed.undo_push(message="Clear Solve")
+    rig = bpy.data.objects["Rig"]
+    assert residual_frames(rig) == [6, 7, 8]
+    left = hint_store.decisions(rig)
+    assert all(d.frame > 3 for d in left)
+    assert [d.as_dict() for d in left] == [d for d in before[1] if d["frame"] > 3], "the decisions after 3 are kept as they were"
+    assert hint_store.hints_of(rig) == before[2], "the user's hint stays"
+    names, doubts = feature_store.bone_doubts(rig, [1])
+    assert not np.any(doubts), "no doubt is left on a cleared frame"
+    bpy.ops.ed.undo()
+    assert state(bpy.data.objects["Rig"]) == before
+
+
 def _hand_key(bpy, rig):
     """The animator's keys on solved bones and frames: Thigh.L on frames 2 and 6, Hips' location on 3."""
     thigh, hips = rig.pose.bones["Thigh.L"], rig.pose.bones["Hips"]

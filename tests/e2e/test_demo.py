@@ -192,3 +192,26 @@ def test_two_views_solve_the_walk_far_better_than_one_and_keep_its_figures(demo,
     video = cv2.VideoCapture(str(tmp_path / "input_view2.mp4"))
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES
     video.release()
+
+
+@pytest.fixture(scope="module")
+def full_demo(installed_extension, tmp_path_factory):
+    """``make demo`` itself: the 72 frames its figures in the README are of."""
+    out = tmp_path_factory.mktemp("full-demo")
+    summary = importlib.import_module(installed_extension + ".addon.demo").run_demo(str(out))
+    print(f"\ndemo on its 72 frames: {summary}")
+    return out, summary
+
+
+def test_the_demos_planted_feet_stay_put_and_its_doubt_follows_the_worst_joint(full_demo):
+    """Issue 24 items 5 and 3 on ``make demo``'s 72 frames: a planted foot slides at most 5 mm a
+    frame (31 before the foot lock), reported per frame; the doubt's correlation with each frame's
+    worst joint (0.62 on 5.2, 0.53 on 4.5, where the render and so the tracks differ; the issue's
+    target 0.6) stays well above the residual's (0.12 / 0.11)."""
+    out, summary = full_demo
+    frames = json.loads((out / "report.json").read_text())["frames"]
+    assert summary["frames"] == len(frames) == 72
+    slides = [f["foot_slide_mm"] for f in frames]
+    assert slides[0] is None and sum(s is not None for s in slides) >= 36, "a planted foot on most frames"
+    assert summary["foot_slide_mm"] <= 5.0, summary
+    assert summary["doubt_px_worst_joint_r"] >= 0.5 and summary["reprojection_rms_px_worst_joint_r"] <= 0.3, summary
