@@ -278,28 +278,29 @@ def blender_output_to(path):
         return
     streams = {1: "stdout", 2: "stderr"}
     replaced = {}
+    summaries = None
     with log:
         for name in streams.values():
             getattr(sys, name).flush()
         _flush_c_streams()
         saved = {fd: os.dup(fd) for fd in streams}
-        for fd, name in streams.items():
-            stream = getattr(sys, name)
-            # Only a stream that writes to the descriptor itself (not pytest's capture) needs a new home.
-            with contextlib.suppress(AttributeError, OSError, ValueError):
-                if stream.fileno() == fd:
-                    replaced[name] = stream
-                    setattr(sys, name, open(os.dup(saved[fd]), "w", buffering=1, encoding=stream.encoding,
-                                            errors=stream.errors))
-            os.dup2(log.fileno(), fd)
-        summaries = None
-        if "stdout" in replaced:
-            # The terminal's stdout is the summaries'; Python's sys.stdout, where Blender prints
-            # its operators' reports, writes to the log like the descriptor.
-            summaries = sys.stdout
-            sys.stdout = open(os.dup(log.fileno()), "w", buffering=1, encoding=summaries.encoding, errors=summaries.errors)
-        try:
-            with terminal.summaries_to(summaries):
+        try:  # from here on the descriptors and streams are put back whatever happens
+            for fd, name in streams.items():
+                stream = getattr(sys, name)
+                # Only a stream that writes to the descriptor itself (not pytest's capture) needs a new home.
+                with contextlib.suppress(AttributeError, OSError, ValueError):
+                    if stream.fileno() == fd:
+                        replaced[name] = stream
+                        setattr(sys, name, open(os.dup(saved[fd]), "w", buffering=1, encoding=stream.encoding,
+                                                errors=stream.errors))
+                os.dup2(log.fileno(), fd)
+            if "stdout" in replaced:
+                # The terminal's stdout is the summaries'; Python's sys.stdout, where Blender prints
+                # its operators' reports, writes to the log like the descriptor.
+                summaries = sys.stdout
+                sys.stdout = open(os.dup(log.fileno()), "w", buffering=1, encoding=summaries.encoding, errors=summaries.errors)
+            # Nested inside another (whose summaries already have the terminal), nothing changes hands.
+            with terminal.summaries_to(summaries) if summaries is not None else contextlib.nullcontext():
                 yield
         finally:
             _flush_c_streams()

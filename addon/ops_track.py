@@ -100,14 +100,14 @@ def joint_groups(armature, tracks, features):
     return [group for group in members.values() if len(group) >= 2]
 
 
-def frame_source(clip, color=False):
+def frame_source(clip, color=False, cached_blocks=3):
     """A ``tracker.FrameSource`` over the clip's own file with the clip's frame mapping (its frames
-    in colour too when ``color``)."""
+    in colour too when ``color``; ``cached_blocks`` of them kept)."""
     from .tracker import FrameSource
 
     path = bpy.path.abspath(clip.filepath, library=clip.library)
     return FrameSource(path, is_sequence=clip.source == 'SEQUENCE', frame_start=clip.frame_start, frame_offset=clip.frame_offset,
-                       color=color)
+                       color=color, cached_blocks=cached_blocks)
 
 
 def solved_pose_segments(scene, armature, bones, frames, image_size, view=None):

@@ -103,10 +103,12 @@ def over_footage(image, footage):
     grey, any size: stretched to the render's, as the clip fills the camera frame; None: black), as BGR."""
     import cv2
 
+    image = _as_8_bit(image)
     h, w = image.shape[:2]
     if footage is None:
         background = np.zeros((h, w, 3), np.uint8)
     else:
+        footage = _as_8_bit(footage)
         background = cv2.cvtColor(footage, cv2.COLOR_GRAY2BGR) if footage.ndim == 2 else footage[..., :3]
         if background.shape[:2] != (h, w):
             background = cv2.resize(background, (w, h), interpolation=cv2.INTER_AREA)
@@ -115,6 +117,27 @@ def over_footage(image, footage):
     # Blender writes a PNG's alpha straight (not premultiplied).
     alpha = image[..., 3:4].astype(np.float32) / 255.0
     return np.round(image[..., :3] * alpha + background * (1.0 - alpha)).astype(np.uint8)
+
+
+def _as_8_bit(image):
+    """``image`` as uint8: a 16-bit frame (PNG, an image sequence) scaled down, a float one (EXR) from 0-1."""
+    if image.dtype == np.uint8:
+        return image
+    if image.dtype == np.uint16:
+        return (image // 257).astype(np.uint8)
+    return np.clip(np.round(np.asarray(image, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
+
+
+def set_png_output(render, alpha=False):
+    """Write frames as 8-bit PNG (RGBA with ``alpha``); 5.x chooses the image media type before the
+    format (a scene saved to output video has only FFMPEG there)."""
+    settings = render.image_settings
+    if "media_type" in settings.bl_rna.properties:
+        settings.media_type = 'IMAGE'
+    settings.file_format = 'PNG'
+    settings.color_mode = 'RGBA' if alpha else 'RGB'
+    settings.color_depth = '8'
+
 
 
 def only_armature_rendered(scene, armature):

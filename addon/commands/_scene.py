@@ -48,8 +48,6 @@ def find_object(bpy, name, kind):
     return obj
 
 
-
-
 def choose_armature(bpy, name, required=True):
     """The armature called ``name``; without a name, the scene's active object when it is an
     armature, else the scene's only armature (None when ``required`` is false and there is no

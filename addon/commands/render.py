@@ -11,7 +11,8 @@ from .. import files
 from ..errors import UserError
 from ..keying import RESIDUAL_PATH, channelbag
 from ..coords import clip_frame_range
-from ..rendering import draw_lines, mp4_writer, only_armature_rendered, over_footage, overlay_lines, render_frame, use_engine
+from ..rendering import (draw_lines, mp4_writer, only_armature_rendered, over_footage, overlay_lines, render_frame, set_png_output,
+                         use_engine)
 from ._scene import choose_armature, open_checked, progress, say, scene_range
 
 # What the MP4 writer takes: even sizes (an odd one came out a pixel smaller, without a word) of at
@@ -80,10 +81,24 @@ def _footage_frames(clip):
     from ..ops_track import frame_source
 
     try:
-        return frame_source(clip, color=True)
+        # Read in order, once: one block of frames in memory is enough.
+        return frame_source(clip, color=True, cached_blocks=1)
     except UserError as exc:
         raise UserError(f"{exc}: the footage behind the rig (clip '{clip.name}') cannot be read; fix the clip's file "
                         "path, or give --no-footage to render the scene alone") from None
+
+
+def _footage_frame(footage, frame, covered, clip, missing):
+    """The clip's frame behind scene ``frame``, None (black) outside the clip or past the end of its
+    file (shorter than Blender counted it: said once)."""
+    if not covered[0] <= frame <= covered[1] or missing:
+        return None
+    try:
+        return footage.image(frame)
+    except UserError:
+        missing.append(frame)
+        progress(f"render: the file of clip '{clip.name}' ends before frame {frame}: the frames from there on are rendered on black")
+        return None
 
 
 def run(args):
@@ -99,16 +114,16 @@ def run(args):
     width, height = _size(args.size, scene)
     scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = width, height, 100
     engine = use_engine(scene, args.engine)
-    scene.render.image_settings.file_format = 'PNG'
     clip = _footage(args, bpy, armature)
     # Over the footage the film is transparent, and the clip's frame shows where nothing was rendered.
     scene.render.film_transparent = clip is not None
-    scene.render.image_settings.color_mode = 'RGBA' if clip is not None else 'RGB'
+    set_png_output(scene.render, alpha=clip is not None)
     fps = scene.render.fps / scene.render.fps_base
     progress(f"render: frames {first}-{last} ({chosen})" + (f", armature {armature.name}" if armature else "")
              + (f", over the footage of clip '{clip.name}'" if clip is not None else ""))
     footage = None if clip is None else _footage_frames(clip)
     covered = None if clip is None else clip_frame_range(clip)
+    missing = []  # the frames the clip's file did not have
     if covered is not None and (first < covered[0] or last > covered[1]):
         progress(f"render: clip '{clip.name}' covers frames {covered[0]}-{covered[1]}: the frames outside it are rendered on black")
     # The frames go to a temporary folder, the video to a temporary file beside --output, renamed
@@ -128,8 +143,7 @@ def run(args):
                         raise KeyboardInterrupt
                     image = render_frame(bpy, scene, frame, tmp)
                     if footage is not None:
-                        inside = covered[0] <= frame <= covered[1]
-                        image = over_footage(image, footage.image(frame) if inside else None)
+                        image = over_footage(image, _footage_frame(footage, frame, covered, clip, missing))
                     if args.overlay:
                         draw_lines(image, overlay_lines(bpy, scene, frame, (width, height), armature))
                     writer.write(image)

@@ -482,8 +482,69 @@ def test_render_lays_the_footage_behind_the_rig_and_no_footage_leaves_it_out(sce
         square, ground = image[55:66, x0 + 5:x0 + 16], image[20:40, 100:150]
         assert square.min() > 180 and abs(ground.mean() - 40) < 8, (k, square.min(), ground.mean())
         # The square is where frame k has it, not where its neighbours do.
-        assert image[55:66, x0 - 4:x0 - 1].mean() < 80 and image[55:66, x0 + 22:x0 + 25].mean() < 80, k
+        assert image[55:66, x0 - 4:x0 - 1].mean() < 80 and image[55:66, x0 + 21:x0 + 24].mean() < 80, k
         assert without[55:66, x0 + 5:x0 + 16].max() < 120, "without the footage there is no square"
+
+
+def test_render_past_the_clip_is_on_black_and_through_another_camera_without_the_footage(scene, tmp_path):
+    """The clip covers frames 1-48: 49 and 50 render on black, said in a line. Through a camera
+    other than the one that filmed the clip nothing would line up: no footage, and which camera to use."""
+    import bpy
+
+    path, _ = scene
+    video = tmp_path / "past.mp4"
+    result = _cli("render", str(path), "--frames", "47-50", "--output", str(video), "--size", "64x48", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "covers frames 1-48: the frames outside it are rendered on black" in result.stderr, result.stderr
+    frames = _video_frames(video)
+    # A corner where nothing of the scene is rendered: the clip's grey (40) on 47-48, black after.
+    corners = [float(f[:6, :6].mean()) for f in frames]
+    assert len(frames) == 4 and min(corners[:2]) > 30 and max(corners[2:]) < 8, corners
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    other = bpy.data.objects.new("Other Camera", bpy.data.cameras.new("Other Camera"))
+    bpy.context.scene.collection.objects.link(other)
+    bpy.context.scene.camera = other
+    moved = tmp_path / "other.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(moved))
+    result = _cli("render", str(moved), "--frames", "1-2", "--output", str(video), "--size", "64x48", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "is not the one that filmed 'walk.mp4' ('Camera'): rendered without the footage" in result.stderr, result.stderr
+    assert "over the footage" not in result.stdout, result.stdout
+
+
+def test_the_footage_is_laid_in_8_bits_whatever_the_frames_depth(blender):
+    """A 16-bit render (a scene set to 16-bit PNG) or a 16-bit or float image sequence: composited
+    in 8 bits, not wrapped round (an opaque grey came out black)."""
+    import numpy as np
+
+    over = installed("rendering").over_footage
+    clip8 = np.full((4, 6, 3), 40, np.uint8)
+    rgba8 = np.zeros((4, 6, 4), np.uint8)
+    rgba8[0, 0] = (200, 100, 50, 255)
+    expected = clip8.copy()
+    expected[0, 0] = (200, 100, 50)
+    for render in (rgba8, rgba8.astype(np.uint16) * 257):
+        for clip in (clip8, clip8.astype(np.uint16) * 257, clip8.astype(np.float32) / 255.0, clip8[..., 0]):
+            got = over(render, clip)
+            assert got.dtype == np.uint8 and np.array_equal(got, expected), (render.dtype, clip.dtype, clip.ndim)
+    assert np.array_equal(over(rgba8, np.full((8, 12, 3), 40, np.uint8)), expected), "stretched to the render's size"
+    assert not over(rgba8, None)[1:].any(), "no frame: black"
+
+
+def test_render_of_a_scene_set_to_write_video_renders_its_frames_all_the_same(scene, tmp_path):
+    """A .blend whose output is FFmpeg video (on 5.x the media type Video, whose formats hold no
+    PNG): the frames were set to PNG straight away and Blender 5.x refused ('enum "PNG" not found')."""
+    import bpy
+
+    path, _ = scene
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    installed("rendering")._set_video_output(bpy.context.scene.render)
+    saved = tmp_path / "video_output.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(saved))
+    video = tmp_path / "out.mp4"
+    result = _cli("render", str(saved), "--frames", "1-2", "--output", str(video), "--size", "64x48", cwd=tmp_path)
+    assert result.returncode == 0 and "internal error" not in result.stderr, result.stderr
+    assert installed("rendering").fourcc_of(str(video))[1] == 2
 
 
 def test_render_without_the_clips_file_names_it_and_the_way_out(scene, tmp_path):

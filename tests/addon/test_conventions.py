@@ -104,16 +104,18 @@ def test_a_greyed_out_button_says_why(blender, operator, reason):
 def test_every_operator_that_greys_out_says_why(blender):
     """In an empty scene (no armature, no clip) every operator of the extension whose poll fails
     names the reason, not Blender's 'context is incorrect' (the keypoint import did)."""
-    silent = []
+    silent, greyed = [], []
     for name in dir(bpy.ops.vas):
         op = getattr(bpy.ops.vas, name)
         if op.poll():
             continue
+        greyed.append(name)
         try:
             op()
         except RuntimeError as exc:
             if "context is incorrect" in str(exc):
                 silent.append(name)
+    assert len(greyed) >= 10 and "import_keypoints" in greyed, greyed
     assert not silent, f"greyed out without a reason: {silent}"
 
 

@@ -287,3 +287,31 @@ def test_the_readmes_push_down_keeps_the_motion(retargeted):
     got = _joints(bpy, character, range(1, FRAMES + 1))
     assert max(float(np.abs(got[f] - expected[f]).max()) for f in expected) < 1e-5
     assert [t.name for t in anim.nla_tracks] == ["Retarget"] and anim.action is None
+
+
+def _readme_blocks(first, last):
+    """The ```python blocks of the README between the lines starting with ``first`` and ``last``."""
+    import pathlib
+    import re
+
+    text = (pathlib.Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = text[text.index(first):text.index(last, text.index(first))]
+    return re.findall(r"```python\n(.*?)```", section, flags=re.S)
+
+
+def test_the_readmes_export_and_nla_code_runs_as_written(retargeted, tmp_path, monkeypatch):
+    """The README's own export and push-down blocks, read from the README and run as they stand
+    (the tests above run copies of them, which could drift from the text): the files they name are
+    written and read back, and the push-down leaves the motion on a 'Retarget' strip."""
+    bpy, character = retargeted
+    export, nla = _readme_blocks("**Export.**", "## Command line")
+    monkeypatch.chdir(tmp_path)
+    expected = _joints(bpy, character, range(1, FRAMES + 1))
+    exec(export, {"bpy": bpy, "scene": bpy.context.scene})
+    assert (tmp_path / "walk.bvh").stat().st_size > 0 and (tmp_path / "walk.fbx").stat().st_size > 0
+    assert "MOTION" in (tmp_path / "walk.bvh").read_text()
+    exec(nla, {"bpy": bpy, "character": character})
+    anim = character.animation_data
+    assert [t.name for t in anim.nla_tracks] == ["Retarget"] and anim.action is None
+    got = _joints(bpy, character, range(1, FRAMES + 1))
+    assert max(float(np.abs(got[f] - expected[f]).max()) for f in expected) < 1e-5

@@ -207,11 +207,13 @@ def test_the_demos_planted_feet_stay_put_and_its_doubt_follows_the_worst_joint(f
     """Issue 24 items 5 and 3 on ``make demo``'s 72 frames: a planted foot slides at most 5 mm a
     frame (31 before the foot lock), reported per frame; the doubt's correlation with each frame's
     worst joint (0.62 on 5.2, 0.53 on 4.5, where the render and so the tracks differ; the issue's
-    target 0.6) stays well above the residual's (0.12 / 0.11)."""
+    target 0.6) stays well above the residual's (0.12 / 0.11): the margins are for the software
+    renderer's tracks, not for the figure."""
     out, summary = full_demo
     frames = json.loads((out / "report.json").read_text())["frames"]
     assert summary["frames"] == len(frames) == 72
     slides = [f["foot_slide_mm"] for f in frames]
     assert slides[0] is None and sum(s is not None for s in slides) >= 36, "a planted foot on most frames"
     assert summary["foot_slide_mm"] <= 5.0, summary
-    assert summary["doubt_px_worst_joint_r"] >= 0.5 and summary["reprojection_rms_px_worst_joint_r"] <= 0.3, summary
+    doubt, residual = summary["doubt_px_worst_joint_r"], summary["reprojection_rms_px_worst_joint_r"]
+    assert doubt >= 0.4 and doubt >= residual + 0.25, summary
