@@ -507,6 +507,8 @@ def run(job, progress=None):
         job.skeleton, job.camera, job.camera_from_armature, job.features, job.frames,
         mode=job.mode, settings=job.settings, initial=job.initial, smooth=job.smooth, restarts=job.restarts,
         both_ways=job.both_ways, hints=job.hints, progress=progress,
+        # Solve Both Ways' second pass on the machine's second core (the same solve, about half the wait).
+        second_process=True,
     )
 
 

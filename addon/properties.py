@@ -174,7 +174,7 @@ class VAS_PG_actor(bpy.types.PropertyGroup):
         name="Solve Both Ways",
         description="When nothing is solved just before the range, solve it from its last frame too and keep "
         "the solve that fits the video and moves most smoothly: a limb's depth taken wrong where the "
-        "solve starts is otherwise carried through the range. Takes twice as long",
+        "solve starts is otherwise carried through the range. Twice the work, on a second core for a long range",
         default=True,
     )
     use_depth_pull: BoolProperty(

@@ -34,6 +34,17 @@ __all__ = ["MIN_DEPTH", "Priors", "contact_points", "GroundRows", "ImageRows", "
 MIN_DEPTH = 1e-6
 
 
+class _FramesIn:
+    """A pose's bone frames in a camera's axes, as the image rows' cache holds them (a callable
+    that pickles, where a lambda would not: a pass solved in another process comes back whole)."""
+
+    def __init__(self, skeleton, frame):
+        self.skeleton, self.frame = skeleton, frame
+
+    def __call__(self, pose):
+        return self.skeleton.forward(pose, self.frame) + (None,)
+
+
 class _LastArgument:
     """``function`` remembered for the last two arguments it was called with, matched by identity.
 
@@ -48,6 +59,11 @@ class _LastArgument:
         self.function = function
         self.argument = self.value = None
         self.previous = (None, None)
+
+    def __getstate__(self):
+        # Pickled (a pass solved in another process), the function alone: what it remembered was
+        # for poses of that process.
+        return {"function": self.function, "argument": None, "value": None, "previous": (None, None)}
 
     def __call__(self, argument):
         if argument is self.argument:
@@ -538,8 +554,7 @@ class PlaneRows:
         """A copy with a cache of its own for the bone frames (``Problem.detached``): it no longer
         holds the image rows', with the poses they were evaluated at."""
         rows = copy.copy(self)
-        skeleton, frame = self.skeleton, (self.view.R, self.view.t)
-        rows._frames = _LastArgument(lambda pose: skeleton.forward(pose, frame) + (None,))
+        rows._frames = _LastArgument(_FramesIn(self.skeleton, (self.view.R, self.view.t)))
         return rows
 
     def _leans(self, W, H):

@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import parallel
 from .blas import single_threaded
 from .depth_hints import DepthHint, broken, checked_hints, hinted_start, settled
 from .features import FeatureSet, checked_features, seen_bones
@@ -90,6 +91,11 @@ _MAX_TRIALS = 4
 _RESTART_DAMPING_STEP = 0.1
 # The range of restarts the add-on offers (its Restarts setting and the command line's --restarts).
 RESTARTS = (1, 9)
+# Solve Both Ways' second pass goes to another process from this many frames: starting it costs
+# about 0.3 s, some 20 frames' solve (docs/decisions/solver.md).
+SECOND_PROCESS_FRAMES = 30
+# How often, waiting for that pass, a stop is looked for (seconds).
+_WAIT_S = 0.05
 
 # Smoothing rounds of a stretch put on a hint's branch (``flip_stretch``) when the whole body moves:
 # it starts from the solve's poses mirrored, every joint's image kept (docs/decisions/solver.md:
@@ -224,6 +230,7 @@ def solve_sequence(
     both_ways: bool = False,
     hints=(),
     progress=None,
+    second_process: bool = False,
 ) -> SequenceResult:
     """Solve frames in order with warm starts and the velocity prior.
 
@@ -255,7 +262,10 @@ def solve_sequence(
     keep the direction the smoothing objective ranks first (fewest unsolved frames, then the lowest
     objective), for twice the time: a limb's depth branch taken wrong at a cold start is carried on
     by continuity, and the other end's cold start may take it right (``SequenceResult.backward``;
-    progress then counts both); hints: ``depth_hints.DepthHint``s, each held on its frame in every
+    progress then counts both); second_process: solve the frames from the last in another Python
+    process meanwhile (``parallel``: the same solve, in about half the time on two cores), on a
+    range of at least ``SECOND_PROCESS_FRAMES`` frames, where it can start (else here, after);
+    hints: ``depth_hints.DepthHint``s, each held on its frame in every
     the passes run without them, and each hint the kept pass breaks has its bone's stretch (from the
     branch point before it to the next, ``depth_hints.settled``) re-solved on the hinted branch,
     the smoothing pass holding every hint; a hint the pass keeps changes nothing; progress: called as
@@ -318,7 +328,8 @@ def solve_sequence(
             return stop
 
         kept = _either_way(skeleton, cameras_in, poses_in, checked, several, frames, still, acceleration,
-                           None if progress is None else watched, options)
+                           None if progress is None else watched, options,
+                           second_process and len(frames) >= SECOND_PROCESS_FRAMES)
         if not smooth or (last and last[2]) or not _plants_on(settings):
             return kept
         tick = None if not last else (lambda fraction: bool(progress(last[0], last[1])))
@@ -609,40 +620,78 @@ def _without_plants(settings: SolveSettings) -> SolveSettings:
     return dataclasses.replace(settings, ground=dataclasses.replace(ground, plant_sigma_m=None))
 
 
-def _either_way(skeleton, cameras, poses, sets, several, frames, still, acceleration, progress, options):
+def _either_way(skeleton, cameras, poses, sets, several, frames, still, acceleration, progress, options, elsewhere=False):
     """``solve_sequence`` from the first frame and, on the frames' numbers negated (which runs them
     from the last), from the last; the pass with the fewer unsolved frames, then the lower
     smoothing objective. Stopped (``progress``) in either, the forward pass as it stands.
-    cameras, poses, sets: per view (``views``); several: given as lists (else the one view's own)."""
+    cameras, poses, sets: per view (``views``); several: given as lists (else the one view's own);
+    elsewhere: the backward pass in another process while the forward one runs here (``parallel``;
+    here after it where that process cannot be had)."""
     stopped = []
+    running = parallel.start(_backward, skeleton, cameras, poses, sets, several, frames, options) if elsewhere else None
 
-    def half(k):
+    whole = [len(frames)]  # a pass's total as its progress counts it (frames, then smoothing)
+
+    def half(k, both=False):
+        # With the backward pass elsewhere, the forward pass's work stands for both (its end one
+        # short of the whole, which the other's result is).
         def report(done, total):
-            stop = bool(progress(k * total + done, 2 * total))
+            whole[0] = total
+            stop = bool(progress(min(2 * done, 2 * total - 1) if both else k * total + done, 2 * total))
             if stop:
                 stopped.append(k)
             return stop
         return None if progress is None else report
 
-    def given(values):
-        return list(values) if several else values[0]
-
-    forward = solve_sequence(skeleton, given(cameras), given(poses), given(sets), frames, progress=half(0), **options)
+    try:
+        forward = solve_sequence(skeleton, list(cameras) if several else cameras[0], list(poses) if several else poses[0],
+                                 list(sets) if several else sets[0], frames, progress=half(0, running is not None), **options)
+    except BaseException:
+        if running is not None:
+            running.cancel()
+        raise
+    backward = None
+    if running is not None:
+        if stopped:
+            running.cancel()
+            return forward
+        # Waiting for it, a stop is still taken (checked as often as a frame's progress would be).
+        report = half(0, True)
+        while not running.finished(_WAIT_S):
+            if report is not None and report(whole[0], whole[0]):
+                running.cancel()
+                return forward
+        try:
+            backward = running.result()
+            if progress is not None:
+                progress(2 * whole[0], 2 * whole[0])
+        except parallel.Unavailable:
+            backward = None
     if stopped:
         return forward
-    # The backward pass runs on negated frame numbers: its hints too.
-    negated = dict(options, hints=[dataclasses.replace(h, frame=-int(h.frame)) for h in options.get("hints", ())])
-    backward = solve_sequence(skeleton, given([_negated(c) for c in cameras]), given([_negated(p) for p in poses]),
-                              given([dataclasses.replace(fs, frame=-fs.frame) for fs in sets]), -frames[::-1], progress=half(1),
-                              **negated)
-    if stopped:
-        return forward
-    backward = _reversed(backward, len(skeleton))
+    if backward is None:
+        backward = _backward(skeleton, cameras, poses, sets, several, frames, options, half(1))
+        if stopped:
+            return forward
 
     def rank(sequence):
         return int(np.sum(~sequence.solved)), run_objective(still, sequence.results, acceleration)
 
     return forward if rank(forward) <= rank(backward) else backward
+
+
+def _backward(skeleton, cameras, poses, sets, several, frames, options, progress=None):
+    """``_either_way``'s backward pass, in the frames' own numbers and order: solved on their
+    numbers negated, from the last (module-level, so that another process can run it)."""
+    def given(values):
+        return list(values) if several else values[0]
+
+    # The backward pass runs on negated frame numbers: its hints too.
+    negated = dict(options, hints=[dataclasses.replace(h, frame=-int(h.frame)) for h in options.get("hints", ())])
+    backward = solve_sequence(skeleton, given([_negated(c) for c in cameras]), given([_negated(p) for p in poses]),
+                              given([dataclasses.replace(fs, frame=-fs.frame) for fs in sets]), -frames[::-1], progress=progress,
+                              **negated)
+    return _reversed(backward, len(skeleton))
 
 
 def by_frame(value, kind, name, frames):

@@ -178,6 +178,28 @@ def test_clear_solve_forgets_what_the_solve_left_on_its_frames_only_and_undo_bri
     assert state(bpy.data.objects["Rig"]) == before
 
 
+def test_solve_both_ways_runs_its_second_pass_in_another_process_and_keys_the_same(blender, movie_file, monkeypatch):
+    """The installed extension (its package under Blender's ``bl_ext`` names) solves a long range's
+    backward pass in a second Python process: the keys are those of both passes solved here."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    frames = range(1, 37)
+    filmed_features(bpy, rig, frames, lambda frame: _walk(0.3 * frame))
+    assert rig.vas.solve_both_ways and len(frames) >= importlib.import_module(f"{MODULE}.solver.sequence").SECOND_PROCESS_FRAMES
+    parallel = importlib.import_module(f"{MODULE}.solver.parallel")
+    answered = []
+    result = parallel.Running.result
+    monkeypatch.setattr(parallel.Running, "result", lambda self: answered.append(True) or result(self))
+    bpy.context.scene.frame_end = 36
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=36) == {"FINISHED"}
+    assert answered == [True], "the backward pass came from the other process"
+    elsewhere = _keys(installed("keying").solve_strip(rig).action)
+    monkeypatch.setattr(parallel, "_interpreter", lambda: None)
+    assert bpy.ops.vas.solve(frame_start=1, frame_end=36) == {"FINISHED"}
+    assert answered == [True]
+    assert _keys(installed("keying").solve_strip(rig).action) == elsewhere
+
+
 def _hand_key(bpy, rig):
     """The animator's keys on solved bones and frames: Thigh.L on frames 2 and 6, Hips' location on 3."""
     thigh, hips = rig.pose.bones["Thigh.L"], rig.pose.bones["Hips"]

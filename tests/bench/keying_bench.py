@@ -1,9 +1,12 @@
 """Benchmark: bulk keying against keyframe_insert, and vas.solve end to end.
 
 Run with ``make bench`` or ``.venv/bin/python tests/bench/keying_bench.py``. Targets (issue 5):
-keying 300 frames x 30 bones in at most 0.2 s; vas.solve over 300 frames in at most 5 s.
+keying 300 frames x 30 bones in at most 0.2 s; vas.solve over 300 frames in at most 5 s (wall
+time; Solve Both Ways' second pass runs in a second process: the peer row is the same solve with
+both passes here).
 Prints a table and exits 1 when a target is missed.
 """
+import os
 import sys
 import time
 
@@ -125,20 +128,30 @@ def main():
     rows.append((f"key_pose, {FRAMES} frames x {BONES} bones", bulk, 0.2))
     insert = bench_keyframe_insert()
     rows.append(("keyframe_insert, same keys", insert, None))
+    from video_animation_studio.solver import parallel
+
     with tempfile.TemporaryDirectory() as tmp:
         movie = _movie(f"{tmp}/bench.mp4", FRAMES)
         solve = bench_solve_operator(movie, smooth=False)
         smoothed = bench_solve_operator(movie, smooth=True)
+        # The peer: the same solve with Solve Both Ways' second pass here, after the first.
+        interpreter, parallel._interpreter = parallel._interpreter, lambda: None
+        try:
+            alone = bench_solve_operator(movie, smooth=False)
+        finally:
+            parallel._interpreter = interpreter
     rows.append((f"vas.solve, {FRAMES} frames x {BONES} bones", solve, 5.0))
     # Smooth Motion (the panel's default) adds a pass over the whole range; no target of its own.
     rows.append(("vas.solve with Smooth Motion", smoothed, None))
+    rows.append(("vas.solve, both passes in this process", alone, None))
     print(f"{'benchmark':<44}{'seconds':>10}{'target':>10}")
     failed = False
     for name, seconds, target in rows:
         ok = target is None or seconds <= target
         failed |= not ok
         print(f"{name:<44}{seconds:>10.3f}{'' if target is None else f'<= {target:g}':>10}{'' if ok else '  MISSED'}")
-    print(f"bulk keying is {insert / bulk:.0f}x faster than keyframe_insert")
+    print(f"bulk keying is {insert / bulk:.0f}x faster than keyframe_insert; with the second pass in another process "
+          f"vas.solve takes {solve / alone:.2f} of the time both passes take here ({os.cpu_count()} cores)")
     return 1 if failed else 0
 
 

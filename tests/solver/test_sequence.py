@@ -656,6 +656,60 @@ def test_a_cold_start_is_solved_both_ways_and_the_better_direction_kept():
     assert not warm.backward
 
 
+def _same_solves(a, b):
+    assert a.backward == b.backward
+    for x, y in zip(a.results, b.results, strict=True):
+        assert x.frame == y.frame and x.iterations == y.iterations and x.status == y.status
+        for name in ("rotations", "locations"):
+            np.testing.assert_array_equal(getattr(x.pose, name), getattr(y.pose, name))
+        np.testing.assert_array_equal(x.residuals_px, y.residuals_px)
+    # What is computed from a result later (the Depth Review's information) comes back too.
+    np.testing.assert_array_equal(a.results[-1].information, b.results[-1].information)
+
+
+def test_the_second_pass_in_another_process_is_the_same_solve_and_falls_back_here(monkeypatch):
+    """Solve Both Ways' backward pass in a second Python process (``second_process``, the add-on's
+    way) gives the very solve of both passes here, progress running once to the end; where that
+    process cannot start, or fails, the pass runs here after the first, and the solve is the same."""
+    from video_animation_studio.solver import parallel
+
+    sk = stick_figure()
+    camera, cfa = stick_camera()
+    motion = stick_motion(sk, seq_mod.SECOND_PROCESS_FRAMES + 6)
+    fs = motion_features(sk, motion, camera, cfa, "lines", 2.0)
+    here = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True)
+    answered = []
+    result = parallel.Running.result
+    monkeypatch.setattr(parallel.Running, "result", lambda self: answered.append(True) or result(self))
+    seen = []
+    elsewhere = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, second_process=True,
+                               progress=lambda done, total: seen.append((done, total)))
+    assert answered == [True], "the backward pass came from the other process"
+    _same_solves(here, elsewhere)
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen) and seen[-1][0] == seen[-1][1]
+    # Stopped while the other process works (Esc at the end of the first pass): that process is
+    # stopped and the first pass returned as it stands, as when both run here.
+    cancelled = []
+    cancel = parallel.Running.cancel
+    monkeypatch.setattr(parallel.Running, "cancel", lambda self: cancelled.append(True) or cancel(self))
+    stopped = solve_sequence(sk, camera, cfa, fs, both_ways=True, second_process=True,
+                             progress=lambda done, total: done >= total - 1)
+    assert cancelled == [True] and not stopped.backward
+    _same_solves(stopped, solve_sequence(sk, camera, cfa, fs))
+    monkeypatch.setattr(parallel, "_interpreter", lambda: None)
+    _same_solves(here, solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, second_process=True))
+    monkeypatch.undo()
+    # Another NumPy there would solve it otherwise in the last bits: refused.
+    monkeypatch.setattr(np, "__version__", "0.0")
+    with pytest.raises(parallel.Unavailable, match="in the process that asked"):
+        parallel.start(jitter_mm, [], []).result()
+    monkeypatch.undo()
+    monkeypatch.setattr(parallel, "_BOOT", "import sys; sys.exit(3)")
+    with pytest.raises(parallel.Unavailable, match="status 3"):
+        parallel.start(jitter_mm, [], []).result()
+    _same_solves(here, solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, second_process=True))
+
+
 def _orbit(frames, distance=4.0):
     """{frame: Pose}: a handheld camera circling the figure by 0.8 rad and rising 0.6 m over the frames."""
     from skeleton_scenes import look_at_camera
