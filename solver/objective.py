@@ -61,8 +61,8 @@ class _LastArgument:
         self.previous = (None, None)
 
     def __getstate__(self):
-        # Pickled (a pass solved in another process), the function alone: what it remembered was
-        # for poses of that process.
+        # Pickled (a pass solved in another process), the function alone: what it remembered would
+        # only make the result larger to send.
         return {"function": self.function, "argument": None, "value": None, "previous": (None, None)}
 
     def __call__(self, argument):

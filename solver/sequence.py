@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -626,47 +627,43 @@ def _either_way(skeleton, cameras, poses, sets, several, frames, still, accelera
     smoothing objective. Stopped (``progress``) in either, the forward pass as it stands.
     cameras, poses, sets: per view (``views``); several: given as lists (else the one view's own);
     elsewhere: the backward pass in another process while the forward one runs here (``parallel``;
-    here after it where that process cannot be had)."""
+    here after it where that process cannot be had). Progress counts the forward pass, then the
+    backward one, either way."""
     stopped = []
-    running = parallel.start(_backward, skeleton, cameras, poses, sets, several, frames, options) if elsewhere else None
 
-    whole = [len(frames)]  # a pass's total as its progress counts it (frames, then smoothing)
-
-    def half(k, both=False):
-        # With the backward pass elsewhere, the forward pass's work stands for both (its end one
-        # short of the whole, which the other's result is).
+    def half(k):
         def report(done, total):
-            whole[0] = total
-            stop = bool(progress(min(2 * done, 2 * total - 1) if both else k * total + done, 2 * total))
+            stop = bool(progress(k * total + done, 2 * total))
             if stop:
                 stopped.append(k)
             return stop
         return None if progress is None else report
 
+    running = parallel.start(_backward, skeleton, cameras, poses, sets, several, frames, options, progress=progress is not None) \
+        if elsewhere else None
+    backward = None
     try:
         forward = solve_sequence(skeleton, list(cameras) if several else cameras[0], list(poses) if several else poses[0],
-                                 list(sets) if several else sets[0], frames, progress=half(0, running is not None), **options)
-    except BaseException:
-        if running is not None:
+                                 list(sets) if several else sets[0], frames, progress=half(0), **options)
+        if running is not None and not stopped:
+            # The backward pass's progress as it comes; a stop is still taken while waiting for it.
+            report, seen = half(1), None
+            while not running.finished(_WAIT_S):
+                if report is not None and running.progress not in (None, seen):
+                    seen = running.progress
+                    if report(*seen):
+                        break
+            if not stopped:
+                try:
+                    backward = running.result()
+                except parallel.Unavailable as exc:
+                    warnings.warn(f"Solve Both Ways' second pass runs here, after the first: {exc}", RuntimeWarning, stacklevel=2)
+                else:
+                    if report is not None and running.progress not in (None, seen):
+                        report(*running.progress)
+    finally:
+        if running is not None and (stopped or backward is None):
             running.cancel()
-        raise
-    backward = None
-    if running is not None:
-        if stopped:
-            running.cancel()
-            return forward
-        # Waiting for it, a stop is still taken (checked as often as a frame's progress would be).
-        report = half(0, True)
-        while not running.finished(_WAIT_S):
-            if report is not None and report(whole[0], whole[0]):
-                running.cancel()
-                return forward
-        try:
-            backward = running.result()
-            if progress is not None:
-                progress(2 * whole[0], 2 * whole[0])
-        except parallel.Unavailable:
-            backward = None
     if stopped:
         return forward
     if backward is None:

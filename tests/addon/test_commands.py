@@ -70,6 +70,25 @@ def test_solve_command_keys_saves_and_reports(scene, tmp_path):
     assert rig.vas.use_smoothing, "without --smooth the scene's own setting is kept"
 
 
+def test_the_command_lines_progress_runs_through_both_passes_with_the_second_in_another_process(blender, movie_file, tmp_path):
+    """36 frames solved both ways (the second pass in another process from 30 frames): the progress
+    lines say the frames from the first, then 'again from the last frame' and its frames, once each
+    and in that order, as when both passes ran here."""
+    bpy = blender
+    rig = add_video_rig(bpy, movie_file)
+    filmed_features(bpy, rig, range(1, 37), lambda frame: _walk(0.3 * frame))
+    bpy.context.scene.frame_end = 36
+    path = tmp_path / "long.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    result = _cli("solve", str(path), "--smooth", "off", "--output", str(tmp_path / "solved.blend"), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("solve: ")]
+    ends = [i for i, line in enumerate(lines) if line == "solve: 36/36 frames"]
+    again = lines.index("solve: again from the last frame")
+    assert len(ends) == 2 and ends[0] < again < ends[1], lines
+    assert "RuntimeWarning" not in result.stderr, result.stderr
+
+
 def test_the_report_lists_the_frames_where_the_solve_lost_track(blender, movie_file, tmp_path):
     """A cut before frame 5 (the body turned 1.2 rad further): the solve loses track there and finds
     the body again from the lines; the summary and the report say which frame, for a pipeline to check."""

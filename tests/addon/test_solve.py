@@ -187,16 +187,17 @@ def test_solve_both_ways_runs_its_second_pass_in_another_process_and_keys_the_sa
     filmed_features(bpy, rig, frames, lambda frame: _walk(0.3 * frame))
     assert rig.vas.solve_both_ways and len(frames) >= importlib.import_module(f"{MODULE}.solver.sequence").SECOND_PROCESS_FRAMES
     parallel = importlib.import_module(f"{MODULE}.solver.parallel")
+    monkeypatch.setattr(parallel, "_cores", lambda: 2)  # on one core it would not start
     answered = []
     result = parallel.Running.result
-    monkeypatch.setattr(parallel.Running, "result", lambda self: answered.append(True) or result(self))
+    monkeypatch.setattr(parallel.Running, "result", lambda self: answered.append(result(self)) or answered[-1])
     bpy.context.scene.frame_end = 36
     assert bpy.ops.vas.solve(frame_start=1, frame_end=36) == {"FINISHED"}
-    assert answered == [True], "the backward pass came from the other process"
+    assert len(answered) == 1 and len(answered[0].results) == 36, "the backward pass came from the other process, whole"
     elsewhere = _keys(installed("keying").solve_strip(rig).action)
     monkeypatch.setattr(parallel, "_interpreter", lambda: None)
     assert bpy.ops.vas.solve(frame_start=1, frame_end=36) == {"FINISHED"}
-    assert answered == [True]
+    assert len(answered) == 1
     assert _keys(installed("keying").solve_strip(rig).action) == elsewhere
 
 

@@ -1,5 +1,7 @@
 """Frames in time: the velocity prior, gaps, the smoothing pass and jitter."""
 import dataclasses
+import pathlib
+import sys
 import warnings
 
 import numpy as np
@@ -669,45 +671,60 @@ def _same_solves(a, b):
 
 def test_the_second_pass_in_another_process_is_the_same_solve_and_falls_back_here(monkeypatch):
     """Solve Both Ways' backward pass in a second Python process (``second_process``, the add-on's
-    way) gives the very solve of both passes here, progress running once to the end; where that
-    process cannot start, or fails, the pass runs here after the first, and the solve is the same."""
+    way) gives the very solve of both passes here, its progress as before; a stop while it works
+    ends it; where that process cannot start (no interpreter, one core), or fails (it exits,
+    another NumPy), the pass runs here after the first, said in a warning, and the solve is the same."""
     from video_animation_studio.solver import parallel
 
     sk = stick_figure()
     camera, cfa = stick_camera()
     motion = stick_motion(sk, seq_mod.SECOND_PROCESS_FRAMES + 6)
     fs = motion_features(sk, motion, camera, cfa, "lines", 2.0)
-    here = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True)
-    answered = []
-    result = parallel.Running.result
-    monkeypatch.setattr(parallel.Running, "result", lambda self: answered.append(True) or result(self))
-    seen = []
-    elsewhere = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, second_process=True,
-                               progress=lambda done, total: seen.append((done, total)))
-    assert answered == [True], "the backward pass came from the other process"
-    _same_solves(here, elsewhere)
-    assert [d for d, _ in seen] == sorted(d for d, _ in seen) and seen[-1][0] == seen[-1][1]
-    # Stopped while the other process works (Esc at the end of the first pass): that process is
-    # stopped and the first pass returned as it stands, as when both run here.
-    cancelled = []
-    cancel = parallel.Running.cancel
-    monkeypatch.setattr(parallel.Running, "cancel", lambda self: cancelled.append(True) or cancel(self))
-    stopped = solve_sequence(sk, camera, cfa, fs, both_ways=True, second_process=True,
-                             progress=lambda done, total: done >= total - 1)
-    assert cancelled == [True] and not stopped.backward
-    _same_solves(stopped, solve_sequence(sk, camera, cfa, fs))
-    monkeypatch.setattr(parallel, "_interpreter", lambda: None)
-    _same_solves(here, solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, second_process=True))
-    monkeypatch.undo()
-    # Another NumPy there would solve it otherwise in the last bits: refused.
-    monkeypatch.setattr(np, "__version__", "0.0")
-    with pytest.raises(parallel.Unavailable, match="in the process that asked"):
-        parallel.start(jitter_mm, [], []).result()
-    monkeypatch.undo()
-    monkeypatch.setattr(parallel, "_BOOT", "import sys; sys.exit(3)")
-    with pytest.raises(parallel.Unavailable, match="status 3"):
-        parallel.start(jitter_mm, [], []).result()
-    _same_solves(here, solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, second_process=True))
+    told, seen, answered, cancelled = [], [], [], []
+    here = solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, progress=lambda done, total: told.append((done, total)))
+
+    def both_elsewhere(**options):
+        return solve_sequence(sk, camera, cfa, fs, smooth=True, both_ways=True, second_process=True, **options)
+
+    result, cancel = parallel.Running.result, parallel.Running.cancel
+    with monkeypatch.context() as m:
+        m.setattr(parallel, "_cores", lambda: 2)  # (one core is tried below)
+        m.setattr(parallel.Running, "result", lambda self: answered.append(result(self)) or answered[-1])
+        m.setattr(parallel.Running, "cancel", lambda self: cancelled.append(True) or cancel(self))
+        _same_solves(here, both_elsewhere(progress=lambda done, total: seen.append((done, total))))
+        assert len(answered) == 1 and answered[0].backward, "the backward pass came from the other process, whole"
+        # Progress as before: the forward pass's half, then the backward one's (as its lines come), to the end.
+        total = told[-1][1]
+        assert [t for t in seen if t[0] <= total // 2] == [t for t in told if t[0] <= total // 2]
+        assert [d for d, _ in seen] == sorted(d for d, _ in seen) and seen[-1] == (total, total)
+        # Stopped (Esc) while the other process works: it is ended, and the first pass returned as it stands.
+        stopped = solve_sequence(sk, camera, cfa, fs, both_ways=True, second_process=True, progress=lambda done, total: done >= total - 1)
+        assert cancelled == [True] and not stopped.backward
+        _same_solves(stopped, solve_sequence(sk, camera, cfa, fs))
+        # A module path entry that is not text (an add-on's pathlib.Path) is left out, not a failure.
+        m.setattr(sys, "path", sys.path + [pathlib.Path("/nowhere")])
+        before = len(answered)
+        _same_solves(here, both_elsewhere())
+        assert len(answered) == before + 1
+    with monkeypatch.context() as m:
+        m.setattr(parallel, "_cores", lambda: 1)
+        assert parallel.start(jitter_mm, [], []) is None, "one core: no second process"
+        _same_solves(here, both_elsewhere())
+    with monkeypatch.context() as m:
+        m.setattr(parallel, "_interpreter", lambda: None)
+        _same_solves(here, both_elsewhere())
+    with monkeypatch.context() as m:
+        m.setattr(parallel, "_cores", lambda: 2)
+        m.setattr(np, "__version__", "0.0")  # another NumPy there would round otherwise
+        with pytest.raises(parallel.Unavailable, match="in the process that asked"):
+            parallel.start(jitter_mm, [], []).result()
+    with monkeypatch.context() as m:
+        m.setattr(parallel, "_cores", lambda: 2)
+        m.setattr(parallel, "_BOOT", "import sys; sys.exit(3)")
+        with pytest.raises(parallel.Unavailable, match="status 3"):
+            parallel.start(jitter_mm, [], []).result()
+        with pytest.warns(RuntimeWarning, match="second pass runs here, after the first: the other process ended with status 3"):
+            _same_solves(here, both_elsewhere())
 
 
 def _orbit(frames, distance=4.0):
