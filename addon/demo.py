@@ -43,7 +43,7 @@ from .errors import UserError
 from .terminal import say
 from .ops_track import tracking_frame_range
 from .rendering import (aim_side_camera, camera_view_pixels, draw_lines, mark_side_view, mp4_writer, overlay_lines,
-                        render_frame, side_camera, use_engine)
+                        render_frame, set_png_output, side_camera, use_engine)
 
 FPS = 24
 IMAGE_SIZE = (640, 360)
@@ -139,8 +139,7 @@ def _clean_scene(bpy, frames):
     scene.render.resolution_x, scene.render.resolution_y = IMAGE_SIZE
     scene.render.resolution_percentage = 100
     scene.render.film_transparent = True
-    scene.render.image_settings.file_format = 'PNG'
-    scene.render.image_settings.color_mode = 'RGBA'
+    set_png_output(scene.render, alpha=True)
     shading = scene.display.shading
     shading.light, shading.color_type = 'STUDIO', 'VERTEX'
     shading.show_cavity = True

@@ -33,7 +33,8 @@ from . import coords, feature_store, files, ops_features
 from .demo import add_walker, check_folder, settings_of
 from .errors import UserError
 from .terminal import say
-from .rendering import aim_side_camera, draw_lines, mark_side_view, mp4_writer, overlay_lines, render_frame, use_engine
+from .rendering import (aim_side_camera, draw_lines, mark_side_view, mp4_writer, overlay_lines, render_frame, set_png_output,
+                        use_engine)
 from .rendering import side_camera as ortho_side_camera
 
 PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -453,7 +454,7 @@ def run_footage_demo(output_dir, frames=None, height_m=HEIGHT_M, focal_px=None, 
     scene.render.resolution_x, scene.render.resolution_y = SIDE_VIEW_SIZE
     scene.render.resolution_percentage = 100
     scene.render.film_transparent = False
-    scene.render.image_settings.file_format, scene.render.image_settings.color_mode = 'PNG', 'RGB'
+    set_png_output(scene.render)
     used_engine = use_engine(scene, engine)
     render_started = time.perf_counter()
     sides = []

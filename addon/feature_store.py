@@ -315,15 +315,22 @@ def set_residuals(armature, results):
     features.foreach_set("residual_px", residuals)
 
 
-def clear_residuals(armature, first, last) -> int:
-    """Forget the residuals a solve left on the lines of scene frames first..last (every view's, each
-    on the scene frame its view's clock puts it on): they read as not solved again. Returns how many."""
+def _scene_frame_of(armature):
+    """item -> the scene frame a line lies on: a further view's frame numbers are its own, and its
+    clock puts them on the scene's (the solve's, ``properties.view_clock``)."""
     from .properties import actor_views, nearest_scene_frame, view_clock
 
     clocks = [view_clock(armature, v) for v in actor_views(armature)]
+    return lambda f: nearest_scene_frame(clocks[f.view] if f.view < len(clocks) else (1.0, 0.0), f.frame)
+
+
+def clear_residuals(armature, first, last) -> int:
+    """Forget the residuals a solve left on the lines of scene frames first..last (every view's, each
+    on the scene frame its view's clock puts it on): they read as not solved again. Returns how many."""
+    scene_frame = _scene_frame_of(armature)
     cleared = 0
     for f in features_of(armature):
-        if f.residual_px >= 0.0 and first <= nearest_scene_frame(clocks[f.view] if f.view < len(clocks) else (1.0, 0.0), f.frame) <= last:
+        if f.residual_px >= 0.0 and first <= scene_frame(f) <= last:
             f.residual_px = -1.0
             cleared += 1
     return cleared
@@ -339,15 +346,12 @@ def bone_doubts(armature, frames):
     (``solver.doubt``) from the residuals the solves left on the lines the solve uses (every view's,
     each on the scene frame its view's clock puts it on, ``properties.view_clock``), over the frames that have them,
     the legs' weighed by the stiller foot's slide there (``stance_slides``)."""
-    from .properties import actor_views, nearest_scene_frame, view_clock
-
     frames = np.asarray(frames, dtype=np.int64)
     low, high = (int(frames.min()) - WINDOW, int(frames.max()) + WINDOW) if len(frames) else (0, -1)
-    # A further view's frame numbers are its own: its clock puts them on the scene's (the solve's).
-    clocks = [view_clock(armature, v) for v in actor_views(armature)]
+    scene_frame = _scene_frame_of(armature)
     items, numbers = [], []
     for _, f in _solved_items(armature):
-        frame = nearest_scene_frame(clocks[f.view] if f.view < len(clocks) else (1.0, 0.0), f.frame)
+        frame = scene_frame(f)
         if low <= frame <= high and f.residual_px >= 0.0:
             items.append(f)
             numbers.append(frame)

@@ -139,7 +139,6 @@ def set_png_output(render, alpha=False):
     settings.color_depth = '8'
 
 
-
 def only_armature_rendered(scene, armature):
     """Leave every other armature out of the render, with the objects parented to it or deformed by it."""
     def belongs_to(obj):

@@ -643,8 +643,8 @@ def _either_way(skeleton, cameras, poses, sets, several, frames, still, accelera
         if elsewhere else None
     backward = None
     try:
-        forward = solve_sequence(skeleton, list(cameras) if several else cameras[0], list(poses) if several else poses[0],
-                                 list(sets) if several else sets[0], frames, progress=half(0), **options)
+        forward = solve_sequence(skeleton, _given(cameras, several), _given(poses, several), _given(sets, several), frames,
+                                 progress=half(0), **options)
         if running is not None and not stopped:
             # The backward pass's progress as it comes; a stop is still taken while waiting for it.
             report, seen = half(1), None
@@ -680,15 +680,17 @@ def _either_way(skeleton, cameras, poses, sets, several, frames, still, accelera
 def _backward(skeleton, cameras, poses, sets, several, frames, options, progress=None):
     """``_either_way``'s backward pass, in the frames' own numbers and order: solved on their
     numbers negated, from the last (module-level, so that another process can run it)."""
-    def given(values):
-        return list(values) if several else values[0]
-
     # The backward pass runs on negated frame numbers: its hints too.
     negated = dict(options, hints=[dataclasses.replace(h, frame=-int(h.frame)) for h in options.get("hints", ())])
-    backward = solve_sequence(skeleton, given([_negated(c) for c in cameras]), given([_negated(p) for p in poses]),
-                              given([dataclasses.replace(fs, frame=-fs.frame) for fs in sets]), -frames[::-1], progress=progress,
-                              **negated)
+    backward = solve_sequence(skeleton, _given([_negated(c) for c in cameras], several), _given([_negated(p) for p in poses], several),
+                              _given([dataclasses.replace(fs, frame=-fs.frame) for fs in sets], several), -frames[::-1],
+                              progress=progress, **negated)
     return _reversed(backward, len(skeleton))
+
+
+def _given(values, several):
+    """Per-view ``values`` as ``solve_sequence`` takes them: a list with several views, else the one."""
+    return list(values) if several else values[0]
 
 
 def by_frame(value, kind, name, frames):
