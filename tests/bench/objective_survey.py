@@ -16,7 +16,8 @@ wide, lands on the truth there: what one view leaves open is the objective's, no
 
     .venv/bin/python tests/bench/objective_survey.py [--frames 60] [--draws 8] [--starts 15,30,45] [--iterations 40]
 
-Not part of ``make bench`` (a survey; about 15 minutes with the defaults). Needs the CMU walk in
+Not part of ``make bench`` (a survey: about 3 minutes with the defaults, 35 with ``--frames 300 --draws 4``
+and starts at 75, 150, 225). Needs the CMU walk in
 ``../shared/data``.
 """
 import argparse
