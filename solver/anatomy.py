@@ -197,6 +197,36 @@ def _range_key(r):
     return r
 
 
+# Solid limbs (``objective.BodyRows``): each segment's radius at its thinner end as a share of the
+# body's height (its rest joints' extent), from adult means rounded down (ANSUR II, Gordon et al.
+# 2014: about 22 cm round the ankle, 37 at the knee, 16 at the wrist for a 1.75 m adult; a hand
+# about 2.5 cm thick), the torso's a third of a 21 cm waist depth (a rig's spine may run near the
+# back). Two segments' axes are held that sum of radii apart: only a pose no body takes costs.
+_RADIUS = {"thigh": 0.034, "shin": 0.020, "forearm": 0.0146, "hand": 0.0075, "spine": 0.040, "chest": 0.040}
+
+
+def _clearance(skeleton, role, side, up):
+    """``Skeleton.body_clearance`` of a body: each leg's thigh and shin against the other's, each
+    forearm and hand against the spine and chest; None when the rig has no such pair."""
+    ends = np.concatenate([skeleton.heads, skeleton.tails]) @ up
+    height = float(ends.max() - ends.min())
+
+    def bones(roles, which=None):
+        return [i for i, (r, s) in enumerate(zip(role, side)) if r in roles and (which is None or s == which)]
+
+    torso = bones(("spine", "chest"))
+    pairs = [(a, b) for a in bones(("thigh", "shin"), "L") for b in bones(("thigh", "shin"), "R")]
+    pairs += [(a, b) for which in ("L", "R") for a in bones(("forearm", "hand"), which) for b in torso]
+    # Bones of one tree only (a rig whose legs hang from another root moves them apart freely).
+    root = skeleton.roots[np.argmax(skeleton.ancestors[:, skeleton.roots], axis=1)]
+    pairs = [(a, b) for a, b in pairs if root[a] == root[b]]
+    if not pairs or height <= 0.0:
+        return None
+    radius = np.array([_RADIUS.get(r, 0.0) if r is not None else 0.0 for r in role]) * height
+    pairs = np.array(pairs, dtype=np.intp)
+    return pairs, radius[pairs[:, 0]] + radius[pairs[:, 1]]
+
+
 def _segment_roles(skeleton, role):
     """``role`` with each limb role moved off a bone that carries no segment of its own (all its
     children start at its head, as a BVH joint with zero length whose tail an importer made up)
@@ -260,5 +290,5 @@ def body_model(skeleton: Skeleton, role, side, user_limits=None) -> BodyModel:
     turned = (np.array(role, dtype=object) == "upper_arm") & (np.linalg.norm(neutral, axis=1) > np.radians(_CENTRE_MIN_DEG))
     centres = np.where(turned[:, None], neutral, 0.0) if turned.any() else None
     solved = Skeleton(skeleton.names, skeleton.parents, skeleton.heads, skeleton.tails, rest_matrices=rest, limits=limits,
-                      rest_sigmas=sigmas, rest_centres=centres)
+                      rest_sigmas=sigmas, rest_centres=centres, body_clearance=_clearance(skeleton, role, side, up))
     return BodyModel(solved, np.swapaxes(rig_frames, -1, -2) @ frames, role, side)

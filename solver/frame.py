@@ -21,10 +21,13 @@ import numpy as np
 from .depth_hints import HintRows, checked_hints
 from .features import FeatureSet, checked_features, frame_features
 from .geometry import Camera, Pose
-from .objective import GroundRows, ImageRows, PlaneRows, Priors, Problem
+from .objective import BodyRows, GroundRows, ImageRows, PlaneRows, Priors, Problem
 from .per_bone import per_bone_problem
 from .settings import SolveSettings, checked_mode
 from .skeleton import Skeleton
+
+# How far (metres) two solid limbs' axes may come inside their clearance per sigma (``BodyRows``).
+BODY_SIGMA_M = 0.01
 
 __all__ = ["View", "Frame", "frame_rows", "plane_bones", "frame_problem"]
 
@@ -166,6 +169,8 @@ def frame_rows(frame: Frame) -> list:
     plane = plane_bones(frame)
     if len(plane):
         rows.append(PlaneRows(frame.skeleton, rows[0], plane, frame.settings.plane_sigma))
+    if frame.skeleton.body_clearance is not None and rows and np.isfinite(BODY_SIGMA_M):
+        rows.append(BodyRows(frame.skeleton, rows[0], BODY_SIGMA_M))
     if frame.settings.ground is not None:
         rows.append(GroundRows(frame.skeleton, frame.view, frame.settings.ground))
     if frame.hints:

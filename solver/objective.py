@@ -597,6 +597,84 @@ class PlaneRows:
         return r, J * np.reshape(dr, (-1, 1))
 
 
+def _closest(p1, d1, p2, d2, aa, ee):
+    """Closest points of segments p1 + s d1 and p2 + t d2 (..., K, 3), aa = |d1|^2 and ee = |d2|^2
+    (K,): (s, t) (..., K) in [0, 1] (the usual clamped solution, Ericson 2005, 5.1.9)."""
+    r = p1 - p2
+    bb, cc, ff = einsum("...i,...i->...", d1, d2), einsum("...i,...i->...", d1, r), einsum("...i,...i->...", d2, r)
+    den = aa * ee - bb * bb
+    parallel = den <= 1e-12 * aa * ee
+    s = np.clip(np.where(parallel, 0.0, (bb * ff - cc * ee) / np.where(parallel, 1.0, den)), 0.0, 1.0)
+    t = np.clip((bb * s + ff) / ee, 0.0, 1.0)
+    s = np.clip((bb * t - cc) / aa, 0.0, 1.0)
+    return s, t
+
+
+class BodyRows:
+    """Bodies are solid: one row per pair of bones that cannot pass through each other (a body
+    model's legs, each forearm and hand against the torso: ``Skeleton.body_clearance``), how far
+    (metres) their axes come closer than ``clearance``, zero beyond it. One view leaves each
+    limb's depth two ways; the other way often puts a leg through the other or an arm through the
+    chest, which the image, the joints' ranges and the rest pull all allow. The bone frames are the
+    image rows' (``ImageRows._camera_points``), computed once per pose for all of them."""
+
+    robust = False
+
+    def __init__(self, skeleton: Skeleton, image_rows: ImageRows, sigma: float):
+        self.skeleton = skeleton
+        self.view = image_rows.view
+        self._frames = image_rows._camera_points
+        pairs, self.clearance = skeleton.body_clearance
+        self.a, self.b = pairs[:, 0], pairs[:, 1]
+        self.n_rows = len(self.a)
+        self.weights = np.full(self.n_rows, 1.0 / float(sigma) ** 2)
+        self.lengths = skeleton.lengths
+        self._aa, self._ee = self.lengths[self.a] ** 2, self.lengths[self.b] ** 2
+        # Per row, the bones whose turn moves one of the pair and not the other (a shared
+        # ancestor moves both alike): (row, bone) with +1 for a's chain, -1 for b's.
+        moves = skeleton.ancestors[self.a].astype(int) - skeleton.ancestors[self.b].astype(int)
+        self._rows, self._bones = np.nonzero(moves)
+        self._signs = moves[self._rows, self._bones].astype(float)
+
+    def detached(self):
+        """A copy with a cache of its own for the bone frames (``Problem.detached``)."""
+        rows = copy.copy(self)
+        rows._frames = _LastArgument(_FramesIn(self.skeleton, (self.view.R, self.view.t)))
+        return rows
+
+    def _gaps(self, W, H):
+        E = W[..., 1] * self.lengths[:, None]  # head to tail
+        p1, d1, p2, d2 = H[..., self.a, :], E[..., self.a, :], H[..., self.b, :], E[..., self.b, :]
+        s, t = _closest(p1, d1, p2, d2, self._aa, self._ee)
+        P1 = p1 + s[..., None] * d1
+        P2 = p2 + t[..., None] * d2
+        v = P1 - P2
+        return np.sqrt(einsum("...i,...i->...", v, v)), P1, P2, v
+
+    def residuals(self, pose, focal, frames=None):
+        W, H = frames if frames is not None else self._frames(pose)[:2]
+        d = self._gaps(W, H)[0]
+        return np.maximum(self.clearance - d, 0.0), np.ones(d.shape[:-1], dtype=bool)
+
+    def linearise(self, pose, focal):
+        W, H, _ = self._frames(pose)
+        d, P1, P2, v = self._gaps(W, H)
+        r = np.maximum(self.clearance - d, 0.0)
+        J = np.zeros((self.n_rows, self.skeleton.parameter_count + int(self.view.solve_focal)))
+        on = (r > 0.0)[self._rows]
+        k, j, sign = self._rows[on], self._bones[on], self._signs[on]
+        if len(k):
+            # The closest points held where they are (the distance is a minimum over them): a turn
+            # omega = W_j delta of bone j moves a point X of its chain by omega x (X - head_j), so
+            # d d = n . (d P1 - d P2) = delta . W_j^T ((X - head_j) x n), X = P1 on a's chain
+            # (sign +1), P2 on b's (-1); r = clearance - d.
+            n = v[k] / np.maximum(d[k], 1e-12)[:, None]
+            X = np.where((sign > 0)[:, None], P1[k], P2[k])
+            lever = np.cross(X - H[j], n)
+            J[k[:, None], 3 * j[:, None] + np.arange(3)] = -sign[:, None] * einsum("eji,ej->ei", W[j], lever)
+        return r, J
+
+
 class Problem:
     """One frame's objective: image (and per-bone pose) rows plus stabilisation, minimised by
     Levenberg-Marquardt on the lsq primitives."""

@@ -192,6 +192,24 @@ class SkeletonPose:
         return SkeletonPose(self.rotations[index], self.locations[index])
 
 
+def _check_clearance(skeleton, pairs, clearance):
+    """``Skeleton``'s body_clearance checked: ((K, 2) intp, (K,) float), or ValueError naming the fault."""
+    pairs = np.asarray(pairs)
+    if pairs.ndim != 2 or pairs.shape[1] != 2 or not np.issubdtype(pairs.dtype, np.integer) or len(pairs) == 0:
+        raise ValueError(f"Skeleton body_clearance pairs must be (K, 2) bone indices, got shape {pairs.shape}")
+    pairs = pairs.astype(np.intp)
+    n = len(skeleton.names)
+    if np.any((pairs < 0) | (pairs >= n)) or np.any(pairs[:, 0] == pairs[:, 1]):
+        raise ValueError("Skeleton body_clearance pairs must be two different bones of the skeleton")
+    root = skeleton.roots[np.argmax(skeleton.ancestors[:, skeleton.roots], axis=1)]
+    if np.any(root[pairs[:, 0]] != root[pairs[:, 1]]):
+        raise ValueError("Skeleton body_clearance pairs must be bones of one tree (one root)")
+    clearance = as_finite_array("Skeleton body_clearance clearances", clearance, (len(pairs),))
+    if np.any(clearance <= 0.0):
+        raise ValueError("Skeleton body_clearance clearances must be positive metres")
+    return pairs, clearance
+
+
 class Skeleton:
     """The rest armature: names, hierarchy, rest matrices and optional joint limits.
 
@@ -203,10 +221,13 @@ class Skeleton:
     the usual reach of each bone from rest about its X, Y, Z (None: the solve settings' default);
     rest_centres: None or (N, 3) local rotation vectors c: a bone whose c is not zero has its rest
     pull measure its turn from exp(c) instead of from rest (a body model's neutral stance: the
-    arms hanging on a T-pose rig); the limits stay on the turn from rest.
+    arms hanging on a T-pose rig); the limits stay on the turn from rest. body_clearance: None or
+    (pairs (K, 2) bone indices, clearances (K,) metres): pairs of bones of one tree whose axes
+    stay at least that far apart (a body model's solid limbs, ``objective.BodyRows``).
     """
 
-    def __init__(self, names, parents, heads, tails, rest_matrices=None, limits=None, rest_sigmas=None, rest_centres=None):
+    def __init__(self, names, parents, heads, tails, rest_matrices=None, limits=None, rest_sigmas=None, rest_centres=None,
+                 body_clearance=None):
         names = [str(name) for name in names]
         n = len(names)
         if n == 0:
@@ -276,6 +297,7 @@ class Skeleton:
                 raise ValueError(f"Skeleton rest_sigmas must be ({n}, 3) positive radians (inf for none), got shape {sig.shape}")
             self.rest_sigmas = sig
         self.rest_centres = None if rest_centres is None else as_finite_array("Skeleton rest_centres", rest_centres, (n, 3))
+        self.body_clearance = None if body_clearance is None else _check_clearance(self, *body_clearance)
 
     def __len__(self) -> int:
         return len(self.names)

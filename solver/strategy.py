@@ -43,7 +43,7 @@ from .flip_search import _FLIP_ITERATIONS, best_branch, mirrors, mirrors_at
 from .flips import mirror_poses
 from .frame import Frame, frame_problem, frame_rows
 from .geometry import Camera, Pose, rotation_from_vector
-from .objective import ImageRows, Problem
+from .objective import BodyRows, ImageRows, Problem
 from .per_bone import per_bone_problem
 from .result import FrameResult, image_rms, report_frame, unsolved
 from .settings import SIGMA_RANGE, SolveSettings
@@ -132,8 +132,11 @@ def _solve(frame, priors, start, choose_flips, free_flips=False):
         # Cold, the headings are searched without the hints (the rest pose, turned, breaks them
         # at random and their rows then steered the search elsewhere: 39 -> 83 mm on a frame the
         # hint already held on), then the best is put on the hinted branches and fitted with them.
-        search = Problem(skeleton, view, [r for r in problem.rows if not isinstance(r, HintRows)], priors, settings) \
-            if cold and frame.hints else problem
+        # Solid limbs too: the headings' fits from rest pass limbs through each other on the way,
+        # and held apart there they stopped in another basin (side view, frame 1: 23 -> 166 mm).
+        solid = any(isinstance(r, BodyRows) for r in problem.rows)
+        search = Problem(skeleton, view, [r for r in problem.rows if not isinstance(r, (HintRows, BodyRows))], priors, settings) \
+            if cold and (frame.hints or solid) else problem
         starts = [(s, 0.0) for s in (_heading_starts(frame, base) if cold else [base])]
         if cold:
             starts += [(s, _MORE_HEADINGS_GAIN) for s in _heading_starts(frame, base, _MORE_HEADINGS_DEG)]
@@ -148,9 +151,12 @@ def _solve(frame, priors, start, choose_flips, free_flips=False):
                     iterations += trial[3]
                 best = trial
         if search is not problem and np.isfinite(best[2]):
-            if broken(skeleton, best[0], view.camera_from_armature, frame.hints).any():
+            if frame.hints and broken(skeleton, best[0], view.camera_from_armature, frame.hints).any():
                 best = problem.minimise(hinted_start(skeleton, best[0], view.camera_from_armature, frame.hints,
                                                      settings.limit_sigma_rad), best[1])
+                iterations += best[3]
+            elif solid:
+                best = problem.minimise(best[0], best[1])
                 iterations += best[3]
             else:
                 best = (best[0], best[1], float(problem.objective(best[0], best[1])), best[3])

@@ -133,7 +133,8 @@ def test_the_rest_pull_holds_the_upper_arms_about_hanging_with_a_matching_gradie
 def test_the_walker_with_an_a_pose_or_t_pose_rest_solves_as_with_its_arms_down():
     """Issue 20: the same walk, filmed, solved from rest through the body model on the walker built
     with its arms down, in an A-pose and in a T-pose: the mean joint errors within 10 % of the
-    arms-down rig's (pulled towards their raised rest, the A-pose and T-pose arms were 50 % off)."""
+    arms-down rig's (pulled towards their raised rest, the A-pose and T-pose arms were 50 % off).
+    Eight draws: one draw's mean ranges 18-58 mm, so four left the three rests' means 10 % apart by noise."""
     from skeleton_scenes import pose_features, stick_camera
     from video_animation_studio.sample_rigs.walk import walk_cycle
     from video_animation_studio.solver import solve_sequence
@@ -149,7 +150,7 @@ def test_the_walker_with_an_a_pose_or_t_pose_rest_solves_as_with_its_arms_down()
         rig = walker(arms_deg=arms_deg)
         model = body_model(rig, *walker_roles(rig.names))
         draws = []
-        for seed in range(4):
+        for seed in range(8):
             features = [pose_features(own, truth[k], camera, cfa, "joints", noise_px=1.0, seed=k + 1000 * seed, frame=k) for k in range(12)]
             fs = FeatureSet(*(np.concatenate([getattr(f, name) for f in features]) for name in FeatureSet.__dataclass_fields__))
             result = solve_sequence(model.skeleton, camera, cfa, fs, smooth=True)
@@ -158,7 +159,7 @@ def test_the_walker_with_an_a_pose_or_t_pose_rest_solves_as_with_its_arms_down()
                 np.stack([r.pose.rotations for r in result.results]), np.stack([r.pose.locations for r in result.results]))), axis=-2)
             draws.append(1000 * np.linalg.norm(joints - true_joints, axis=-1).mean())
         error[arms_deg] = float(np.mean(draws))
-    print(f"\nwalker, 12 frames from rest, 4 draws, mean joint error (mm) by rest arm angle: {error}")
+    print(f"\nwalker, 12 frames from rest, 8 draws, mean joint error (mm) by rest arm angle: {error}")
     for arms_deg in (45.0, 90.0):
         assert abs(error[arms_deg] - error[0.0]) <= 0.1 * error[0.0], error
 

@@ -109,7 +109,7 @@ def test_stance_bones_are_the_feet_by_side_and_every_leg_bone():
 
 def test_the_stance_slide_finds_more_of_the_frames_one_view_gets_wrong():
     """The CMU walk through the importer with the body model, from rest, one joint line per bone,
-    1 px, smoothing and both ways (the add-on's defaults), three-quarter view, 60 frames, seeds 0-3:
+    1 px, smoothing and both ways (the add-on's defaults), three-quarter view, 60 frames, seeds 0-7:
     every line fits, so the residual barely sees where the pose is off; the feet's slide sees more.
     The frame's doubt with the stance follows the frame's worst main joint (Pearson r, mean over the
     draws) clearly better than the residual's alone."""
@@ -120,7 +120,7 @@ def test_the_stance_slide_finds_more_of_the_frames_one_view_gets_wrong():
     feet, legs = stance_bones(model.role, model.side)
     camera, cfa = walk_camera(user, "three_quarter")
     without, with_ = [], []
-    for seed in range(4):
+    for seed in range(8):  # one draw's r ranges -0.2 to 0.8: four left the mean to noise
         fs = walk_features(user, camera, cfa, "joints", noise_px=1.0, seed=seed)
         frames = fs.frames[:60]
         solved = [r for r in solve_sequence(sk, camera, cfa, fs, frames, smooth=True, both_ways=True).results if r.solved]
