@@ -21,6 +21,10 @@ rig's names and rest geometry), ``body_model`` returns the skeleton to solve wit
   that keeps what the image cannot see (a bone's twist) near rest; the upper arms' pull is about
   the neutral stance (``Skeleton.rest_centres``), so a T-pose or A-pose rig's arms are held about
   hanging, as their ranges are.
+- **Solid limbs** (``_RADIUS``, ``Skeleton.body_clearance``): each leg's thigh and shin are held
+  off the other leg's, and each forearm and hand off the spine and chest, by the sum of their
+  radii (``objective.BodyRows``): one view leaves a limb's depth two ways, and the other way often
+  runs through the body.
 
 Bones the user gave limits to (IK limits, locks) keep their own frame and those limits.
 """

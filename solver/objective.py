@@ -3,7 +3,8 @@
 A term is a set of residual rows with ``residuals(pose, focal, frames=None)`` for any pose or
 batch of poses, ``linearise(pose, focal)`` at one pose, ``weights`` and ``detached()``:
 ``ImageRows`` (the features of one view), ``GroundRows`` (feet on the floor), ``PlaneRows`` (limbs
-towards the plane facing the camera) and, in the per-bone
+towards the plane facing the camera), ``BodyRows`` (a body model's limbs kept out of each other)
+and, in the per-bone
 mode, ``per_bone.PoseRows``. ``Priors`` are Lowe's stabilisation rows on the parameters (temporal,
 rest pull, soft joint limits). ``Problem`` sums them and minimises by Levenberg-Marquardt
 (``lsq.levenberg_marquardt``). Parameters: ``Skeleton.parameter_count`` (each bone's rotation, the
@@ -28,7 +29,7 @@ from .skeleton import Skeleton, SkeletonPose
 if TYPE_CHECKING:
     from .frame import View
 
-__all__ = ["MIN_DEPTH", "Priors", "contact_points", "GroundRows", "ImageRows", "PlaneRows", "Problem"]
+__all__ = ["MIN_DEPTH", "Priors", "contact_points", "BodyRows", "GroundRows", "ImageRows", "PlaneRows", "Problem"]
 
 # Nearer than this (metres in front of the camera centre) a model point counts as behind it.
 MIN_DEPTH = 1e-6
