@@ -222,8 +222,7 @@ def _clearance(skeleton, role, side, up):
     pairs = [(a, b) for a in bones(("thigh", "shin"), "L") for b in bones(("thigh", "shin"), "R")]
     pairs += [(a, b) for which in ("L", "R") for a in bones(("forearm", "hand"), which) for b in torso]
     # Bones of one tree only (a rig whose legs hang from another root moves them apart freely).
-    root = skeleton.roots[np.argmax(skeleton.ancestors[:, skeleton.roots], axis=1)]
-    pairs = [(a, b) for a, b in pairs if root[a] == root[b]]
+    pairs = [(a, b) for a, b in pairs if skeleton.root_of[a] == skeleton.root_of[b]]
     if not pairs or height <= 0.0:
         return None
     radius = np.array([_RADIUS.get(r, 0.0) if r is not None else 0.0 for r in role]) * height

@@ -201,8 +201,7 @@ def _check_clearance(skeleton, pairs, clearance):
     n = len(skeleton.names)
     if np.any((pairs < 0) | (pairs >= n)) or np.any(pairs[:, 0] == pairs[:, 1]):
         raise ValueError("Skeleton body_clearance pairs must be two different bones of the skeleton")
-    root = skeleton.roots[np.argmax(skeleton.ancestors[:, skeleton.roots], axis=1)]
-    if np.any(root[pairs[:, 0]] != root[pairs[:, 1]]):
+    if np.any(skeleton.root_of[pairs[:, 0]] != skeleton.root_of[pairs[:, 1]]):
         raise ValueError("Skeleton body_clearance pairs must be bones of one tree (one root)")
     clearance = as_finite_array("Skeleton body_clearance clearances", clearance, (len(pairs),))
     if np.any(clearance <= 0.0):
@@ -273,6 +272,8 @@ class Skeleton:
         for level in self.levels[1:]:
             anc[level] |= anc[parents[level]]
         self.ancestors = anc
+        # root_of[b]: the root of bone b's tree.
+        self.root_of = self.roots[np.argmax(anc[:, self.roots], axis=1)]
         # Offsets of each bone's rest frame in its parent's rest frame (the armature's for roots).
         parent_rest = np.where((parents >= 0)[:, None, None], rest[np.maximum(parents, 0)], np.eye(4))
         offset = np.linalg.solve(parent_rest, rest)

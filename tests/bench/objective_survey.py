@@ -21,7 +21,6 @@ and starts at 75, 150, 225). Needs the CMU walk in
 ``../shared/data``.
 """
 import argparse
-import dataclasses
 import os
 import sys
 
@@ -33,7 +32,7 @@ from video_animation_studio.sample_rigs.body_roles import recognise  # noqa: E40
 from video_animation_studio.solver import smoothing  # noqa: E402
 from video_animation_studio.solver.anatomy import body_model  # noqa: E402
 from video_animation_studio.solver.frame import Frame  # noqa: E402
-from video_animation_studio.solver.sequence import frame_views, solve_sequence  # noqa: E402
+from video_animation_studio.solver.sequence import _backward, frame_views, solve_sequence  # noqa: E402
 from video_animation_studio.solver.settings import SolveSettings  # noqa: E402
 from video_animation_studio.solver.skeleton import SkeletonPose  # noqa: E402
 from video_animation_studio.solver.strategy import solve_frame  # noqa: E402
@@ -48,13 +47,11 @@ def stacked(results):
 def from_cold_frame(sk, camera, cfa, fs, frames, s):
     """Frame ``s`` (an index) solved cold, the frames after it forward from it, those before backward."""
     forward = solve_sequence(sk, camera, cfa, fs, frames[s:])
-    results = list(forward.results)
-    if s > 0:
-        # The backward pass runs on the frame numbers negated, as Solve Both Ways' does.
-        back = solve_sequence(sk, camera, cfa, dataclasses.replace(fs, frame=-fs.frame), -frames[:s][::-1],
-                              initial=forward.results[0].pose)
-        results = list(reversed(back.results)) + results
-    return results
+    if s == 0:
+        return list(forward.results)
+    # Solve Both Ways' backward pass, here from frame s's pose held as solved just after them.
+    back = _backward(sk, [camera], [cfa], [fs], False, frames[:s], {"initial": forward.results[0].pose})
+    return list(back.results) + list(forward.results)
 
 
 def main(argv=None):
